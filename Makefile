@@ -1,0 +1,136 @@
+# envprobe — build, tests and tools. `make run` and `make check` are the two commands.
+# Every target first installs the Debian packages it needs (as root) or says which are missing.
+
+BUILD      := build
+CC         := gcc
+STRICT     := -std=c99 -Wall -Wextra -Werror -pedantic
+HOSTFLAGS  := -std=c99 -D_POSIX_C_SOURCE=200809L -Wall -Wextra -Werror
+SAN        := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1
+HDRI       ?= ../shared/hdri
+FUZZ_SECONDS ?= 20
+ARM_CC     := arm-linux-gnueabihf-gcc
+ARM_FLAGS  := -mcpu=cortex-a8 -mfpu=neon -mfloat-abi=hard -O2
+QEMU_ARM   := qemu-arm -L /usr/arm-linux-gnueabihf
+MCU_CC     := arm-none-eabi-gcc
+MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2
+MCU_LINK   := --specs=nano.specs --specs=rdimon.specs -nostartfiles -T port/mcu/mps2-an385.ld
+QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
+
+PKGS_RUN   := gcc libc6-dev
+PKGS_CHECK := $(PKGS_RUN) libstb-dev clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
+              qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
+
+CORE       := envprobe.c envprobe.h
+HOST_SRC   := port/linux/main.c port/linux/eval.c port/sim/scene.c envprobe.c
+HOST_HDR   := envprobe.h port/linux/eval.h port/sim/scene.h
+UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h $(CORE) $(BUILD)/gen/probe_data.h
+LOGS       := $(BUILD)/logs
+
+.PHONY: all run check check-rules check-host check-stb check-maps check-fuzz check-arm check-mcu \
+        size fuzz clean deps-run deps-check
+
+all: $(BUILD)/envprobe
+
+deps-run:
+	@sh tests/deps.sh $(PKGS_RUN)
+deps-check:
+	@sh tests/deps.sh $(PKGS_CHECK)
+
+$(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR) | deps-run
+	@mkdir -p $(BUILD)
+	$(CC) $(HOSTFLAGS) -O2 -o $@ $(HOST_SRC) -lm
+
+# Until the device server exists, the main job prints the lights of the built-in scene.
+run: $(BUILD)/envprobe
+	$(BUILD)/envprobe demo -n 64
+
+# ---- generated test inputs: the embedded probe, and the hashes the ARM builds must match
+$(BUILD)/gen/probe.hdr: $(BUILD)/envprobe
+	@mkdir -p $(BUILD)/gen
+	$(BUILD)/envprobe scene -w 64 -h 32 -o $@
+$(BUILD)/gen/probe_data.h: $(BUILD)/gen/probe.hdr tests/bin2c.sh
+	sh tests/bin2c.sh $< ep_probe_hdr > $@
+$(BUILD)/gen-host/golden.h:
+	@mkdir -p $(BUILD)/gen-host
+	printf '#define EP_GOLDEN_PIXELS 0u\n#define EP_GOLDEN_LIGHTS 0u\n#define EP_GOLDEN_PROBE 0u\n' > $@
+$(BUILD)/host/unit-plain: $(UNIT_DEPS) $(BUILD)/gen-host/golden.h
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -DEP_TEST_FLOAT -I$(BUILD)/gen-host -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
+$(BUILD)/gen/golden.h: $(BUILD)/host/unit-plain
+	$< --golden | grep '^#define' > $@.tmp && mv $@.tmp $@
+
+# ---- test binaries
+$(BUILD)/host/unit: $(UNIT_DEPS) $(BUILD)/gen-host/golden.h
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) -DEP_TEST_FLOAT -DEP_SUITE='"unit-host"' -I$(BUILD)/gen-host -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
+$(BUILD)/host/stb: tests/stb.c tests/check.h port/sim/scene.c $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) tests/stb.c port/sim/scene.c envprobe.c -lstb -lm -o $@
+$(BUILD)/host/maps: tests/maps.c tests/check.h port/linux/eval.c $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lm -o $@
+$(BUILD)/fuzz/fuzz_hdr: tests/fuzz_hdr.c $(CORE)
+	@mkdir -p $(BUILD)/fuzz
+	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_hdr.c envprobe.c -o $@
+$(BUILD)/arm/unit: $(UNIT_DEPS) $(BUILD)/gen/golden.h
+	@mkdir -p $(BUILD)/arm
+	$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_TEST_FLOAT -DEP_SUITE='"unit-arm"' -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
+$(BUILD)/mcu/unit.elf: $(UNIT_DEPS) $(BUILD)/gen/golden.h port/mcu/startup.c port/mcu/mps2-an385.ld
+	@mkdir -p $(BUILD)/mcu
+	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -DEP_SUITE='"unit-mcu"' -I$(BUILD)/gen $(MCU_LINK) \
+	    port/mcu/startup.c tests/unit.c envprobe.c -o $@
+
+# ---- the suites; each leaves a log whose last line is "suite: N passed, N failed"
+check-rules: | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/rules.sh $(BUILD)/rules > $(LOGS)/rules.log 2>&1; s=$$?; cat $(LOGS)/rules.log; exit $$s
+check-host: $(BUILD)/host/unit | deps-check
+	@mkdir -p $(LOGS)
+	@$< > $(LOGS)/unit-host.log 2>&1; s=$$?; cat $(LOGS)/unit-host.log; exit $$s
+check-stb: $(BUILD)/host/stb | deps-check
+	@mkdir -p $(LOGS)
+	@$< $(HDRI) > $(LOGS)/stb.log 2>&1; s=$$?; cat $(LOGS)/stb.log; exit $$s
+check-maps: $(BUILD)/host/maps
+	@mkdir -p $(LOGS)
+	@echo "maps: measuring Pharr on the maps in $(HDRI) (about 10 s a map)"
+	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
+check-fuzz: $(BUILD)/fuzz/fuzz_hdr | deps-check
+	@mkdir -p $(LOGS) $(BUILD)/fuzz/corpus
+	@echo "fuzz: $(FUZZ_SECONDS) s of libFuzzer on the Radiance reader"
+	@$< -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(BUILD)/fuzz/corpus tests/corpus/hdr > $(LOGS)/fuzz.log 2>&1; s=$$?; \
+	  tail -n 3 $(LOGS)/fuzz.log; \
+	  if [ $$s -eq 0 ]; then echo "fuzz-hdr: 1 passed, 0 failed" | tee -a $(LOGS)/fuzz.log; \
+	  else echo "fuzz-hdr: 0 passed, 1 failed (crash input saved in the working directory)" | tee -a $(LOGS)/fuzz.log; exit 1; fi
+check-arm: $(BUILD)/arm/unit | deps-check
+	@mkdir -p $(LOGS)
+	@$(QEMU_ARM) $< > $(LOGS)/unit-arm.log 2>&1; s=$$?; cat $(LOGS)/unit-arm.log; exit $$s
+check-mcu: $(BUILD)/mcu/unit.elf | deps-check
+	@mkdir -p $(LOGS)
+	@arm-none-eabi-size $<
+	@timeout 600 $(QEMU_MCU) $< > $(LOGS)/unit-mcu.log 2>&1; s=$$?; cat $(LOGS)/unit-mcu.log; exit $$s
+
+check: deps-check
+	@rm -rf $(LOGS)
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-maps check-fuzz check-arm check-mcu || true
+	@echo "---- summary"
+	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/maps.log \
+	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
+
+# A longer fuzzing session: make fuzz FUZZ_SECONDS=600
+fuzz: $(BUILD)/fuzz/fuzz_hdr
+	@mkdir -p $(BUILD)/fuzz/corpus
+	$< -max_total_time=$(FUZZ_SECONDS) $(BUILD)/fuzz/corpus tests/corpus/hdr
+
+# text/data/bss of the core for Cortex-M3 and Cortex-A8, and the RAM of the default context
+size: | deps-check
+	@mkdir -p $(BUILD)/size
+	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c envprobe.c -o $(BUILD)/size/core-m3.o
+	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -c envprobe.c -o $(BUILD)/size/core-a8.o
+	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c tests/size_ctx.c -o $(BUILD)/size/ctx-m3.o
+	@echo "core (envprobe.c), Cortex-M3 -Os:"; arm-none-eabi-size $(BUILD)/size/core-m3.o | tail -n 1
+	@echo "core (envprobe.c), Cortex-A8 -O2:"; arm-linux-gnueabihf-size $(BUILD)/size/core-a8.o | tail -n 1
+	@echo "default static context (360x90 probe + Pharr CDFs + 256 lights), bss bytes on Cortex-M3:"
+	@arm-none-eabi-size $(BUILD)/size/ctx-m3.o | tail -n 1
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,1097 @@
+/* envprobe — the core. Integer arithmetic only, no malloc, no I/O.
+ * Formats and ownership are documented in envprobe.h; this file explains how.
+ *
+ * Sections:
+ *   1. Errors
+ *   2. Fixed-point helpers: bit lengths, 96-bit products, saturation
+ *   3. Trigonometry, directions and the Halton sequence
+ *   4. Images, luminance and row solid angles
+ *   5. Resampling between equirectangular layouts
+ *   6. Radiance .hdr reader
+ *   7. Radiance .hdr writer
+ *   8. Numbers as text, and light output
+ *   9. The Pharr sampler
+ */
+#include "envprobe.h"
+
+#include <string.h>
+
+/* ===================================================================== */
+/* 1. Errors                                                              */
+/* ===================================================================== */
+
+static const char *const ep_err_text[EP_E__COUNT] = {
+    "ok",
+    "invalid argument",
+    "not a Radiance file (no #?RADIANCE or #?RGBE signature)",
+    "malformed header",
+    "unsupported variant",
+    "header line too long",
+    "bad image size",
+    "beyond a compiled-in limit (EP_MAX_*)",
+    "input truncated",
+    "bad RLE run",
+    "buffer too small",
+    "the map holds no light",
+    "incomplete input, feed more",
+};
+
+const char *ep_strerror(ep_err e)
+{
+    if ((unsigned)e >= (unsigned)EP_E__COUNT) return "unknown error";
+    return ep_err_text[e];
+}
+
+/* ===================================================================== */
+/* 2. Fixed-point helpers                                                 */
+/* ===================================================================== */
+
+/* Number of significant bits: 0 for 0, 64 for values with bit 63 set. */
+static unsigned bitlen64(uint64_t x)
+{
+    unsigned n = 0;
+    while (x >= 0x10000u) { x >>= 16; n += 16; }
+    while (x) { x >>= 1; n++; }
+    return n;
+}
+
+static uint32_t sat_u32(uint64_t x) { return x > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)x; }
+
+
+/* A 96-bit unsigned value: hi holds bits 64..95. */
+typedef struct { uint32_t hi; uint64_t lo; } u96;
+
+static u96 mul_u64_u32(uint64_t a, uint32_t b)
+{
+    uint64_t lo = (a & 0xFFFFFFFFu) * b;   /* < 2^64 */
+    uint64_t mid = (a >> 32) * b;          /* < 2^64 */
+    u96 r;
+    r.lo = lo + (mid << 32);
+    r.hi = (uint32_t)((mid >> 32) + (r.lo < lo ? 1u : 0u));
+    return r;
+}
+
+/* (a * b) >> s for s in 0..95, saturated to 64 bits. */
+static uint64_t mulshr_u64(uint64_t a, uint32_t b, unsigned s)
+{
+    u96 p = mul_u64_u32(a, b);
+    uint64_t hi = p.hi, lo = p.lo;
+    if (s >= 64) return hi >> (s - 64);
+    if (s == 0) return hi ? UINT64_MAX : lo;
+    if ((hi >> s) != 0) return UINT64_MAX;
+    return (hi << (64 - s)) | (lo >> s);
+}
+
+/* Shifts x right by s with round-half-up (s may be 0..63). */
+static uint64_t shr_round(uint64_t x, unsigned s)
+{
+    if (s == 0) return x;
+    if (s >= 64) return 0;
+    return (x >> s) + ((x >> (s - 1)) & 1u);
+}
+
+/* a * b / d as a mantissa of at most `bits` bits and a binary exponent:
+ * result * 2^*exp2 ≈ a * b / d, with about min(bits, 64 - bitlen(d)) good bits. */
+static uint32_t muldiv_norm(uint64_t a, uint32_t b, uint64_t d, unsigned bits, int *exp2)
+{
+    u96 p = mul_u64_u32(a, b);
+    uint64_t top;
+    int e = 0;
+    unsigned len;
+    if (d == 0 || (p.hi == 0 && p.lo == 0)) { *exp2 = 0; return 0; }
+    /* take the top 64 bits of the product, left-aligned, so the quotient keeps its precision */
+    if (p.hi) {
+        unsigned sh = 32u - (bitlen64(p.hi) - 0u); /* left shift that puts bit 95 on top */
+        uint64_t hi = (uint64_t)p.hi << sh | (sh ? p.lo >> (64 - sh) : 0);
+        uint64_t lo = p.lo << sh;
+        top = hi << 32 | lo >> 32;
+        e = 32 - (int)sh;
+    } else {
+        unsigned sh = 64u - bitlen64(p.lo);
+        top = p.lo << sh;
+        e = -(int)sh;
+    }
+    top /= d;
+    len = bitlen64(top);
+    if (len > bits) {
+        unsigned s = len - bits;
+        top = shr_round(top, s);
+        e += (int)s;
+        if (bitlen64(top) > bits) { top >>= 1; e++; }
+    }
+    *exp2 = e;
+    return (uint32_t)top;
+}
+
+/* ===================================================================== */
+/* 3. Trigonometry, directions and the Halton sequence                    */
+/* ===================================================================== */
+
+#define Q30_ONE (1 << 30)
+#define PI_Q30 3373259426u /* π · 2^30, rounded */
+
+/* Taylor series in Horner form, in Q2.30, for |x| ≤ π/4 (x in radians, Q2.30).
+ * The first omitted terms are below 1e-11, so rounding (≤ 1 LSB a step) dominates. */
+static int32_t poly_sin(int64_t x)
+{
+    int64_t x2 = (x * x + (1 << 29)) >> 30;
+    static const int div[] = {182, 156, 110, 72, 42, 20, 6};
+    int64_t t = Q30_ONE;
+    unsigned i;
+    for (i = 0; i < sizeof div / sizeof div[0]; i++)
+        t = Q30_ONE - ((x2 * t + (1 << 29)) >> 30) / div[i];
+    return (int32_t)((x * t + (1 << 29)) >> 30);
+}
+
+static int32_t poly_cos(int64_t x)
+{
+    int64_t x2 = (x * x + (1 << 29)) >> 30;
+    static const int div[] = {210, 182, 132, 90, 56, 30, 12, 2};
+    int64_t t = Q30_ONE;
+    unsigned i;
+    for (i = 0; i < sizeof div / sizeof div[0]; i++)
+        t = Q30_ONE - ((x2 * t + (1 << 29)) >> 30) / div[i];
+    return (int32_t)t;
+}
+
+/* Binary angle r (0..2^29, i.e. 0..π/4) to radians in Q2.30. */
+static int64_t octant_rad_q30(uint32_t r) { return (int64_t)(((uint64_t)r * PI_Q30 + (1u << 30)) >> 31); }
+
+/* sin of r in [0, 2^30] (a quarter turn), folding the upper octant onto cos. */
+static int32_t quarter_sin(uint32_t r)
+{
+    if (r <= (1u << 29)) return poly_sin(octant_rad_q30(r));
+    return poly_cos(octant_rad_q30((1u << 30) - r));
+}
+
+int32_t ep_sin_q30(uint32_t a)
+{
+    uint32_t r = a & 0x3FFFFFFFu;
+    switch (a >> 30) {
+    case 0: return quarter_sin(r);
+    case 1: return quarter_sin((1u << 30) - r);
+    case 2: return -quarter_sin(r);
+    default: return -quarter_sin((1u << 30) - r);
+    }
+}
+
+int32_t ep_cos_q30(uint32_t a) { return ep_sin_q30(a + (1u << 30)); }
+
+static int32_t mul_q30(int32_t a, int32_t b) { return (int32_t)(((int64_t)a * b + (1 << 29)) >> 30); }
+
+void ep_dir_q30(uint32_t theta, uint32_t phi, int32_t d[3])
+{
+    int32_t st = ep_sin_q30(theta);
+    d[0] = mul_q30(st, ep_cos_q30(phi));
+    d[1] = mul_q30(st, ep_sin_q30(phi));
+    d[2] = ep_cos_q30(theta);
+}
+
+uint32_t ep_halton_q32(uint32_t i, unsigned base)
+{
+    if (base == 2) { /* the radical inverse in base 2 is a bit reversal */
+        i = (i << 16) | (i >> 16);
+        i = ((i & 0x00FF00FFu) << 8) | ((i >> 8) & 0x00FF00FFu);
+        i = ((i & 0x0F0F0F0Fu) << 4) | ((i >> 4) & 0x0F0F0F0Fu);
+        i = ((i & 0x33333333u) << 2) | ((i >> 2) & 0x33333333u);
+        i = ((i & 0x55555555u) << 1) | ((i >> 1) & 0x55555555u);
+        return i;
+    }
+    if (base == 3) { /* exact: digits reversed into num / 3^k, then scaled to 2^32 */
+        uint64_t num = 0, den = 1;
+        while (i) { num = num * 3 + i % 3; den *= 3; i /= 3; }
+        /* num / den · 2^32 by two 16-bit steps of long division, as num < den < 3^21 < 2^34 */
+        {
+            uint64_t q1 = (num << 16) / den, r1 = (num << 16) % den;
+            return (uint32_t)((q1 << 16) + (r1 << 16) / den);
+        }
+    }
+    return 0;
+}
+
+/* ===================================================================== */
+/* 4. Images, luminance and row solid angles                             */
+/* ===================================================================== */
+
+ep_err ep_image_init(ep_image *im, uint32_t *px, size_t cap_px, uint16_t w, uint16_t h, uint8_t layout)
+{
+    if (!im || !px || layout > EP_HEMISPHERE) return EP_E_ARG;
+    if (w == 0 || h == 0) return EP_E_SIZE;
+    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if ((size_t)w * h > cap_px) return EP_E_SPACE;
+    im->px = px;
+    im->cap_px = cap_px;
+    im->w = w;
+    im->h = h;
+    im->scale_log2 = 0;
+    im->layout = layout;
+    memset(px, 0, (size_t)w * h * 3 * sizeof *px);
+    return EP_OK;
+}
+
+#define Y_R 3566836u  /* 0.2126 · 2^24 */
+#define Y_G 11999065u /* 0.7152 · 2^24 */
+#define Y_B 1211315u  /* 0.0722 · 2^24; the three sum to 2^24 exactly */
+
+/* Luminance times 2^24, exact (< 2^56). */
+static uint64_t luma_q24(const uint32_t *rgb) { return Y_R * (uint64_t)rgb[0] + Y_G * (uint64_t)rgb[1] + Y_B * (uint64_t)rgb[2]; }
+
+uint32_t ep_luminance(const uint32_t rgb[3]) { return (uint32_t)((luma_q24(rgb) + 0x800000u) >> 24); }
+
+/* Luminance with 8 fraction bits (< 2^40), for sums that must stay exact on dim maps. */
+static uint64_t luma_q8(const uint32_t *rgb) { return (luma_q24(rgb) + 0x8000u) >> 16; }
+
+/* Binary angle of the row boundary v of an h-row map: θmax · v / h. */
+static uint32_t row_edge(uint32_t v, uint32_t h, uint8_t layout)
+{
+    uint64_t span = layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+    return (uint32_t)(span * v / h);
+}
+
+/* (cos a − cos b) / 2 = sin((a+b)/2) · sin((b−a)/2), in Q1.31: a product of sines keeps
+ * the relative precision of thin rows near the poles, where the cosines nearly cancel. */
+static uint32_t band_share_q31(uint32_t a, uint32_t b)
+{
+    uint32_t mid = (uint32_t)(((uint64_t)a + b) >> 1);
+    uint32_t half = (b - a) >> 1;
+    int64_t p = (int64_t)ep_sin_q30(mid) * ep_sin_q30(half);
+    return p <= 0 ? 0 : (uint32_t)((p + (1 << 28)) >> 29);
+}
+
+uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout)
+{
+    if (h == 0 || v >= h) return 0;
+    return band_share_q31(row_edge(v, h, layout), row_edge(v + 1u, h, layout));
+}
+
+/* ===================================================================== */
+/* 5. Resampling between equirectangular layouts                          */
+/* ===================================================================== */
+/* Both grids are separable in θ and φ, so the overlap of two pixels is the product
+ * of a column overlap (a length in φ) and a row overlap (a band of solid angle).
+ * Columns are measured in units of 1/(ws·wd) turn, where every boundary of both grids
+ * is an integer and overlaps are exact; rows in Q1.31 band shares. Each destination
+ * pixel is the overlap-weighted mean of its sources, normalised by the sum of the very
+ * weights it used, so the mean of a constant map is that constant. */
+ep_err ep_resample(const ep_image *src, ep_image *dst)
+{
+    uint32_t ws, hs, wd, hd, vd, ud;
+    if (!src || !dst || !src->px || !dst->px || src->layout > EP_HEMISPHERE || dst->layout > EP_HEMISPHERE)
+        return EP_E_ARG;
+    ws = src->w; hs = src->h; wd = dst->w; hd = dst->h;
+    if (!ws || !hs || !wd || !hd) return EP_E_SIZE;
+    if (ws > EP_MAX_WIDTH || hs > EP_MAX_HEIGHT || wd > EP_MAX_WIDTH || hd > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if ((size_t)wd * hd > dst->cap_px || (size_t)ws * hs > src->cap_px) return EP_E_SPACE;
+    if (src->px == dst->px) return EP_E_ARG;
+    dst->scale_log2 = src->scale_log2;
+    for (vd = 0; vd < hd; vd++) {
+        uint32_t a = row_edge(vd, hd, dst->layout), b = row_edge(vd + 1, hd, dst->layout);
+        uint32_t vs0, vs1, vs;
+        /* the source rows that can overlap [a, b): v/hs·span_s within it */
+        uint64_t span_s = src->layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+        vs0 = (uint32_t)((uint64_t)a * hs / span_s);
+        vs1 = (uint32_t)(((uint64_t)b * hs + span_s - 1) / span_s);
+        if (vs1 > hs) vs1 = hs;
+        for (ud = 0; ud < wd; ud++) {
+            uint64_t acc[3] = {0, 0, 0}, wsum = 0;
+            uint32_t *out = dst->px + ((size_t)vd * wd + ud) * 3;
+            /* source columns overlapping [ud·ws, (ud+1)·ws) in units of 1/(ws·wd) turn */
+            uint32_t us0 = (uint32_t)((uint64_t)ud * ws / wd);
+            uint32_t us1 = (uint32_t)(((uint64_t)(ud + 1) * ws + wd - 1) / wd);
+            for (vs = vs0; vs < vs1; vs++) {
+                uint32_t sa = row_edge(vs, hs, src->layout), sb = row_edge(vs + 1, hs, src->layout);
+                uint32_t lo = sa > a ? sa : a, hi = sb < b ? sb : b;
+                uint32_t ovl, us;
+                uint64_t row[3] = {0, 0, 0};
+                if (hi <= lo) continue;
+                ovl = band_share_q31(lo, hi);
+                if (!ovl) continue;
+                for (us = us0; us < us1; us++) {
+                    uint64_t c0 = (uint64_t)us * wd, c1 = c0 + wd;
+                    uint64_t d0 = (uint64_t)ud * ws, d1 = d0 + ws;
+                    uint64_t len = (c1 < d1 ? c1 : d1) - (c0 > d0 ? c0 : d0);
+                    const uint32_t *p = src->px + ((size_t)vs * ws + us) * 3;
+                    if (c1 <= d0 || c0 >= d1) continue;
+                    row[0] += p[0] * len; row[1] += p[1] * len; row[2] += p[2] * len; /* ≤ 2^32·ws */
+                }
+                /* the row's column mean (≤ 2^32) times its band (≤ 2^31): a sum ≤ 2^63 */
+                acc[0] += (row[0] + ws / 2) / ws * ovl;
+                acc[1] += (row[1] + ws / 2) / ws * ovl;
+                acc[2] += (row[2] + ws / 2) / ws * ovl;
+                wsum += ovl;
+            }
+            if (wsum) {
+                out[0] = sat_u32((acc[0] + wsum / 2) / wsum);
+                out[1] = sat_u32((acc[1] + wsum / 2) / wsum);
+                out[2] = sat_u32((acc[2] + wsum / 2) / wsum);
+            } else {
+                out[0] = out[1] = out[2] = 0;
+            }
+        }
+    }
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 6. Radiance .hdr reader                                                */
+/* ===================================================================== */
+/* A file is a text header ending in an empty line, a resolution line, then h
+ * scanlines of w RGBE pixels (value = mantissa · 2^(E−136), E = 0 meaning zero).
+ * A scanline is flat (4 bytes a pixel, where a pixel 1,1,1,n repeats the previous
+ * one: old-style RLE), or new-style RLE: 2, 2, w>>8, w&255, then each of the four
+ * channels in runs (count > 128: count−128 copies of one byte) and literals
+ * (count 1..128 bytes). Every byte is read through the cursor below. */
+
+typedef struct {
+    const uint8_t *buf;
+    size_t len, pos;
+    const char *why;
+} ep_cur;
+
+static ep_err cur_fail(ep_cur *c, ep_err e, const char *why)
+{
+    c->why = why;
+    return e;
+}
+
+static int cur_avail(const ep_cur *c, size_t n) { return c->len - c->pos >= n; }
+
+/* One header line (without its '\n') as [*line, *line + *n). */
+static ep_err cur_line(ep_cur *c, const uint8_t **line, size_t *n)
+{
+    size_t i = c->pos, end = c->len;
+    if (end - i > (size_t)EP_MAX_HDR_LINE + 1) end = i + EP_MAX_HDR_LINE + 1;
+    while (i < end && c->buf[i] != '\n') i++;
+    if (i == end) {
+        if (end < c->len || i - c->pos > EP_MAX_HDR_LINE)
+            return cur_fail(c, EP_E_LINE, "a header line is longer than EP_MAX_HDR_LINE");
+        return cur_fail(c, EP_E_TRUNCATED, "the file ends inside the header");
+    }
+    *line = c->buf + c->pos;
+    *n = i - c->pos;
+    c->pos = i + 1;
+    return EP_OK;
+}
+
+static int line_is(const uint8_t *line, size_t n, const char *s)
+{
+    size_t k = strlen(s);
+    if (n && line[n - 1] == '\r') n--; /* tolerate CRLF headers written on Windows */
+    return n == k && memcmp(line, s, k) == 0;
+}
+
+static int line_starts(const uint8_t *line, size_t n, const char *s)
+{
+    size_t k = strlen(s);
+    return n >= k && memcmp(line, s, k) == 0;
+}
+
+/* A normalised binary number: m * 2^e with bit 31 of m set (m = 0 for zero). */
+typedef struct { uint32_t m; int e; } ep_bfloat;
+
+static ep_bfloat bf_norm(uint64_t m, int e)
+{
+    ep_bfloat r;
+    unsigned len = bitlen64(m);
+    if (!m) { r.m = 0; r.e = 0; return r; }
+    if (len > 32) { m = shr_round(m, len - 32); e += (int)(len - 32); if (m >> 32) { m >>= 1; e++; } }
+    else { m <<= 32 - len; e -= (int)(32 - len); }
+    r.m = (uint32_t)m; r.e = e;
+    return r;
+}
+
+static ep_bfloat bf_mul(ep_bfloat a, ep_bfloat b) { return bf_norm((uint64_t)a.m * b.m, a.e + b.e); }
+
+/* A decimal such as "1", "0.5", ".25" or "1.5e-3" (surrounding blanks allowed) into
+ * a binary number, without floating point: the digits as an integer, then ten
+ * multiplied or divided in at 64-bit precision. 0 when the text is not a number. */
+static int parse_decimal(const uint8_t *s, size_t n, ep_bfloat *out)
+{
+    size_t i = 0;
+    uint64_t digits = 0;
+    int dexp = 0, any = 0, esign = 1, eval = 0, e2 = 0;
+    while (i < n && (s[i] == ' ' || s[i] == '\t')) i++;
+    if (i < n && s[i] == '+') i++;
+    for (; i < n && s[i] >= '0' && s[i] <= '9'; i++, any = 1) {
+        if (digits < 1000000000000000000ull) digits = digits * 10 + (s[i] - '0');
+        else dexp++;
+    }
+    if (i < n && s[i] == '.') {
+        for (i++; i < n && s[i] >= '0' && s[i] <= '9'; i++, any = 1)
+            if (digits < 1000000000000000000ull) { digits = digits * 10 + (s[i] - '0'); dexp--; }
+    }
+    if (!any) return 0;
+    if (i < n && (s[i] == 'e' || s[i] == 'E')) {
+        int edig = 0;
+        i++;
+        if (i < n && (s[i] == '+' || s[i] == '-')) { esign = s[i] == '-' ? -1 : 1; i++; }
+        for (; i < n && s[i] >= '0' && s[i] <= '9'; i++, edig = 1)
+            if (eval < 1000) eval = eval * 10 + (s[i] - '0');
+        if (!edig) return 0;
+    }
+    while (i < n && (s[i] == ' ' || s[i] == '\t' || s[i] == '\r')) i++;
+    if (i != n) return 0;
+    dexp += esign * eval;
+    if (!digits) { out->m = 0; out->e = 0; return 1; }
+    if (dexp > 60 || dexp < -80) return 0;
+    {
+        uint64_t m = digits << (64 - bitlen64(digits)); /* left-aligned: bit 63 set */
+        e2 = -(int)(64 - bitlen64(digits));
+        for (; dexp > 0; dexp--) { /* m·10 = m·(10/16)·16 */
+            m = mulshr_u64(m, 0xA0000000u, 32);
+            e2 += 4;
+            while (!(m >> 63)) { m <<= 1; e2--; }
+        }
+        for (; dexp < 0; dexp++) {
+            m /= 10;
+            while (!(m >> 63)) { m <<= 1; e2--; }
+        }
+        *out = bf_norm(m, e2);
+    }
+    return 1;
+}
+
+static ep_err parse_header(ep_cur *c, ep_hdr_info *info, ep_bfloat *exposure, uint8_t *layout)
+{
+    const uint8_t *line;
+    size_t n;
+    int have_format = 0;
+    ep_err e;
+    exposure->m = 1u << 31; exposure->e = -31; /* 1.0 */
+    *layout = EP_SPHERE;
+    if ((e = cur_line(c, &line, &n)) != EP_OK) {
+        if (e == EP_E_TRUNCATED && c->len < 2) return cur_fail(c, EP_E_SIGNATURE, "the file is empty or too short");
+        if (!(c->len >= 2 && c->buf[0] == '#' && c->buf[1] == '?')) return cur_fail(c, EP_E_SIGNATURE, "the first line is not #?RADIANCE or #?RGBE");
+        return e;
+    }
+    if (!line_is(line, n, "#?RADIANCE") && !line_is(line, n, "#?RGBE"))
+        return cur_fail(c, EP_E_SIGNATURE, "the first line is not #?RADIANCE or #?RGBE");
+    for (;;) {
+        if ((e = cur_line(c, &line, &n)) != EP_OK) return e;
+        if (n == 0 || (n == 1 && line[0] == '\r')) break; /* the empty line ends the header */
+        if (line_starts(line, n, "FORMAT=")) {
+            if (line_is(line, n, "FORMAT=32-bit_rle_rgbe")) have_format = 1;
+            else if (line_is(line, n, "FORMAT=32-bit_rle_xyze"))
+                return cur_fail(c, EP_E_UNSUPPORTED, "FORMAT=32-bit_rle_xyze holds CIE XYZ, not RGB; convert it to RGBE first");
+            else return cur_fail(c, EP_E_UNSUPPORTED, "unknown FORMAT= (only 32-bit_rle_rgbe is read)");
+        } else if (line_starts(line, n, "EXPOSURE=")) {
+            ep_bfloat x;
+            if (!parse_decimal(line + 9, n - 9, &x) || x.m == 0)
+                return cur_fail(c, EP_E_FORMAT, "EXPOSURE= is not a positive number within 1e-80..1e60");
+            *exposure = bf_mul(*exposure, x); /* several EXPOSURE lines multiply */
+            if (exposure->e > 200 || exposure->e < -300) return cur_fail(c, EP_E_FORMAT, "EXPOSURE= product out of range");
+        } else if (line_is(line, n, "ENVPROBE=hemisphere")) {
+            *layout = EP_HEMISPHERE;
+        }
+    }
+    if (!have_format) return cur_fail(c, EP_E_FORMAT, "no FORMAT=32-bit_rle_rgbe line in the header");
+    if ((e = cur_line(c, &line, &n)) != EP_OK) return e;
+    {
+        /* the resolution line: "-Y H +X W" */
+        const uint8_t *axes[2];
+        uint32_t val[2];
+        size_t i = 0;
+        int k;
+        if (n && line[n - 1] == '\r') n--;
+        for (k = 0; k < 2; k++) {
+            uint32_t v = 0;
+            int digits = 0;
+            while (i < n && line[i] == ' ') i++;
+            if (n - i < 2 || (line[i] != '-' && line[i] != '+') || (line[i + 1] != 'X' && line[i + 1] != 'Y'))
+                return cur_fail(c, EP_E_SIZE, "the resolution line is not of the form -Y H +X W");
+            axes[k] = line + i;
+            i += 2;
+            while (i < n && line[i] == ' ') i++;
+            if (i < n && (line[i] == '-' || line[i] == '+'))
+                return cur_fail(c, EP_E_SIZE, line[i] == '-' ? "a negative image size" : "a signed image size");
+            for (; i < n && line[i] >= '0' && line[i] <= '9'; i++, digits++)
+                if (v <= 0xFFFFFFu) v = v * 10 + (line[i] - '0'); /* larger values are out of range anyway */
+            if (!digits) return cur_fail(c, EP_E_SIZE, "the resolution line has no size");
+            val[k] = v;
+        }
+        while (i < n && line[i] == ' ') i++;
+        if (i != n) return cur_fail(c, EP_E_SIZE, "trailing characters after the resolution");
+        if (axes[0][1] != 'Y' || axes[1][1] != 'X')
+            return cur_fail(c, EP_E_UNSUPPORTED, "column-major resolution (X before Y) is not supported; rotate the image");
+        if (axes[0][0] != '-' || axes[1][0] != '+')
+            return cur_fail(c, EP_E_UNSUPPORTED, "only the standard orientation -Y H +X W is read; flip the image");
+        if (val[0] == 0 || val[1] == 0) return cur_fail(c, EP_E_SIZE, "a zero image size");
+        if (val[0] > EP_MAX_HEIGHT || val[1] > EP_MAX_WIDTH)
+            return cur_fail(c, EP_E_RANGE, "the image is larger than EP_MAX_WIDTH x EP_MAX_HEIGHT");
+        info->h = (uint16_t)val[0];
+        info->w = (uint16_t)val[1];
+    }
+    info->data_offset = c->pos;
+    {
+        /* exposure as Q16.16, saturated, for the caller */
+        int sh = exposure->e + 16;
+        uint64_t q = exposure->m;
+        if (sh >= 32) info->exposure_q16 = 0xFFFFFFFFu;
+        else if (sh >= 0) info->exposure_q16 = sat_u32(q << sh);
+        else info->exposure_q16 = (uint32_t)shr_round(q, (unsigned)-sh);
+    }
+    return EP_OK;
+}
+
+static void info_reset(ep_hdr_info *info)
+{
+    memset(info, 0, sizeof *info);
+    info->exposure_q16 = 65536;
+}
+
+ep_err ep_hdr_peek(const uint8_t *buf, size_t len, ep_hdr_info *info)
+{
+    ep_cur c;
+    ep_hdr_info local;
+    ep_bfloat x;
+    uint8_t layout;
+    ep_err e;
+    if (!info) info = &local;
+    info_reset(info);
+    if (!buf && len) return EP_E_ARG;
+    c.buf = buf; c.len = len; c.pos = 0; c.why = NULL;
+    e = parse_header(&c, info, &x, &layout);
+    if (e != EP_OK) { info->why = c.why; info->error_offset = c.pos; }
+    return e;
+}
+
+/* Decodes one scanline. With px == NULL it only validates and raises *emax to the row's
+ * largest exponent. With px it stores each pixel as three words, mantissa in bits 0..7
+ * and exponent in bits 8..15, for the caller to convert in place. */
+static ep_err decode_row(ep_cur *c, uint32_t w, uint32_t *px, uint8_t *emax, uint8_t *rle)
+{
+    const uint8_t *b = c->buf;
+    if (w >= 8 && w <= 0x7FFF && cur_avail(c, 4) && b[c->pos] == 2 && b[c->pos + 1] == 2 && b[c->pos + 2] < 128) {
+        unsigned ch;
+        if (((uint32_t)b[c->pos + 2] << 8 | b[c->pos + 3]) != w)
+            return cur_fail(c, EP_E_FORMAT, "an RLE scanline declares a width other than the image's");
+        c->pos += 4;
+        *rle = 1;
+        for (ch = 0; ch < 4; ch++) {
+            uint32_t u = 0;
+            while (u < w) {
+                uint32_t count, k;
+                int run;
+                if (!cur_avail(c, 1)) return cur_fail(c, EP_E_TRUNCATED, "the file ends inside an RLE scanline");
+                count = b[c->pos++];
+                run = count > 128;
+                if (run) count -= 128;
+                if (count == 0) return cur_fail(c, EP_E_RUN, "an RLE literal of length 0");
+                if (count > w - u) return cur_fail(c, EP_E_RUN, "an RLE run passes the end of its row");
+                if (!cur_avail(c, run ? 1 : count)) return cur_fail(c, EP_E_TRUNCATED, "the file ends inside an RLE scanline");
+                for (k = 0; k < count; k++, u++) {
+                    uint8_t v = b[c->pos + (run ? 0 : k)];
+                    if (ch == 3) {
+                        if (v > *emax) *emax = v;
+                        if (px) { px[u * 3] |= (uint32_t)v << 8; px[u * 3 + 1] |= (uint32_t)v << 8; px[u * 3 + 2] |= (uint32_t)v << 8; }
+                    } else if (px) {
+                        px[u * 3 + ch] = v;
+                    }
+                }
+                c->pos += run ? 1 : count;
+            }
+        }
+        return EP_OK;
+    }
+    {
+        uint32_t u = 0;
+        unsigned rshift = 0;
+        uint8_t prev[4] = {0, 0, 0, 0};
+        while (u < w) {
+            const uint8_t *p;
+            if (!cur_avail(c, 4)) return cur_fail(c, EP_E_TRUNCATED, "the file ends inside a flat scanline");
+            p = b + c->pos;
+            c->pos += 4;
+            if (p[0] == 1 && p[1] == 1 && p[2] == 1) { /* old-style run: repeat the previous pixel */
+                uint64_t count = rshift < 24 ? (uint64_t)p[3] << rshift : UINT64_MAX;
+                uint32_t k;
+                if (u == 0) return cur_fail(c, EP_E_RUN, "an old-style run at the start of a row has nothing to repeat");
+                if (count == 0) return cur_fail(c, EP_E_RUN, "an old-style run of length 0");
+                if (count > w - u) return cur_fail(c, EP_E_RUN, "an old-style run passes the end of its row");
+                for (k = 0; k < count; k++, u++)
+                    if (px) { px[u * 3] = prev[0] | (uint32_t)prev[3] << 8; px[u * 3 + 1] = prev[1] | (uint32_t)prev[3] << 8; px[u * 3 + 2] = prev[2] | (uint32_t)prev[3] << 8; }
+                rshift += 8;
+                continue;
+            }
+            rshift = 0;
+            memcpy(prev, p, 4);
+            if (p[3] > *emax) *emax = p[3];
+            if (px) { px[u * 3] = p[0] | (uint32_t)p[3] << 8; px[u * 3 + 1] = p[1] | (uint32_t)p[3] << 8; px[u * 3 + 2] = p[2] | (uint32_t)p[3] << 8; }
+            u++;
+        }
+    }
+    return EP_OK;
+}
+
+ep_err ep_hdr_read(const uint8_t *buf, size_t len, ep_image *im, ep_hdr_info *info)
+{
+    ep_cur c;
+    ep_hdr_info local;
+    ep_bfloat expo;
+    uint8_t layout, emax = 0, rle = 0;
+    uint32_t v, i, minv16;
+    int k;
+    size_t npx;
+    ep_err e;
+    if (!info) info = &local;
+    info_reset(info);
+    if (!im || !im->px || (!buf && len)) return EP_E_ARG;
+    c.buf = buf; c.len = len; c.pos = 0; c.why = NULL;
+    e = parse_header(&c, info, &expo, &layout);
+    if (e == EP_OK) {
+        npx = (size_t)info->w * info->h;
+        if (npx > im->cap_px) e = cur_fail(&c, EP_E_SPACE, "the image does not fit the caller's pixel buffer");
+    }
+    /* pass 1 validates every scanline and finds the largest exponent, before im is touched */
+    for (v = 0; e == EP_OK && v < info->h; v++) e = decode_row(&c, info->w, NULL, &emax, &rle);
+    if (e != EP_OK) { info->why = c.why; info->error_offset = c.pos; return e; }
+    info->rle_rows = rle;
+    /* 1/exposure = minv16 · 2^k, minv16 in [2^15, 2^16]: 2^63 / m lies in (2^31, 2^32] */
+    minv16 = (uint32_t)(((1ull << 63) / expo.m + 0x8000u) >> 16);
+    k = 16 - 63 - expo.e;
+    /* pass 2 decodes again into im and converts in place: q = mant · minv16 · 2^(E − emax + 8),
+     * which is below 2^32 for E ≤ emax, so the brightest channel lands in the top bits */
+    c.pos = info->data_offset;
+    for (v = 0; v < info->h; v++) {
+        uint32_t *row = im->px + (size_t)v * info->w * 3;
+        uint8_t dummy = 0;
+        (void)decode_row(&c, info->w, row, &dummy, &rle);
+        for (i = 0; i < (uint32_t)info->w * 3; i++) {
+            uint32_t mant = row[i] & 0xFF, ex = (row[i] >> 8) & 0xFF;
+            uint64_t q = (uint64_t)mant * minv16;
+            int sh = (int)ex - (int)emax + 8;
+            if (ex == 0 || mant == 0) row[i] = 0;
+            else if (sh >= 0) row[i] = sat_u32(q << sh);
+            else row[i] = (uint32_t)shr_round(q, (unsigned)-sh);
+        }
+    }
+    im->w = info->w;
+    im->h = info->h;
+    im->layout = layout;
+    im->scale_log2 = (int16_t)((int)emax - 8 - 136 + k);
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 7. Radiance .hdr writer                                                */
+/* ===================================================================== */
+
+/* Output gathered into pieces of at most sizeof buf bytes, then passed to fn. */
+typedef struct {
+    ep_write_fn fn;
+    void *ctx;
+    ep_err err;
+    size_t n;
+    uint8_t buf[160];
+} ep_out;
+
+static void out_flush(ep_out *o)
+{
+    if (o->n && o->err == EP_OK) o->err = o->fn(o->ctx, o->buf, o->n);
+    o->n = 0;
+}
+
+static void out_bytes(ep_out *o, const uint8_t *p, size_t n)
+{
+    while (n && o->err == EP_OK) {
+        size_t k = sizeof o->buf - o->n;
+        if (k > n) k = n;
+        memcpy(o->buf + o->n, p, k);
+        o->n += k; p += k; n -= k;
+        if (o->n == sizeof o->buf) out_flush(o);
+    }
+}
+
+static void out_str(ep_out *o, const char *s) { out_bytes(o, (const uint8_t *)s, strlen(s)); }
+
+/* Decimal digits of v into s (no NUL); returns the count. */
+static size_t utoa10(char *s, uint64_t v)
+{
+    char t[20];
+    size_t n = 0, i;
+    do { t[n++] = (char)('0' + v % 10); v /= 10; } while (v);
+    for (i = 0; i < n; i++) s[i] = t[n - 1 - i];
+    return n;
+}
+
+/* One pixel as RGBE, mantissas truncated as Radiance does, so that decoding a file
+ * and writing it again gives the same bytes. */
+static void pixel_rgbe(const uint32_t *p, int scale_log2, uint8_t out[4])
+{
+    uint32_t m = p[0] > p[1] ? p[0] : p[1];
+    int b, ex, sh;
+    unsigned ch;
+    if (p[2] > m) m = p[2];
+    if (m == 0) { out[0] = out[1] = out[2] = out[3] = 0; return; }
+    b = (int)bitlen64(m);
+    ex = b + scale_log2 + 128;
+    if (ex > 255) { out[0] = out[1] = out[2] = out[3] = 255; return; } /* saturate, never wrap */
+    sh = b - 8;
+    if (ex < 1) { sh += 1 - ex; ex = 1; } /* below the smallest exponent: denormalise */
+    for (ch = 0; ch < 3; ch++)
+        out[ch] = (uint8_t)(sh >= 32 ? 0 : sh >= 0 ? p[ch] >> sh : p[ch] << -sh);
+    out[3] = (uint8_t)ex;
+    if (!out[0] && !out[1] && !out[2]) out[3] = 0;
+}
+
+/* One channel of one row, new-style RLE: runs of 4 or more equal bytes become runs,
+ * the rest literals, each at most 127 or 128 long. */
+static void write_rle_channel(ep_out *o, const ep_image *im, uint32_t v, unsigned ch)
+{
+    uint32_t w = im->w, u = 0;
+    const uint32_t *row = im->px + (size_t)v * w * 3;
+    uint8_t lit[128];
+#define CHAN(x) (pixel_rgbe(row + (size_t)(x) * 3, im->scale_log2, px4), px4[ch])
+    uint8_t px4[4];
+    while (u < w) {
+        /* find the next run of at least 4 starting at or after u */
+        uint32_t start = u, run = 0;
+        uint8_t val = 0;
+        while (start < w) {
+            uint32_t k = start + 1;
+            val = CHAN(start);
+            while (k < w && k - start < 127 && CHAN(k) == val) k++;
+            run = k - start;
+            if (run >= 4) break;
+            start = k;
+            run = 0;
+        }
+        if (start > w) start = w;
+        while (u < start) { /* literals before the run */
+            uint32_t n = start - u, k;
+            uint8_t cnt;
+            if (n > 128) n = 128;
+            cnt = (uint8_t)n;
+            for (k = 0; k < n; k++) lit[k] = CHAN(u + k);
+            out_bytes(o, &cnt, 1);
+            out_bytes(o, lit, n);
+            u += n;
+        }
+        if (run >= 4) {
+            uint8_t hdr[2];
+            hdr[0] = (uint8_t)(128 + run);
+            hdr[1] = val;
+            out_bytes(o, hdr, 2);
+            u += run;
+        }
+    }
+#undef CHAN
+}
+
+ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx)
+{
+    ep_out o;
+    char line[48];
+    size_t n = 0;
+    uint32_t v, u;
+    if (!im || !im->px || !fn || im->layout > EP_HEMISPHERE) return EP_E_ARG;
+    if (!im->w || !im->h) return EP_E_SIZE;
+    if ((size_t)im->w * im->h > im->cap_px) return EP_E_ARG;
+    o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
+    out_str(&o, "#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nSOFTWARE=envprobe\n");
+    if (im->layout == EP_HEMISPHERE) out_str(&o, "ENVPROBE=hemisphere\n");
+    memcpy(line, "\n-Y ", 4); n = 4;
+    n += utoa10(line + n, im->h);
+    memcpy(line + n, " +X ", 4); n += 4;
+    n += utoa10(line + n, im->w);
+    line[n++] = '\n';
+    out_bytes(&o, (const uint8_t *)line, n);
+    for (v = 0; v < im->h && o.err == EP_OK; v++) {
+        if (im->w >= 8 && im->w <= 0x7FFF) {
+            uint8_t hdr[4];
+            unsigned ch;
+            hdr[0] = 2; hdr[1] = 2; hdr[2] = (uint8_t)(im->w >> 8); hdr[3] = (uint8_t)(im->w & 0xFF);
+            out_bytes(&o, hdr, 4);
+            for (ch = 0; ch < 4; ch++) write_rle_channel(&o, im, v, ch);
+        } else { /* the format allows RLE only for widths 8..32767 */
+            for (u = 0; u < im->w; u++) {
+                uint8_t px4[4];
+                pixel_rgbe(im->px + ((size_t)v * im->w + u) * 3, im->scale_log2, px4);
+                out_bytes(&o, px4, 4);
+            }
+        }
+    }
+    out_flush(&o);
+    return o.err;
+}
+
+ep_err ep_buf_write(void *ctx, const uint8_t *data, size_t len)
+{
+    ep_buf *b = (ep_buf *)ctx;
+    if (!b || (!b->buf && b->cap)) return EP_E_ARG;
+    if (len > b->cap - b->len) return EP_E_SPACE;
+    memcpy(b->buf + b->len, data, len);
+    b->len += len;
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 8. Numbers as text, and light output                                   */
+/* ===================================================================== */
+
+/* q · 2^exp2 with 6 significant digits, rounded as printf's %.6g rounds: the value
+ * becomes m · 10^d10 with m near 2^60, every step truncating and noting whether it
+ * dropped anything, so that the final rounding knows a true tie (to even) from a
+ * value just above one. */
+size_t ep_format_num(char *out, int64_t q, int exp2)
+{
+    uint64_t m = q < 0 ? (uint64_t)0 - (uint64_t)q : (uint64_t)q, rem, half;
+    int d10 = 0, x, i, nd, inexact = 0;
+    size_t n = 0;
+    char dig[6];
+    uint64_t p10 = 1;
+    if (q < 0) out[n++] = '-';
+    if (m == 0) { out[n++] = '0'; return n; }
+    while (exp2 > 0) {
+        if (m >> 60) { inexact |= m % 10 != 0; m /= 10; d10++; }
+        else { m <<= 1; exp2--; }
+    }
+    while (exp2 < 0) {
+        if (m < (1ull << 59)) { m *= 10; d10--; }
+        else { inexact |= (int)(m & 1); m >>= 1; exp2++; }
+    }
+    nd = 0;
+    { uint64_t t = m; while (t) { t /= 10; nd++; } }
+    if (nd > 6) {
+        for (i = 0; i < nd - 6; i++) p10 *= 10;
+        rem = m % p10; half = p10 / 2;
+        m /= p10;
+        if (rem > half || (rem == half && (inexact || (m & 1)))) m++;
+        d10 += nd - 6;
+        if (m >= 1000000) { m /= 10; d10++; }
+    } else {
+        for (; nd < 6; nd++) { m *= 10; d10--; }
+    }
+    for (i = 5; i >= 0; i--) { dig[i] = (char)('0' + m % 10); m /= 10; }
+    x = d10 + 5; /* decimal exponent of the first digit */
+    nd = 6;
+    while (nd > 1 && dig[nd - 1] == '0') nd--; /* %g drops trailing zeros */
+    if (x < -4 || x >= 6) {
+        out[n++] = dig[0];
+        if (nd > 1) { out[n++] = '.'; for (i = 1; i < nd; i++) out[n++] = dig[i]; }
+        out[n++] = 'e';
+        out[n++] = x < 0 ? '-' : '+';
+        if (x < 0) x = -x;
+        if (x >= 100) out[n++] = (char)('0' + x / 100);
+        out[n++] = (char)('0' + x / 10 % 10);
+        out[n++] = (char)('0' + x % 10);
+    } else if (x < 0) {
+        out[n++] = '0'; out[n++] = '.';
+        for (i = -1; i > x; i--) out[n++] = '0';
+        for (i = 0; i < nd; i++) out[n++] = dig[i];
+    } else {
+        for (i = 0; i <= x; i++) out[n++] = i < nd ? dig[i] : '0';
+        if (nd > x + 1) { out[n++] = '.'; for (i = x + 1; i < nd; i++) out[n++] = dig[i]; }
+    }
+    return n;
+}
+
+/* Text into a caller buffer; once full it only counts, so the caller learns of EP_E_SPACE. */
+typedef struct {
+    char *buf;
+    size_t cap, len;
+    int full;
+} ep_text;
+
+static void text_put(ep_text *t, const char *s, size_t n)
+{
+    if (t->full || n >= t->cap - t->len) { t->full = 1; return; } /* keep room for the NUL */
+    memcpy(t->buf + t->len, s, n);
+    t->len += n;
+}
+
+static void text_str(ep_text *t, const char *s) { text_put(t, s, strlen(s)); }
+
+static void text_num(ep_text *t, int64_t q, int exp2)
+{
+    char s[EP_NUM_CHARS];
+    text_put(t, s, ep_format_num(s, q, exp2));
+}
+
+static ep_err text_end(ep_text *t, size_t *len)
+{
+    if (t->full) { t->buf[0] = 0; if (len) *len = 0; return EP_E_SPACE; }
+    t->buf[t->len] = 0;
+    if (len) *len = t->len;
+    return EP_OK;
+}
+
+static const char *method_name(uint8_t m) { return m == EP_METHOD_PHARR ? "pharr" : "unknown"; }
+
+/* The six numbers of one light, separated by sep3 within a triple and mid between them. */
+static void text_light(ep_text *t, const ep_lightset *ls, const ep_light *l, const char *sep, const char *mid)
+{
+    unsigned k;
+    for (k = 0; k < 3; k++) { if (k) text_str(t, sep); text_num(t, l->dir_q30[k], -30); }
+    text_str(t, mid);
+    for (k = 0; k < 3; k++) { if (k) text_str(t, sep); text_num(t, l->rgb[k], ls->rgb_log2); }
+}
+
+ep_err ep_lights_csv(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
+{
+    ep_text t;
+    uint32_t i;
+    if (!ls || !buf || !cap || (!ls->light && ls->count) || ls->count > ls->cap) return EP_E_ARG;
+    t.buf = buf; t.cap = cap; t.len = 0; t.full = 0;
+    text_str(&t, "x,y,z,r,g,b\n");
+    for (i = 0; i < ls->count; i++) {
+        text_light(&t, ls, &ls->light[i], ",", ",");
+        text_str(&t, "\n");
+    }
+    return text_end(&t, len);
+}
+
+ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
+{
+    ep_text t;
+    char s[20];
+    uint32_t i;
+    if (!ls || !buf || !cap || (!ls->light && ls->count) || ls->count > ls->cap) return EP_E_ARG;
+    t.buf = buf; t.cap = cap; t.len = 0; t.full = 0;
+    text_str(&t, "{\"frame\":");
+    text_put(&t, s, utoa10(s, ls->frame));
+    text_str(&t, ",\"method\":\"");
+    text_str(&t, method_name(ls->method));
+    text_str(&t, "\",\"count\":");
+    text_put(&t, s, utoa10(s, ls->count));
+    text_str(&t, ",\"lights\":[");
+    for (i = 0; i < ls->count; i++) {
+        text_str(&t, i ? ",{\"dir\":[" : "{\"dir\":[");
+        text_light(&t, ls, &ls->light[i], ",", "],\"rgb\":[");
+        text_str(&t, "]}");
+    }
+    text_str(&t, "]}");
+    return text_end(&t, len);
+}
+
+/* ===================================================================== */
+/* 9. The Pharr sampler                                                   */
+/* ===================================================================== */
+/* The PDF of pixel (u, v) is its luminance times its exact solid angle. The marginal
+ * CDF over rows holds Σ_u Y · share_v, each conditional CDF over one row's columns
+ * holds Y, with 8 fraction bits so that dim, unnormalised maps sample as exactly. Both are inclusive running sums in 32 bits: a row shifts its luminance right
+ * just enough for its sum to fit, the marginal shifts all rows alike. A Halton point
+ * is inverted by binary search, continuously: the remainder inside the found pixel
+ * places the light within it. Base 2 picks the row: its first 2^k points split [0, 1)
+ * into 2^k equal strata, so at the usual power-of-two counts the marginal, which holds
+ * most of the variation (sun height, ground against sky), is sampled exactly evenly;
+ * on the six maps this lowers the 256-light diffuse error by a third against base 3. */
+
+size_t ep_pharr_work_words(uint16_t w, uint16_t h) { return (size_t)w * h + 2u * h; }
+
+ep_err ep_pharr_build(ep_pharr *p, const ep_image *im, uint32_t *work, size_t words)
+{
+    uint32_t w, h, v, u;
+    uint64_t total = 0;
+    unsigned mshift;
+    if (!p || !im || !im->px || !work || im->layout > EP_HEMISPHERE) return EP_E_ARG;
+    w = im->w; h = im->h;
+    if (!w || !h) return EP_E_SIZE;
+    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if (words < ep_pharr_work_words(im->w, im->h)) return EP_E_SPACE;
+    p->im = im;
+    p->cond = work;
+    p->marg = work + (size_t)w * h;
+    p->row_shift = p->marg + h;
+    /* the conditional CDFs, and the power from the exact 64-bit row sums */
+    for (v = 0; v < h; v++) {
+        const uint32_t *row = im->px + (size_t)v * w * 3;
+        uint32_t *c = p->cond + (size_t)v * w;
+        uint64_t s = 0;
+        uint32_t acc = 0;
+        unsigned sh, len;
+        for (u = 0; u < w; u++) s += luma_q8(row + u * 3); /* < 2^40 · 2^12 */
+        len = bitlen64(s);
+        sh = len > 32 ? len - 32 : 0;
+        for (u = 0; u < w; u++) { acc += (uint32_t)(luma_q8(row + u * 3) >> sh); c[u] = acc; }
+        p->row_shift[v] = sh;
+        total += mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout), 31); /* Σ shares ≤ 1: total < 2^52 */
+    }
+    p->power = total;
+    if (total == 0) return EP_E_EMPTY;
+    /* the marginal: each row's sum is its conditional total shifted back, which misses at
+       most w·2^sh of a sum ≥ 2^(31+sh), a relative 2e-6, and agrees with what the row samples */
+    mshift = bitlen64(total) > 32 ? bitlen64(total) - 32 : 0;
+    {
+        uint32_t acc = 0;
+        for (v = 0; v < h; v++) {
+            uint64_t s = (uint64_t)p->cond[(size_t)v * w + w - 1] << p->row_shift[v];
+            acc += (uint32_t)(mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout), 31) >> mshift);
+            p->marg[v] = acc;
+        }
+    }
+    return EP_OK;
+}
+
+/* The first index in c[0..n) with c[i] > t (c inclusive running sums, t < c[n-1]). */
+static uint32_t cdf_find(const uint32_t *c, uint32_t n, uint32_t t)
+{
+    uint32_t lo = 0, hi = n - 1;
+    while (lo < hi) {
+        uint32_t mid = lo + (hi - lo) / 2;
+        if (c[mid] > t) hi = mid; else lo = mid + 1;
+    }
+    return lo;
+}
+
+/* Inverts a point xi (Q0.32) through c[0..n): the index, and the position inside it in Q16. */
+static uint32_t cdf_invert(const uint32_t *c, uint32_t n, uint32_t xi, uint32_t *frac_q16)
+{
+    uint32_t total = c[n - 1], t, i, prev, width;
+    if (total == 0) { /* a row with no light: uniform (never chosen by a nonzero marginal) */
+        uint64_t x = (uint64_t)xi * n;
+        *frac_q16 = (uint32_t)((x >> 16) & 0xFFFF);
+        return (uint32_t)(x >> 32);
+    }
+    t = (uint32_t)(((uint64_t)xi * total) >> 32);
+    i = cdf_find(c, n, t);
+    prev = i ? c[i - 1] : 0;
+    width = c[i] - prev;
+    *frac_q16 = (uint32_t)((((uint64_t)(t - prev)) << 16) / width);
+    return i;
+}
+
+ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out)
+{
+    const ep_image *im;
+    uint32_t i, w, h, y_light;
+    int e_light;
+    uint32_t span;
+    if (!p || !p->im || !out || !out->light) return EP_E_ARG;
+    if (n == 0) return EP_E_ARG;
+    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
+    if (n > out->cap) return EP_E_SPACE;
+    if (p->power == 0) return EP_E_EMPTY;
+    im = p->im; w = im->w; h = im->h;
+    span = im->layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+    /* each light's luminance power: power · 4π / w / n · 2^scale, kept to 27 bits so
+       that a channel, at most 1/0.0722 times the luminance, stays below 2^31 */
+    y_light = muldiv_norm(p->power, PI_Q30, (uint64_t)w * n, 27, &e_light);
+    out->rgb_log2 = (int16_t)(e_light + 2 - 30 - 8 + im->scale_log2); /* 4π = π·2^2, π in Q30, Y in Q8 */
+    out->method = EP_METHOD_PHARR;
+    out->count = n;
+    for (i = 0; i < n; i++) {
+        ep_light *l = &out->light[i];
+        uint32_t dv, du, v, u, theta, phi, ch;
+        const uint32_t *px;
+        uint64_t yq24;
+        v = cdf_invert(p->marg, h, ep_halton_q32(i, 2), &dv);
+        u = cdf_invert(p->cond + (size_t)v * w, w, ep_halton_q32(i, 3), &du);
+        theta = (uint32_t)((((uint64_t)v << 16) + dv) * span / ((uint64_t)h << 16));
+        phi = (uint32_t)(((((uint64_t)u << 16) + du) << 32) / ((uint64_t)w << 16));
+        ep_dir_q30(theta, phi, l->dir_q30);
+        px = im->px + ((size_t)v * w + u) * 3;
+        yq24 = luma_q24(px);
+        for (ch = 0; ch < 3; ch++) {
+            /* the pixel's colour at the light's luminance: y_light · c / Y, via c/Y in Q20 */
+            uint64_t c = px[ch], ratio;
+            uint64_t yd = yq24;
+            unsigned sh = bitlen64(c) > 19 ? bitlen64(c) - 19 : 0;
+            if (!yd) { l->rgb[ch] = y_light; continue; }
+            c >>= sh; yd >>= sh;
+            ratio = yd ? (c << 44) / yd : 0; /* c·2^24/Y·2^20 ≤ 13.9 · 2^20; c < 2^19 */
+            l->rgb[ch] = sat_u32(shr_round((uint64_t)y_light * ratio, 20));
+        }
+    }
+    return EP_OK;
+}

@@ -1,0 +1,219 @@
+/* envprobe — a live light probe in portable, integer-only C.
+ *
+ * The whole public API. Every item says its units, its fixed-point format
+ * and who owns its memory. The core (envprobe.c) uses no malloc, no floating
+ * point and no I/O; every buffer belongs to the caller.
+ *
+ * Conventions (shared/DESIGN.md):
+ *  - World frame right-handed, +Z up. A direction is
+ *    (sin θ cos φ, sin θ sin φ, cos θ), θ from +Z, φ from +X towards +Y.
+ *  - Equirectangular maps: row v has θ = θmax (v+0.5)/H, column u has
+ *    φ = 2π (u+0.5)/W. θmax = π for a full sphere, π/2 for the polar
+ *    hemisphere probe (the paper's 360 x 90).
+ *  - A light is (d, rgb): d a unit direction towards the light, rgb the
+ *    radiance of its region integrated over its solid angle, so that
+ *    E(n) = Σ max(0, n·d_i) rgb_i and Σ rgb_i = ∫ L dω.
+ *
+ * Fixed-point formats used throughout:
+ *  - Radiance: uint32_t per channel, value = q · 2^scale_log2 in the file's
+ *    radiance unit; scale_log2 is per image. A frame maps its brightest
+ *    channel into the top bit, so values within 2^24 : 1 of it keep their
+ *    full 8-bit RGBE mantissa and nothing can overflow (range 2^32 : 1,
+ *    resolution 1 LSB = 2^scale_log2).
+ *  - Luminance: uint32_t in the same units as the radiance it came from.
+ *  - Angles: uint32_t binary angle, 2^32 = one turn (resolution 1.5e-9 rad);
+ *    wrapping is the intended modular arithmetic of a circle.
+ *  - Unit vectors: int32_t Q2.30 (1.0 = 2^30), resolution 9.3e-10.
+ *  - Solid-angle fractions: uint32_t Q1.31 share of the whole sphere
+ *    (2^31 = 4π sr).
+ *  - Light rgb: uint32_t per channel, value = q · 2^rgb_log2 radiance·sr;
+ *    rgb_log2 is per light set.
+ */
+#ifndef ENVPROBE_H
+#define ENVPROBE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ---- Limits: override with -D before including, in both the core and its users. */
+#ifndef EP_MAX_WIDTH
+#define EP_MAX_WIDTH 4096      /* pixels; keeps every row sum below 2^44 */
+#endif
+#ifndef EP_MAX_HEIGHT
+#define EP_MAX_HEIGHT 2048     /* pixels */
+#endif
+#ifndef EP_MAX_HDR_LINE
+#define EP_MAX_HDR_LINE 1024   /* bytes in one Radiance header line, newline excluded */
+#endif
+#ifndef EP_MAX_LIGHTS
+#define EP_MAX_LIGHTS 65536    /* lights one sampler call may produce */
+#endif
+
+/* ---- Errors. Every call that can fail returns one; EP_OK is 0. */
+typedef enum {
+    EP_OK = 0,
+    EP_E_ARG,         /* a NULL pointer or an argument outside its documented range */
+    EP_E_SIGNATURE,   /* not a Radiance file: no #?RADIANCE or #?RGBE first line */
+    EP_E_FORMAT,      /* missing FORMAT= line, or a malformed header */
+    EP_E_UNSUPPORTED, /* well formed, but not handled: FORMAT=32-bit_rle_xyze, or an orientation other than -Y H +X W */
+    EP_E_LINE,        /* a header line longer than EP_MAX_HDR_LINE */
+    EP_E_SIZE,        /* a zero, negative or unreadable image size */
+    EP_E_RANGE,       /* a size or count beyond its EP_MAX_* limit */
+    EP_E_TRUNCATED,   /* the input ends before the image is complete */
+    EP_E_RUN,         /* an RLE run of length 0, or one that passes the end of its row */
+    EP_E_SPACE,       /* a caller buffer is too small; nothing was truncated silently */
+    EP_E_EMPTY,       /* nothing to sample: the map holds no light */
+    EP_E_AGAIN,       /* incomplete input: feed more (streaming parsers) */
+    EP_E__COUNT
+} ep_err;
+
+/* A short English description of e ("ok", "buffer too small", ...); never NULL. */
+const char *ep_strerror(ep_err e);
+
+/* ---- Fixed-point helpers */
+
+/* sin and cos of a binary angle (2^32 = one turn), in Q2.30; error ≤ 3 LSB. */
+int32_t ep_sin_q30(uint32_t angle);
+int32_t ep_cos_q30(uint32_t angle);
+
+/* The unit direction for polar angle theta and azimuth phi (binary angles), Q2.30. */
+void ep_dir_q30(uint32_t theta, uint32_t phi, int32_t dir_q30[3]);
+
+/* Radical inverse of i in base 2 or 3 (the Halton sequence), Q0.32 in [0, 1). */
+uint32_t ep_halton_q32(uint32_t i, unsigned base);
+
+/* ---- Images: equirectangular maps of linear radiance */
+enum { EP_SPHERE = 0, EP_HEMISPHERE = 1 };
+
+typedef struct {
+    uint32_t *px;       /* w*h pixels, 3 words each (R, G, B); row 0 is the zenith. Owned by the caller. */
+    size_t cap_px;      /* capacity of px, in pixels */
+    uint16_t w, h;      /* size in pixels */
+    int16_t scale_log2; /* radiance = px * 2^scale_log2 */
+    uint8_t layout;     /* EP_SPHERE (θ in [0, π]) or EP_HEMISPHERE (θ in [0, π/2]) */
+} ep_image;
+
+/* Sets up im over the caller's pixel storage (cap_px pixels), size w x h, all zero,
+ * scale_log2 = 0. EP_E_SIZE for a zero size, EP_E_RANGE beyond EP_MAX_*,
+ * EP_E_SPACE when w*h > cap_px. */
+ep_err ep_image_init(ep_image *im, uint32_t *px, size_t cap_px, uint16_t w, uint16_t h, uint8_t layout);
+
+/* Rec. 709 luminance Y = 0.2126 R + 0.7152 G + 0.0722 B of one pixel,
+ * weights in Q24 (3566836, 11999065, 1211315; they sum to exactly 2^24, so grey stays
+ * grey and the result never exceeds the largest channel), rounded to nearest:
+ * within 1 LSB + 3e-8 relative of the exact weights. */
+uint32_t ep_luminance(const uint32_t rgb[3]);
+
+/* The share of the whole sphere that row v of an h-row map in the given layout
+ * covers, (cos θ0 − cos θ1) / 2, in Q1.31; error below 1 LSB + 1e-5 relative
+ * (a product of sines, so thin rows near the poles keep their precision). */
+uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout);
+
+/* Resamples src into dst, whose px, cap_px, w, h and layout the caller has set
+ * (ep_image_init). Each destination pixel takes the solid-angle-weighted mean of the
+ * source pixels it overlaps, so Σ L dω over dst equals Σ L dω over the part of src
+ * that dst covers (a sphere into a hemisphere keeps θ ≤ π/2), to within rounding:
+ * half an LSB per pixel and a relative 4e-6 from the row shares. Any sizes, either way. */
+ep_err ep_resample(const ep_image *src, ep_image *dst);
+
+/* ---- Radiance .hdr (RGBE) files */
+typedef struct {
+    uint16_t w, h;        /* size from the resolution line */
+    uint32_t exposure_q16;/* product of EXPOSURE= values, Q16.16, saturated; 65536 when absent */
+    uint8_t rle_rows;     /* 1 when at least one scanline used new-style RLE */
+    size_t data_offset;   /* byte offset of the first scanline */
+    size_t error_offset;  /* on error: the byte offset where reading stopped */
+    const char *why;      /* on error: a one-line explanation (static string); else NULL */
+} ep_hdr_info;
+
+/* Reads the header of a Radiance file from buf[0..len) into info (size, EXPOSURE)
+ * without decoding pixels. Never reads past len. */
+ep_err ep_hdr_peek(const uint8_t *buf, size_t len, ep_hdr_info *info);
+
+/* Decodes a whole Radiance file from buf[0..len) into im, whose px and cap_px the
+ * caller has set. Accepts #?RADIANCE and #?RGBE, FORMAT=32-bit_rle_rgbe, EXPOSURE=
+ * (divided out, so im holds the scene radiance), the orientation -Y H +X W, and
+ * flat, old-style-RLE and new-style-RLE scanlines, mixed freely row by row.
+ * The file is validated in full before im is written, so on any error im is
+ * untouched. info (may be NULL) receives the header and, on error, where and why. */
+ep_err ep_hdr_read(const uint8_t *buf, size_t len, ep_image *im, ep_hdr_info *info);
+
+/* A byte sink: called with consecutive pieces of the output, in order. Return
+ * EP_OK to go on; any other code stops the writer, which returns it. */
+typedef ep_err (*ep_write_fn)(void *ctx, const uint8_t *data, size_t len);
+
+/* Writes im as a Radiance file with new-style RLE scanlines (flat where the width
+ * is outside 8..32767, as the format requires), through fn. Pieces are at most
+ * 160 bytes, so no row needs to be held in memory. */
+ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx);
+
+/* A sink into a caller buffer; use ep_buf_write as the ep_write_fn. */
+typedef struct {
+    uint8_t *buf;
+    size_t cap, len; /* len grows with each write; EP_E_SPACE when it would pass cap */
+} ep_buf;
+ep_err ep_buf_write(void *ep_buf_ctx, const uint8_t *data, size_t len);
+
+/* ---- Lights */
+typedef struct {
+    int32_t dir_q30[3]; /* unit vector towards the light, Q2.30 */
+    uint32_t rgb[3];    /* power of the region, q * 2^rgb_log2 radiance·sr */
+} ep_light;
+
+enum { EP_METHOD_PHARR = 0 };
+
+typedef struct {
+    ep_light *light;    /* cap entries, owned by the caller */
+    uint32_t cap;       /* capacity of light */
+    uint32_t count;     /* lights in use */
+    int16_t rgb_log2;   /* rgb scale of every light in this set */
+    uint8_t method;     /* EP_METHOD_* that produced the set */
+    uint32_t frame;     /* frame id, copied into the text forms */
+} ep_lightset;
+
+/* The light set as CSV (header "x,y,z,r,g,b", one light a line, '\n' endings)
+ * or JSON as DESIGN.md gives it, written into buf[0..cap) with a terminating NUL.
+ * *len receives the length without the NUL. Numbers carry 6 significant digits,
+ * formatted from the fixed-point values without printf. EP_E_SPACE when the text
+ * does not fit; buf then holds an empty string. */
+ep_err ep_lights_csv(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
+ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
+
+/* Formats q * 2^exp2 with 6 significant digits (like %g) into out, which must hold
+ * at least EP_NUM_CHARS bytes; returns the length. */
+#define EP_NUM_CHARS 16
+size_t ep_format_num(char *out, int64_t q, int exp2);
+
+/* ---- Pharr sampler (pbrt's infinite area light: luminance CDFs, Halton points) */
+typedef struct {
+    const ep_image *im;  /* the map that was built; must stay unchanged while sampling */
+    uint32_t *cond;      /* h rows of w inclusive cumulative (Y·2^8 >> row_shift[v]) */
+    uint32_t *marg;      /* h inclusive cumulative row weights (Σ_u Y·2^8 · share_v >> a common shift) */
+    uint32_t *row_shift; /* h per-row shifts keeping each row's sum within 32 bits */
+    uint64_t power;      /* Σ_v share_v Σ_u Y·2^8: the map's luminance power ∫ Y dω is
+                            power · 4π / w · 2^(scale_log2 − 8) radiance·sr */
+} ep_pharr;
+
+/* Words of work memory ep_pharr_build needs for a w x h map: w*h + 2*h. */
+size_t ep_pharr_work_words(uint16_t w, uint16_t h);
+
+/* Builds the marginal and conditional CDFs of luminance × row solid angle in
+ * O(w·h). work (words long) is owned by the caller and must outlive sampling.
+ * EP_E_EMPTY when the map holds no light. */
+ep_err ep_pharr_build(ep_pharr *p, const ep_image *im, uint32_t *work, size_t words);
+
+/* Draws n lights (1..EP_MAX_LIGHTS, at most out->cap) from Halton (2, 3) points 0..n-1
+ * (base 2 for the row, base 3 for the column),
+ * the same every frame, inverted by binary search in O(n (log w + log h)). Each light
+ * carries an equal share of the luminance power and the colour of its pixel;
+ * out->rgb_log2 is set so the largest channel fits. */
+ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* ENVPROBE_H */

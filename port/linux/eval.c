@@ -1,0 +1,160 @@
+/* DESIGN.md's metrics, exactly as specified: ground truth is the exact sum over all pixels. */
+#include "eval.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define EV_PI 3.14159265358979323846
+#define EV_NORMALS 1024
+#define EV_CAPS 32
+
+double ev_px(const ep_image *im, size_t i, unsigned c) { return ldexp((double)im->px[i * 3 + c], im->scale_log2); }
+
+static double lum(double r, double g, double b) { return 0.2126 * r + 0.7152 * g + 0.0722 * b; }
+
+/* The Fibonacci sphere: z = 1 − 2(i+0.5)/n, φ = π(1+√5)(i+0.5). */
+static void fibonacci(unsigned i, unsigned n, double d[3])
+{
+    double z = 1 - 2 * (i + 0.5) / n, r = sqrt(1 - z * z), phi = EV_PI * (1 + sqrt(5.0)) * (i + 0.5);
+    d[0] = r * cos(phi); d[1] = r * sin(phi); d[2] = z;
+}
+
+static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out)
+{
+    size_t w = im->w, h = im->h, np = w * h, i, k;
+    double tm = im->layout == EP_HEMISPHERE ? EV_PI / 2 : EV_PI, cap_cos = cos(30 * EV_PI / 180);
+    double (*dir)[3] = malloc(sizeof *dir * np), *y = malloc(sizeof *y * np);
+    double (*nrm)[3] = malloc(sizeof *nrm * EV_NORMALS), (*cap)[3] = malloc(sizeof *cap * EV_CAPS);
+    double *e_true = calloc(EV_NORMALS, sizeof *e_true), *e_cap = calloc((size_t)EV_NORMALS * EV_CAPS, sizeof *e_cap);
+    double total[4] = {0, 0, 0, 0}, lsum[4] = {0, 0, 0, 0};
+    double se = 0, me = 0, sec = 0, mec = 0;
+    unsigned j, c;
+    if (!dir || !y || !nrm || !cap || !e_true || !e_cap) {
+        free(dir); free(y); free(nrm); free(cap); free(e_true); free(e_cap);
+        return -1;
+    }
+    for (j = 0; j < EV_NORMALS; j++) fibonacci(j, EV_NORMALS, nrm[j]);
+    for (j = 0; j < EV_CAPS; j++) fibonacci(j, EV_CAPS, cap[j]);
+    /* pixel directions at centres, weights L dω with the exact row solid angle */
+    for (i = 0; i < h; i++) {
+        double t0 = tm * i / h, t1 = tm * (i + 1) / h, th = tm * (i + 0.5) / h;
+        double domega = 2 * EV_PI / w * (cos(t0) - cos(t1));
+        for (k = 0; k < w; k++) {
+            size_t p = i * w + k;
+            double ph = 2 * EV_PI * (k + 0.5) / w, rgb[3];
+            for (c = 0; c < 3; c++) { rgb[c] = ev_px(im, p, c) * domega; total[c] += rgb[c]; }
+            dir[p][0] = sin(th) * cos(ph); dir[p][1] = sin(th) * sin(ph); dir[p][2] = cos(th);
+            y[p] = lum(rgb[0], rgb[1], rgb[2]);
+            total[3] += y[p];
+        }
+    }
+    /* exact irradiance for every normal, then subtract each cap's pixels */
+    for (j = 0; j < EV_NORMALS; j++) {
+        double e = 0;
+        for (i = 0; i < np; i++) { double d = dot(nrm[j], dir[i]); if (d > 0) e += d * y[i]; }
+        e_true[j] = e;
+        for (c = 0; c < EV_CAPS; c++) e_cap[(size_t)c * EV_NORMALS + j] = e;
+    }
+    for (i = 0; i < np; i++) {
+        if (y[i] == 0) continue;
+        for (c = 0; c < EV_CAPS; c++) {
+            if (dot(cap[c], dir[i]) <= cap_cos) continue;
+            for (j = 0; j < EV_NORMALS; j++) {
+                double d = dot(nrm[j], dir[i]);
+                if (d > 0) e_cap[(size_t)c * EV_NORMALS + j] -= d * y[i];
+            }
+        }
+    }
+    for (k = 0; k < n; k++) {
+        double ly = lum(lights[k].rgb[0], lights[k].rgb[1], lights[k].rgb[2]);
+        for (c = 0; c < 3; c++) lsum[c] += lights[k].rgb[c];
+        lsum[3] += ly;
+    }
+    for (j = 0; j < EV_NORMALS; j++) {
+        double el = 0, elc[EV_CAPS];
+        for (c = 0; c < EV_CAPS; c++) elc[c] = 0;
+        for (k = 0; k < n; k++) {
+            double d = dot(nrm[j], lights[k].dir), ly;
+            if (d <= 0) continue;
+            ly = d * lum(lights[k].rgb[0], lights[k].rgb[1], lights[k].rgb[2]);
+            el += ly;
+            for (c = 0; c < EV_CAPS; c++)
+                if (dot(cap[c], lights[k].dir) <= cap_cos) elc[c] += ly;
+        }
+        se += (el - e_true[j]) * (el - e_true[j]);
+        me += e_true[j];
+        for (c = 0; c < EV_CAPS; c++) {
+            double t = e_cap[(size_t)c * EV_NORMALS + j];
+            sec += (elc[c] - t) * (elc[c] - t);
+            mec += t;
+        }
+    }
+    out->diffuse = me > 0 ? sqrt(se / EV_NORMALS) / (me / EV_NORMALS) : 0;
+    out->occluded = mec > 0 ? sqrt(sec / (EV_NORMALS * EV_CAPS)) / (mec / (EV_NORMALS * EV_CAPS)) : 0;
+    out->power = total[3] > 0 ? lsum[3] / total[3] - 1 : 0;
+    for (c = 0; c < 3; c++) out->power_rgb[c] = total[c] > 0 ? lsum[c] / total[c] - 1 : 0;
+    free(dir); free(y); free(nrm); free(cap); free(e_true); free(e_cap);
+    return 0;
+}
+
+size_t ev_from_lightset(const ep_lightset *ls, ev_light *out)
+{
+    size_t i;
+    unsigned c;
+    for (i = 0; i < ls->count; i++)
+        for (c = 0; c < 3; c++) {
+            out[i].dir[c] = ldexp(ls->light[i].dir_q30[c], -30);
+            out[i].rgb[c] = ldexp(ls->light[i].rgb[c], ls->rgb_log2);
+        }
+    return ls->count;
+}
+
+long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_t errlen)
+{
+    size_t pos = 0, cap = 0, n = 0;
+    long line = 0;
+    ev_light *l = NULL;
+    *out = NULL;
+    while (pos < len) {
+        size_t end = pos;
+        char buf[512], *p, *q;
+        double v[6];
+        int k;
+        while (end < len && text[end] != '\n') end++;
+        line++;
+        if (end - pos >= sizeof buf) { snprintf(err, errlen, "line %ld: longer than %zu bytes", line, sizeof buf - 1); free(l); return -1; }
+        memcpy(buf, text + pos, end - pos);
+        buf[end - pos] = 0;
+        if (end - pos && buf[end - pos - 1] == '\r') buf[end - pos - 1] = 0;
+        pos = end + 1;
+        if (line == 1) {
+            if (strcmp(buf, "x,y,z,r,g,b") != 0) { snprintf(err, errlen, "line 1: expected the header x,y,z,r,g,b"); return -1; }
+            continue;
+        }
+        if (!buf[0]) continue;
+        p = buf;
+        for (k = 0; k < 6; k++) {
+            v[k] = strtod(p, &q);
+            if (q == p || (k < 5 && *q != ',') || (k == 5 && *q) || !isfinite(v[k])) {
+                snprintf(err, errlen, "line %ld: expected six comma-separated numbers", line);
+                free(l);
+                return -1;
+            }
+            p = q + 1;
+        }
+        if (n == cap) {
+            ev_light *nl = realloc(l, sizeof *l * (cap = cap ? cap * 2 : 256));
+            if (!nl) { free(l); snprintf(err, errlen, "out of memory"); return -1; }
+            l = nl;
+        }
+        for (k = 0; k < 3; k++) { l[n].dir[k] = v[k]; l[n].rgb[k] = v[k + 3]; }
+        n++;
+    }
+    if (line == 0) { snprintf(err, errlen, "empty file: expected the header x,y,z,r,g,b"); return -1; }
+    *out = l;
+    return (long)n;
+}

@@ -1,0 +1,328 @@
+/* envprobe — the command line (a host tool: libc, floats and malloc are fine here). */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+
+#include "../../envprobe.h"
+#include "../sim/scene.h"
+#include "eval.h"
+
+static const char usage[] =
+    "usage: envprobe COMMAND [options]\n"
+    "\n"
+    "commands:\n"
+    "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
+    "  lights [options] FILE.hdr     directional lights to stdout\n"
+    "      --method pharr            the sampler (pharr; more arrive with later issues)\n"
+    "      -n N                      number of lights, 1..65536 (default 64)\n"
+    "      --format csv|json         output form (default csv)\n"
+    "      --hemisphere              sample the upper hemisphere only, as the paper's\n"
+    "                                360x90 polar probe (--probe WxH to change its size)\n"
+    "  eval [--hemisphere] FILE.hdr LIGHTS.csv\n"
+    "                                diffuse, occluded and power errors (DESIGN.md)\n"
+    "  scene [-w W] [-h H] [--variant K] -o FILE.hdr\n"
+    "                                write the built-in procedural scene (default 512x256)\n"
+    "  demo [-n N]                   lights and errors of the built-in scene (make run)\n"
+    "\n"
+    "Errors go to stderr with a nonzero exit status. Limits: maps up to "
+    "EP_MAX_WIDTH x EP_MAX_HEIGHT pixels.\n";
+
+static int fail(const char *fmt, const char *a, const char *b)
+{
+    fprintf(stderr, "envprobe: ");
+    fprintf(stderr, fmt, a, b);
+    fputc('\n', stderr);
+    return 1;
+}
+
+/* Reads a whole file; NULL with errno set on failure. */
+static uint8_t *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    uint8_t *buf = NULL;
+    size_t cap = 0, n = 0;
+    if (!f) return NULL;
+    for (;;) {
+        size_t got;
+        if (n == cap) {
+            uint8_t *nb = realloc(buf, cap = cap ? cap * 2 : 1 << 16);
+            if (!nb) { free(buf); fclose(f); errno = ENOMEM; return NULL; }
+            buf = nb;
+        }
+        got = fread(buf + n, 1, cap - n, f);
+        n += got;
+        if (got == 0) break;
+    }
+    if (ferror(f)) { free(buf); fclose(f); errno = EIO; return NULL; }
+    fclose(f);
+    *len = n;
+    return buf;
+}
+
+/* Loads a Radiance file into a freshly allocated image; prints why on failure. */
+static int load_hdr(const char *path, ep_image *im)
+{
+    size_t len;
+    uint8_t *buf = slurp(path, &len);
+    ep_hdr_info info;
+    ep_err e;
+    if (!buf) return fail("%s: %s", path, strerror(errno));
+    e = ep_hdr_peek(buf, len, &info);
+    if (e == EP_OK) {
+        im->cap_px = (size_t)info.w * info.h;
+        im->px = malloc(im->cap_px * 3 * sizeof *im->px);
+        if (!im->px) { free(buf); return fail("%s: %s", path, "out of memory"); }
+        e = ep_hdr_read(buf, len, im, &info);
+    }
+    free(buf);
+    if (e != EP_OK) {
+        fprintf(stderr, "envprobe: %s: %s (%s, at byte %zu)\n", path, info.why ? info.why : ep_strerror(e), ep_strerror(e), info.error_offset);
+        return 1;
+    }
+    return 0;
+}
+
+static int parse_count(const char *s, long lo, long hi, long *out)
+{
+    char *end;
+    long v;
+    errno = 0;
+    v = strtol(s, &end, 10);
+    if (errno || end == s || *end || v < lo || v > hi) return 0;
+    *out = v;
+    return 1;
+}
+
+/* The paper's polar probe from a full-sphere map (or the map itself if it already is one). */
+static int to_probe(ep_image *im, unsigned pw, unsigned ph)
+{
+    ep_image probe;
+    uint32_t *px;
+    ep_err e;
+    if (im->layout == EP_HEMISPHERE) return 0;
+    px = malloc((size_t)pw * ph * 3 * sizeof *px);
+    if (!px) return fail("%s%s", "out of memory", "");
+    if ((e = ep_image_init(&probe, px, (size_t)pw * ph, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE)) != EP_OK ||
+        (e = ep_resample(im, &probe)) != EP_OK) {
+        free(px);
+        return fail("resampling to the polar probe: %s%s", ep_strerror(e), "");
+    }
+    free(im->px);
+    *im = probe;
+    return 0;
+}
+
+static int sample(const ep_image *im, const char *method, long n, ep_lightset *ls)
+{
+    ep_pharr ph;
+    size_t words = ep_pharr_work_words(im->w, im->h);
+    uint32_t *work;
+    ep_err e;
+    if (strcmp(method, "pharr") != 0) return fail("unknown method '%s' (available: pharr)%s", method, "");
+    work = malloc(words * sizeof *work);
+    ls->light = malloc((size_t)n * sizeof *ls->light);
+    ls->cap = (uint32_t)n;
+    ls->frame = 0;
+    if (!work || !ls->light) { free(work); return fail("%s%s", "out of memory", ""); }
+    e = ep_pharr_build(&ph, im, work, words);
+    if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
+    free(work);
+    if (e != EP_OK) return fail("sampling: %s%s", ep_strerror(e), "");
+    return 0;
+}
+
+static int print_lights(const ep_lightset *ls, int json)
+{
+    size_t cap = 64 + (size_t)ls->count * 120, len;
+    char *text = malloc(cap);
+    ep_err e;
+    if (!text) return fail("%s%s", "out of memory", "");
+    e = json ? ep_lights_json(ls, text, cap, &len) : ep_lights_csv(ls, text, cap, &len);
+    if (e != EP_OK) { free(text); return fail("formatting lights: %s%s", ep_strerror(e), ""); }
+    fwrite(text, 1, len, stdout);
+    if (json) fputc('\n', stdout);
+    free(text);
+    return 0;
+}
+
+static int cmd_info(int argc, char **argv)
+{
+    ep_image im;
+    double ymin = INFINITY, ymax = 0, ysum = 0;
+    size_t i, n, zeros = 0;
+    if (argc != 1) return fail("info takes one FILE.hdr (see --help)%s%s", "", "");
+    if (load_hdr(argv[0], &im)) return 1;
+    n = (size_t)im.w * im.h;
+    for (i = 0; i < n; i++) {
+        double y = 0.2126 * ev_px(&im, i, 0) + 0.7152 * ev_px(&im, i, 1) + 0.0722 * ev_px(&im, i, 2);
+        ysum += y;
+        if (y > ymax) ymax = y;
+        if (y > 0 && y < ymin) ymin = y;
+        if (y == 0) zeros++;
+    }
+    printf("file        %s\n", argv[0]);
+    printf("size        %u x %u (%s)\n", im.w, im.h, im.layout == EP_HEMISPHERE ? "polar hemisphere probe" : "full-sphere equirectangular");
+    printf("luminance   min %.6g (nonzero)  max %.6g  mean %.6g (per pixel)\n", zeros == n ? 0 : ymin, ymax, ysum / n);
+    printf("range       %.6g : 1 (%.1f stops)  zero pixels %zu\n", zeros == n ? 0 : ymax / ymin, zeros == n ? 0 : log2(ymax / ymin), zeros);
+    printf("fixed point value = q * 2^%d\n", im.scale_log2);
+    free(im.px);
+    return 0;
+}
+
+static int cmd_lights(int argc, char **argv)
+{
+    const char *method = "pharr", *path = NULL;
+    long n = 64, pw = 360, ph = 90;
+    int json = 0, hemi = 0, i, r;
+    ep_image im;
+    ep_lightset ls;
+    for (i = 0; i < argc; i++) {
+        if (!strcmp(argv[i], "--method") && i + 1 < argc) method = argv[++i];
+        else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
+            if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536, not '%s'%s", argv[i], "");
+        } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
+            i++;
+            if (!strcmp(argv[i], "json")) json = 1;
+            else if (strcmp(argv[i], "csv")) return fail("--format is csv or json, not '%s'%s", argv[i], "");
+        } else if (!strcmp(argv[i], "--hemisphere")) hemi = 1;
+        else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
+            if (sscanf(argv[++i], "%ldx%ld", &pw, &ph) != 2 || pw < 1 || ph < 1 || pw > EP_MAX_WIDTH || ph > EP_MAX_HEIGHT)
+                return fail("--probe wants WxH within the limits, not '%s'%s", argv[i], "");
+            hemi = 1;
+        } else if (argv[i][0] == '-' && argv[i][1]) return fail("lights: unknown option '%s' (see --help)%s", argv[i], "");
+        else if (!path) path = argv[i];
+        else return fail("lights takes one FILE.hdr, got '%s' too%s", argv[i], "");
+    }
+    if (!path) return fail("lights needs a FILE.hdr (see --help)%s%s", "", "");
+    if (load_hdr(path, &im)) return 1;
+    if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
+    r = sample(&im, method, n, &ls);
+    if (!r) r = print_lights(&ls, json);
+    free(ls.light);
+    free(im.px);
+    return r;
+}
+
+/* Zeroes what lies below the horizon, so a hemisphere light set is judged against its half. */
+static void keep_upper(ep_image *im)
+{
+    size_t v, u;
+    for (v = 0; v < im->h; v++) {
+        double keep = 2 * v + 1 < im->h ? 1 : 2 * v + 1 == im->h ? 0.5 : 0;
+        for (u = 0; u < (size_t)im->w * 3; u++) {
+            uint32_t *p = im->px + v * im->w * 3 + u;
+            *p = keep == 1 ? *p : keep == 0 ? 0 : *p / 2;
+        }
+    }
+}
+
+static void print_result(const char *name, const ev_result *r)
+{
+    printf("%-12s diffuse %.4f%%  occluded %.4f%%  power %+.4f%% (r %+.4f%% g %+.4f%% b %+.4f%%)\n", name, 100 * r->diffuse,
+           100 * r->occluded, 100 * r->power, 100 * r->power_rgb[0], 100 * r->power_rgb[1], 100 * r->power_rgb[2]);
+}
+
+static int cmd_eval(int argc, char **argv)
+{
+    ep_image im;
+    ev_light *lights;
+    ev_result res;
+    char err[160];
+    size_t len;
+    uint8_t *text;
+    long n;
+    int hemi = 0;
+    if (argc && !strcmp(argv[0], "--hemisphere")) { hemi = 1; argc--; argv++; }
+    if (argc != 2) return fail("eval takes FILE.hdr LIGHTS.csv (see --help)%s%s", "", "");
+    if (load_hdr(argv[0], &im)) return 1;
+    if (hemi && im.layout == EP_SPHERE) keep_upper(&im);
+    text = slurp(argv[1], &len);
+    if (!text) { free(im.px); return fail("%s: %s", argv[1], strerror(errno)); }
+    n = ev_parse_csv((const char *)text, len, &lights, err, sizeof err);
+    free(text);
+    if (n < 0) { free(im.px); return fail("%s: %s", argv[1], err); }
+    if (ev_evaluate(&im, lights, (size_t)n, &res)) { free(im.px); free(lights); return fail("%s%s", "out of memory", ""); }
+    printf("lights %ld\n", n);
+    print_result("errors", &res);
+    free(lights);
+    free(im.px);
+    return 0;
+}
+
+static int cmd_scene(int argc, char **argv)
+{
+    long w = 512, h = 256, variant = 0;
+    const char *out = NULL;
+    ep_image im;
+    FILE *f;
+    ep_buf sink;
+    int i;
+    ep_err e;
+    for (i = 0; i < argc; i++) {
+        if (!strcmp(argv[i], "-w") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_WIDTH, &w)) return fail("-w: bad width '%s'%s", argv[i], ""); }
+        else if (!strcmp(argv[i], "-h") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_HEIGHT, &h)) return fail("-h: bad height '%s'%s", argv[i], ""); }
+        else if (!strcmp(argv[i], "--variant") && i + 1 < argc) { if (!parse_count(argv[++i], 0, 1000, &variant)) return fail("--variant: bad number '%s'%s", argv[i], ""); }
+        else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
+        else return fail("scene: unknown argument '%s' (see --help)%s", argv[i], "");
+    }
+    if (!out) return fail("scene needs -o FILE.hdr%s%s", "", "");
+    im.px = malloc((size_t)w * h * 3 * sizeof *im.px);
+    if (!im.px) return fail("%s%s", "out of memory", "");
+    ep_image_init(&im, im.px, (size_t)w * h, (uint16_t)w, (uint16_t)h, EP_SPHERE);
+    scene_render(&im, (unsigned)variant);
+    sink.cap = (size_t)w * h * 4 + 4096 + (size_t)h * 8;
+    sink.buf = malloc(sink.cap);
+    sink.len = 0;
+    if (!sink.buf) { free(im.px); return fail("%s%s", "out of memory", ""); }
+    e = ep_hdr_write(&im, ep_buf_write, &sink);
+    free(im.px);
+    if (e != EP_OK) { free(sink.buf); return fail("writing: %s%s", ep_strerror(e), ""); }
+    f = fopen(out, "wb");
+    if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
+    free(sink.buf);
+    return 0;
+}
+
+static int cmd_demo(int argc, char **argv)
+{
+    long n = 64;
+    ep_image im;
+    ep_lightset ls;
+    ev_light *el;
+    ev_result res;
+    if (argc == 2 && !strcmp(argv[0], "-n")) { if (!parse_count(argv[1], 1, EP_MAX_LIGHTS, &n)) return fail("-n: bad count '%s'%s", argv[1], ""); }
+    else if (argc) return fail("demo takes only -n N%s%s", "", "");
+    im.px = malloc((size_t)256 * 128 * 3 * sizeof *im.px);
+    if (!im.px) return fail("%s%s", "out of memory", "");
+    ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
+    scene_render(&im, 0);
+    if (sample(&im, "pharr", n, &ls)) { free(im.px); return 1; }
+    fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);
+    print_lights(&ls, 0);
+    el = malloc(sizeof *el * ls.count);
+    if (el && !ev_evaluate(&im, el, ev_from_lightset(&ls, el), &res)) {
+        fprintf(stderr, "envprobe demo: diffuse %.3f%%, occluded %.3f%%, power %+.4f%%\n", 100 * res.diffuse, 100 * res.occluded, 100 * res.power);
+    }
+    free(el);
+    free(ls.light);
+    free(im.px);
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    const char *cmd = argc > 1 ? argv[1] : "";
+    int i;
+    for (i = 1; i < argc; i++)
+        if (!strcmp(argv[i], "--help") || (!strcmp(argv[i], "-h") && i == 1)) { fputs(usage, stdout); return 0; }
+    if (!strcmp(cmd, "info")) return cmd_info(argc - 2, argv + 2);
+    if (!strcmp(cmd, "lights")) return cmd_lights(argc - 2, argv + 2);
+    if (!strcmp(cmd, "eval")) return cmd_eval(argc - 2, argv + 2);
+    if (!strcmp(cmd, "scene")) return cmd_scene(argc - 2, argv + 2);
+    if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
+    fputs(usage, stderr);
+    if (argc > 1) fprintf(stderr, "\nenvprobe: unknown command '%s'\n", cmd);
+    return 2;
+}

@@ -1,0 +1,60 @@
+#include "scene.h"
+
+#include <math.h>
+#include <stdlib.h>
+
+#define SC_PI 3.14159265358979323846
+
+void scene_store(ep_image *im, const float *rgb)
+{
+    size_t n = (size_t)im->w * im->h * 3, i;
+    float peak = 0;
+    int e;
+    for (i = 0; i < n; i++) if (rgb[i] > peak) peak = rgb[i];
+    frexpf(peak > 0 ? peak : 1, &e); /* peak < 2^e */
+    im->scale_log2 = (int16_t)(e - 32);
+    for (i = 0; i < n; i++) {
+        double q = ldexp(rgb[i] > 0 ? rgb[i] : 0, 32 - e);
+        im->px[i] = q >= 4294967295.0 ? 0xFFFFFFFFu : (uint32_t)(q + 0.5);
+    }
+}
+
+/* Angular distance between the pixel direction and (theta, phi), in radians. */
+static double angle_to(double st, double ct, double phi, double t2, double p2)
+{
+    double d = st * sin(t2) * cos(phi - p2) + ct * cos(t2);
+    return acos(d > 1 ? 1 : d < -1 ? -1 : d);
+}
+
+void scene_render(ep_image *im, unsigned variant)
+{
+    unsigned w = im->w, h = im->h, u, v;
+    float *rgb = malloc(sizeof(float) * w * h * 3);
+    double tm = im->layout == EP_HEMISPHERE ? SC_PI / 2 : SC_PI;
+    double sun_t = 0.35 + 0.3 * (variant % 3), sun_p = 1.0 + 1.7 * variant;
+    double lamp_p = 4.0 + 0.9 * variant;
+    if (!rgb) return;
+    for (v = 0; v < h; v++) {
+        double th = tm * (v + 0.5) / h, st = sin(th), ct = cos(th);
+        for (u = 0; u < w; u++) {
+            double ph = 2 * SC_PI * (u + 0.5) / w, r, g, b;
+            float *p = rgb + ((size_t)v * w + u) * 3;
+            if (ct > 0) { /* sky: deep blue at the zenith, pale at the horizon */
+                double k = pow(ct, 0.6);
+                r = 0.9 - 0.6 * k; g = 1.1 - 0.5 * k; b = 1.6 - 0.2 * k;
+            } else { /* ground: warm grey with a soft bright patch */
+                r = 0.30; g = 0.24; b = 0.18;
+                if (angle_to(st, ct, ph, 2.4, sun_p + SC_PI) < 0.5) { r *= 3; g *= 3; b *= 3; }
+            }
+            if (angle_to(st, ct, ph, sun_t, sun_p) < 0.02) { r = 2.0e5; g = 1.9e5; b = 1.6e5; }
+            /* a window: a bright rectangle near the horizon */
+            if (th > 1.1 && th < 1.45 && fabs(fmod(ph - lamp_p + 3 * SC_PI, 2 * SC_PI) - SC_PI) < 0.3) { r += 12; g += 13; b += 15; }
+            /* two lamps, warm and small */
+            if (angle_to(st, ct, ph, 0.9, lamp_p) < 0.06) { r += 900; g += 700; b += 400; }
+            if (angle_to(st, ct, ph, 1.9, lamp_p + 2.2) < 0.08) { r += 300; g += 250; b += 200; }
+            p[0] = (float)r; p[1] = (float)g; p[2] = (float)b;
+        }
+    }
+    scene_store(im, rgb);
+    free(rgb);
+}

@@ -1,0 +1,37 @@
+#!/bin/sh
+# The core's rules, checked: strict C99 without warnings, no floating point at all
+# (-mgeneral-regs-only), and a soft-float Cortex-M build that needs no malloc/free and no
+# __aeabi_* float helper. Each check is shown to be able to fail on a file that breaks it.
+# usage: tests/rules.sh OUTDIR
+set -u
+out=${1:-build/rules}
+mkdir -p "$out"
+pass=0 fail=0
+ok() { echo "ok   $1"; pass=$((pass + 1)); }
+bad() { echo "FAIL $1"; fail=$((fail + 1)); }
+
+# the symbols a soft-float build would pull in for float arithmetic, or the allocator
+forbidden='^(malloc|free|calloc|realloc|__aeabi_([fd](add|sub|rsub|mul|div|cmp|cmpeq|cmplt|cmple|cmpge|cmpgt|cmpun|neg|2iz|2uiz|2lz|2ulz|2d|2f)|[ui]?[il]2[fd]|ul2[fd]|cf.*|cd.*)|__.*[sd]f[23]?|__float.*|__fix.*|__extend.*|__trunc.*)$'
+undefined_forbidden() { arm-none-eabi-nm -u "$1" | awk '{print $2}' | grep -E "$forbidden"; }
+
+if gcc -std=c99 -Wall -Wextra -Werror -pedantic -c envprobe.c -o "$out/host.o" 2>"$out/host.err"; then ok "gcc -std=c99 -Wall -Wextra -Werror -pedantic: no warnings"; else bad "strict C99 build"; cat "$out/host.err"; fi
+if gcc -std=c99 -Wall -Wextra -Werror -pedantic -mgeneral-regs-only -c envprobe.c -o "$out/gro.o" 2>"$out/gro.err"; then ok "gcc -mgeneral-regs-only: no floating point"; else bad "-mgeneral-regs-only build"; cat "$out/gro.err"; fi
+if clang -std=c99 -Wall -Wextra -Werror -pedantic -c envprobe.c -o "$out/clang.o" 2>"$out/clang.err"; then ok "clang -std=c99 -Wall -Wextra -Werror -pedantic: no warnings"; else bad "clang strict build"; cat "$out/clang.err"; fi
+for cpu in cortex-m0 cortex-m3; do
+  if arm-none-eabi-gcc -std=c99 -Wall -Wextra -Werror -pedantic -mcpu=$cpu -mthumb -mfloat-abi=soft -Os -c envprobe.c -o "$out/$cpu.o" 2>"$out/$cpu.err"; then
+    hits=$(undefined_forbidden "$out/$cpu.o")
+    if [ -z "$hits" ]; then ok "$cpu soft-float: no malloc/free, no float helpers ($(arm-none-eabi-nm -u "$out/$cpu.o" | awk '{print $2}' | tr '\n' ' '))"; else bad "$cpu references: $hits"; fi
+  else bad "$cpu build"; cat "$out/$cpu.err"; fi
+done
+# the core includes nothing beyond its header, <stdint.h>, <stddef.h> and <string.h>
+inc=$(grep -hE '^[[:space:]]*#[[:space:]]*include' envprobe.c envprobe.h | grep -vE '<(stdint|stddef|string)\.h>|"envprobe\.h"')
+if [ -z "$inc" ]; then ok "the core includes only stdint.h, stddef.h and string.h"; else bad "the core includes: $inc"; fi
+
+# the checks themselves can fail: a float and a malloc are caught
+printf 'float f(float a, float b) { return a * b; }\n' > "$out/neg_float.c"
+printf '#include <stdlib.h>\nvoid *g(void) { return malloc(4); }\n' > "$out/neg_malloc.c"
+if ! gcc -mgeneral-regs-only -c "$out/neg_float.c" -o "$out/neg1.o" 2>/dev/null; then ok "self-check: -mgeneral-regs-only rejects a float"; else bad "self-check: -mgeneral-regs-only accepted a float"; fi
+arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_float.c" -o "$out/neg2.o" && arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_malloc.c" -o "$out/neg3.o"
+if [ -n "$(undefined_forbidden "$out/neg2.o")" ] && [ -n "$(undefined_forbidden "$out/neg3.o")" ]; then ok "self-check: nm catches __aeabi_fmul and malloc"; else bad "self-check: nm missed a float helper or malloc"; fi
+echo "rules: $pass passed, $fail failed"
+[ "$fail" -eq 0 ]

@@ -1,0 +1,705 @@
+/* Unit tests of the core. The integer tests run everywhere (host with ASan and UBSan,
+ * armhf under qemu-arm, Cortex-M3 under qemu-system-arm); the float twins need
+ * EP_TEST_FLOAT (host and armhf). */
+#include <stdint.h>
+#include <string.h>
+
+#include "../envprobe.h"
+#include "check.h"
+#ifdef EP_TEST_FLOAT
+#include <stdlib.h>
+#include "twin.h"
+#endif
+#include "golden.h"     /* EP_GOLDEN_*: hashes the host build printed (unit --golden), or 0 on the host */
+#include "probe_data.h" /* ep_probe_hdr[]: the built-in scene at 64x32, written by the host tool */
+
+/* ---- A test-side Radiance writer, independent of the core's, for crafting files. */
+typedef struct { uint8_t *p; size_t n, cap; } tbuf;
+
+static void tb_put(tbuf *b, const void *s, size_t n)
+{
+    if (b->n + n <= b->cap) memcpy(b->p + b->n, s, n);
+    b->n += n;
+}
+static void tb_str(tbuf *b, const char *s) { tb_put(b, s, strlen(s)); }
+static void tb_byte(tbuf *b, unsigned v) { uint8_t c = (uint8_t)v; tb_put(b, &c, 1); }
+
+static void tb_header(tbuf *b, const char *extra, unsigned w, unsigned h)
+{
+    char line[64];
+    tb_str(b, "#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n");
+    if (extra) tb_str(b, extra);
+    snprintf(line, sizeof line, "\n-Y %u +X %u\n", h, w);
+    tb_str(b, line);
+}
+
+/* A row of RGBE pixels (w*4 bytes) as new-style RLE: channel by channel, in literals of
+ * up to 128 bytes, except that a channel whose bytes are all equal is sent as runs. */
+static void tb_rle_row(tbuf *b, const uint8_t *rgbe, unsigned w)
+{
+    unsigned ch, u;
+    tb_byte(b, 2); tb_byte(b, 2); tb_byte(b, w >> 8); tb_byte(b, w & 255);
+    for (ch = 0; ch < 4; ch++) {
+        int same = 1;
+        for (u = 1; u < w; u++) same &= rgbe[u * 4 + ch] == rgbe[ch];
+        for (u = 0; u < w;) {
+            unsigned n = w - u, k;
+            if (same) { if (n > 127) n = 127; tb_byte(b, 128 + n); tb_byte(b, rgbe[ch]); }
+            else { if (n > 128) n = 128; tb_byte(b, n); for (k = 0; k < n; k++) tb_byte(b, rgbe[(u + k) * 4 + ch]); }
+            u += n;
+        }
+    }
+}
+
+/* Deterministic pseudo-random numbers (xorshift32). */
+static uint32_t rng_state = 2463534242u;
+static uint32_t rng(void)
+{
+    rng_state ^= rng_state << 13;
+    rng_state ^= rng_state >> 17;
+    rng_state ^= rng_state << 5;
+    return rng_state;
+}
+
+/* RGBE pixels with exponents in emax-24..emax (the range a frame holds exactly). */
+static void random_rgbe(uint8_t *px, unsigned n, unsigned emax)
+{
+    unsigned i;
+    for (i = 0; i < n; i++) {
+        uint8_t *p = px + i * 4;
+        p[3] = (uint8_t)(emax - rng() % 25);
+        p[0] = (uint8_t)(rng() % 256); p[1] = (uint8_t)(rng() % 256); p[2] = (uint8_t)(128 + rng() % 128);
+        if (i % 7 == 0) p[0] = p[1] = p[2] = p[3] = 0;
+    }
+}
+
+static uint32_t hash32(uint32_t h, const void *data, size_t n)
+{
+    const uint8_t *p = (const uint8_t *)data;
+    while (n--) { h ^= *p++; h *= 16777619u; } /* FNV-1a */
+    return h;
+}
+
+#define MAXW 64
+#define MAXH 32
+static uint32_t px_a[MAXW * MAXH * 3], px_b[MAXW * MAXH * 3];
+static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
+static uint8_t rgbe_a[MAXW * MAXH * 4];
+
+static void test_errors(void)
+{
+    TEST("every error code has its own text") {
+        int e, f;
+        for (e = 0; e < EP_E__COUNT; e++) {
+            CHECK(ep_strerror((ep_err)e) != NULL);
+            for (f = 0; f < e; f++) CHECK(strcmp(ep_strerror((ep_err)e), ep_strerror((ep_err)f)) != 0);
+        }
+        CHECK(strcmp(ep_strerror((ep_err)999), "unknown error") == 0);
+    }
+}
+
+static void test_fixed(void)
+{
+    TEST("sin and cos hit the exact values at the quarter turns") {
+        CHECK_EQ(ep_sin_q30(0), 0);
+        CHECK_EQ(ep_sin_q30(1u << 30), 1 << 30);
+        CHECK_EQ(ep_cos_q30(0), 1 << 30);
+        CHECK_EQ(ep_sin_q30(1u << 31), 0);
+        CHECK_EQ(ep_sin_q30(3u << 30), -(1 << 30));
+    }
+    TEST("sin^2 + cos^2 = 1 within 8 LSB of Q30") {
+        int i;
+        for (i = 0; i < 20000; i++) {
+            uint32_t a = rng();
+            int64_t s = ep_sin_q30(a), c = ep_cos_q30(a);
+            int64_t one = (s * s + c * c) >> 30;
+            CHECK_LE(one - (1 << 30) < 0 ? (1 << 30) - one : one - (1 << 30), 8);
+        }
+    }
+    TEST("Halton base 2 is the bit reversal, base 3 the ternary reversal") {
+        CHECK_EQ(ep_halton_q32(0, 2), 0);
+        CHECK_EQ(ep_halton_q32(1, 2), 1u << 31);
+        CHECK_EQ(ep_halton_q32(3, 2), 3u << 30);
+        CHECK_EQ(ep_halton_q32(1, 3), 1431655765u); /* 1/3 · 2^32, truncated */
+        CHECK_EQ(ep_halton_q32(3, 3), 477218588u);  /* 1/9 */
+        CHECK_EQ(ep_halton_q32(5, 7), 0);           /* only bases 2 and 3 */
+    }
+    TEST("luminance weights sum to one: grey stays grey, and never exceeds the largest channel") {
+        uint32_t g[3] = {0xFFFFFFFFu, 0xFFFFFFFFu, 0xFFFFFFFFu}, b[3] = {0, 0, 0xFFFFFFFFu};
+        int i;
+        CHECK_EQ(ep_luminance(g), 0xFFFFFFFFu);
+        CHECK_EQ(ep_luminance(b), 310096640u); /* 1211315/2^24 of 2^32-1, rounded */
+        for (i = 0; i < 10000; i++) {
+            uint32_t p[3] = {rng(), rng(), rng()}, m = p[0];
+            if (p[1] > m) m = p[1];
+            if (p[2] > m) m = p[2];
+            CHECK(ep_luminance(p) <= m);
+        }
+    }
+    TEST("row shares of a map add up to the whole sphere or hemisphere, within 1e-5") {
+        unsigned hs[] = {1, 2, 3, 90, 256, 1000, 2048}, k, v;
+        for (k = 0; k < sizeof hs / sizeof hs[0]; k++) {
+            uint64_t sum = 0, hemi = 0;
+            for (v = 0; v < hs[k]; v++) {
+                sum += ep_row_share_q31((uint16_t)v, (uint16_t)hs[k], EP_SPHERE);
+                hemi += ep_row_share_q31((uint16_t)v, (uint16_t)hs[k], EP_HEMISPHERE);
+            }
+            CHECK_LE(sum > (1u << 31) ? sum - (1u << 31) : (1u << 31) - sum, 21475);
+            CHECK_LE(hemi > (1u << 30) ? hemi - (1u << 30) : (1u << 30) - hemi, 10738);
+        }
+        CHECK_EQ(ep_row_share_q31(5, 5, EP_SPHERE), 0);
+    }
+    TEST("directions are unit vectors within 4 LSB") {
+        int i;
+        for (i = 0; i < 10000; i++) {
+            int32_t d[3];
+            int64_t n2;
+            ep_dir_q30(rng() >> 1, rng(), d);
+            n2 = ((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1] + (int64_t)d[2] * d[2]) >> 30;
+            CHECK_LE(n2 > (1 << 30) ? n2 - (1 << 30) : (1 << 30) - n2, 4);
+        }
+    }
+#ifdef EP_TEST_FLOAT
+    TEST("twin: sin and cos within 3 LSB of Q30 of libm, over 10^6 angles") {
+        int i, worst = 0;
+        for (i = 0; i < 1000000; i++) {
+            uint32_t a = i < 64 ? (uint32_t)i << 26 : rng();
+            double x = twin_angle(a);
+            int es = (int)fabs(ep_sin_q30(a) - sin(x) * 1073741824.0);
+            int ec = (int)fabs(ep_cos_q30(a) - cos(x) * 1073741824.0);
+            if (es > worst) worst = es;
+            if (ec > worst) worst = ec;
+        }
+        printf("  worst sin/cos error %d LSB (bound 3)\n", worst);
+        CHECK_LE(worst, 3);
+    }
+    TEST("twin: Halton within 1 LSB of Q32 of the double radical inverse") {
+        uint32_t i;
+        for (i = 0; i < 100000; i++) {
+            uint32_t idx = i < 50000 ? i : rng();
+            CHECK_LE(fabs(ep_halton_q32(idx, 2) - twin_radinv(idx, 2) * 4294967296.0), 1);
+            CHECK_LE(fabs(ep_halton_q32(idx, 3) - twin_radinv(idx, 3) * 4294967296.0), 1);
+        }
+    }
+    TEST("twin: luminance within 1 LSB + 3e-8 (R+G+B) of the Rec. 709 weights in double") {
+        int i;
+        for (i = 0; i < 100000; i++) {
+            uint32_t p[3] = {rng(), rng() >> (rng() % 32), rng() >> 8};
+            double t = twin_luminance(p[0], p[1], p[2]);
+            CHECK(fabs(ep_luminance(p) - t) <= 1.0 + 3e-8 * ((double)p[0] + p[1] + p[2]));
+        }
+    }
+    TEST("twin: row shares within 1 LSB + 1e-5 relative of (cos θ0 − cos θ1)/2") {
+        unsigned hs[] = {1, 7, 90, 256, 2048}, k, v, worst_v = 0;
+        double worst = 0;
+        for (k = 0; k < 5; k++)
+            for (v = 0; v < hs[k]; v++) {
+                unsigned l;
+                for (l = 0; l < 2; l++) {
+                    double t = twin_row_share(v, hs[k], (uint8_t)l) * 2147483648.0;
+                    double e = (fabs(ep_row_share_q31((uint16_t)v, (uint16_t)hs[k], (uint8_t)l) - t) - 1) / t;
+                    if (e > worst) { worst = e; worst_v = v; }
+                }
+            }
+        printf("  worst relative row-share error beyond 1 LSB %.2e (row %u; bound 1e-5)\n", worst, worst_v);
+        CHECK(worst < 1e-5);
+    }
+    TEST("twin: numbers format exactly as printf %.6g") {
+        int i, bad = 0;
+        for (i = 0; i < 200000; i++) {
+            int64_t q = (int64_t)(rng() >> (rng() % 32));
+            int e = (int)(rng() % 120) - 60;
+            char a[EP_NUM_CHARS + 1], b[64];
+            size_t n;
+            if (i & 1) q = -q;
+            if (i % 5 == 0) q = (int64_t)((uint64_t)rng() << 31 | rng()); /* large mantissas */
+            n = ep_format_num(a, q, e);
+            a[n] = 0;
+            snprintf(b, sizeof b, "%.6g", ldexp((double)q, e));
+            if (strcmp(a, b) != 0 && bad++ < 5) printf("  %lld*2^%d: '%s' vs '%s'\n", (long long)q, e, a, b);
+        }
+        CHECK_EQ(bad, 0);
+    }
+#endif
+}
+
+/* ---- Radiance files */
+
+/* Builds a w x h file whose rows are flat or RLE by the pattern bits (bit v%8). */
+static size_t make_file(uint8_t *out, size_t cap, const uint8_t *rgbe, unsigned w, unsigned h, unsigned rle_bits, const char *extra)
+{
+    tbuf b;
+    unsigned v;
+    b.p = out; b.n = 0; b.cap = cap;
+    tb_header(&b, extra, w, h);
+    for (v = 0; v < h; v++) {
+        if (rle_bits >> (v % 8) & 1) tb_rle_row(&b, rgbe + v * w * 4, w);
+        else tb_put(&b, rgbe + v * w * 4, w * 4);
+    }
+    return b.n;
+}
+
+static ep_err read_into(const uint8_t *buf, size_t len, ep_image *im, uint32_t *px, ep_hdr_info *info)
+{
+    im->px = px;
+    im->cap_px = MAXW * MAXH;
+    return ep_hdr_read(buf, len, im, info);
+}
+
+/* Checks that pixel values equal mantissa · 2^(E−136) exactly. */
+static int pixels_match_rgbe(const ep_image *im, const uint8_t *rgbe)
+{
+    unsigned i, c, bad = 0;
+    for (i = 0; i < (unsigned)im->w * im->h; i++)
+        for (c = 0; c < 3; c++) {
+            const uint8_t *p = rgbe + i * 4;
+            /* value = q·2^s must equal m·2^(E−136): compare q·2^(s−E+136) with m */
+            int sh = im->scale_log2 - p[3] + 136;
+            uint64_t q = im->px[i * 3 + c], m = p[3] ? p[c] : 0;
+            if (m == 0) { bad += q != 0; continue; }
+            if (sh >= 0) bad += (q << sh) != m;
+            else bad += (m << -sh) != q;
+        }
+    return bad == 0;
+}
+
+static void test_hdr(void)
+{
+    ep_image im, im2;
+    ep_hdr_info info;
+    size_t n, n2;
+    ep_buf sink;
+
+    TEST("flat, RLE and mixed rows decode to the exact RGBE values (a flat row after RLE rows included)") {
+        unsigned pattern;
+        random_rgbe(rgbe_a, 40 * 12, 200);
+        for (pattern = 0; pattern < 4; pattern++) {
+            unsigned bits = pattern == 0 ? 0u : pattern == 1 ? 0xFFu : pattern == 2 ? 0x55u : 0x0Fu;
+            n = make_file(file_a, sizeof file_a, rgbe_a, 40, 12, bits, NULL);
+            CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+            CHECK_EQ(im.w, 40);
+            CHECK_EQ(im.h, 12);
+            CHECK_EQ(info.rle_rows, bits != 0);
+            CHECK(pixels_match_rgbe(&im, rgbe_a));
+        }
+    }
+    TEST("#?RGBE is accepted like #?RADIANCE") {
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 12, 0x55, NULL);
+        memcpy(file_a, "#?RGBE\n", 7); /* same length as "#?RADIANCE\n" minus 4: rebuild below */
+        {
+            tbuf b; unsigned v;
+            b.p = file_a; b.n = 0; b.cap = sizeof file_a;
+            tb_str(&b, "#?RGBE\nFORMAT=32-bit_rle_rgbe\n\n-Y 12 +X 40\n");
+            for (v = 0; v < 12; v++) tb_put(&b, rgbe_a + v * 160, 160);
+            n = b.n;
+        }
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK(pixels_match_rgbe(&im, rgbe_a));
+    }
+    TEST("a frame holds 2^24:1 exactly: the brightest and a pixel 2^24 dimmer keep their mantissas") {
+        uint8_t p[8 * 4];
+        unsigned i;
+        for (i = 0; i < 8; i++) { p[i * 4] = 255; p[i * 4 + 1] = 129; p[i * 4 + 2] = 128; p[i * 4 + 3] = (uint8_t)(230 - (i ? 24 : 0)); }
+        n = make_file(file_a, sizeof file_a, p, 8, 1, 1, NULL);
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK(pixels_match_rgbe(&im, p));
+        CHECK_EQ(px_a[0], 255u << 24);  /* the brightest channel lands in the top byte */
+        CHECK_EQ(px_a[3 * 7], 255u);    /* 2^24 dimmer: still all eight bits */
+    }
+    TEST("EXPOSURE= is divided out, and several lines multiply") {
+        uint32_t ref[40 * 12 * 3];
+        ep_image r;
+        unsigned i;
+        int sh;
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 12, 0x55, NULL);
+        CHECK_EQ(read_into(file_a, n, &r, px_b, &info), EP_OK);
+        memcpy(ref, px_b, sizeof ref);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 12, 0x55, "EXPOSURE=2\nEXPOSURE= 2.0e0\n");
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(info.exposure_q16, 4u << 16);
+        /* the same values, four times smaller: compare at a common scale */
+        sh = (r.scale_log2) - (im.scale_log2) - 2;
+        CHECK(sh >= 0);
+        for (i = 0; i < 40 * 12 * 3; i++) CHECK_EQ((uint64_t)ref[i] << sh, px_a[i]);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 12, 0, "EXPOSURE=.25\n");
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(info.exposure_q16, 1u << 14);
+        sh = (im.scale_log2) - (r.scale_log2) - 2 + 0; /* four times larger */
+        for (i = 0; i < 40 * 12 * 3; i++)
+            CHECK_EQ(sh >= 0 ? (uint64_t)px_a[i] << sh : (uint64_t)px_a[i] >> -sh, ref[i]);
+    }
+    TEST("write then read gives the same values, and writing again the same bytes") {
+        unsigned w;
+        for (w = 1; w <= 64; w += 9) {
+            random_rgbe(rgbe_a, w * 5, 150);
+            n = make_file(file_a, sizeof file_a, rgbe_a, w, 5, w >= 8 ? 0xAA : 0, "ENVPROBE=hemisphere\n");
+            CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+            CHECK_EQ(im.layout, EP_HEMISPHERE);
+            sink.buf = file_b; sink.cap = sizeof file_b; sink.len = 0;
+            CHECK_EQ(ep_hdr_write(&im, ep_buf_write, &sink), EP_OK);
+            CHECK_EQ(read_into(file_b, sink.len, &im2, px_b, &info), EP_OK);
+            CHECK_EQ(im2.w, w);
+            CHECK_EQ(im2.layout, EP_HEMISPHERE);
+            CHECK(pixels_match_rgbe(&im2, rgbe_a));
+            n2 = sink.len;
+            sink.buf = file_a; sink.len = 0; sink.cap = sizeof file_a;
+            CHECK_EQ(ep_hdr_write(&im2, ep_buf_write, &sink), EP_OK);
+            CHECK_EQ(sink.len, n2);
+            CHECK(memcmp(file_a, file_b, n2) == 0);
+        }
+    }
+    TEST("RLE output is compact on smooth rows and the writer reports a full buffer") {
+        unsigned i;
+        for (i = 0; i < 64 * 4; i++) rgbe_a[i] = (uint8_t)(i % 4 == 3 ? 140 : 100);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 64, 1, 0, NULL);
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        sink.buf = file_b; sink.cap = sizeof file_b; sink.len = 0;
+        CHECK_EQ(ep_hdr_write(&im, ep_buf_write, &sink), EP_OK);
+        CHECK_LE(sink.len, 80 + 4 + 8); /* header, row marker, one run a channel */
+        for (i = 0; i < sink.len; i++) {
+            ep_buf small;
+            small.buf = file_b; small.cap = i; small.len = 0;
+            CHECK_EQ(ep_hdr_write(&im, ep_buf_write, &small), EP_E_SPACE);
+        }
+    }
+    TEST("old-style RLE (1,1,1,n) repeats the previous pixel, counts shifting by 8") {
+        tbuf b;
+        uint8_t px[4] = {10, 20, 30, 130}, run[4] = {1, 1, 1, 2}, run2[4] = {1, 1, 1, 1};
+        unsigned u;
+        b.p = file_a; b.n = 0; b.cap = sizeof file_a;
+        tb_header(&b, NULL, 300, 1);
+        tb_put(&b, px, 4); tb_put(&b, run, 4);  /* 1 + 2 */
+        tb_put(&b, run2, 4);                     /* then 1 << 8 = 256 more: 259 */
+        for (u = 259; u < 300; u++) tb_put(&b, px, 4);
+        CHECK_EQ(read_into(file_a, b.n, &im, px_a, &info), EP_OK);
+        for (u = 0; u < 300; u++) CHECK_EQ(px_a[u * 3 + 2], px_a[2]);
+        CHECK_EQ(px_a[0] * 3, px_a[2]);
+    }
+}
+
+/* The malformed inputs the issue names, each with its own code. */
+static void test_hdr_errors(void)
+{
+    ep_image im;
+    ep_hdr_info info;
+    size_t n;
+    tbuf b;
+    static char longline[EP_MAX_HDR_LINE + 40];
+#define FILE_ERR(text, want) do { const char *t_ = (text); \
+        CHECK_EQ(read_into((const uint8_t *)t_, strlen(t_), &im, px_a, &info), want); CHECK(info.why != NULL); } while (0)
+    TEST("a bad signature is EP_E_SIGNATURE") {
+        FILE_ERR("", EP_E_SIGNATURE);
+        FILE_ERR("P6\n", EP_E_SIGNATURE);
+        FILE_ERR("#?RADIANCEX\nFORMAT=32-bit_rle_rgbe\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_SIGNATURE);
+        FILE_ERR("#!RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_SIGNATURE);
+    }
+    TEST("a missing FORMAT is EP_E_FORMAT, XYZE and unknown ones EP_E_UNSUPPORTED") {
+        FILE_ERR("#?RADIANCE\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_FORMAT);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_xyze\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_UNSUPPORTED);
+        CHECK(strstr(info.why, "XYZ") != NULL);
+        FILE_ERR("#?RADIANCE\nFORMAT=16-bit\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_UNSUPPORTED);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nEXPOSURE=-1\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_FORMAT);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nEXPOSURE=abc\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_FORMAT);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nEXPOSURE=0\n\n-Y 1 +X 1\n\1\1\1\1", EP_E_FORMAT);
+    }
+    TEST("a header line longer than EP_MAX_HDR_LINE is EP_E_LINE") {
+        memset(longline, 'a', sizeof longline - 1);
+        memcpy(longline, "#?RADIANCE\n#", 12);
+        CHECK_EQ(read_into((const uint8_t *)longline, strlen(longline), &im, px_a, &info), EP_E_LINE);
+        longline[11 + EP_MAX_HDR_LINE] = '\n'; /* exactly EP_MAX_HDR_LINE: accepted, then truncated */
+        CHECK_EQ(read_into((const uint8_t *)longline, 12 + EP_MAX_HDR_LINE, &im, px_a, &info), EP_E_TRUNCATED);
+    }
+    TEST("zero, negative, oversized and malformed sizes") {
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 0 +X 1\n", EP_E_SIZE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 1 +X 0\n", EP_E_SIZE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y -4 +X 1\n", EP_E_SIZE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 4 +X\n", EP_E_SIZE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 4 +X 4 x\n", EP_E_SIZE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 4 +X 99999999999\n", EP_E_RANGE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 5000 +X 4\n", EP_E_RANGE);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n+Y 4 +X 4\n", EP_E_UNSUPPORTED);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n+X 4 -Y 4\n", EP_E_UNSUPPORTED);
+        FILE_ERR("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 100 +X 100\n", EP_E_SPACE); /* beyond the caller's buffer */
+    }
+    TEST("RLE runs of length 0 or past the row end are EP_E_RUN") {
+        static const uint8_t zero_lit[] = {2, 2, 0, 8, 0};
+        static const uint8_t long_run[] = {2, 2, 0, 8, 128 + 9, 5};
+        static const uint8_t long_lit[] = {2, 2, 0, 8, 9, 1, 2, 3, 4, 5, 6, 7, 8, 9};
+        static const uint8_t run_zero[] = {2, 2, 0, 8, 128, 5};
+        static const uint8_t wrong_w[] = {2, 2, 0, 9, 128 + 8, 5};
+        static const uint8_t old_first[] = {1, 1, 1, 5};
+        const uint8_t *rows[] = {zero_lit, long_run, long_lit, run_zero, wrong_w, old_first};
+        size_t lens[] = {sizeof zero_lit, sizeof long_run, sizeof long_lit, sizeof run_zero, sizeof wrong_w, sizeof old_first};
+        ep_err want[] = {EP_E_RUN, EP_E_RUN, EP_E_RUN, EP_E_RUN, EP_E_FORMAT, EP_E_RUN};
+        unsigned k;
+        for (k = 0; k < 6; k++) {
+            b.p = file_a; b.n = 0; b.cap = sizeof file_a;
+            tb_header(&b, NULL, 8, 1);
+            tb_put(&b, rows[k], lens[k]);
+            CHECK_EQ(read_into(file_a, b.n, &im, px_a, &info), want[k]);
+        }
+        /* an old-style run that passes the end of the row */
+        b.p = file_a; b.n = 0; b.cap = sizeof file_a;
+        tb_header(&b, NULL, 4, 1);
+        tb_put(&b, "\x10\x10\x10\x80\1\1\1\5", 8);
+        CHECK_EQ(read_into(file_a, b.n, &im, px_a, &info), EP_E_RUN);
+    }
+    TEST("every truncated prefix fails cleanly and leaves the image untouched") {
+        size_t k;
+        int ok = 1;
+        random_rgbe(rgbe_a, 16 * 6, 180);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 16, 6, 0x35, "EXPOSURE=1.5\n");
+        for (k = 0; k < n; k++) {
+            ep_err e;
+            memset(px_a, 0xA5, sizeof px_a);
+            im.w = 3; im.h = 3;
+            e = read_into(file_a, k, &im, px_a, &info);
+            if (k < 11) ok &= e == EP_E_SIGNATURE || e == EP_E_TRUNCATED;
+            else ok &= e == EP_E_TRUNCATED;
+            ok &= px_a[0] == 0xA5A5A5A5u && im.w == 3 && info.error_offset <= k;
+        }
+        CHECK(ok);
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+    }
+#undef FILE_ERR
+}
+
+static void test_resample(void)
+{
+    ep_image src, dst;
+    unsigned i;
+    TEST("resampling conserves Σ L dω, sphere to hemisphere and back, within 1e-5") {
+        unsigned sizes[][4] = {{64, 32, 36, 9}, {40, 20, 64, 13}, {17, 9, 5, 3}, {64, 32, 64, 16}};
+        unsigned k;
+        for (k = 0; k < 4; k++) {
+            uint64_t ps = 0, pd = 0;
+            unsigned v, u;
+            ep_image_init(&src, px_a, MAXW * MAXH, (uint16_t)sizes[k][0], (uint16_t)sizes[k][1], EP_SPHERE);
+            for (i = 0; i < sizes[k][0] * sizes[k][1] * 3u; i++) px_a[i] = rng() >> (rng() % 24);
+            ep_image_init(&dst, px_b, MAXW * MAXH, (uint16_t)sizes[k][2], (uint16_t)sizes[k][3], EP_HEMISPHERE);
+            CHECK_EQ(ep_resample(&src, &dst), EP_OK);
+            /* power ∝ Σ_v share_v · Σ_u L / w, over the upper half of the source */
+            for (v = 0; v < src.h; v++) {
+                uint64_t row = 0;
+                if (2 * v + 1 > src.h) break;
+                for (u = 0; u < src.w; u++) row += px_a[(v * src.w + u) * 3 + 1];
+                /* a row that straddles the horizon (odd h) counts by the half of it above */
+                if (2 * v + 1 == src.h) ps += row / src.w * (ep_row_share_q31((uint16_t)v, src.h, EP_SPHERE) / 2) >> 16;
+                else ps += row / src.w * ep_row_share_q31((uint16_t)v, src.h, EP_SPHERE) >> 16;
+            }
+            for (v = 0; v < dst.h; v++) {
+                uint64_t row = 0;
+                for (u = 0; u < dst.w; u++) row += px_b[(v * dst.w + u) * 3 + 1];
+                pd += row / dst.w * ep_row_share_q31((uint16_t)v, dst.h, EP_HEMISPHERE) >> 16;
+            }
+            CHECK_LE((ps > pd ? ps - pd : pd - ps) * 100000, ps);
+        }
+    }
+    TEST("a constant map resamples to the same constant, to 1 LSB") {
+        ep_image_init(&src, px_a, MAXW * MAXH, 50, 25, EP_SPHERE);
+        for (i = 0; i < 50 * 25 * 3; i++) px_a[i] = 0xFFFFFFF0u;
+        ep_image_init(&dst, px_b, MAXW * MAXH, 36, 9, EP_HEMISPHERE);
+        CHECK_EQ(ep_resample(&src, &dst), EP_OK);
+        for (i = 0; i < 36 * 9 * 3; i++) CHECK_LE(px_b[i] > 0xFFFFFFF0u ? px_b[i] - 0xFFFFFFF0u : 0xFFFFFFF0u - px_b[i], 1);
+    }
+    TEST("resampling rejects bad arguments") {
+        CHECK_EQ(ep_resample(&src, &src), EP_E_ARG);
+        CHECK_EQ(ep_resample(NULL, &dst), EP_E_ARG);
+        dst.cap_px = 3;
+        CHECK_EQ(ep_resample(&src, &dst), EP_E_SPACE);
+    }
+#ifdef EP_TEST_FLOAT
+    TEST("twin: resampled pixels within 1e-6 of the max of exact-overlap means in double") {
+        double *ref = malloc(sizeof(double) * 36 * 9 * 3), worst = 0, peak = 0;
+        ep_image_init(&src, px_a, MAXW * MAXH, 64, 32, EP_SPHERE);
+        for (i = 0; i < 64 * 32 * 3; i++) px_a[i] = rng() >> (rng() % 24);
+        src.scale_log2 = -20;
+        ep_image_init(&dst, px_b, MAXW * MAXH, 36, 9, EP_HEMISPHERE);
+        CHECK_EQ(ep_resample(&src, &dst), EP_OK);
+        twin_resample(&src, 36, 9, EP_HEMISPHERE, ref);
+        for (i = 0; i < 36 * 9 * 3; i++) {
+            double e = fabs(ldexp(px_b[i], dst.scale_log2) - ref[i]);
+            if (e > worst) worst = e;
+            if (ref[i] > peak) peak = ref[i];
+        }
+        printf("  worst error %.2e of the peak (bound 1e-6)\n", worst / peak);
+        CHECK(worst / peak < 1e-6);
+        free(ref);
+    }
+#endif
+}
+
+static ep_light lights[1024], lights2[1024];
+static uint32_t work[MAXW * MAXH + 2 * MAXH];
+
+/* A small procedural sky: a sun, a window-like patch and a blue gradient. Integer only. */
+static void small_scene(ep_image *im, uint16_t w, uint16_t h)
+{
+    unsigned u, v;
+    ep_image_init(im, px_a, MAXW * MAXH, w, h, EP_SPHERE);
+    for (v = 0; v < h; v++)
+        for (u = 0; u < w; u++) {
+            uint32_t *p = px_a + (v * w + u) * 3;
+            uint32_t sky = v < h / 2 ? 4000u + 300u * v : 500u;
+            p[0] = sky / 2; p[1] = sky * 3 / 4; p[2] = sky;
+            if (v == h / 5 && u == w / 3) { p[0] = 5000000u; p[1] = 4800000u; p[2] = 4000000u; }
+            if (v > h / 3 && v < h / 2 && u > w / 2 && u < w / 2 + w / 8) { p[0] += 60000u; p[1] += 60000u; p[2] += 70000u; }
+        }
+    im->scale_log2 = -12;
+}
+
+static uint32_t hashes[3]; /* decoded scene pixels, Pharr lights, embedded probe lights */
+
+static void test_embedded_probe(void)
+{
+    ep_image im;
+    ep_hdr_info info;
+    ep_pharr ph;
+    ep_lightset ls;
+    TEST("the embedded probe decodes and samples, bit-exact with the host") {
+        uint32_t i, y = 0, y0;
+        CHECK_EQ(read_into(ep_probe_hdr, sizeof ep_probe_hdr, &im, px_a, &info), EP_OK);
+        CHECK_EQ(im.w, 64);
+        CHECK_EQ(im.h, 32);
+        CHECK_EQ(info.rle_rows, 1);
+        ls.light = lights; ls.cap = 1024;
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
+        CHECK_EQ(ep_pharr_sample(&ph, 64, &ls), EP_OK);
+        y0 = ep_luminance(lights[0].rgb);
+        for (i = 0; i < 64; i++) {
+            y = ep_luminance(lights[i].rgb);
+            CHECK_LE((y > y0 ? y - y0 : y0 - y) * 1000000ull, y0);
+        }
+        /* the sun, 2^20 brighter than the ground, takes most samples: most lights point up */
+        for (i = 0, y = 0; i < 64; i++) y += lights[i].dir_q30[2] > 0;
+        CHECK(y > 48);
+        hashes[2] = hash32(hash32(2166136261u, lights, 64 * sizeof lights[0]), &ls.rgb_log2, sizeof ls.rgb_log2);
+        if (EP_GOLDEN_PROBE) CHECK_EQ(hashes[2], EP_GOLDEN_PROBE);
+    }
+}
+
+static void test_pharr(void)
+{
+    ep_image im;
+    ep_pharr ph;
+    ep_lightset ls;
+    ls.light = lights; ls.cap = 1024; ls.frame = 7;
+    small_scene(&im, 64, 32);
+    TEST("Pharr builds and samples; every light carries 1/n of the luminance power") {
+        uint32_t i;
+        CHECK_EQ(ep_pharr_work_words(64, 32), 64 * 32 + 64);
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
+        CHECK_EQ(ep_pharr_sample(&ph, 256, &ls), EP_OK);
+        CHECK_EQ(ls.count, 256);
+        for (i = 1; i < ls.count; i++) {
+            /* equal power: the luminance of each light's rgb agrees to rounding (5e-7 of it) */
+            uint32_t y0 = ep_luminance(ls.light[0].rgb), yi = ep_luminance(ls.light[i].rgb);
+            CHECK_LE((y0 > yi ? y0 - yi : yi - y0) * 2000000ull, y0);
+        }
+    }
+    TEST("Pharr is deterministic, and a local change moves distant lights (the paper's finding)") {
+        ep_lightset ls2;
+        uint32_t i, moved = 0;
+        ls2.light = lights2; ls2.cap = 1024;
+        CHECK_EQ(ep_pharr_sample(&ph, 256, &ls2), EP_OK);
+        CHECK(memcmp(lights, lights2, 256 * sizeof lights[0]) == 0);
+        px_a[(28 * 64 + 5) * 3 + 1] += 3000000u; /* a lamp switches on near the nadir */
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
+        CHECK_EQ(ep_pharr_sample(&ph, 256, &ls2), EP_OK);
+        for (i = 0; i < 256; i++)
+            if (lights[i].dir_q30[2] > 0 && memcmp(lights[i].dir_q30, lights2[i].dir_q30, sizeof lights[i].dir_q30)) moved++;
+        CHECK(moved > 50); /* lights in the upper hemisphere, far from the change, moved */
+        small_scene(&im, 64, 32);
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
+    }
+    TEST("Pharr refuses bad arguments and dark maps") {
+        ep_image dark;
+        ep_pharr pd;
+        ls.cap = 10;
+        CHECK_EQ(ep_pharr_sample(&ph, 11, &ls), EP_E_SPACE);
+        CHECK_EQ(ep_pharr_sample(&ph, 0, &ls), EP_E_ARG);
+        ls.cap = 1024;
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, 100), EP_E_SPACE);
+        ep_image_init(&dark, px_b, MAXW * MAXH, 8, 4, EP_SPHERE);
+        CHECK_EQ(ep_pharr_build(&pd, &dark, work, sizeof work / sizeof work[0]), EP_E_EMPTY);
+        CHECK_EQ(ep_pharr_sample(&pd, 4, &ls), EP_E_EMPTY);
+        CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
+    }
+    TEST("CSV and JSON: exact text, and EP_E_SPACE for every buffer that is too small") {
+        static char text[1024 * 80];
+        size_t len, k, len2;
+        CHECK_EQ(ep_pharr_sample(&ph, 3, &ls), EP_OK);
+        CHECK_EQ(ep_lights_csv(&ls, text, sizeof text, &len), EP_OK);
+        CHECK(strncmp(text, "x,y,z,r,g,b\n", 12) == 0);
+        CHECK_EQ(len, strlen(text));
+        { unsigned lines = 0; for (k = 0; k < len; k++) lines += text[k] == '\n'; CHECK_EQ(lines, 4); }
+        for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_csv(&ls, text, k, &len2), EP_E_SPACE);
+        CHECK_EQ(text[0], 0);
+        CHECK_EQ(ep_lights_json(&ls, text, sizeof text, &len), EP_OK);
+        CHECK(strncmp(text, "{\"frame\":7,\"method\":\"pharr\",\"count\":3,\"lights\":[{\"dir\":[", 55) == 0);
+        CHECK(strcmp(text + len - 3, "]}]") == 0 || strcmp(text + len - 4, "]}]}") == 0);
+        for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_json(&ls, text, k, &len2), EP_E_SPACE);
+        {
+            char s[EP_NUM_CHARS + 1];
+            s[ep_format_num(s, 1 << 30, -30)] = 0; CHECK(strcmp(s, "1") == 0);
+            s[ep_format_num(s, -3, -2)] = 0; CHECK(strcmp(s, "-0.75") == 0);
+            s[ep_format_num(s, 1, -40)] = 0; CHECK(strcmp(s, "9.09495e-13") == 0);
+            s[ep_format_num(s, 0x7FFFFFFFFFFFFFFFll, 60)] = 0; CHECK(strcmp(s, "1.06338e+37") == 0);
+            s[ep_format_num(s, 0, 5)] = 0; CHECK(strcmp(s, "0") == 0);
+        }
+    }
+    TEST("bit-exact across platforms: decoded pixels and Pharr lights hash as on the host") {
+        CHECK_EQ(ep_pharr_sample(&ph, 256, &ls), EP_OK);
+        hashes[0] = hash32(2166136261u, px_a, 64 * 32 * 3 * sizeof px_a[0]);
+        hashes[1] = hash32(hash32(2166136261u, lights, 256 * sizeof lights[0]), &ls.rgb_log2, sizeof ls.rgb_log2);
+        if (EP_GOLDEN_PIXELS) CHECK_EQ(hashes[0], EP_GOLDEN_PIXELS);
+        if (EP_GOLDEN_LIGHTS) CHECK_EQ(hashes[1], EP_GOLDEN_LIGHTS);
+    }
+#ifdef EP_TEST_FLOAT
+    TEST("twin: Pharr lights match the double-precision sampler: power 1e-6, directions 1e-4 rad") {
+        twin_light *ref = malloc(sizeof(twin_light) * 1000);
+        double worst_p = 0, mean_a = 0, worst_a = 0, sum = 0, total = twin_power(&im, 3);
+        unsigned i, n = 1000;
+        ls.light = malloc(sizeof(ep_light) * n); ls.cap = n;
+        CHECK_EQ(ep_pharr_sample(&ph, n, &ls), EP_OK);
+        twin_pharr(&im, n, ref);
+        for (i = 0; i < n; i++) {
+            const ep_light *l = &ls.light[i];
+            double y = twin_luminance(ldexp(l->rgb[0], ls.rgb_log2), ldexp(l->rgb[1], ls.rgb_log2), ldexp(l->rgb[2], ls.rgb_log2));
+            double d = ldexp(l->dir_q30[0], -30) * ref[i].dir[0] + ldexp(l->dir_q30[1], -30) * ref[i].dir[1] + ldexp(l->dir_q30[2], -30) * ref[i].dir[2];
+            double a = acos(d > 1 ? 1 : d), pe = fabs(y / ref[i].y - 1);
+            sum += y;
+            if (pe > worst_p) worst_p = pe;
+            if (a > worst_a) worst_a = a;
+            mean_a += a / n;
+        }
+        printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n",
+               worst_p, fabs(sum / total - 1), mean_a, worst_a);
+        CHECK(worst_p < 1e-5);
+        CHECK(fabs(sum / total - 1) < 1e-6);
+        CHECK(mean_a < 1e-4);
+        CHECK(worst_a < 2 * TWIN_PI / 64); /* a point on a CDF step may land one pixel over */
+        free(ls.light);
+        free(ref);
+        ls.light = lights; ls.cap = 1024;
+    }
+#endif
+}
+
+int main(int argc, char **argv)
+{
+    int golden = argc > 1 && strcmp(argv[1], "--golden") == 0;
+    test_errors();
+    test_fixed();
+    test_hdr();
+    test_hdr_errors();
+    test_resample();
+    test_pharr();
+    test_embedded_probe();
+    if (golden) { /* the header the ARM builds compare against */
+        printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n",
+               (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2]);
+        return check_failed ? 1 : 0;
+    }
+    return check_summary("unit");
+}

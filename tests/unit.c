@@ -2,12 +2,12 @@
  * armhf under qemu-arm, Cortex-M3 under qemu-system-arm); the float twins need
  * EP_TEST_FLOAT (host and armhf). */
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "../envprobe.h"
 #include "check.h"
 #ifdef EP_TEST_FLOAT
-#include <stdlib.h>
 #include "twin.h"
 #endif
 #include "golden.h"     /* EP_GOLDEN_*: hashes the host build printed (unit --golden), or 0 on the host */
@@ -451,9 +451,12 @@ static void test_hdr_errors(void)
         n = make_file(file_a, sizeof file_a, rgbe_a, 16, 6, 0x35, "EXPOSURE=1.5\n");
         for (k = 0; k < n; k++) {
             ep_err e;
+            uint8_t *exact = malloc(k ? k : 1); /* exactly k bytes, so ASan sees any read past len */
+            memcpy(exact, file_a, k);
             memset(px_a, 0xA5, sizeof px_a);
             im.w = 3; im.h = 3;
-            e = read_into(file_a, k, &im, px_a, &info);
+            e = read_into(exact, k, &im, px_a, &info);
+            free(exact);
             if (k < 11) ok &= e == EP_E_SIGNATURE || e == EP_E_TRUNCATED;
             else ok &= e == EP_E_TRUNCATED;
             ok &= px_a[0] == 0xA5A5A5A5u && im.w == 3 && info.error_offset <= k;

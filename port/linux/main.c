@@ -9,6 +9,9 @@
 #include "../sim/scene.h"
 #include "eval.h"
 
+#define EP_STR2(x) #x
+#define EP_STR(x) EP_STR2(x)
+
 static const char usage[] =
     "usage: envprobe COMMAND [options]\n"
     "\n"
@@ -27,7 +30,7 @@ static const char usage[] =
     "  demo [-n N]                   lights and errors of the built-in scene (make run)\n"
     "\n"
     "Errors go to stderr with a nonzero exit status. Limits: maps up to "
-    "EP_MAX_WIDTH x EP_MAX_HEIGHT pixels.\n";
+    EP_STR(EP_MAX_WIDTH) " x " EP_STR(EP_MAX_HEIGHT) " pixels, " EP_STR(EP_MAX_LIGHTS) " lights.\n";
 
 static int fail(const char *fmt, const char *a, const char *b)
 {

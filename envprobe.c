@@ -807,6 +807,9 @@ ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx)
             for (u = 0; u < im->w; u++) {
                 uint8_t px4[4];
                 pixel_rgbe(im->px + ((size_t)v * im->w + u) * 3, im->scale_log2, px4);
+                /* 1,1,1,E would read back as an old-style run. Only the smallest denormal,
+                   2^-135 (E = 1; above it the largest mantissa is ≥ 128), can come out so: write zero */
+                if (px4[0] == 1 && px4[1] == 1 && px4[2] == 1) px4[0] = px4[1] = px4[2] = px4[3] = 0;
                 out_bytes(&o, px4, 4);
             }
         }

@@ -263,6 +263,13 @@ static int pixels_match_rgbe(const ep_image *im, const uint8_t *rgbe)
     return bad == 0;
 }
 
+/* q · 2^sh as an integer (sh may be negative; the low bits must be zero). */
+static long long ldexp_check(uint32_t q, int sh)
+{
+    if (sh >= 0) return (long long)q << sh;
+    return (q & ((1u << -sh) - 1)) ? -1 : (long long)(q >> -sh);
+}
+
 static void test_hdr(void)
 {
     ep_image im, im2;
@@ -347,6 +354,18 @@ static void test_hdr(void)
             CHECK_EQ(sink.len, n2);
             CHECK(memcmp(file_a, file_b, n2) == 0);
         }
+    }
+    TEST("a flat row never writes a pixel that reads as an old-style run (found by the fuzzer)") {
+        /* at scale 2^-150, 2^15 is 2^-135: the smallest RGBE value, whose encoding is 1,1,1,1 */
+        uint32_t p[4 * 3] = {1u << 15, 1u << 15, 1u << 15, 3u << 30, 1u << 30, 1u << 29, 0, 0, 0, 1u << 15, 1u << 15, 1u << 15};
+        ep_image t;
+        t.px = p; t.cap_px = 4; t.w = 4; t.h = 1; t.scale_log2 = -150; t.layout = EP_SPHERE;
+        sink.buf = file_b; sink.cap = sizeof file_b; sink.len = 0;
+        CHECK_EQ(ep_hdr_write(&t, ep_buf_write, &sink), EP_OK);
+        CHECK_EQ(read_into(file_b, sink.len, &im2, px_b, &info), EP_OK);
+        CHECK_EQ(px_b[0], 0);
+        CHECK_EQ(px_b[9], 0);
+        CHECK_EQ(ldexp_check(px_b[3], im2.scale_log2 + 150), 3ll << 30);
     }
     TEST("RLE output is compact on smooth rows and the writer reports a full buffer") {
         unsigned i;

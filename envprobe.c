@@ -101,7 +101,7 @@ static uint32_t muldiv_norm(uint64_t a, uint32_t b, uint64_t d, unsigned bits, i
     if (d == 0 || (p.hi == 0 && p.lo == 0)) { *exp2 = 0; return 0; }
     /* take the top 64 bits of the product, left-aligned, so the quotient keeps its precision */
     if (p.hi) {
-        unsigned sh = 32u - (bitlen64(p.hi) - 0u); /* left shift that puts bit 95 on top */
+        unsigned sh = 32u - bitlen64(p.hi); /* the left shift that puts bit 95 on top */
         uint64_t hi = (uint64_t)p.hi << sh | (sh ? p.lo >> (64 - sh) : 0);
         uint64_t lo = p.lo << sh;
         top = hi << 32 | lo >> 32;
@@ -307,11 +307,12 @@ ep_err ep_resample(const ep_image *src, ep_image *dst)
                 ovl = band_share_q31(lo, hi);
                 if (!ovl) continue;
                 for (us = us0; us < us1; us++) {
-                    uint64_t c0 = (uint64_t)us * wd, c1 = c0 + wd;
-                    uint64_t d0 = (uint64_t)ud * ws, d1 = d0 + ws;
-                    uint64_t len = (c1 < d1 ? c1 : d1) - (c0 > d0 ? c0 : d0);
+                    uint64_t c0 = (uint64_t)us * wd, c1 = c0 + wd; /* source column */
+                    uint64_t d0 = (uint64_t)ud * ws, d1 = d0 + ws; /* destination column */
                     const uint32_t *p = src->px + ((size_t)vs * ws + us) * 3;
+                    uint64_t len;
                     if (c1 <= d0 || c0 >= d1) continue;
+                    len = (c1 < d1 ? c1 : d1) - (c0 > d0 ? c0 : d0);
                     row[0] += p[0] * len; row[1] += p[1] * len; row[2] += p[2] * len; /* ≤ 2^32·ws */
                 }
                 /* the row's column mean (≤ 2^32) times its band (≤ 2^31): a sum ≤ 2^63 */
@@ -555,6 +556,13 @@ ep_err ep_hdr_peek(const uint8_t *buf, size_t len, ep_hdr_info *info)
     return e;
 }
 
+/* One RGBE pixel into three words as decode_row leaves them: mantissa | exponent << 8. */
+static void stash_rgbe(uint32_t *px, const uint8_t *rgbe)
+{
+    unsigned c;
+    for (c = 0; c < 3; c++) px[c] = rgbe[c] | (uint32_t)rgbe[3] << 8;
+}
+
 /* Decodes one scanline. With px == NULL it only validates and raises *emax to the row's
  * largest exponent. With px it stores each pixel as three words, mantissa in bits 0..7
  * and exponent in bits 8..15, for the caller to convert in place. */
@@ -609,14 +617,14 @@ static ep_err decode_row(ep_cur *c, uint32_t w, uint32_t *px, uint8_t *emax, uin
                 if (count == 0) return cur_fail(c, EP_E_RUN, "an old-style run of length 0");
                 if (count > w - u) return cur_fail(c, EP_E_RUN, "an old-style run passes the end of its row");
                 for (k = 0; k < count; k++, u++)
-                    if (px) { px[u * 3] = prev[0] | (uint32_t)prev[3] << 8; px[u * 3 + 1] = prev[1] | (uint32_t)prev[3] << 8; px[u * 3 + 2] = prev[2] | (uint32_t)prev[3] << 8; }
+                    if (px) stash_rgbe(px + u * 3, prev);
                 rshift += 8;
                 continue;
             }
             rshift = 0;
             memcpy(prev, p, 4);
             if (p[3] > *emax) *emax = p[3];
-            if (px) { px[u * 3] = p[0] | (uint32_t)p[3] << 8; px[u * 3 + 1] = p[1] | (uint32_t)p[3] << 8; px[u * 3 + 2] = p[2] | (uint32_t)p[3] << 8; }
+            if (px) stash_rgbe(px + u * 3, p);
             u++;
         }
     }

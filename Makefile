@@ -18,7 +18,7 @@ QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 
 PKGS_RUN   := gcc libc6-dev
 PKGS_CHECK := $(PKGS_RUN) libstb-dev clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
-              qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
+              qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev
 
 CORE       := envprobe.c envprobe.h
 HOST_SRC   := port/linux/main.c port/linux/eval.c port/sim/scene.c envprobe.c
@@ -26,7 +26,7 @@ HOST_HDR   := envprobe.h port/linux/eval.h port/sim/scene.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: all run check check-rules check-host check-stb check-maps check-fuzz check-arm check-mcu \
+.PHONY: all run check check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check
 
 all: $(BUILD)/envprobe
@@ -66,6 +66,9 @@ $(BUILD)/host/unit: $(UNIT_DEPS) $(BUILD)/gen-host/golden.h
 $(BUILD)/host/stb: tests/stb.c tests/check.h port/sim/scene.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/stb.c port/sim/scene.c envprobe.c -lstb -lm -o $@
+$(BUILD)/host/healpix: tests/healpix.c tests/check.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) tests/healpix.c envprobe.c -lchealpix -lm -o $@
 $(BUILD)/host/maps: tests/maps.c tests/check.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lm -o $@
@@ -90,6 +93,9 @@ check-host: $(BUILD)/host/unit | deps-check
 check-stb: $(BUILD)/host/stb | deps-check
 	@mkdir -p $(LOGS)
 	@$< $(HDRI) > $(LOGS)/stb.log 2>&1; s=$$?; cat $(LOGS)/stb.log; exit $$s
+check-healpix: $(BUILD)/host/healpix | deps-check
+	@mkdir -p $(LOGS)
+	@$< > $(LOGS)/healpix.log 2>&1; s=$$?; cat $(LOGS)/healpix.log; exit $$s
 check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: measuring Pharr on the maps in $(HDRI) (about 10 s a map)"
@@ -111,9 +117,9 @@ check-mcu: $(BUILD)/mcu/unit.elf | deps-check
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-maps check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
-	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/maps.log \
+	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/maps.log \
 	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600

@@ -6,6 +6,7 @@
  *   2. Fixed-point helpers: bit lengths, 96-bit products, saturation
  *   3. Trigonometry, directions and the Halton sequence
  *   4. Images, luminance and row solid angles
+ *  4b. HEALPix
  *   5. Resampling between equirectangular layouts
  *   6. Radiance .hdr reader
  *   7. Radiance .hdr writer
@@ -187,6 +188,44 @@ void ep_dir_q30(uint32_t theta, uint32_t phi, int32_t d[3])
     d[2] = ep_cos_q30(theta);
 }
 
+/* atan(2^-i) as binary angles, for CORDIC */
+static const uint32_t atan_tab[31] = {
+    536870912u, 316933406u, 167458907u, 85004756u, 42667331u, 21354465u, 10679838u, 5340245u, 2670163u,
+    1335087u, 667544u, 333772u, 166886u, 83443u, 41722u, 20861u, 10430u, 5215u, 2608u, 1304u, 652u,
+    326u, 163u, 81u, 41u, 20u, 10u, 5u, 3u, 1u, 1u};
+
+uint32_t ep_atan2(int32_t y, int32_t x)
+{
+    /* CORDIC vectoring: rotate (x, y) onto the +x axis by ±atan(2^-i), summing the angles.
+       Inputs are scaled up to 2^61 first, so the shifts lose nothing that matters. */
+    int64_t X = x, Y = y, t;
+    uint32_t ang = 0;
+    unsigned i, len;
+    uint64_t m;
+    if (!x && !y) return 0;
+    if (X < 0) { X = -X; Y = -Y; ang = 1u << 31; } /* atan2(y, x) = π + atan2(−y, −x) */
+    m = (uint64_t)(X > (Y < 0 ? -Y : Y) ? X : (Y < 0 ? -Y : Y));
+    len = bitlen64(m);
+    if (len < 60) { X <<= 60 - len; Y *= (int64_t)1 << (60 - len); }
+    for (i = 0; i < 31; i++) {
+        if (Y > 0) { t = X + (Y >> i); Y -= X >> i; X = t; ang += atan_tab[i]; }
+        else if (Y < 0) { t = X - (Y >> i); Y += X >> i; X = t; ang -= atan_tab[i]; }
+    }
+    return ang;
+}
+
+uint32_t ep_isqrt64(uint64_t x)
+{
+    uint64_t r = 0, bit = 1ull << 62;
+    while (bit > x) bit >>= 2;
+    while (bit) {
+        if (x >= r + bit) { x -= r + bit; r = (r >> 1) + bit; }
+        else r >>= 1;
+        bit >>= 2;
+    }
+    return (uint32_t)r;
+}
+
 uint32_t ep_halton_q32(uint32_t i, unsigned base)
 {
     if (base == 2) { /* the radical inverse in base 2 is a bit reversal */
@@ -262,6 +301,124 @@ uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout)
 {
     if (h == 0 || v >= h) return 0;
     return band_share_q31(row_edge(v, h, layout), row_edge(v + 1u, h, layout));
+}
+
+/* ===================================================================== */
+/* 4b. HEALPix                                                            */
+/* ===================================================================== */
+/* The nested scheme of Górski et al., after the formulas of the HEALPix library
+ * (loc2pix and xyf2loc), in fixed point. The faces: 0..3 around the north pole, 4..7
+ * on the equator, 8..11 around the south pole; jrll and jpll give each face's ring and
+ * azimuth offsets. Polar caps measure the distance from the pole by sin(θ/2), which
+ * keeps its precision where 1 − |cos θ| would cancel. */
+
+static const uint8_t hpx_jrll[12] = {2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4};
+static const uint8_t hpx_jpll[12] = {1, 3, 5, 7, 0, 2, 4, 6, 1, 3, 5, 7};
+#define SQRT6_Q30 2630119584u /* √6 · 2^30 */
+
+/* The bits of v spread to the even positions (16 bits in, 32 out) and back. */
+static uint32_t spread_bits(uint32_t v)
+{
+    v &= 0xFFFFu;
+    v = (v | v << 8) & 0x00FF00FFu;
+    v = (v | v << 4) & 0x0F0F0F0Fu;
+    v = (v | v << 2) & 0x33333333u;
+    v = (v | v << 1) & 0x55555555u;
+    return v;
+}
+
+static uint32_t compress_bits(uint32_t v)
+{
+    v &= 0x55555555u;
+    v = (v | v >> 1) & 0x33333333u;
+    v = (v | v >> 2) & 0x0F0F0F0Fu;
+    v = (v | v >> 4) & 0x00FF00FFu;
+    v = (v | v >> 8) & 0x0000FFFFu;
+    return v;
+}
+
+uint32_t ep_hpx_xyf2nest(unsigned order, unsigned face, uint32_t x, uint32_t y)
+{
+    return ((uint32_t)face << (2 * order)) + spread_bits(x) + (spread_bits(y) << 1);
+}
+
+void ep_hpx_nest2xyf(unsigned order, uint32_t pix, unsigned *face, uint32_t *x, uint32_t *y)
+{
+    uint32_t in_face = pix & ((1u << (2 * order)) - 1u);
+    *face = pix >> (2 * order);
+    *x = compress_bits(in_face);
+    *y = compress_bits(in_face >> 1);
+}
+
+uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi)
+{
+    uint64_t nside = 1u << order;
+    int64_t z = ep_cos_q30(theta), za = z < 0 ? -z : z;
+    if (3 * za <= ((int64_t)2 << 30)) {
+        /* equatorial belt: the ascending and descending edge lines through the point, in
+           units of 2^-32: nside·(0.5 + tt) ∓ nside·0.75·z, with tt = φ in quarter turns */
+        uint64_t t1 = nside * (((uint64_t)1 << 29) + phi) * 4;
+        int64_t t2 = (int64_t)nside * 3 * z;
+        uint64_t jp = (uint64_t)((int64_t)t1 - t2) >> 32, jm = (uint64_t)((int64_t)t1 + t2) >> 32;
+        uint64_t ifp = jp >> order, ifm = jm >> order;
+        unsigned face = ifp == ifm ? (unsigned)(ifp | 4) : ifp < ifm ? (unsigned)ifp : (unsigned)(ifm + 8);
+        return ep_hpx_xyf2nest(order, face, (uint32_t)(jm & (nside - 1)), (uint32_t)(nside - (jp & (nside - 1)) - 1));
+    } else {
+        /* polar cap: tmp = nside·sqrt(3(1 − |z|)) = nside·√6·sin(θ'/2), θ' from the nearer pole */
+        unsigned ntt = phi >> 30;
+        uint64_t tp = phi & 0x3FFFFFFFu;
+        uint32_t tq = theta <= (1u << 30) ? theta : (1u << 31) - theta;
+        uint64_t tmp = ((uint64_t)SQRT6_Q30 * (uint32_t)ep_sin_q30(tq >> 1)) >> 30; /* Q2.30 */
+        uint64_t jp = mulshr_u64(tp * nside, (uint32_t)tmp, 60); /* tp·tmp·nside; tmp < √6/2 < 2^32 */
+        uint64_t jm = mulshr_u64(((1u << 30) - tp) * nside, (uint32_t)tmp, 60);
+        if (jp > nside - 1) jp = nside - 1;
+        if (jm > nside - 1) jm = nside - 1;
+        if (z >= 0) return ep_hpx_xyf2nest(order, ntt, (uint32_t)(nside - jm - 1), (uint32_t)(nside - jp - 1));
+        return ep_hpx_xyf2nest(order, ntt + 8, (uint32_t)jp, (uint32_t)jm);
+    }
+}
+
+uint32_t ep_hpx_vec2pix(unsigned order, const int32_t d[3])
+{
+    uint32_t r = ep_isqrt64((uint64_t)((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1]));
+    return ep_hpx_ang2pix(order, ep_atan2((int32_t)r, d[2]), ep_atan2(d[1], d[0]));
+}
+
+void ep_hpx_face_dir(unsigned face, uint32_t fx, uint32_t fy, int32_t d[3], uint32_t *theta_out, uint32_t *phi_out)
+{
+    int64_t jr = ((int64_t)hpx_jrll[face % 12] << 30) - fx - fy, nr, z, tmp;
+    uint32_t sth, phi;
+    if (jr < ((int64_t)1 << 30) || jr > ((int64_t)3 << 30)) {
+        /* a polar cap: nr is the distance from the pole in rings; sinθ = nr·sqrt((2 − nr²/3)/3) */
+        uint64_t nr2;
+        nr = jr < ((int64_t)1 << 30) ? jr : ((int64_t)4 << 30) - jr;
+        nr2 = (uint64_t)(nr * nr); /* Q60 */
+        z = ((int64_t)1 << 30) - (int64_t)((nr2 / 3 + (1u << 29)) >> 30);
+        sth = (uint32_t)(((uint64_t)nr * ep_isqrt64((((uint64_t)2 << 60) - nr2 / 3) / 3) + (1u << 29)) >> 30);
+        if (jr > ((int64_t)3 << 30)) z = -z;
+    } else {
+        nr = (int64_t)1 << 30;
+        z = ((((int64_t)2 << 30) - jr) * 2) / 3;
+        sth = ep_isqrt64((uint64_t)(((int64_t)1 << 60) - z * z));
+    }
+    tmp = (int64_t)hpx_jpll[face % 12] * nr + fx - fy;
+    if (tmp < 0) tmp += (int64_t)8 << 30;
+    if (tmp >= ((int64_t)8 << 30)) tmp -= (int64_t)8 << 30;
+    phi = nr ? (uint32_t)(((uint64_t)tmp << 29) / (uint64_t)nr) : 0; /* φ = (π/4)·tmp/nr; mod 2^32 is mod 2π */
+    d[0] = mul_q30((int32_t)sth, ep_cos_q30(phi));
+    d[1] = mul_q30((int32_t)sth, ep_sin_q30(phi));
+    d[2] = (int32_t)z;
+    if (theta_out) *theta_out = ep_atan2((int32_t)sth, (int32_t)z);
+    if (phi_out) *phi_out = phi;
+}
+
+void ep_hpx_pix2vec(unsigned order, uint32_t pix, int32_t d[3], uint32_t *theta, uint32_t *phi)
+{
+    unsigned face;
+    uint32_t x, y;
+    ep_hpx_nest2xyf(order, pix, &face, &x, &y);
+    /* the centre (x + 0.5) / nside as a fraction of the face, exactly */
+    ep_hpx_face_dir(face, (2 * x + 1) << (29 - order), (2 * y + 1) << (29 - order), d, theta, phi);
 }
 
 /* ===================================================================== */

@@ -83,6 +83,13 @@ int32_t ep_cos_q30(uint32_t angle);
 /* The unit direction for polar angle theta and azimuth phi (binary angles), Q2.30. */
 void ep_dir_q30(uint32_t theta, uint32_t phi, int32_t dir_q30[3]);
 
+/* atan2(y, x) as a binary angle in [0, 2^32) (x, y in any common scale, |x|,|y| < 2^31),
+ * by CORDIC; error ≤ 8 units (1.2e-8 rad). 0 for (0, 0). */
+uint32_t ep_atan2(int32_t y, int32_t x);
+
+/* Integer square root: floor(sqrt(x)). */
+uint32_t ep_isqrt64(uint64_t x);
+
 /* Radical inverse of i in base 2 or 3 (the Halton sequence), Q0.32 in [0, 1). */
 uint32_t ep_halton_q32(uint32_t i, unsigned base);
 
@@ -119,6 +126,32 @@ uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout);
  * that dst covers (a sphere into a hemisphere keeps θ ≤ π/2), to within rounding:
  * half an LSB per pixel and a relative 4e-6 from the row shares. Any sizes, either way. */
 ep_err ep_resample(const ep_image *src, ep_image *dst);
+
+/* ---- HEALPix (Górski et al. 2005), nested scheme, nside = 2^order
+ * Twelve base faces of equal area, each split into nside x nside pixels with face
+ * coordinates (x, y); the nested index is face · nside² + the bits of x and y interleaved
+ * (x in the even bits), so every quad at every level is one contiguous index range. */
+#ifndef EP_HPX_MAX_ORDER
+#define EP_HPX_MAX_ORDER 7     /* nside up to 128: 196608 pixels */
+#endif
+
+uint32_t ep_hpx_xyf2nest(unsigned order, unsigned face, uint32_t x, uint32_t y);
+void ep_hpx_nest2xyf(unsigned order, uint32_t pix, unsigned *face, uint32_t *x, uint32_t *y);
+
+/* The pixel containing direction (theta, phi), binary angles, theta in [0, 2^31]. Agrees with
+ * libchealpix's ang2pix_nest except within about 1e-8 of a pixel edge (tested). */
+uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi);
+
+/* The pixel containing unit direction d (Q2.30). */
+uint32_t ep_hpx_vec2pix(unsigned order, const int32_t d_q30[3]);
+
+/* The direction (Q2.30) of a point of face `face` at face coordinates (fx, fy), each a fraction
+ * of the face's side in Q2.30 ([0, 2^30]); pixel centres, quad centres and jittered points
+ * inside a quad are all such points. Also returns theta and phi (binary angles) if non-NULL. */
+void ep_hpx_face_dir(unsigned face, uint32_t fx_q30, uint32_t fy_q30, int32_t d_q30[3], uint32_t *theta, uint32_t *phi);
+
+/* The centre of a pixel (or of a quad at level `order`), as direction and angles. */
+void ep_hpx_pix2vec(unsigned order, uint32_t pix, int32_t d_q30[3], uint32_t *theta, uint32_t *phi);
 
 /* ---- Radiance .hdr (RGBE) files */
 typedef struct {

@@ -223,6 +223,32 @@ static void test_fixed(void)
 #endif
 }
 
+static void test_healpix(void)
+{
+    TEST("HEALPix: nested index and face coordinates round-trip at every order") {
+        unsigned order, face, f;
+        uint32_t x, y, xx, yy;
+        for (order = 0; order <= EP_HPX_MAX_ORDER; order++)
+            for (face = 0; face < 12; face++) {
+                x = rng() & ((1u << order) - 1); y = rng() & ((1u << order) - 1);
+                ep_hpx_nest2xyf(order, ep_hpx_xyf2nest(order, face, x, y), &f, &xx, &yy);
+                CHECK(f == face && xx == x && yy == y);
+            }
+        CHECK_EQ(ep_hpx_xyf2nest(2, 11, 3, 3), 11 * 16 + 15);
+    }
+    TEST("HEALPix: every centre at nside 16 is a unit vector in its own pixel") {
+        uint32_t pix;
+        for (pix = 0; pix < 12u * 16 * 16; pix++) {
+            int32_t d[3];
+            int64_t n2;
+            ep_hpx_pix2vec(4, pix, d, NULL, NULL);
+            n2 = ((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1] + (int64_t)d[2] * d[2]) >> 30;
+            CHECK_LE(n2 > (1 << 30) ? n2 - (1 << 30) : (1 << 30) - n2, 8);
+            CHECK_EQ(ep_hpx_vec2pix(4, d), pix);
+        }
+    }
+}
+
 /* ---- Radiance files */
 
 /* Builds a w x h file whose rows are flat or RLE by the pattern bits (bit v%8). */
@@ -713,6 +739,7 @@ int main(int argc, char **argv)
     int golden = argc > 1 && strcmp(argv[1], "--golden") == 0;
     test_errors();
     test_fixed();
+    test_healpix();
     test_hdr();
     test_hdr_errors();
     test_resample();

@@ -69,9 +69,9 @@ $(BUILD)/host/stb: tests/stb.c tests/check.h port/sim/scene.c $(CORE)
 $(BUILD)/host/healpix: tests/healpix.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/healpix.c envprobe.c -lchealpix -lm -o $@
-$(BUILD)/host/maps: tests/maps.c tests/check.h port/linux/eval.c $(CORE)
+$(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
-	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lm -o $@
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
 $(BUILD)/fuzz/fuzz_hdr: tests/fuzz_hdr.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_hdr.c envprobe.c -o $@

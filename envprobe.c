@@ -12,6 +12,8 @@
  *   7. Radiance .hdr writer
  *   8. Numbers as text, and light output
  *   9. The Pharr sampler
+ *  10. Maps of light on the HEALPix grid
+ *  11. The Q2-Tree
  */
 #include "envprobe.h"
 
@@ -350,32 +352,60 @@ void ep_hpx_nest2xyf(unsigned order, uint32_t pix, unsigned *face, uint32_t *x, 
     *y = compress_bits(in_face >> 1);
 }
 
-uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi)
+/* What ang2pix needs of θ alone, so that a ring of points at one θ costs little each. */
+typedef struct {
+    unsigned order;
+    int polar;      /* in a polar cap */
+    int64_t z;      /* cos θ, Q2.30 */
+    uint64_t tmp;   /* in a cap: √6 · sin(θ'/2), Q2.30, θ' from the nearer pole */
+} hpx_ring;
+
+static hpx_ring hpx_ring_at(unsigned order, uint32_t theta)
 {
+    hpx_ring r;
+    int64_t za;
+    r.order = order;
+    r.z = ep_cos_q30(theta);
+    za = r.z < 0 ? -r.z : r.z;
+    r.polar = 3 * za > ((int64_t)2 << 30);
+    r.tmp = 0;
+    if (r.polar) {
+        /* nside·sqrt(3(1 − |z|)) = nside·√6·sin(θ'/2): the sine keeps its precision near the pole */
+        uint32_t tq = theta <= (1u << 30) ? theta : (1u << 31) - theta;
+        r.tmp = ((uint64_t)SQRT6_Q30 * (uint32_t)ep_sin_q30(tq >> 1)) >> 30;
+    }
+    return r;
+}
+
+static uint32_t hpx_ring_pix(const hpx_ring *r, uint32_t phi)
+{
+    unsigned order = r->order;
     uint64_t nside = 1u << order;
-    int64_t z = ep_cos_q30(theta), za = z < 0 ? -z : z;
-    if (3 * za <= ((int64_t)2 << 30)) {
+    if (!r->polar) {
         /* equatorial belt: the ascending and descending edge lines through the point, in
            units of 2^-32: nside·(0.5 + tt) ∓ nside·0.75·z, with tt = φ in quarter turns */
         uint64_t t1 = nside * (((uint64_t)1 << 29) + phi) * 4;
-        int64_t t2 = (int64_t)nside * 3 * z;
+        int64_t t2 = (int64_t)nside * 3 * r->z;
         uint64_t jp = (uint64_t)((int64_t)t1 - t2) >> 32, jm = (uint64_t)((int64_t)t1 + t2) >> 32;
         uint64_t ifp = jp >> order, ifm = jm >> order;
         unsigned face = ifp == ifm ? (unsigned)(ifp | 4) : ifp < ifm ? (unsigned)ifp : (unsigned)(ifm + 8);
         return ep_hpx_xyf2nest(order, face, (uint32_t)(jm & (nside - 1)), (uint32_t)(nside - (jp & (nside - 1)) - 1));
     } else {
-        /* polar cap: tmp = nside·sqrt(3(1 − |z|)) = nside·√6·sin(θ'/2), θ' from the nearer pole */
         unsigned ntt = phi >> 30;
         uint64_t tp = phi & 0x3FFFFFFFu;
-        uint32_t tq = theta <= (1u << 30) ? theta : (1u << 31) - theta;
-        uint64_t tmp = ((uint64_t)SQRT6_Q30 * (uint32_t)ep_sin_q30(tq >> 1)) >> 30; /* Q2.30 */
-        uint64_t jp = mulshr_u64(tp * nside, (uint32_t)tmp, 60); /* tp·tmp·nside; tmp < √6/2 < 2^32 */
-        uint64_t jm = mulshr_u64(((1u << 30) - tp) * nside, (uint32_t)tmp, 60);
+        uint64_t jp = mulshr_u64(tp * nside, (uint32_t)r->tmp, 60); /* tp·tmp·nside; tmp < √6/2 < 2^32 */
+        uint64_t jm = mulshr_u64(((1u << 30) - tp) * nside, (uint32_t)r->tmp, 60);
         if (jp > nside - 1) jp = nside - 1;
         if (jm > nside - 1) jm = nside - 1;
-        if (z >= 0) return ep_hpx_xyf2nest(order, ntt, (uint32_t)(nside - jm - 1), (uint32_t)(nside - jp - 1));
+        if (r->z >= 0) return ep_hpx_xyf2nest(order, ntt, (uint32_t)(nside - jm - 1), (uint32_t)(nside - jp - 1));
         return ep_hpx_xyf2nest(order, ntt + 8, (uint32_t)jp, (uint32_t)jm);
     }
+}
+
+uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi)
+{
+    hpx_ring r = hpx_ring_at(order, theta);
+    return hpx_ring_pix(&r, phi);
 }
 
 uint32_t ep_hpx_vec2pix(unsigned order, const int32_t d[3])
@@ -1084,7 +1114,7 @@ static ep_err text_end(ep_text *t, size_t *len)
     return EP_OK;
 }
 
-static const char *method_name(uint8_t m) { return m == EP_METHOD_PHARR ? "pharr" : "unknown"; }
+static const char *method_name(uint8_t m) { return m == EP_METHOD_PHARR ? "pharr" : m == EP_METHOD_Q2TREE ? "q2tree" : "unknown"; }
 
 /* The six numbers of one light, separated by sep3 within a triple and mid between them. */
 static void text_light(ep_text *t, const ep_lightset *ls, const ep_light *l, const char *sep, const char *mid)
@@ -1259,6 +1289,297 @@ ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out)
             c >>= sh; yd >>= sh;
             ratio = yd ? (c << 44) / yd : 0; /* c·2^24/Y·2^20 ≤ 13.9 · 2^20; c < 2^19 */
             l->rgb[ch] = sat_u32(shr_round((uint64_t)y_light * ratio, 20));
+        }
+    }
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 10. Maps of light on the HEALPix grid                                  */
+/* ===================================================================== */
+
+/* log2 x in Q16 (x ≥ 1), by repeated squaring of the normalised mantissa: each square
+ * that passes 2 yields the next bit. Exact to the truncated last bit. */
+static int64_t log2_q16(uint64_t x)
+{
+    unsigned n = bitlen64(x), bit;
+    uint64_t m = n > 32 ? x >> (n - 32) : x << (32 - n); /* [2^31, 2^32): 1.m in Q31 */
+    int64_t r = (int64_t)(n - 1) << 16;
+    for (bit = 1u << 15; bit; bit >>= 1) {
+        m = (m * m) >> 31;
+        if (m >> 32) { m >>= 1; r += bit; }
+    }
+    return r;
+}
+
+static uint32_t hpx_npix(unsigned order) { return 12u << (2 * order); }
+
+/* Points per side of a source pixel: enough that a HEALPix pixel gets about four or more
+ * from the largest source pixels. The largest pixel is the equator's (or a hemisphere's
+ * lowest row); with f its row share, 4·(f/w)/(1/npix) ≤ S² decides S. */
+static unsigned hpx_subsamples(const ep_image *src, unsigned order)
+{
+    uint32_t h = src->h, v = src->layout == EP_HEMISPHERE ? h - 1 : h / 2;
+    uint64_t need = ((uint64_t)ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout) * hpx_npix(order) * 4 / src->w) >> 31;
+    unsigned s = 1;
+    while (s < 8 && (uint64_t)s * s < need + 1) s++;
+    return s;
+}
+
+size_t ep_hpx_map_words(unsigned order, uint16_t src_w)
+{
+    return 7 * ((size_t)hpx_npix(order) + 1) + (size_t)src_w * 8; /* + a table of cos φ, sin φ */
+}
+
+ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words)
+{
+    uint32_t w, h, npix, v, u, i, j, S, S2;
+    unsigned ps, c;
+    uint64_t ytotal = 0, span;
+    int32_t *trig;
+    int e;
+    if (!m || !src || !src->px || !work || src->layout > EP_HEMISPHERE) return EP_E_ARG;
+    if (order > EP_HPX_MAX_ORDER) return EP_E_RANGE;
+    w = src->w; h = src->h;
+    if (!w || !h) return EP_E_SIZE;
+    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if (words < ep_hpx_map_words(order, src->w)) return EP_E_SPACE;
+    npix = hpx_npix(order);
+    m->order = order;
+    m->npix = npix;
+    for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
+    for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
+    memset(work, 0, 7 * ((size_t)npix + 1) * sizeof *work);
+    memset(m->source_sum, 0, sizeof m->source_sum);
+    S = hpx_subsamples(src, order);
+    S2 = S * S;
+    m->subsamples = (uint8_t)S;
+    trig = (int32_t *)(work + 7 * ((size_t)npix + 1));
+    for (u = 0; u < w * S; u++) { /* cos φ and sin φ of every column of points */
+        uint32_t phi = (uint32_t)(((2 * (uint64_t)u + 1) << 31) / ((uint64_t)w * S));
+        trig[2 * u] = ep_cos_q30(phi);
+        trig[2 * u + 1] = ep_sin_q30(phi);
+    }
+    /* a pixel's power is L · share >> ps: the shift keeps every channel's total below 2^63 */
+    ps = bitlen64(w) + 1;
+    for (v = 0; v < h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
+        const uint32_t *row = src->px + (size_t)v * w * 3;
+        for (u = 0; u < w; u++) ytotal += mulshr_u64(luma_q24(row + u * 3), share, 24 + ps);
+    }
+    m->mom_shift = bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; /* Σ (Y >> shift) · |d| < 2^62 */
+    span = src->layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+    for (v = 0; v < h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
+        const uint32_t *row = src->px + (size_t)v * w * 3;
+        for (i = 0; i < S; i++) {
+            uint32_t theta = (uint32_t)(span * (2 * ((uint64_t)v * S + i) + 1) / (2 * (uint64_t)h * S));
+            hpx_ring ring = hpx_ring_at(order, theta);
+            int32_t st = ep_sin_q30(theta), ct = (int32_t)ring.z;
+            for (u = 0; u < w; u++) {
+                const uint32_t *p = row + u * 3;
+                uint64_t pw[4], q[4], r[4];
+                pw[0] = mulshr_u64(p[0], share, ps);
+                pw[1] = mulshr_u64(p[1], share, ps);
+                pw[2] = mulshr_u64(p[2], share, ps);
+                pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+                if (!(pw[0] | pw[1] | pw[2] | pw[3])) continue;
+                for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
+                if (i == 0) for (c = 0; c < 4; c++) m->source_sum[c] += pw[c];
+                for (j = 0; j < S; j++) {
+                    uint32_t k = i * S + j, col = u * S + j; /* point k of S² gets q, plus 1 while k < r */
+                    uint32_t phi = (uint32_t)(((2 * (uint64_t)col + 1) << 31) / ((uint64_t)w * S));
+                    uint32_t pix = hpx_ring_pix(&ring, phi) + 1;
+                    int64_t y;
+                    for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] + (k < r[c]);
+                    y = (int64_t)((q[3] + (k < r[3])) >> m->mom_shift);
+                    m->mom[0][pix] += (y * mul_q30(st, trig[2 * col]) + (1 << 29)) >> 30;
+                    m->mom[1][pix] += (y * mul_q30(st, trig[2 * col + 1]) + (1 << 29)) >> 30;
+                    m->mom[2][pix] += (y * ct + (1 << 29)) >> 30;
+                }
+            }
+        }
+    }
+    for (i = 1; i <= npix; i++) { /* prefix sums, in place */
+        for (c = 0; c < 4; c++) m->sum[c][i] += m->sum[c][i - 1];
+        for (c = 0; c < 3; c++) m->mom[c][i] += m->mom[c][i - 1];
+    }
+    /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
+    m->unit_mant = muldiv_norm(PI_Q30, 1, w, 32, &e);
+    m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 11. The Q2-Tree                                                        */
+/* ===================================================================== */
+/* Algorithm 1: leaves in a max-heap by importance p = L^a · dω^b, compared as logarithms:
+ * log2 p = a·log2 L + b·log2 dω, and dω of a level-j quad is (π/3)·4^-j, so with the common
+ * constant dropped the key is a·log2 L − 2b·j. */
+
+uint32_t ep_q2_count(uint32_t n) { return n <= 12 ? 12 : 12 + (n - 12) / 3 * 3; }
+
+/* The quad's nested range at the map's order. */
+static void q2_range(const ep_hpx_map *m, const ep_q2node *q, uint32_t *lo, uint32_t *hi)
+{
+    unsigned sh = 2 * (m->order - q->level);
+    *lo = q->idx << sh;
+    *hi = (q->idx + 1) << sh;
+}
+
+static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi) { return m->sum[c][hi] - m->sum[c][lo]; }
+
+static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q)
+{
+    uint32_t lo, hi;
+    uint64_t y;
+    q2_range(t->map, q, &lo, &hi);
+    y = q2_sum(t->map, 3, lo, hi);
+    if (!y) return INT64_MIN / 4; /* a dark quad is never worth splitting */
+    return ((t->a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)t->b_q16 * q->level;
+}
+
+/* Heap order: higher importance first; ties to the lower level, then the lower index. */
+static int q2_before(const ep_q2node *a, const ep_q2node *b)
+{
+    if (a->prio != b->prio) return a->prio > b->prio;
+    if (a->level != b->level) return a->level < b->level;
+    return a->idx < b->idx;
+}
+
+static void q2_sift_down(ep_q2node *h, uint32_t n, uint32_t i, int (*before)(const ep_q2node *, const ep_q2node *))
+{
+    for (;;) {
+        uint32_t l = 2 * i + 1, r = l + 1, best = i;
+        ep_q2node t;
+        if (l < n && before(&h[l], &h[best])) best = l;
+        if (r < n && before(&h[r], &h[best])) best = r;
+        if (best == i) return;
+        t = h[i]; h[i] = h[best]; h[best] = t;
+        i = best;
+    }
+}
+
+static void q2_push(ep_q2node *h, uint32_t *n, ep_q2node q)
+{
+    uint32_t i = (*n)++;
+    h[i] = q;
+    while (i && q2_before(&h[i], &h[(i - 1) / 2])) {
+        ep_q2node t = h[i]; h[i] = h[(i - 1) / 2]; h[(i - 1) / 2] = t;
+        i = (i - 1) / 2;
+    }
+}
+
+/* Nested position order (the start of each quad's range at the finest level): the inverse
+ * of "before" for a max-heap used as a sort, so the sorted array ascends. */
+static unsigned q2_sort_order;
+static int q2_later(const ep_q2node *a, const ep_q2node *b)
+{
+    return (a->idx << 2 * (q2_sort_order - a->level)) > (b->idx << 2 * (q2_sort_order - b->level));
+}
+
+ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap)
+{
+    uint32_t want, heap = 0, done = 0, i;
+    if (!t || !m || !nodes || !m->sum[0]) return EP_E_ARG;
+    if (n == 0) return EP_E_ARG;
+    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
+    want = ep_q2_count(n);
+    if (cap < want) return EP_E_SPACE;
+    if (!t->a_q16 && !t->b_q16) { t->a_q16 = 65536; t->b_q16 = 16384; }
+    t->map = m; t->node = nodes; t->cap = cap;
+    for (i = 0; i < 12; i++) {
+        ep_q2node q;
+        q.idx = i; q.level = 0;
+        q.prio = q2_prio(t, &q);
+        q2_push(nodes, &heap, q);
+    }
+    /* split the most important leaf; leaves at full depth retire to the end of the array */
+    while (heap && heap + done < want) {
+        ep_q2node top = nodes[0], child;
+        nodes[0] = nodes[--heap];
+        q2_sift_down(nodes, heap, 0, q2_before);
+        if (top.level >= m->order) { nodes[cap - 1 - done++] = top; continue; }
+        for (i = 0; i < 4; i++) {
+            child.level = (uint8_t)(top.level + 1);
+            child.idx = top.idx * 4 + i;
+            child.prio = q2_prio(t, &child);
+            q2_push(nodes, &heap, child);
+        }
+    }
+    memmove(nodes + heap, nodes + cap - done, done * sizeof *nodes); /* the regions may overlap */
+    t->count = heap + done;
+    /* heapsort into nested order, so lights come out in a fixed spatial order */
+    q2_sort_order = m->order;
+    for (i = t->count / 2; i-- > 0;) q2_sift_down(nodes, t->count, i, q2_later);
+    for (i = t->count; i-- > 1;) {
+        ep_q2node x = nodes[0]; nodes[0] = nodes[i]; nodes[i] = x;
+        q2_sift_down(nodes, i, 0, q2_later);
+    }
+    return EP_OK;
+}
+
+/* A deterministic jitter in [−side/16, side/16) from the quad's identity (a 32-bit mix):
+ * enough to break the grid's regularity; a quarter of the side, at 63 lights a 15° move,
+ * doubled the diffuse error of the centres on the six maps (1.5% to 3.0%). */
+static int32_t q2_jitter(uint32_t idx, unsigned level, unsigned axis, uint32_t side)
+{
+    uint32_t x = idx * 0x9E3779B9u ^ (level * 0x85EBCA6Bu) ^ (axis * 0xC2B2AE35u);
+    x ^= x >> 16; x *= 0x7FEB352Du; x ^= x >> 15; x *= 0x846CA68Bu; x ^= x >> 16;
+    return (int32_t)((uint64_t)x * (side / 8) >> 32) - (int32_t)(side / 16);
+}
+
+ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
+{
+    const ep_hpx_map *m;
+    uint64_t peak = 0;
+    uint32_t i, lo, hi;
+    unsigned c, sh, len;
+    if (!t || !t->map || !t->node || !out || !out->light || placement > EP_PLACE_CENTRE) return EP_E_ARG;
+    if (t->count > out->cap) return EP_E_SPACE;
+    m = t->map;
+    for (i = 0; i < t->count; i++) {
+        q2_range(m, &t->node[i], &lo, &hi);
+        for (c = 0; c < 3; c++) if (q2_sum(m, c, lo, hi) > peak) peak = q2_sum(m, c, lo, hi);
+    }
+    /* one shift for the set, so the largest channel times unit_mant fits 31 bits */
+    len = bitlen64(peak) + 32;
+    sh = len > 31 ? len - 31 : 0;
+    out->rgb_log2 = (int16_t)(m->unit_log2 + (int)sh);
+    out->method = EP_METHOD_Q2TREE;
+    out->count = t->count;
+    for (i = 0; i < t->count; i++) {
+        const ep_q2node *q = &t->node[i];
+        ep_light *l = &out->light[i];
+        int64_t mv[3];
+        uint64_t big = 0;
+        q2_range(m, q, &lo, &hi);
+        for (c = 0; c < 3; c++) l->rgb[c] = (uint32_t)mulshr_u64(q2_sum(m, c, lo, hi), m->unit_mant, sh);
+        for (c = 0; c < 3; c++) {
+            mv[c] = m->mom[c][hi] - m->mom[c][lo];
+            if ((uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]) > big) big = (uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]);
+        }
+        if (placement == EP_PLACE_CENTROID && big) {
+            /* the normalised first moment: scale to 30 bits, then divide by the length */
+            unsigned s = bitlen64(big) > 30 ? bitlen64(big) - 30 : 0;
+            int64_t a = mv[0] / ((int64_t)1 << s), b = mv[1] / ((int64_t)1 << s), z = mv[2] / ((int64_t)1 << s);
+            uint32_t n = ep_isqrt64((uint64_t)(a * a + b * b + z * z));
+            if (n) {
+                l->dir_q30[0] = (int32_t)(a * Q30_ONE / n);
+                l->dir_q30[1] = (int32_t)(b * Q30_ONE / n);
+                l->dir_q30[2] = (int32_t)(z * Q30_ONE / n);
+                continue;
+            }
+        }
+        {
+            unsigned face = q->idx >> (2 * q->level);
+            uint32_t local = q->idx & ((1u << (2 * q->level)) - 1u), side = (1u << 30) >> q->level;
+            uint32_t fx = compress_bits(local) * side + side / 2, fy = compress_bits(local >> 1) * side + side / 2;
+            if (placement == EP_PLACE_CENTRE) {
+                fx = (uint32_t)((int32_t)fx + q2_jitter(q->idx, q->level, 0, side));
+                fy = (uint32_t)((int32_t)fy + q2_jitter(q->idx, q->level, 1, side));
+            }
+            ep_hpx_face_dir(face, fx, fy, l->dir_q30, NULL, NULL);
         }
     }
     return EP_OK;

@@ -197,7 +197,7 @@ typedef struct {
     uint32_t rgb[3];    /* power of the region, q * 2^rgb_log2 radiance·sr */
 } ep_light;
 
-enum { EP_METHOD_PHARR = 0 };
+enum { EP_METHOD_PHARR = 0, EP_METHOD_Q2TREE = 1 };
 
 typedef struct {
     ep_light *light;    /* cap entries, owned by the caller */
@@ -245,6 +245,69 @@ ep_err ep_pharr_build(ep_pharr *p, const ep_image *im, uint32_t *work, size_t wo
  * carries an equal share of the luminance power and the colour of its pixel;
  * out->rgb_log2 is set so the largest channel fits. */
 ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out);
+
+/* ---- HEALPix maps of light */
+/* A map of light on the HEALPix grid, as nested-order prefix sums: the power of any quad at
+ * any level is one subtraction, since a quad is one contiguous range of nested indices (a
+ * prefix array over that order serves all levels at once, where per-face 2-D summed-area
+ * tables would need the quad's four corners and a mapping from nested to (x, y)).
+ * Held per pixel: R, G, B and luminance power, and the first moments Y·d of luminance
+ * (d the direction of the light) for energy centroids. */
+typedef struct {
+    unsigned order;     /* nside = 2^order */
+    uint32_t npix;      /* 12 · 4^order */
+    uint64_t *sum[4];   /* R, G, B, Y: npix + 1 prefix sums each, sum[c][i] = Σ_{j<i} power */
+    int64_t *mom[3];    /* x, y, z: npix + 1 prefix sums of (Y >> mom_shift) · d (Q2.30) */
+    unsigned mom_shift;
+    uint32_t unit_mant; /* one unit of sum is unit_mant · 2^unit_log2 radiance·sr */
+    int16_t unit_log2;
+    uint8_t subsamples; /* each source pixel was split into subsamples² points */
+    uint64_t source_sum[4]; /* Σ over the source of its integer L·dω per channel; equals sum[c][npix] */
+} ep_hpx_map;
+
+/* 64-bit words of work memory for a map at this order from sources up to src_w wide. */
+size_t ep_hpx_map_words(unsigned order, uint16_t src_w);
+
+/* Maps an equirectangular image (sphere or hemisphere) onto the HEALPix grid. Each source
+ * pixel's power L·dω, an integer, is split into S x S points spread evenly over the pixel
+ * (S from 1 to 8, so that a HEALPix pixel receives about four points or more), in shares
+ * that add up to that integer exactly; each point goes to the pixel that contains it. So
+ * the grid's integer sum equals the source's, to the unit. O(w·h·S²). work is owned by the
+ * caller and holds the sums for as long as the map is used. */
+ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words);
+
+/* ---- Q2-Tree (Wan et al. 2005; the paper's Algorithm 1) */
+typedef struct {
+    int64_t prio;   /* importance, a log2 in Q16: a·log2 L − 2b·level (the constant of dω dropped) */
+    uint32_t idx;   /* nested index of the quad at its level: face · 4^level + position */
+    uint8_t level;  /* 0 for the 12 base quads .. the map's order */
+} ep_q2node;
+
+typedef struct {
+    const ep_hpx_map *map;
+    ep_q2node *node;     /* the leaves, in nested order after a build; owned by the caller */
+    uint32_t cap, count; /* capacity and leaves in use */
+    int32_t a_q16, b_q16;/* importance p = L^a · dω^b; 65536 and 16384 (a = 1, b = 1/4) by default */
+} ep_q2tree;
+
+enum { EP_PLACE_CENTROID = 0, EP_PLACE_CENTRE = 1 };
+
+/* The leaf count a request for n lights gives: counts go 12 + 3k, and n is rounded down
+ * (never more lights than asked), with 12 at the least. */
+uint32_t ep_q2_count(uint32_t n);
+
+/* Builds the tree over m: from the 12 base quads, splits the leaf of highest importance into
+ * its four children until ep_q2_count(n) leaves exist; a leaf at the map's order is never
+ * split (so a request beyond 12 · 4^order stops there). Ties go to the lower level, then the
+ * lower index, so the result is one and the same everywhere. O(n log n) with a heap in
+ * nodes (cap entries, at least ep_q2_count(n)). a_q16 and b_q16 must be set (or 0 for the
+ * defaults) before the call. */
+ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap);
+
+/* One light per leaf, in the leaves' order: rgb the quad's integrated power; the direction
+ * its energy centroid (the normalised first moment; the centre where a quad holds no light),
+ * or its centre moved by a deterministic jitter of up to 1/16 of the quad's side. */
+ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
 
 #ifdef __cplusplus
 }

@@ -11,6 +11,7 @@
 
 #define EP_STR2(x) #x
 #define EP_STR(x) EP_STR2(x)
+#define EP_HPX_MAX_ORDER_NSIDE 128
 
 static const char usage[] =
     "usage: envprobe COMMAND [options]\n"
@@ -18,9 +19,12 @@ static const char usage[] =
     "commands:\n"
     "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
     "  lights [options] FILE.hdr     directional lights to stdout\n"
-    "      --method pharr            the sampler (pharr; more arrive with later issues)\n"
+    "      --method pharr|q2tree     the sampler (default pharr)\n"
     "      -n N                      number of lights, 1..65536 (default 64)\n"
     "      --format csv|json         output form (default csv)\n"
+    "      --placement centroid|centre  q2tree: a light at each quad's energy centroid\n"
+    "                                (default) or at its jittered centre, as in the paper\n"
+    "      --nside K                 q2tree: HEALPix resolution, a power of two to 128 (default 64)\n"
     "      --hemisphere              sample the upper hemisphere only, as the paper's\n"
     "                                360x90 polar probe (--probe WxH to change its size)\n"
     "  eval [--hemisphere] FILE.hdr LIGHTS.csv\n"
@@ -117,21 +121,43 @@ static int to_probe(ep_image *im, unsigned pw, unsigned ph)
     return 0;
 }
 
-static int sample(const ep_image *im, const char *method, long n, ep_lightset *ls)
+/* Sampler options the command line can set. */
+typedef struct {
+    const char *method;  /* pharr or q2tree */
+    int placement;       /* EP_PLACE_* */
+    unsigned order;      /* HEALPix order: nside = 2^order */
+} sample_opts;
+
+static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
 {
-    ep_pharr ph;
-    size_t words = ep_pharr_work_words(im->w, im->h);
-    uint32_t *work;
     ep_err e;
-    if (strcmp(method, "pharr") != 0) return fail("unknown method '%s' (available: pharr)%s", method, "");
-    work = malloc(words * sizeof *work);
     ls->light = malloc((size_t)n * sizeof *ls->light);
     ls->cap = (uint32_t)n;
     ls->frame = 0;
-    if (!work || !ls->light) { free(work); return fail("%s%s", "out of memory", ""); }
-    e = ep_pharr_build(&ph, im, work, words);
-    if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
-    free(work);
+    if (!ls->light) return fail("%s%s", "out of memory", "");
+    if (!strcmp(o->method, "pharr")) {
+        ep_pharr ph;
+        size_t words = ep_pharr_work_words(im->w, im->h);
+        uint32_t *work = malloc(words * sizeof *work);
+        if (!work) return fail("%s%s", "out of memory", "");
+        e = ep_pharr_build(&ph, im, work, words);
+        if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
+        free(work);
+    } else if (!strcmp(o->method, "q2tree")) {
+        ep_hpx_map map;
+        ep_q2tree t = {0};
+        size_t words = ep_hpx_map_words(o->order, im->w);
+        uint64_t *work = malloc(words * sizeof *work);
+        ep_q2node *nodes = malloc((size_t)n * sizeof *nodes);
+        if (!work || !nodes) { free(work); free(nodes); return fail("%s%s", "out of memory", ""); }
+        e = ep_hpx_map_build(&map, im, o->order, work, words);
+        if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
+        if (e == EP_OK) e = ep_q2_lights(&t, (uint8_t)o->placement, ls);
+        free(work);
+        free(nodes);
+    } else {
+        return fail("unknown method '%s' (available: pharr, q2tree)%s", o->method, "");
+    }
     if (e != EP_OK) return fail("sampling: %s%s", ep_strerror(e), "");
     return 0;
 }
@@ -176,13 +202,26 @@ static int cmd_info(int argc, char **argv)
 
 static int cmd_lights(int argc, char **argv)
 {
-    const char *method = "pharr", *path = NULL;
+    const char *path = NULL;
+    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6};
     long n = 64, pw = 360, ph = 90;
     int json = 0, hemi = 0, i, r;
     ep_image im;
     ep_lightset ls;
     for (i = 0; i < argc; i++) {
-        if (!strcmp(argv[i], "--method") && i + 1 < argc) method = argv[++i];
+        if (!strcmp(argv[i], "--method") && i + 1 < argc) o.method = argv[++i];
+        else if (!strcmp(argv[i], "--placement") && i + 1 < argc) {
+            i++;
+            if (!strcmp(argv[i], "centroid")) o.placement = EP_PLACE_CENTROID;
+            else if (!strcmp(argv[i], "centre") || !strcmp(argv[i], "center")) o.placement = EP_PLACE_CENTRE;
+            else return fail("--placement is centroid or centre, not '%s'%s", argv[i], "");
+        } else if (!strcmp(argv[i], "--nside") && i + 1 < argc) {
+            long ns;
+            i++;
+            if (!parse_count(argv[i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1)))
+                return fail("--nside is a power of two from 1 to " EP_STR(EP_HPX_MAX_ORDER_NSIDE) ", not '%s'%s", argv[i], "");
+            for (o.order = 0; (1L << o.order) < ns; o.order++) {}
+        }
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
             if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536, not '%s'%s", argv[i], "");
         } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
@@ -201,7 +240,7 @@ static int cmd_lights(int argc, char **argv)
     if (!path) return fail("lights needs a FILE.hdr (see --help)%s%s", "", "");
     if (load_hdr(path, &im)) return 1;
     if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
-    r = sample(&im, method, n, &ls);
+    r = sample(&im, &o, n, &ls);
     if (!r) r = print_lights(&ls, json);
     free(ls.light);
     free(im.px);
@@ -301,7 +340,10 @@ static int cmd_demo(int argc, char **argv)
     if (!im.px) return fail("%s%s", "out of memory", "");
     ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
     scene_render(&im, 0);
-    if (sample(&im, "pharr", n, &ls)) { free(im.px); return 1; }
+    {
+        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6};
+        if (sample(&im, &o, n, &ls)) { free(im.px); return 1; }
+    }
     fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);
     print_lights(&ls, 0);
     el = malloc(sizeof *el * ls.count);

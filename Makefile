@@ -52,7 +52,7 @@ $(BUILD)/gen/probe_data.h: $(BUILD)/gen/probe.hdr tests/bin2c.sh
 	sh tests/bin2c.sh $< ep_probe_hdr > $@
 $(BUILD)/gen-host/golden.h:
 	@mkdir -p $(BUILD)/gen-host
-	printf '#define EP_GOLDEN_PIXELS 0u\n#define EP_GOLDEN_LIGHTS 0u\n#define EP_GOLDEN_PROBE 0u\n' > $@
+	printf '#define EP_GOLDEN_PIXELS 0u\n#define EP_GOLDEN_LIGHTS 0u\n#define EP_GOLDEN_PROBE 0u\n#define EP_GOLDEN_Q2 0u\n' > $@
 $(BUILD)/host/unit-plain: $(UNIT_DEPS) $(BUILD)/gen-host/golden.h
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -DEP_TEST_FLOAT -I$(BUILD)/gen-host -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@

@@ -1561,8 +1561,15 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
         }
         if (placement == EP_PLACE_CENTROID && big) {
             /* the normalised first moment: scale to 30 bits, then divide by the length */
-            unsigned s = bitlen64(big) > 30 ? bitlen64(big) - 30 : 0;
-            int64_t a = mv[0] / ((int64_t)1 << s), b = mv[1] / ((int64_t)1 << s), z = mv[2] / ((int64_t)1 << s);
+            unsigned bl = bitlen64(big);
+            int64_t a, b, z;
+            if (bl > 30) {
+                int64_t div = (int64_t)1 << (bl - 30);
+                a = mv[0] / div; b = mv[1] / div; z = mv[2] / div;
+            } else { /* dim quads have small moments: scale up, or the length keeps few bits */
+                int64_t mul = (int64_t)1 << (30 - bl);
+                a = mv[0] * mul; b = mv[1] * mul; z = mv[2] * mul;
+            }
             uint32_t n = ep_isqrt64((uint64_t)(a * a + b * b + z * z));
             if (n) {
                 l->dir_q30[0] = (int32_t)(a * Q30_ONE / n);

@@ -577,7 +577,9 @@ static void test_resample(void)
 #endif
 }
 
-static ep_light lights[1024], lights2[1024];
+static ep_light lights[512], lights2[512];
+static uint64_t hpx_work[7 * (12 * 16 + 1) + MAXW * 8]; /* ep_hpx_map_words(2, MAXW) */
+static ep_q2node q2nodes[256];
 static uint32_t work[MAXW * MAXH + 2 * MAXH];
 
 /* A small procedural sky: a sun, a window-like patch and a blue gradient. Integer only. */
@@ -596,7 +598,101 @@ static void small_scene(ep_image *im, uint16_t w, uint16_t h)
     im->scale_log2 = -12;
 }
 
-static uint32_t hashes[3]; /* decoded scene pixels, Pharr lights, embedded probe lights */
+static uint32_t hashes[4]; /* decoded scene pixels, Pharr lights, embedded probe lights */
+
+/* floor(a · b / 2^s) for a < 2^64, b < 2^32, without 128-bit types. */
+static uint64_t mulshr_test(uint64_t a, uint32_t b, unsigned s)
+{
+    uint64_t lo = (a & 0xFFFFFFFFu) * b, hi = (a >> 32) * b; /* a·b = hi·2^32 + lo */
+    uint64_t mid = (hi & 0xFFFFFFFFu) + (lo >> 32);           /* bits 32..64+ */
+    uint64_t top = (hi >> 32) + (mid >> 32);                  /* bits 64.. */
+    uint64_t low = (mid & 0xFFFFFFFFu) << 32 | (lo & 0xFFFFFFFFu);
+    if (s >= 64) return top >> (s - 64);
+    return s ? (top << (64 - s)) | (low >> s) : low;
+}
+
+static void test_q2tree(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t;
+    ep_lightset ls;
+    uint32_t i;
+    ls.light = lights; ls.cap = 512;
+    small_scene(&im, 64, 32);
+    TEST("HEALPix map: the grid's integer power equals the source's, exactly") {
+        unsigned c;
+        CHECK_EQ(ep_hpx_map_words(2, 64), sizeof hpx_work / sizeof hpx_work[0]);
+        CHECK_EQ(ep_hpx_map_build(&m, &im, 2, hpx_work, 100), EP_E_SPACE);
+        CHECK_EQ(ep_hpx_map_build(&m, &im, EP_HPX_MAX_ORDER + 1, hpx_work, 1u << 30), EP_E_RANGE);
+        CHECK_EQ(ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]), EP_OK);
+        for (c = 0; c < 4; c++) { CHECK(m.sum[c][m.npix] == m.source_sum[c]); CHECK(m.source_sum[c] > 0); }
+        CHECK_EQ(m.npix, 192);
+    }
+    TEST("Q2-Tree: counts go 12 + 3k, leaves tile the sphere in nested order, power is kept") {
+        static const uint32_t asks[] = {1, 12, 13, 14, 15, 63, 64, 100};
+        unsigned k;
+        for (k = 0; k < sizeof asks / sizeof asks[0]; k++) {
+            uint64_t cover = 0;
+            t.a_q16 = t.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&t, &m, asks[k], q2nodes, 256), EP_OK);
+            CHECK_EQ(t.count, ep_q2_count(asks[k]));
+            CHECK_EQ(t.count % 3, 0);
+            for (i = 0; i < t.count; i++) {
+                uint32_t lo = t.node[i].idx << 2 * (2 - t.node[i].level);
+                CHECK_EQ(lo, cover); /* sorted, disjoint and without gaps */
+                cover = lo + (1u << 2 * (2 - t.node[i].level));
+            }
+            CHECK_EQ(cover, 192);
+        }
+        CHECK_EQ(ep_q2_count(64), 63);
+        CHECK_EQ(ep_q2_count(256), 255);
+        CHECK_EQ(ep_q2_count(5), 12);
+    }
+    TEST("Q2-Tree: a leaf at full depth is never split; a request beyond the grid stops at it") {
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&t, &m, 255, q2nodes, 256), EP_OK);
+        CHECK_EQ(t.count, 192);
+        for (i = 0; i < t.count; i++) CHECK_EQ(t.node[i].level, 2);
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 62), EP_E_SPACE);
+    }
+    TEST("Q2-Tree: lights carry the quads' power; centroids and centres are unit vectors") {
+        unsigned p, c;
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
+        for (p = 0; p < 2; p++) {
+            uint64_t tot[3] = {0, 0, 0};
+            CHECK_EQ(ep_q2_lights(&t, (uint8_t)p, &ls), EP_OK);
+            CHECK_EQ(ls.method, EP_METHOD_Q2TREE);
+            for (i = 0; i < ls.count; i++) {
+                const int32_t *d = ls.light[i].dir_q30;
+                int64_t n2 = ((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1] + (int64_t)d[2] * d[2]) >> 30;
+                CHECK_LE(n2 > (1 << 30) ? n2 - (1 << 30) : (1 << 30) - n2, 64);
+                for (c = 0; c < 3; c++) tot[c] += ls.light[i].rgb[c];
+            }
+            /* Σ rgb against the map's total at the set's scale, floor(S · unit_mant / 2^sh): each
+               light rounds down by less than one of its units */
+            for (c = 0; c < 3; c++) {
+                int sh = ls.rgb_log2 - m.unit_log2;
+                uint64_t want = mulshr_test(m.sum[c][m.npix], m.unit_mant, (unsigned)sh);
+                CHECK(sh >= 0 && sh < 96);
+                CHECK(tot[c] <= want && tot[c] + ls.count >= want);
+            }
+        }
+    }
+    TEST("Q2-Tree: bit-exact across platforms, and the same on a rebuild") {
+        uint32_t h1;
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
+        CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+        h1 = hash32(hash32(2166136261u, lights, 63 * sizeof lights[0]), &ls.rgb_log2, sizeof ls.rgb_log2);
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
+        CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+        hashes[3] = hash32(hash32(2166136261u, lights, 63 * sizeof lights[0]), &ls.rgb_log2, sizeof ls.rgb_log2);
+        CHECK_EQ(h1, hashes[3]);
+        if (EP_GOLDEN_Q2) CHECK_EQ(hashes[3], EP_GOLDEN_Q2);
+    }
+}
 
 static void test_embedded_probe(void)
 {
@@ -610,7 +706,7 @@ static void test_embedded_probe(void)
         CHECK_EQ(im.w, 64);
         CHECK_EQ(im.h, 32);
         CHECK_EQ(info.rle_rows, 1);
-        ls.light = lights; ls.cap = 1024;
+        ls.light = lights; ls.cap = 512;
         CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
         CHECK_EQ(ep_pharr_sample(&ph, 64, &ls), EP_OK);
         y0 = ep_luminance(lights[0].rgb);
@@ -631,7 +727,7 @@ static void test_pharr(void)
     ep_image im;
     ep_pharr ph;
     ep_lightset ls;
-    ls.light = lights; ls.cap = 1024; ls.frame = 7;
+    ls.light = lights; ls.cap = 512; ls.frame = 7;
     small_scene(&im, 64, 32);
     TEST("Pharr builds and samples; every light carries 1/n of the luminance power") {
         uint32_t i;
@@ -648,7 +744,7 @@ static void test_pharr(void)
     TEST("Pharr is deterministic, and a local change moves distant lights (the paper's finding)") {
         ep_lightset ls2;
         uint32_t i, moved = 0;
-        ls2.light = lights2; ls2.cap = 1024;
+        ls2.light = lights2; ls2.cap = 512;
         CHECK_EQ(ep_pharr_sample(&ph, 256, &ls2), EP_OK);
         CHECK(memcmp(lights, lights2, 256 * sizeof lights[0]) == 0);
         px_a[(28 * 64 + 5) * 3 + 1] += 3000000u; /* a lamp switches on near the nadir */
@@ -666,7 +762,7 @@ static void test_pharr(void)
         ls.cap = 10;
         CHECK_EQ(ep_pharr_sample(&ph, 11, &ls), EP_E_SPACE);
         CHECK_EQ(ep_pharr_sample(&ph, 0, &ls), EP_E_ARG);
-        ls.cap = 1024;
+        ls.cap = 512;
         CHECK_EQ(ep_pharr_build(&ph, &im, work, 100), EP_E_SPACE);
         ep_image_init(&dark, px_b, MAXW * MAXH, 8, 4, EP_SPHERE);
         CHECK_EQ(ep_pharr_build(&pd, &dark, work, sizeof work / sizeof work[0]), EP_E_EMPTY);
@@ -729,7 +825,7 @@ static void test_pharr(void)
         CHECK(worst_a < 2 * TWIN_PI / 64); /* a point on a CDF step may land one pixel over */
         free(ls.light);
         free(ref);
-        ls.light = lights; ls.cap = 1024;
+        ls.light = lights; ls.cap = 512;
     }
 #endif
 }
@@ -745,9 +841,10 @@ int main(int argc, char **argv)
     test_resample();
     test_pharr();
     test_embedded_probe();
+    test_q2tree();
     if (golden) { /* the header the ARM builds compare against */
-        printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n",
-               (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2]);
+        printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
+               (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);
         return check_failed ? 1 : 0;
     }
     return check_summary("unit");

@@ -72,9 +72,9 @@ $(BUILD)/host/healpix: tests/healpix.c tests/check.h $(CORE)
 $(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
-$(BUILD)/fuzz/fuzz_hdr: tests/fuzz_hdr.c $(CORE)
+$(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
-	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_hdr.c envprobe.c -o $@
+	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
 $(BUILD)/arm/unit: $(UNIT_DEPS) $(BUILD)/gen/golden.h
 	@mkdir -p $(BUILD)/arm
 	$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_TEST_FLOAT -DEP_SUITE='"unit-arm"' -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
@@ -100,13 +100,16 @@ check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: measuring Pharr on the maps in $(HDRI) (about 10 s a map)"
 	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
-check-fuzz: $(BUILD)/fuzz/fuzz_hdr | deps-check
-	@mkdir -p $(LOGS) $(BUILD)/fuzz/corpus
-	@echo "fuzz: $(FUZZ_SECONDS) s of libFuzzer on the Radiance reader"
-	@$< -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(BUILD)/fuzz/corpus tests/corpus/hdr > $(LOGS)/fuzz.log 2>&1; s=$$?; \
-	  tail -n 3 $(LOGS)/fuzz.log; \
-	  if [ $$s -eq 0 ]; then echo "fuzz-hdr: 1 passed, 0 failed" | tee -a $(LOGS)/fuzz.log; \
-	  else echo "fuzz-hdr: 0 passed, 1 failed (crash input saved in the working directory)" | tee -a $(LOGS)/fuzz.log; exit 1; fi
+# each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
+check-fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2 | deps-check
+	@mkdir -p $(LOGS)
+	@rm -f $(LOGS)/fuzz.log; fails=0; for t in hdr q2; do \
+	  mkdir -p $(BUILD)/fuzz/corpus-$$t; \
+	  echo "fuzz: $(FUZZ_SECONDS) s of libFuzzer on the $$t parser"; \
+	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t > $(LOGS)/fuzz-$$t.log 2>&1 \
+	    && echo "  fuzz $$t: $$(grep -c '' $(LOGS)/fuzz-$$t.log) log lines, no crash" \
+	    || { fails=$$((fails + 1)); tail -n 20 $(LOGS)/fuzz-$$t.log; echo "  fuzz $$t: CRASH (input saved in the working directory)"; }; \
+	done; echo "fuzz: $$((2 - fails)) passed, $$fails failed" | tee $(LOGS)/fuzz.log; [ $$fails -eq 0 ]
 check-arm: $(BUILD)/arm/unit | deps-check
 	@mkdir -p $(LOGS)
 	@$(QEMU_ARM) $< > $(LOGS)/unit-arm.log 2>&1; s=$$?; cat $(LOGS)/unit-arm.log; exit $$s
@@ -123,9 +126,9 @@ check: deps-check
 	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
-fuzz: $(BUILD)/fuzz/fuzz_hdr
-	@mkdir -p $(BUILD)/fuzz/corpus
-	$< -max_total_time=$(FUZZ_SECONDS) $(BUILD)/fuzz/corpus tests/corpus/hdr
+fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2
+	@for t in hdr q2; do mkdir -p $(BUILD)/fuzz/corpus-$$t; \
+	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t || exit 1; done
 
 # text/data/bss of the core for Cortex-M3 and Cortex-A8, and the RAM of the default context
 size: | deps-check

@@ -14,6 +14,7 @@
  *   9. The Pharr sampler
  *  10. Maps of light on the HEALPix grid
  *  11. The Q2-Tree
+ *  12. The compact tree
  */
 #include "envprobe.h"
 
@@ -1529,12 +1530,62 @@ static int32_t q2_jitter(uint32_t idx, unsigned level, unsigned axis, uint32_t s
     return (int32_t)((uint64_t)x * (side / 8) >> 32) - (int32_t)(side / 16);
 }
 
+/* One light from a quad's sums: rgb at the set's shift, direction by placement. */
+static void q2_light(const uint64_t sum[3], const int64_t mv[3], uint32_t idx, unsigned level, uint8_t placement,
+                     uint32_t unit_mant, unsigned sh, ep_light *l)
+{
+    uint64_t big = 0;
+    unsigned c;
+    for (c = 0; c < 3; c++) l->rgb[c] = (uint32_t)mulshr_u64(sum[c], unit_mant, sh);
+    for (c = 0; c < 3; c++) {
+        uint64_t a = (uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]);
+        if (a > big) big = a;
+    }
+    if (placement == EP_PLACE_CENTROID && big) {
+        /* the normalised first moment: scale to 30 bits, then divide by the length */
+        unsigned bl = bitlen64(big);
+        int64_t a, b, z;
+        uint32_t n;
+        if (bl > 30) {
+            int64_t div = (int64_t)1 << (bl - 30);
+            a = mv[0] / div; b = mv[1] / div; z = mv[2] / div;
+        } else { /* dim quads have small moments: scale up, or the length keeps few bits */
+            int64_t mul = (int64_t)1 << (30 - bl);
+            a = mv[0] * mul; b = mv[1] * mul; z = mv[2] * mul;
+        }
+        n = ep_isqrt64((uint64_t)(a * a + b * b + z * z));
+        if (n) {
+            l->dir_q30[0] = (int32_t)(a * Q30_ONE / n);
+            l->dir_q30[1] = (int32_t)(b * Q30_ONE / n);
+            l->dir_q30[2] = (int32_t)(z * Q30_ONE / n);
+            return;
+        }
+    }
+    {
+        unsigned face = idx >> (2 * level);
+        uint32_t local = idx & ((1u << (2 * level)) - 1u), side = (1u << 30) >> level;
+        uint32_t fx = compress_bits(local) * side + side / 2, fy = compress_bits(local >> 1) * side + side / 2;
+        if (placement == EP_PLACE_CENTRE) {
+            fx = (uint32_t)((int32_t)fx + q2_jitter(idx, level, 0, side));
+            fy = (uint32_t)((int32_t)fy + q2_jitter(idx, level, 1, side));
+        }
+        ep_hpx_face_dir(face, fx, fy, l->dir_q30, NULL, NULL);
+    }
+}
+
+/* The one shift of a light set: the largest channel times unit_mant fits 31 bits. */
+static unsigned q2_set_shift(uint64_t peak)
+{
+    unsigned len = bitlen64(peak) + 32;
+    return len > 31 ? len - 31 : 0;
+}
+
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
 {
     const ep_hpx_map *m;
     uint64_t peak = 0;
     uint32_t i, lo, hi;
-    unsigned c, sh, len;
+    unsigned c, sh;
     if (!t || !t->map || !t->node || !out || !out->light || placement > EP_PLACE_CENTRE) return EP_E_ARG;
     if (t->count > out->cap) return EP_E_SPACE;
     m = t->map;
@@ -1542,52 +1593,192 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
         q2_range(m, &t->node[i], &lo, &hi);
         for (c = 0; c < 3; c++) if (q2_sum(m, c, lo, hi) > peak) peak = q2_sum(m, c, lo, hi);
     }
-    /* one shift for the set, so the largest channel times unit_mant fits 31 bits */
-    len = bitlen64(peak) + 32;
-    sh = len > 31 ? len - 31 : 0;
+    sh = q2_set_shift(peak);
     out->rgb_log2 = (int16_t)(m->unit_log2 + (int)sh);
     out->method = EP_METHOD_Q2TREE;
     out->count = t->count;
     for (i = 0; i < t->count; i++) {
-        const ep_q2node *q = &t->node[i];
-        ep_light *l = &out->light[i];
+        uint64_t sum[3];
         int64_t mv[3];
-        uint64_t big = 0;
-        q2_range(m, q, &lo, &hi);
-        for (c = 0; c < 3; c++) l->rgb[c] = (uint32_t)mulshr_u64(q2_sum(m, c, lo, hi), m->unit_mant, sh);
-        for (c = 0; c < 3; c++) {
-            mv[c] = m->mom[c][hi] - m->mom[c][lo];
-            if ((uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]) > big) big = (uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]);
-        }
-        if (placement == EP_PLACE_CENTROID && big) {
-            /* the normalised first moment: scale to 30 bits, then divide by the length */
-            unsigned bl = bitlen64(big);
-            int64_t a, b, z;
-            if (bl > 30) {
-                int64_t div = (int64_t)1 << (bl - 30);
-                a = mv[0] / div; b = mv[1] / div; z = mv[2] / div;
-            } else { /* dim quads have small moments: scale up, or the length keeps few bits */
-                int64_t mul = (int64_t)1 << (30 - bl);
-                a = mv[0] * mul; b = mv[1] * mul; z = mv[2] * mul;
-            }
-            uint32_t n = ep_isqrt64((uint64_t)(a * a + b * b + z * z));
-            if (n) {
-                l->dir_q30[0] = (int32_t)(a * Q30_ONE / n);
-                l->dir_q30[1] = (int32_t)(b * Q30_ONE / n);
-                l->dir_q30[2] = (int32_t)(z * Q30_ONE / n);
-                continue;
-            }
-        }
-        {
-            unsigned face = q->idx >> (2 * q->level);
-            uint32_t local = q->idx & ((1u << (2 * q->level)) - 1u), side = (1u << 30) >> q->level;
-            uint32_t fx = compress_bits(local) * side + side / 2, fy = compress_bits(local >> 1) * side + side / 2;
-            if (placement == EP_PLACE_CENTRE) {
-                fx = (uint32_t)((int32_t)fx + q2_jitter(q->idx, q->level, 0, side));
-                fy = (uint32_t)((int32_t)fy + q2_jitter(q->idx, q->level, 1, side));
-            }
-            ep_hpx_face_dir(face, fx, fy, l->dir_q30, NULL, NULL);
+        q2_range(m, &t->node[i], &lo, &hi);
+        for (c = 0; c < 3; c++) { sum[c] = q2_sum(m, c, lo, hi); mv[c] = m->mom[c][hi] - m->mom[c][lo]; }
+        q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[i]);
+    }
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 12. The compact tree                                                   */
+/* ===================================================================== */
+/* Values are the map's sums shifted right so the brightest leaf fits 32 bits (2^-32 of it
+ * is the resolution), then written as varints: a dim leaf costs a byte or two. */
+/* Both the writer and the parser walk the tree in pre-order without recursion: from a node,
+ * the next is its first child (when split), else its next sibling, climbing while the
+ * node is a fourth child; the walk ends after base quad 11. */
+
+/* The node after (level, idx) when it is not split; 0 at the end of the walk. */
+static int q2_walk_next(unsigned *level, uint32_t *idx)
+{
+    while (*level > 0 && (*idx & 3) == 3) { (*level)--; *idx >>= 2; }
+    (*idx)++;
+    return !(*level == 0 && *idx >= 12);
+}
+
+static void out_u32le(ep_out *o, uint32_t v)
+{
+    uint8_t b[4];
+    b[0] = (uint8_t)v; b[1] = (uint8_t)(v >> 8); b[2] = (uint8_t)(v >> 16); b[3] = (uint8_t)(v >> 24);
+    out_bytes(o, b, 4);
+}
+
+static void out_varint(ep_out *o, uint64_t v)
+{
+    uint8_t b[10];
+    size_t n = 0;
+    do { b[n] = (uint8_t)(v & 0x7F); v >>= 7; if (v) b[n] |= 0x80; n++; } while (v);
+    out_bytes(o, b, n);
+}
+
+ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx)
+{
+    const ep_hpx_map *m;
+    ep_out o;
+    uint8_t hdr[8], bits = 0;
+    uint32_t i, lo, hi, p;
+    unsigned c, level, vshift, nb = 0;
+    uint32_t idx;
+    uint64_t peak = 0;
+    if (!t || !t->map || !t->node || !fn) return EP_E_ARG;
+    m = t->map;
+    for (i = 0; i < t->count; i++) {
+        q2_range(m, &t->node[i], &lo, &hi);
+        for (c = 0; c < 4; c++) if (q2_sum(m, c, lo, hi) > peak) peak = q2_sum(m, c, lo, hi);
+    }
+    vshift = bitlen64(peak) > 32 ? bitlen64(peak) - 32 : 0;
+    o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
+    memcpy(hdr, "EPQ2", 4);
+    hdr[4] = 1; hdr[5] = (uint8_t)m->order; hdr[6] = 0; hdr[7] = (uint8_t)m->mom_shift;
+    out_bytes(&o, hdr, 8);
+    out_u32le(&o, m->unit_mant);
+    hdr[0] = (uint8_t)((uint16_t)m->unit_log2 & 0xFF); hdr[1] = (uint8_t)((uint16_t)m->unit_log2 >> 8);
+    hdr[2] = (uint8_t)vshift; hdr[3] = 0;
+    out_bytes(&o, hdr, 4);
+    out_u32le(&o, t->count);
+    out_u32le(&o, 12 + 4 * ((t->count - 12) / 3)); /* every split adds four nodes and three leaves */
+    /* the structure: walk the tree, the sorted leaves telling where it stops splitting */
+    level = 0; idx = 0; p = 0;
+    for (;;) {
+        const ep_q2node *q = &t->node[p < t->count ? p : 0];
+        int split = p < t->count && !(q->level == level && q->idx == idx) && level < m->order;
+        if (split) bits |= (uint8_t)(1u << nb);
+        if (++nb == 8) { out_bytes(&o, &bits, 1); bits = 0; nb = 0; }
+        if (split) { level++; idx *= 4; continue; } /* on to the first child */
+        p++;
+        if (!q2_walk_next(&level, &idx)) break;
+    }
+    if (nb) out_bytes(&o, &bits, 1);
+    for (i = 0; i < t->count; i++) {
+        q2_range(m, &t->node[i], &lo, &hi);
+        for (c = 0; c < 4; c++) out_varint(&o, q2_sum(m, c, lo, hi) >> vshift);
+        for (c = 0; c < 3; c++) { /* moments are already within 32 bits or so: kept whole */
+            int64_t v = m->mom[c][hi] - m->mom[c][lo];
+            out_varint(&o, v < 0 ? ((uint64_t)(-(v + 1)) << 1) | 1u : (uint64_t)v << 1); /* zigzag */
         }
     }
+    out_flush(&o);
+    return o.err;
+}
+
+static uint32_t rd_u32le(const uint8_t *p) { return p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24; }
+
+/* A LEB128 varint of at most 10 bytes whose value fits 64 bits. */
+static ep_err cur_varint(ep_cur *c, uint64_t *v)
+{
+    unsigned i;
+    *v = 0;
+    for (i = 0; i < 10; i++) {
+        uint8_t b;
+        if (!cur_avail(c, 1)) return cur_fail(c, EP_E_TRUNCATED, "the tree ends inside a value");
+        b = c->buf[c->pos++];
+        if (i == 9 && b > 1) return cur_fail(c, EP_E_FORMAT, "a value does not fit 64 bits");
+        *v |= (uint64_t)(b & 0x7F) << (7 * i);
+        if (!(b & 0x80)) return EP_OK;
+    }
+    return cur_fail(c, EP_E_FORMAT, "a value longer than 10 bytes");
+}
+
+ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out)
+{
+    ep_cur c;
+    uint32_t leaves, nodes, i, n = 0, bit = 0, idx = 0;
+    unsigned level = 0, k;
+    const uint8_t *bits;
+    if (!out || !out->leaf || (!buf && len)) return EP_E_ARG;
+    c.buf = buf; c.len = len; c.pos = 0; c.why = NULL;
+    if (len < 24) return len >= 4 && memcmp(buf, "EPQ2", 4) ? EP_E_SIGNATURE : EP_E_TRUNCATED;
+    if (memcmp(buf, "EPQ2", 4)) return EP_E_SIGNATURE;
+    if (buf[4] != 1 || buf[6] != 0) return EP_E_UNSUPPORTED;
+    if (buf[5] > EP_HPX_MAX_ORDER || buf[14] > 63 || buf[15]) return buf[15] ? EP_E_FORMAT : EP_E_RANGE;
+    leaves = rd_u32le(buf + 16);
+    nodes = rd_u32le(buf + 20);
+    if (leaves < 12 || (leaves - 12) % 3 || nodes != 12 + 4 * ((leaves - 12) / 3)) return EP_E_FORMAT;
+    if (leaves > EP_MAX_LIGHTS) return EP_E_RANGE;
+    if (leaves > out->cap) return EP_E_SPACE;
+    c.pos = 24;
+    if (!cur_avail(&c, (nodes + 7) / 8)) return EP_E_TRUNCATED;
+    bits = buf + 24;
+    c.pos += (nodes + 7) / 8;
+    /* replay the walk from the structure bits */
+    for (;;) {
+        int split;
+        if (bit >= nodes) return EP_E_FORMAT;
+        split = bits[bit / 8] >> (bit % 8) & 1;
+        bit++;
+        if (split) {
+            if (level >= buf[5]) return EP_E_FORMAT; /* nothing splits below the finest level */
+            level++; idx *= 4;
+            continue;
+        }
+        if (n >= leaves) return EP_E_FORMAT;
+        out->leaf[n].idx = idx;
+        out->leaf[n].level = (uint8_t)level;
+        n++;
+        if (!q2_walk_next(&level, &idx)) break;
+    }
+    if (bit != nodes || n != leaves) return EP_E_FORMAT;
+    for (i = 0; i < leaves; i++) {
+        for (k = 0; k < 7; k++) {
+            uint64_t v;
+            ep_err e = cur_varint(&c, &v);
+            if (e != EP_OK) return e;
+            if (k < 4) out->leaf[i].sum[k] = v;
+            else out->leaf[i].mom[k - 4] = (v & 1) ? -(int64_t)(v >> 1) - 1 : (int64_t)(v >> 1);
+        }
+    }
+    if (c.pos != len) return EP_E_FORMAT;
+    out->order = buf[5];
+    out->mom_shift = buf[7];
+    out->unit_mant = rd_u32le(buf + 8);
+    out->unit_log2 = (int16_t)(uint16_t)(buf[12] | buf[13] << 8);
+    out->value_shift = buf[14];
+    out->count = leaves;
+    return EP_OK;
+}
+
+ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
+{
+    uint64_t peak = 0;
+    uint32_t i;
+    unsigned c, sh;
+    if (!t || !t->leaf || !out || !out->light || placement > EP_PLACE_CENTRE) return EP_E_ARG;
+    if (t->count > out->cap) return EP_E_SPACE;
+    for (i = 0; i < t->count; i++)
+        for (c = 0; c < 3; c++) if (t->leaf[i].sum[c] > peak) peak = t->leaf[i].sum[c];
+    sh = q2_set_shift(peak);
+    out->rgb_log2 = (int16_t)(t->unit_log2 + (int)t->value_shift + (int)sh);
+    out->method = EP_METHOD_Q2TREE;
+    out->count = t->count;
+    for (i = 0; i < t->count; i++)
+        q2_light(t->leaf[i].sum, t->leaf[i].mom, t->leaf[i].idx, t->leaf[i].level, placement, t->unit_mant, sh, &out->light[i]);
     return EP_OK;
 }

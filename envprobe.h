@@ -309,6 +309,50 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
  * or its centre moved by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
 
+/* ---- The compact tree, to send over the network
+ * Little-endian, version 1:
+ *   0  "EPQ2"        magic
+ *   4  u8 version    1
+ *   5  u8 order      nside = 2^order
+ *   6  u8 base       0: the 12 base quads in HEALPix face order 0..11
+ *   7  u8 mom_shift  of the map the tree was built on
+ *   8  u32 unit_mant, 12 i16 unit_log2: one unit of power is unit_mant · 2^unit_log2 radiance·sr
+ *  14  u8 value_shift: every stored value is the map's >> value_shift (so the largest fits 32 bits)
+ *  15  u8 0
+ *  16  u32 leaves, 20 u32 nodes
+ *  24  structure: one bit a node in pre-order (1: split into four, 0: a leaf), LSB first
+ *      then for each leaf in pre-order: R, G, B, Y (>> value_shift) as unsigned LEB128
+ *      varints, and the moments x, y, z (as the map holds them) as zigzag LEB128 varints.
+ * An interior node's values are the sums of its children's. */
+typedef struct {
+    uint32_t idx;     /* nested index at its level */
+    uint8_t level;
+    uint64_t sum[4];  /* R, G, B, Y, in units of 2^value_shift map units */
+    int64_t mom[3];   /* first moments, as in the map */
+} ep_q2leaf;
+
+typedef struct {
+    unsigned order;
+    uint8_t mom_shift, value_shift;
+    uint32_t unit_mant;
+    int16_t unit_log2;
+    ep_q2leaf *leaf;     /* cap entries, owned by the caller */
+    uint32_t cap, count; /* capacity and leaves in use (nested order) */
+} ep_q2compact;
+
+/* Writes the compact form of a built tree through fn (pieces of at most 160 bytes). */
+ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx);
+
+/* Parses a compact tree from buf[0..len) into out (leaf and cap set by the caller); never
+ * reads past len. EP_E_SIGNATURE (magic), EP_E_UNSUPPORTED (version or base), EP_E_RANGE
+ * (order or counts beyond the limits), EP_E_SPACE (more leaves than cap), EP_E_TRUNCATED,
+ * EP_E_FORMAT (structure bits that do not make a tree of the stated size, a split below
+ * the finest level, an overlong varint, or bytes after the end). */
+ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out);
+
+/* The lights of a parsed tree, exactly as ep_q2_lights gives them from the map. */
+ep_err ep_q2c_lights(const ep_q2compact *c, uint8_t placement, ep_lightset *out);
+
 #ifdef __cplusplus
 }
 #endif

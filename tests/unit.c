@@ -694,6 +694,72 @@ static void test_q2tree(void)
     }
 }
 
+static ep_q2leaf q2leaves[256];
+static uint8_t q2bytes[8192];
+
+static void test_q2compact(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t;
+    ep_q2compact c;
+    ep_lightset a, b;
+    ep_buf sink;
+    uint32_t i, k;
+    a.light = lights; a.cap = 512; b.light = lights2; b.cap = 512;
+    small_scene(&im, 64, 32);
+    ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+    TEST("compact tree: write, parse, and the same leaves and lights") {
+        static const uint32_t asks[] = {12, 63, 120, 192};
+        for (k = 0; k < 4; k++) {
+            t.a_q16 = t.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&t, &m, asks[k], q2nodes, 256), EP_OK);
+            sink.buf = q2bytes; sink.cap = sizeof q2bytes; sink.len = 0;
+            CHECK_EQ(ep_q2_write(&t, ep_buf_write, &sink), EP_OK);
+            c.leaf = q2leaves; c.cap = 256;
+            CHECK_EQ(ep_q2_parse(q2bytes, sink.len, &c), EP_OK);
+            CHECK_EQ(c.count, t.count);
+            CHECK_EQ(c.order, 2);
+            for (i = 0; i < c.count; i++) CHECK(c.leaf[i].idx == t.node[i].idx && c.leaf[i].level == t.node[i].level);
+            CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &a), EP_OK);
+            CHECK_EQ(ep_q2c_lights(&c, EP_PLACE_CENTROID, &b), EP_OK);
+            for (i = 0; i < c.count; i++) {
+                unsigned ch;
+                CHECK(memcmp(a.light[i].dir_q30, b.light[i].dir_q30, sizeof a.light[i].dir_q30) == 0);
+                for (ch = 0; ch < 3; ch++) { /* the same power, to 2^-20 of the brightest light */
+                    int64_t x = ldexp_check(a.light[i].rgb[ch], a.rgb_log2 - b.rgb_log2 + 8), y = (int64_t)b.light[i].rgb[ch] << 8;
+                    if (a.rgb_log2 < b.rgb_log2) { x = (int64_t)a.light[i].rgb[ch] << 8; y = ldexp_check(b.light[i].rgb[ch], b.rgb_log2 - a.rgb_log2 + 8); }
+                    CHECK_LE(x > y ? x - y : y - x, (1 << 8) * 4 + ((int64_t)1 << 19));
+                }
+            }
+            printf("  %u leaves: %u bytes\n", (unsigned)c.count, (unsigned)sink.len);
+        }
+    }
+    TEST("compact tree: every truncation and every malformed header is refused") {
+        size_t n = sink.len, j;
+        int ok = 1;
+        uint8_t save;
+        for (j = 0; j < n; j++) {
+            uint8_t *exact = malloc(j ? j : 1);
+            ep_err e;
+            memcpy(exact, q2bytes, j);
+            e = ep_q2_parse(exact, j, &c);
+            ok &= e == EP_E_TRUNCATED || e == EP_E_FORMAT || e == EP_E_SIGNATURE;
+            free(exact);
+        }
+        CHECK(ok);
+        save = q2bytes[0]; q2bytes[0] = 'X'; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_SIGNATURE); q2bytes[0] = save;
+        q2bytes[4] = 2; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_UNSUPPORTED); q2bytes[4] = 1;
+        q2bytes[5] = 9; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_RANGE); q2bytes[5] = 1; /* order 1: a split too deep */
+        CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[5] = 2;
+        q2bytes[16]++; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[16]--;
+        c.cap = 100; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_SPACE); c.cap = 256;
+        q2bytes[n] = 0; CHECK_EQ(ep_q2_parse(q2bytes, n + 1, &c), EP_E_FORMAT); /* trailing bytes */
+        q2bytes[24] ^= 1; CHECK(ep_q2_parse(q2bytes, n, &c) != EP_OK); q2bytes[24] ^= 1;
+        CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_OK);
+    }
+}
+
 static void test_embedded_probe(void)
 {
     ep_image im;
@@ -842,6 +908,7 @@ int main(int argc, char **argv)
     test_pharr();
     test_embedded_probe();
     test_q2tree();
+    test_q2compact();
     if (golden) { /* the header the ARM builds compare against */
         printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
                (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);

@@ -29,6 +29,8 @@ static const char usage[] =
     "                                360x90 polar probe (--probe WxH to change its size)\n"
     "  eval [--hemisphere] FILE.hdr LIGHTS.csv\n"
     "                                diffuse, occluded and power errors (DESIGN.md)\n"
+    "  tree --method q2tree [-n N] [--nside K] FILE.hdr -o TREE.bin\n"
+    "                                the compact Q2-Tree (versioned binary, see envprobe.h)\n"
     "  scene [-w W] [-h H] [--variant K] -o FILE.hdr\n"
     "                                write the built-in procedural scene (default 512x256)\n"
     "  demo [-n N]                   lights and errors of the built-in scene (make run)\n"
@@ -159,6 +161,51 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         return fail("unknown method '%s' (available: pharr, q2tree)%s", o->method, "");
     }
     if (e != EP_OK) return fail("sampling: %s%s", ep_strerror(e), "");
+    return 0;
+}
+
+/* The compact tree of a map, written to a file. */
+static int cmd_tree(int argc, char **argv)
+{
+    const char *path = NULL, *out = NULL;
+    long n = 255, ns = 64;
+    unsigned order = 6;
+    int i;
+    ep_image im;
+    ep_hpx_map map;
+    ep_q2tree t = {0};
+    ep_buf sink;
+    ep_err e;
+    uint64_t *work;
+    ep_q2node *nodes;
+    FILE *f;
+    for (i = 0; i < argc; i++) {
+        if (!strcmp(argv[i], "--method") && i + 1 < argc) { if (strcmp(argv[++i], "q2tree")) return fail("tree: only --method q2tree has a tree, not '%s'%s", argv[i], ""); }
+        else if (!strcmp(argv[i], "-n") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants 1 to 65536, not '%s'%s", argv[i], ""); }
+        else if (!strcmp(argv[i], "--nside") && i + 1 < argc) {
+            if (!parse_count(argv[++i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1))) return fail("--nside is a power of two up to 128, not '%s'%s", argv[i], "");
+            for (order = 0; (1L << order) < ns; order++) {}
+        } else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
+        else if (argv[i][0] == '-' && argv[i][1]) return fail("tree: unknown option '%s' (see --help)%s", argv[i], "");
+        else path = argv[i];
+    }
+    if (!path || !out) return fail("tree needs FILE.hdr and -o TREE.bin (see --help)%s%s", "", "");
+    if (load_hdr(path, &im)) return 1;
+    work = malloc(ep_hpx_map_words(order, im.w) * sizeof *work);
+    nodes = malloc((size_t)n * sizeof *nodes);
+    sink.cap = (size_t)n * 80 + 1024;
+    sink.buf = malloc(sink.cap);
+    sink.len = 0;
+    if (!work || !nodes || !sink.buf) { free(work); free(nodes); free(sink.buf); free(im.px); return fail("%s%s", "out of memory", ""); }
+    e = ep_hpx_map_build(&map, &im, order, work, ep_hpx_map_words(order, im.w));
+    if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
+    if (e == EP_OK) e = ep_q2_write(&t, ep_buf_write, &sink);
+    free(work); free(nodes); free(im.px);
+    if (e != EP_OK) { free(sink.buf); return fail("tree: %s%s", ep_strerror(e), ""); }
+    f = fopen(out, "wb");
+    if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
+    fprintf(stderr, "envprobe tree: %u leaves, %zu bytes, nside %ld\n", t.count, sink.len, ns);
+    free(sink.buf);
     return 0;
 }
 
@@ -366,6 +413,7 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "lights")) return cmd_lights(argc - 2, argv + 2);
     if (!strcmp(cmd, "eval")) return cmd_eval(argc - 2, argv + 2);
     if (!strcmp(cmd, "scene")) return cmd_scene(argc - 2, argv + 2);
+    if (!strcmp(cmd, "tree")) return cmd_tree(argc - 2, argv + 2);
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
     fputs(usage, stderr);
     if (argc > 1) fprintf(stderr, "\nenvprobe: unknown command '%s'\n", cmd);

@@ -82,7 +82,10 @@ static uint32_t hash32(uint32_t h, const void *data, size_t n)
 
 #define MAXW 64
 #define MAXH 32
-static uint32_t px_a[MAXW * MAXH * 3], px_b[MAXW * MAXH * 3];
+static uint32_t px_a[MAXW * MAXH * 3];
+/* scratch that tests take turns with, so the whole suite fits a 256 KiB microcontroller */
+static union { uint32_t px[MAXW * MAXH * 3]; ep_q2leaf q2[200]; } scratch;
+#define px_b scratch.px
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
 static uint8_t rgbe_a[MAXW * MAXH * 4];
 
@@ -694,8 +697,8 @@ static void test_q2tree(void)
     }
 }
 
-static ep_q2leaf q2leaves[256];
-static uint8_t q2bytes[8192];
+#define q2leaves scratch.q2 /* the compact-tree test needs neither px_b nor file_b */
+#define q2bytes file_b
 
 static void test_q2compact(void)
 {
@@ -716,7 +719,7 @@ static void test_q2compact(void)
             CHECK_EQ(ep_q2_build(&t, &m, asks[k], q2nodes, 256), EP_OK);
             sink.buf = q2bytes; sink.cap = sizeof q2bytes; sink.len = 0;
             CHECK_EQ(ep_q2_write(&t, ep_buf_write, &sink), EP_OK);
-            c.leaf = q2leaves; c.cap = 256;
+            c.leaf = q2leaves; c.cap = 200;
             CHECK_EQ(ep_q2_parse(q2bytes, sink.len, &c), EP_OK);
             CHECK_EQ(c.count, t.count);
             CHECK_EQ(c.order, 2);
@@ -753,7 +756,7 @@ static void test_q2compact(void)
         q2bytes[5] = 9; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_RANGE); q2bytes[5] = 1; /* order 1: a split too deep */
         CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[5] = 2;
         q2bytes[16]++; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[16]--;
-        c.cap = 100; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_SPACE); c.cap = 256;
+        c.cap = 100; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_SPACE); c.cap = 200;
         q2bytes[n] = 0; CHECK_EQ(ep_q2_parse(q2bytes, n + 1, &c), EP_E_FORMAT); /* trailing bytes */
         q2bytes[24] ^= 1; CHECK(ep_q2_parse(q2bytes, n, &c) != EP_OK); q2bytes[24] ^= 1;
         CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_OK);

@@ -15,6 +15,7 @@
  *  10. Maps of light on the HEALPix grid
  *  11. The Q2-Tree
  *  12. The compact tree
+ *  13. The Q2-Tree for live sequences
  */
 #include "envprobe.h"
 
@@ -1780,5 +1781,231 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
     out->count = t->count;
     for (i = 0; i < t->count; i++)
         q2_light(t->leaf[i].sum, t->leaf[i].mom, t->leaf[i].idx, t->leaf[i].level, placement, t->unit_mant, sh, &out->light[i]);
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 13. The Q2-Tree for live sequences                                     */
+/* ===================================================================== */
+/* Two heaps with lazy deletion: splittable leaves, best first, and mergeable interior
+ * nodes (all four children leaves), worst first. An entry carries its own key, so a stale
+ * one (its node changed state, or its slot was reused) is recognised on the way out and
+ * dropped; when a heap fills up it is rebuilt from the pool. Pool slots come in blocks of
+ * four for the children of a split, kept on a free list when merged. */
+
+#define Q2_FREE 0
+#define Q2_LEAF 1
+#define Q2_INTERIOR 2
+#define Q2_NONE 0xFFFFFFFFu
+
+uint32_t ep_q2dyn_nodes(uint32_t n) { return ep_q2_count(n) + (ep_q2_count(n) - 12) / 3 + 12; }
+
+ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap)
+{
+    if (!d || !pool || !leafheap || !mergeheap || cap < 16) return EP_E_ARG;
+    memset(d, 0, sizeof *d);
+    d->pool = pool; d->leafheap = leafheap; d->mergeheap = mergeheap; d->cap = cap;
+    d->free_block = Q2_NONE;
+    return EP_OK;
+}
+
+static int hent_before(const ep_q2hent *a, const ep_q2hent *b)
+{
+    if (a->prio != b->prio) return a->prio > b->prio;
+    if (a->level != b->level) return a->level < b->level;
+    return a->idx < b->idx;
+}
+static int hent_after(const ep_q2hent *a, const ep_q2hent *b) { return hent_before(b, a); }
+
+static void hent_sift_down(ep_q2hent *h, uint32_t n, uint32_t i, int (*first)(const ep_q2hent *, const ep_q2hent *))
+{
+    for (;;) {
+        uint32_t l = 2 * i + 1, r = l + 1, best = i;
+        ep_q2hent t;
+        if (l < n && first(&h[l], &h[best])) best = l;
+        if (r < n && first(&h[r], &h[best])) best = r;
+        if (best == i) return;
+        t = h[i]; h[i] = h[best]; h[best] = t;
+        i = best;
+    }
+}
+
+static void hent_push(ep_q2hent *h, uint32_t *n, ep_q2hent e, int (*first)(const ep_q2hent *, const ep_q2hent *))
+{
+    uint32_t i = (*n)++;
+    h[i] = e;
+    while (i && first(&h[i], &h[(i - 1) / 2])) {
+        ep_q2hent t = h[i]; h[i] = h[(i - 1) / 2]; h[(i - 1) / 2] = t;
+        i = (i - 1) / 2;
+    }
+}
+
+static ep_q2hent dyn_entry(const ep_q2dyn *d, uint32_t p)
+{
+    ep_q2hent e;
+    e.prio = d->pool[p].prio; e.idx = d->pool[p].idx; e.level = d->pool[p].level; e.pool = p;
+    return e;
+}
+
+static int dyn_splittable(const ep_q2dyn *d, uint32_t p) { return d->pool[p].state == Q2_LEAF && d->pool[p].level < d->map->order; }
+
+static int dyn_mergeable(const ep_q2dyn *d, uint32_t p)
+{
+    const ep_q2dnode *n = &d->pool[p];
+    unsigned k;
+    if (n->state != Q2_INTERIOR) return 0;
+    for (k = 0; k < 4; k++) if (d->pool[n->child + k].state != Q2_LEAF) return 0;
+    return 1;
+}
+
+/* Is the entry still about the node it names, in the state its heap wants? */
+static int dyn_live(const ep_q2dyn *d, const ep_q2hent *e, int merge)
+{
+    const ep_q2dnode *n = &d->pool[e->pool];
+    if (n->idx != e->idx || n->level != e->level || n->prio != e->prio) return 0;
+    return merge ? dyn_mergeable(d, e->pool) : dyn_splittable(d, e->pool);
+}
+
+/* Both heaps afresh from the pool: after a new map, or when one fills up with stale entries. */
+static void dyn_reheap(ep_q2dyn *d)
+{
+    uint32_t p, i;
+    d->nheap_leaf = d->nheap_merge = 0;
+    for (p = 0; p < d->used; p++) {
+        if (dyn_splittable(d, p)) d->leafheap[d->nheap_leaf++] = dyn_entry(d, p);
+        else if (dyn_mergeable(d, p)) d->mergeheap[d->nheap_merge++] = dyn_entry(d, p);
+    }
+    for (i = d->nheap_leaf / 2; i-- > 0;) hent_sift_down(d->leafheap, d->nheap_leaf, i, hent_before);
+    for (i = d->nheap_merge / 2; i-- > 0;) hent_sift_down(d->mergeheap, d->nheap_merge, i, hent_after);
+}
+
+static void dyn_push(ep_q2dyn *d, uint32_t p, int merge)
+{
+    if ((merge ? d->nheap_merge : d->nheap_leaf) >= d->cap) dyn_reheap(d); /* the pool state already holds p */
+    else if (merge) hent_push(d->mergeheap, &d->nheap_merge, dyn_entry(d, p), hent_after);
+    else hent_push(d->leafheap, &d->nheap_leaf, dyn_entry(d, p), hent_before);
+}
+
+/* The best live entry of a heap, without removing it; Q2_NONE when there is none. */
+static uint32_t dyn_top(ep_q2dyn *d, int merge)
+{
+    ep_q2hent *h = merge ? d->mergeheap : d->leafheap;
+    uint32_t *n = merge ? &d->nheap_merge : &d->nheap_leaf;
+    while (*n && !dyn_live(d, &h[0], merge)) {
+        h[0] = h[--*n];
+        hent_sift_down(h, *n, 0, merge ? hent_after : hent_before);
+    }
+    return *n ? h[0].pool : Q2_NONE;
+}
+
+static int64_t dyn_prio(const ep_q2dyn *d, uint32_t idx, unsigned level)
+{
+    ep_q2tree t;
+    ep_q2node q;
+    t.map = d->map; t.a_q16 = d->a_q16; t.b_q16 = d->b_q16;
+    q.idx = idx; q.level = (uint8_t)level;
+    return q2_prio(&t, &q);
+}
+
+static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
+{
+    uint32_t c, k;
+    if (d->free_block != Q2_NONE) { c = d->free_block; d->free_block = d->pool[c].child; }
+    else if (d->used + 4 <= d->cap) { c = d->used; d->used += 4; }
+    else return EP_E_SPACE;
+    for (k = 0; k < 4; k++) {
+        ep_q2dnode *n = &d->pool[c + k];
+        n->idx = d->pool[p].idx * 4 + k;
+        n->level = (uint8_t)(d->pool[p].level + 1);
+        n->state = Q2_LEAF;
+        n->parent = p;
+        n->child = Q2_NONE;
+        n->prio = dyn_prio(d, n->idx, n->level);
+    }
+    d->pool[p].state = Q2_INTERIOR;
+    d->pool[p].child = c;
+    d->nleaf += 3;
+    d->splits++;
+    for (k = 0; k < 4; k++) if (dyn_splittable(d, c + k)) dyn_push(d, c + k, 0);
+    dyn_push(d, p, 1);
+    return EP_OK;
+}
+
+static void dyn_merge(ep_q2dyn *d, uint32_t p)
+{
+    uint32_t c = d->pool[p].child, k;
+    for (k = 0; k < 4; k++) d->pool[c + k].state = Q2_FREE;
+    d->pool[c].child = d->free_block; /* the block goes on the free list */
+    d->free_block = c;
+    d->pool[p].state = Q2_LEAF;
+    d->pool[p].child = Q2_NONE;
+    d->nleaf -= 3;
+    d->merges++;
+    if (dyn_splittable(d, p)) dyn_push(d, p, 0);
+    if (d->pool[p].parent != Q2_NONE && dyn_mergeable(d, d->pool[p].parent)) dyn_push(d, d->pool[p].parent, 1);
+}
+
+ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
+{
+    uint32_t want, p, i;
+    ep_err e;
+    if (!d || !d->pool || !m || !m->sum[0]) return EP_E_ARG;
+    if (n == 0) return EP_E_ARG;
+    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
+    if (d->used && d->map && d->map->order != m->order) return EP_E_ARG;
+    if (!d->a_q16 && !d->b_q16) { d->a_q16 = 65536; d->b_q16 = 16384; }
+    d->map = m;
+    d->splits = d->merges = 0;
+    want = ep_q2_count(n);
+    if (!d->used) { /* the 12 base quads */
+        for (i = 0; i < 12; i++) {
+            ep_q2dnode *q = &d->pool[i];
+            q->idx = i; q->level = 0; q->state = Q2_LEAF; q->parent = Q2_NONE; q->child = Q2_NONE;
+        }
+        d->used = 12;
+        d->nleaf = 12;
+    }
+    for (p = 0; p < d->used; p++) /* the new map's importances */
+        if (d->pool[p].state != Q2_FREE) d->pool[p].prio = dyn_prio(d, d->pool[p].idx, d->pool[p].level);
+    dyn_reheap(d);
+    /* to the asked count: split the best leaves, or merge the worst interior nodes */
+    while (d->nleaf < want && (p = dyn_top(d, 0)) != Q2_NONE)
+        if ((e = dyn_split(d, p)) != EP_OK) return e;
+    while (d->nleaf > want && (p = dyn_top(d, 1)) != Q2_NONE) dyn_merge(d, p);
+    /* then swap while the best leaf beats the worst interior node */
+    for (;;) {
+        uint32_t leaf = dyn_top(d, 0), in = dyn_top(d, 1);
+        ep_q2hent a, b;
+        if (leaf == Q2_NONE || in == Q2_NONE) break;
+        a = dyn_entry(d, leaf); b = dyn_entry(d, in);
+        if (d->hysteresis ? a.prio <= b.prio + d->hysteresis : !hent_before(&a, &b)) break;
+        if (d->pool[leaf].parent == in) break; /* only with negative exponents, where importance can grow downwards */
+        if ((e = dyn_split(d, leaf)) != EP_OK) return e;
+        dyn_merge(d, in);
+    }
+    return EP_OK;
+}
+
+ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t cap)
+{
+    uint32_t p, k = 0, i;
+    if (!d || !d->map || !t || !nodes) return EP_E_ARG;
+    if (d->nleaf > cap) return EP_E_SPACE;
+    /* depth-first from each base quad, children in order: that is nested order */
+    for (i = 0; i < 12; i++) {
+        p = i;
+        for (;;) {
+            const ep_q2dnode *q = &d->pool[p];
+            if (q->state == Q2_INTERIOR) { p = q->child; continue; }
+            nodes[k].idx = q->idx; nodes[k].level = q->level; nodes[k].prio = q->prio;
+            k++;
+            /* next: the sibling after p, climbing while p is a fourth child */
+            while (p >= 12 && (d->pool[p].idx & 3) == 3) p = d->pool[p].parent;
+            if (p < 12) break;
+            p++;
+        }
+    }
+    t->map = d->map; t->node = nodes; t->cap = cap; t->count = k;
+    t->a_q16 = d->a_q16; t->b_q16 = d->b_q16;
     return EP_OK;
 }

@@ -287,7 +287,7 @@ typedef struct {
     const ep_hpx_map *map;
     ep_q2node *node;     /* the leaves, in nested order after a build; owned by the caller */
     uint32_t cap, count; /* capacity and leaves in use */
-    int32_t a_q16, b_q16;/* importance p = L^a · dω^b; 65536 and 16384 (a = 1, b = 1/4) by default */
+    int32_t a_q16, b_q16;/* importance p = L^a · dω^b, a, b ≥ 0; 65536 and 16384 (a = 1, b = 1/4) by default */
 } ep_q2tree;
 
 enum { EP_PLACE_CENTROID = 0, EP_PLACE_CENTRE = 1 };
@@ -308,6 +308,51 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
  * its energy centroid (the normalised first moment; the centre where a quad holds no light),
  * or its centre moved by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
+
+/* ---- Q2-Tree for live sequences: updated in place from frame to frame
+ * Importance falls from a quad to its children (L and dω both shrink), so the tree Algorithm
+ * 1 builds is exactly the set of the most important splittable quads. An update therefore
+ * re-evaluates every node on the new map, then swaps: it splits the most important leaf and
+ * merges the least important interior node whose children are all leaves, while the leaf
+ * comes first. With hysteresis 0 the result is the tree a rebuild would give (tested on
+ * sequences); a hysteresis h (Q16 log2 units: 65536 is a factor of 2 in importance) swaps
+ * only when the leaf beats the interior node by more than h, so small changes leave the
+ * structure alone. */
+typedef struct {
+    int64_t prio;
+    uint32_t idx, parent, child; /* pool indices; a split node's four children are child..child+3 */
+    uint8_t level, state;        /* state: 0 free, 1 leaf, 2 interior */
+} ep_q2dnode;
+
+typedef struct {
+    int64_t prio;
+    uint32_t idx, pool;
+    uint8_t level;
+} ep_q2hent;
+
+typedef struct {
+    const ep_hpx_map *map;
+    ep_q2dnode *pool;     /* cap nodes, owned by the caller */
+    ep_q2hent *leafheap, *mergeheap; /* cap entries each, owned by the caller */
+    uint32_t cap, used, free_block, nleaf, nheap_leaf, nheap_merge;
+    int32_t a_q16, b_q16; /* importance exponents (0, 0: a = 1, b = 1/4) */
+    int64_t hysteresis;   /* Q16 log2 units; 0 reproduces a rebuild */
+    uint32_t splits, merges; /* done by the last update */
+} ep_q2dyn;
+
+/* Node pool entries a tree of up to n lights needs: every leaf and every interior node. */
+uint32_t ep_q2dyn_nodes(uint32_t n);
+
+/* Sets up an empty tree over caller memory: pool and both heaps of cap entries. */
+ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap);
+
+/* Brings the tree to ep_q2_count(n) leaves on map m (which may change between calls, at the
+ * same order). The first call builds it from the 12 base quads. O(n) to re-evaluate, plus
+ * O(log n) for each split or merge. */
+ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n);
+
+/* The leaves in nested order, as an ep_q2tree for ep_q2_lights and ep_q2_write. */
+ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t cap);
 
 /* ---- The compact tree, to send over the network
  * Little-endian, version 1:

@@ -84,7 +84,11 @@ static uint32_t hash32(uint32_t h, const void *data, size_t n)
 #define MAXH 32
 static uint32_t px_a[MAXW * MAXH * 3];
 /* scratch that tests take turns with, so the whole suite fits a 256 KiB microcontroller */
-static union { uint32_t px[MAXW * MAXH * 3]; ep_q2leaf q2[200]; } scratch;
+static union {
+    uint32_t px[MAXW * MAXH * 3];
+    ep_q2leaf q2[200];
+    struct { ep_q2dnode pool[280]; ep_q2hent a[280], b[280]; ep_q2node tree[200]; } dyn;
+} scratch;
 #define px_b scratch.px
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
 static uint8_t rgbe_a[MAXW * MAXH * 4];
@@ -763,6 +767,67 @@ static void test_q2compact(void)
     }
 }
 
+#define dpool scratch.dyn.pool /* the incremental test needs neither px_b nor the compact leaves */
+#define dheap_a scratch.dyn.a
+#define dheap_b scratch.dyn.b
+
+/* Frame f of a sequence: the small scene with a lamp that moves, switches and changes. */
+static void sequence_frame(ep_image *im, unsigned f)
+{
+    uint32_t *p;
+    small_scene(im, 64, 32);
+    p = px_a + ((size_t)(4 + f % 20) * 64 + (f * 3) % 64) * 3;
+    if (f % 7 != 3) { p[0] += 900000u + 40000u * f; p[1] += 800000u; p[2] += 500000u; }
+}
+
+static void test_q2dyn(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t, r;
+    ep_q2dyn d;
+    unsigned f;
+    ep_q2node *a_nodes = scratch.dyn.tree;
+    TEST("incremental Q2-Tree: with hysteresis 0, every frame equals a rebuild") {
+        uint32_t swaps = 0, rebuild = 0, k;
+        CHECK_EQ(ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280), EP_OK);
+        for (f = 0; f < 40; f++) {
+            uint32_t n = f < 20 ? 63 : f < 30 ? 120 : 30; /* the light count changes too */
+            sequence_frame(&im, f);
+            ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+            CHECK_EQ(ep_q2dyn_update(&d, &m, n), EP_OK);
+            CHECK_EQ(ep_q2dyn_tree(&d, &t, a_nodes, 200), EP_OK);
+            r.a_q16 = r.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&r, &m, n, q2nodes, 256), EP_OK);
+            CHECK_EQ(t.count, r.count);
+            for (k = 0; k < t.count && k < r.count; k++) CHECK(t.node[k].idx == r.node[k].idx && t.node[k].level == r.node[k].level);
+            if (f) { swaps += d.splits + d.merges; rebuild += (r.count - 12) / 3; }
+        }
+        printf("  39 updates: %u splits and merges in all, where rebuilds would split %u times\n", (unsigned)swaps, (unsigned)rebuild);
+        CHECK(swaps < rebuild);
+    }
+    TEST("incremental Q2-Tree: a hysteresis keeps the structure through a flicker that flips it without") {
+        uint32_t changed[2] = {0, 0}, hy;
+        for (hy = 0; hy < 2; hy++) {
+            ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280);
+            d.hysteresis = hy ? 65536 / 2 : 0; /* a factor √2 in importance */
+            for (f = 0; f < 10; f++) {
+                small_scene(&im, 64, 32);
+                px_a[(12 * 64 + 15) * 3 + 1] += 20000u * (f % 2); /* a dim lamp by a quad near the split threshold flickers */
+                ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+                CHECK_EQ(ep_q2dyn_update(&d, &m, 63), EP_OK);
+                if (f) changed[hy] += d.splits + d.merges;
+            }
+        }
+        printf("  splits and merges over 9 flickering frames: %u without hysteresis, %u with\n", (unsigned)changed[0], (unsigned)changed[1]);
+        CHECK(changed[0] > 0);
+        CHECK_EQ(changed[1], 0);
+        CHECK_EQ(ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 8), EP_E_ARG);
+        ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 40);
+        CHECK_EQ(ep_q2dyn_update(&d, &m, 63), EP_E_SPACE);
+    }
+}
+
 static void test_embedded_probe(void)
 {
     ep_image im;
@@ -912,6 +977,7 @@ int main(int argc, char **argv)
     test_embedded_probe();
     test_q2tree();
     test_q2compact();
+    test_q2dyn();
     if (golden) { /* the header the ARM builds compare against */
         printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
                (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);

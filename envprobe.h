@@ -309,6 +309,31 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
  * or its centre moved by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
 
+/* ---- An automatic light count: no more lights than the scene needs
+ * The tree grows split by split in Algorithm 1's order; after each split the lights'
+ * irradiance on a fixed set of Fibonacci normals is updated (one light out, four in), and the
+ * first count whose estimated diffuse error (DESIGN.md's relative RMS, on its own 1024
+ * Fibonacci normals) is at most 98% of the tolerance is kept. The truth is the map at its full
+ * order, each pixel as a point light at its energy centroid; on 18 real maps this estimate
+ * came within 0.5% of the full metric on the source map, which the 2% margin covers (the
+ * tests hold the estimate to 2% of the metric, and the result to the tolerance). */
+#ifndef EP_AUTO_NORMALS
+#define EP_AUTO_NORMALS 1024 /* DESIGN.md's own normal set; at most 1024 (the error sum's headroom) */
+#endif
+
+typedef struct {
+    int32_t normal[EP_AUTO_NORMALS][3]; /* Q2.30 */
+    int64_t truth[EP_AUTO_NORMALS], est[EP_AUTO_NORMALS];
+    uint32_t error_ppm;  /* the estimated diffuse error of the result, parts per million */
+    uint8_t met;         /* 1 when the tolerance was met, 0 when the limit came first */
+} ep_q2auto;
+
+/* Like ep_q2_build, but with the fewest leaves (at most cap, and at most 12 · 4^order) whose
+ * estimated diffuse error for this placement is at most 98% of tolerance_ppm. a->error_ppm
+ * and a->met (the tolerance itself was met) report the outcome. a is caller-owned work (28 bytes a normal: 28 KB at 1024). */
+ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_ppm, uint8_t placement,
+                        ep_q2node *nodes, uint32_t cap, ep_q2auto *a);
+
 /* ---- Q2-Tree for live sequences: updated in place from frame to frame
  * Importance falls from a quad to its children (L and dω both shrink), so the tree Algorithm
  * 1 builds is exactly the set of the most important splittable quads. An update therefore

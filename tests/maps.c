@@ -80,7 +80,7 @@ static int make_lights(const ep_image *im, const config *cf, ep_lightset *ls)
 int main(int argc, char **argv)
 {
     const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
-    double diff[NCONF][MAXMAPS], occ[NCONF][MAXMAPS], twin_ratio[2][MAXMAPS];
+    double diff[NCONF][MAXMAPS], occ[NCONF][MAXMAPS], twin_ratio[2][MAXMAPS], auto_count[2][MAXMAPS];
     int nmaps = 0;
     unsigned c;
     DIR *d = opendir(dir);
@@ -123,6 +123,35 @@ int main(int argc, char **argv)
                 occ[c][nmaps] = r.occluded;
                 free(el);
                 free(ls.light);
+            }
+            /* the automatic count: its own estimate against the full metric, and the tolerance kept */
+            {
+                static ep_q2auto au;
+                static const double tols[2] = {0.005, 0.0025};
+                ep_hpx_map m;
+                ep_q2tree t = {0};
+                ep_lightset ls;
+                ev_result r;
+                size_t words = ep_hpx_map_words(6, im.w);
+                uint64_t *work = malloc(words * sizeof *work);
+                ep_q2node *nodes = malloc(sizeof *nodes * 4095);
+                ev_light *el = malloc(sizeof *el * 4095);
+                ls.light = malloc(sizeof *ls.light * 4095); ls.cap = 4095;
+                CHECK_EQ(ep_hpx_map_build(&m, &im, 6, work, words), EP_OK);
+                for (c = 0; c < 2; c++) {
+                    double est;
+                    CHECK_EQ(ep_q2_build_auto(&t, &m, (uint32_t)(tols[c] * 1e6), EP_PLACE_CENTROID, nodes, 4095, &au), EP_OK);
+                    CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+                    CHECK_EQ(ev_evaluate(&im, el, ev_from_lightset(&ls, el), &r), 0);
+                    est = au.error_ppm / 1e6;
+                    printf("  %-14s %-16s %6u %9.3f%%  auto at %.2f%%: estimated %.4f%%, measured/estimated %.4f (bound 0.98..1.02)\n",
+                           de->d_name, "q2tree-auto", ls.count, 100 * r.diffuse, 100 * tols[c], 100 * est, r.diffuse / est);
+                    CHECK(au.met);
+                    CHECK(r.diffuse / est < 1.02 && r.diffuse / est > 0.98);
+                    CHECK(r.diffuse <= tols[c]); /* the tolerance holds by the full metric */
+                    auto_count[c][nmaps] = ls.count;
+                }
+                free(work); free(nodes); free(el); free(ls.light);
             }
             /* the fixed-point tree against its float twin: diffuse error within 10% */
             for (c = 0; c < 2; c++) {
@@ -168,5 +197,6 @@ int main(int argc, char **argv)
         if (configs[c].method == EP_METHOD_Q2TREE && configs[c].n == 63)
             printf("  %s 63 lights: median occluded %.3f%% against the issue's 2.2%% target (reported)\n", configs[c].name, 100 * mo);
     }
+    printf("  auto light counts, median over %d maps: %.0f at 0.5%%, %.0f at 0.25%%\n", nmaps, median(auto_count[0], nmaps), median(auto_count[1], nmaps));
     return check_summary("maps");
 }

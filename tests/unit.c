@@ -828,6 +828,38 @@ static void test_q2dyn(void)
     }
 }
 
+static void test_q2auto(void)
+{
+    static ep_q2auto a;
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t, r;
+    TEST("auto count: the tolerance is met, the tree is Algorithm 1's at that count, looser needs no more") {
+        static const uint32_t tol[] = {200000, 50000, 20000, 10000, 5000};
+        uint32_t k, i, prev = 0;
+        small_scene(&im, 64, 32);
+        ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+        for (k = 0; k < 5; k++) {
+            t.a_q16 = t.b_q16 = 0;
+            CHECK_EQ(ep_q2_build_auto(&t, &m, tol[k], EP_PLACE_CENTROID, q2nodes, 256, &a), EP_OK);
+            printf("  tolerance %lu ppm: %u lights, estimate %lu ppm%s\n", (unsigned long)tol[k], (unsigned)t.count,
+                   (unsigned long)a.error_ppm, a.met ? "" : " (not met)");
+            CHECK(!a.met || a.error_ppm <= tol[k]);
+            CHECK(t.count >= prev); /* a tighter tolerance never needs fewer lights */
+            prev = t.count;
+            r.a_q16 = r.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&r, &m, t.count, q2nodes + 256 - 200, 200), EP_OK);
+            CHECK_EQ(r.count, t.count);
+            for (i = 0; i < t.count && i < r.count; i++) CHECK(t.node[i].idx == r.node[i].idx && t.node[i].level == r.node[i].level);
+        }
+        CHECK(a.met || t.count == 192);
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build_auto(&t, &m, 1, EP_PLACE_CENTROID, q2nodes, 30, &a), EP_OK); /* unreachable: stops at the limit */
+        CHECK_EQ(t.count, 30);
+        CHECK_EQ(a.met, 0);
+    }
+}
+
 static void test_embedded_probe(void)
 {
     ep_image im;
@@ -978,6 +1010,7 @@ int main(int argc, char **argv)
     test_q2tree();
     test_q2compact();
     test_q2dyn();
+    test_q2auto();
     if (golden) { /* the header the ARM builds compare against */
         printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
                (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);

@@ -20,7 +20,9 @@ static const char usage[] =
     "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
     "  lights [options] FILE.hdr     directional lights to stdout\n"
     "      --method pharr|q2tree     the sampler (default pharr)\n"
-    "      -n N                      number of lights, 1..65536 (default 64)\n"
+    "      -n N|auto                 number of lights, 1..65536 (default 64); auto (q2tree):\n"
+    "                                the fewest whose estimated diffuse error is within\n"
+    "      --tolerance T             T, a fraction or a percentage (default 0.5%%)\n"
     "      --format csv|json         output form (default csv)\n"
     "      --placement centroid|centre  q2tree: a light at each quad's energy centroid\n"
     "                                (default) or at its jittered centre, as in the paper\n"
@@ -128,6 +130,7 @@ typedef struct {
     const char *method;  /* pharr or q2tree */
     int placement;       /* EP_PLACE_* */
     unsigned order;      /* HEALPix order: nside = 2^order */
+    long tolerance_ppm;  /* for -n auto: the diffuse error to meet; < 0 for a fixed count */
 } sample_opts;
 
 static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
@@ -153,7 +156,17 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         ep_q2node *nodes = malloc((size_t)n * sizeof *nodes);
         if (!work || !nodes) { free(work); free(nodes); return fail("%s%s", "out of memory", ""); }
         e = ep_hpx_map_build(&map, im, o->order, work, words);
-        if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
+        if (e == EP_OK && o->tolerance_ppm >= 0) {
+            ep_q2auto *a = malloc(sizeof *a);
+            if (!a) e = EP_E_SPACE;
+            else {
+                e = ep_q2_build_auto(&t, &map, (uint32_t)o->tolerance_ppm, (uint8_t)o->placement, nodes, (uint32_t)n, a);
+                if (e == EP_OK)
+                    fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t.count,
+                            a->error_ppm / 1e4, o->tolerance_ppm / 1e4, a->met ? "" : ", NOT met: the limit came first (raise -n or --nside)");
+                free(a);
+            }
+        } else if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
         if (e == EP_OK) e = ep_q2_lights(&t, (uint8_t)o->placement, ls);
         free(work);
         free(nodes);
@@ -250,8 +263,9 @@ static int cmd_info(int argc, char **argv)
 static int cmd_lights(int argc, char **argv)
 {
     const char *path = NULL;
-    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6};
+    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1};
     long n = 64, pw = 360, ph = 90;
+    int n_auto = 0;
     int json = 0, hemi = 0, i, r;
     ep_image im;
     ep_lightset ls;
@@ -270,7 +284,14 @@ static int cmd_lights(int argc, char **argv)
             for (o.order = 0; (1L << o.order) < ns; o.order++) {}
         }
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
-            if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536, not '%s'%s", argv[i], "");
+            if (!strcmp(argv[++i], "auto")) n_auto = 1;
+            else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'%s", argv[i], "");
+        } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
+            char *end;
+            double t = strtod(argv[++i], &end);
+            if (*end == '%') { t /= 100; end++; }
+            if (end == argv[i] || *end || !(t > 0) || t >= 1) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'%s", argv[i], "");
+            o.tolerance_ppm = (long)(t * 1e6 + 0.5);
         } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "json")) json = 1;
@@ -285,6 +306,11 @@ static int cmd_lights(int argc, char **argv)
         else return fail("lights takes one FILE.hdr, got '%s' too%s", argv[i], "");
     }
     if (!path) return fail("lights needs a FILE.hdr (see --help)%s%s", "", "");
+    if (n_auto) {
+        if (strcmp(o.method, "q2tree")) return fail("-n auto needs --method q2tree%s%s", "", "");
+        if (o.tolerance_ppm < 0) o.tolerance_ppm = 5000; /* 0.5% by default */
+        n = 4095; /* the most lights auto may choose: 12 + 3k */
+    } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto%s%s", "", "");
     if (load_hdr(path, &im)) return 1;
     if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
     r = sample(&im, &o, n, &ls);
@@ -388,7 +414,7 @@ static int cmd_demo(int argc, char **argv)
     ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
     scene_render(&im, 0);
     {
-        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6};
+        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1};
         if (sample(&im, &o, n, &ls)) { free(im.px); return 1; }
     }
     fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);

@@ -12,7 +12,7 @@ ARM_CC     := arm-linux-gnueabihf-gcc
 ARM_FLAGS  := -mcpu=cortex-a8 -mfpu=neon -mfloat-abi=hard -O2
 QEMU_ARM   := qemu-arm -L /usr/arm-linux-gnueabihf
 MCU_CC     := arm-none-eabi-gcc
-MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2
+MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128  # a smaller estimate for 256 KiB of RAM
 MCU_LINK   := --specs=nano.specs --specs=rdimon.specs -nostartfiles -T port/mcu/mps2-an385.ld
 QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 

@@ -18,7 +18,8 @@ QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 
 PKGS_RUN   := gcc libc6-dev
 PKGS_CHECK := $(PKGS_RUN) libstb-dev clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
-              qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev
+              qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev \
+              valgrind bsdextrautils
 
 CORE       := envprobe.c envprobe.h
 HOST_SRC   := port/linux/main.c port/linux/eval.c port/sim/scene.c envprobe.c
@@ -26,7 +27,7 @@ HOST_HDR   := envprobe.h port/linux/eval.h port/sim/scene.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: all run check check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu \
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check
 
 all: $(BUILD)/envprobe
@@ -124,6 +125,16 @@ check: deps-check
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/maps.log \
 	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
+
+# Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
+BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)
+$(BUILD)/gen/scene512.hdr: $(BUILD)/envprobe
+	@mkdir -p $(BUILD)/gen
+	$(BUILD)/envprobe scene -w 512 -h 256 -o $@
+$(BUILD)/bench: tests/bench.c $(CORE)
+	$(CC) $(HOSTFLAGS) -O2 -g tests/bench.c envprobe.c -o $@
+bench: $(BUILD)/bench $(BUILD)/gen/scene512.hdr | deps-check
+	@sh tests/bench.sh $(BUILD)/bench $(BENCH_MAP) $(BUILD)/bench-out
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
 fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2

@@ -77,9 +77,11 @@ static u96 mul_u64_u32(uint64_t a, uint32_t b)
 }
 
 /* (a * b) >> s for s in 0..95, saturated to 64 bits. */
-static uint64_t mulshr_u64(uint64_t a, uint32_t b, unsigned s)
+static inline uint64_t mulshr_u64(uint64_t a, uint32_t b, unsigned s)
 {
-    u96 p = mul_u64_u32(a, b);
+    u96 p;
+    if (!(a >> 32)) return s >= 64 ? 0 : ((a * b) >> s); /* the product fits 64 bits */
+    p = mul_u64_u32(a, b);
     uint64_t hi = p.hi, lo = p.lo;
     if (s >= 64) return hi >> (s - 64);
     if (s == 0) return hi ? UINT64_MAX : lo;
@@ -1330,7 +1332,7 @@ static unsigned hpx_subsamples(const ep_image *src, unsigned order)
 
 size_t ep_hpx_map_words(unsigned order, uint16_t src_w)
 {
-    return 7 * ((size_t)hpx_npix(order) + 1) + (size_t)src_w * 8; /* + a table of cos φ, sin φ */
+    return 7 * ((size_t)hpx_npix(order) + 1) + (size_t)src_w * 12; /* + φ, cos φ, sin φ of ≤ 8 columns a pixel */
 }
 
 ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words)
@@ -1357,10 +1359,11 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
     S2 = S * S;
     m->subsamples = (uint8_t)S;
     trig = (int32_t *)(work + 7 * ((size_t)npix + 1));
-    for (u = 0; u < w * S; u++) { /* cos φ and sin φ of every column of points */
+    for (u = 0; u < w * S; u++) { /* φ, cos φ and sin φ of every column of points */
         uint32_t phi = (uint32_t)(((2 * (uint64_t)u + 1) << 31) / ((uint64_t)w * S));
-        trig[2 * u] = ep_cos_q30(phi);
-        trig[2 * u + 1] = ep_sin_q30(phi);
+        trig[3 * u] = (int32_t)phi;
+        trig[3 * u + 1] = ep_cos_q30(phi);
+        trig[3 * u + 2] = ep_sin_q30(phi);
     }
     /* a pixel's power is L · share >> ps: the shift keeps every channel's total below 2^63 */
     ps = bitlen64(w) + 1;
@@ -1381,34 +1384,47 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
             for (u = 0; u < w; u++) {
                 const uint32_t *p = row + u * 3;
                 uint64_t pw[4], q[4], r[4];
-                pw[0] = mulshr_u64(p[0], share, ps);
-                pw[1] = mulshr_u64(p[1], share, ps);
-                pw[2] = mulshr_u64(p[2], share, ps);
+                pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
+                pw[1] = ((uint64_t)p[1] * share) >> ps;
+                pw[2] = ((uint64_t)p[2] * share) >> ps;
                 pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
                 if (!(pw[0] | pw[1] | pw[2] | pw[3])) continue;
                 for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
                 if (i == 0) for (c = 0; c < 4; c++) m->source_sum[c] += pw[c];
                 for (j = 0; j < S; j++) {
                     uint32_t k = i * S + j, col = u * S + j; /* point k of S² gets q, plus 1 while k < r */
-                    uint32_t phi = (uint32_t)(((2 * (uint64_t)col + 1) << 31) / ((uint64_t)w * S));
-                    uint32_t pix = hpx_ring_pix(&ring, phi) + 1;
+                    uint32_t pix = hpx_ring_pix(&ring, (uint32_t)trig[3 * col]) + 1;
                     int64_t y;
                     for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] + (k < r[c]);
                     y = (int64_t)((q[3] + (k < r[3])) >> m->mom_shift);
-                    m->mom[0][pix] += (y * mul_q30(st, trig[2 * col]) + (1 << 29)) >> 30;
-                    m->mom[1][pix] += (y * mul_q30(st, trig[2 * col + 1]) + (1 << 29)) >> 30;
+                    m->mom[0][pix] += (y * mul_q30(st, trig[3 * col + 1]) + (1 << 29)) >> 30;
+                    m->mom[1][pix] += (y * mul_q30(st, trig[3 * col + 2]) + (1 << 29)) >> 30;
                     m->mom[2][pix] += (y * ct + (1 << 29)) >> 30;
                 }
             }
         }
     }
-    for (i = 1; i <= npix; i++) { /* prefix sums, in place */
-        for (c = 0; c < 4; c++) m->sum[c][i] += m->sum[c][i - 1];
-        for (c = 0; c < 3; c++) m->mom[c][i] += m->mom[c][i - 1];
-    }
     /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
     m->unit_mant = muldiv_norm(PI_Q30, 1, w, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
+    return ep_hpx_map_finish(m);
+}
+
+ep_err ep_hpx_map_finish(ep_hpx_map *m)
+{
+    unsigned c;
+    if (!m || !m->sum[0]) return EP_E_ARG;
+    /* prefix sums, in place, one array at a time; npix is a multiple of 12, so four entries a
+       step need no tail (moments are summed as unsigned: the same bits, and no signed overflow) */
+    for (c = 0; c < 7; c++) {
+        uint64_t *p = (c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4]) + 1, *end = p + m->npix, acc = 0;
+        for (; p < end; p += 4) {
+            p[0] = acc += p[0];
+            p[1] = acc += p[1];
+            p[2] = acc += p[2];
+            p[3] = acc += p[3];
+        }
+    }
     return EP_OK;
 }
 

@@ -276,6 +276,11 @@ size_t ep_hpx_map_words(unsigned order, uint16_t src_w);
  * caller and holds the sums for as long as the map is used. */
 ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words);
 
+/* The last step of a build: turns per-pixel values (pixel i's in sum[c][i + 1] and
+ * mom[c][i + 1], index 0 zero) into the prefix sums, in place, in O(npix). For a source that
+ * fills the grid itself (a remap straight from the camera onto HEALPix). */
+ep_err ep_hpx_map_finish(ep_hpx_map *m);
+
 /* ---- Q2-Tree (Wan et al. 2005; the paper's Algorithm 1) */
 typedef struct {
     int64_t prio;   /* importance, a log2 in Q16: a·log2 L − 2b·level (the constant of dω dropped) */

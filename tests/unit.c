@@ -585,7 +585,7 @@ static void test_resample(void)
 }
 
 static ep_light lights[512], lights2[512];
-static uint64_t hpx_work[7 * (12 * 16 + 1) + MAXW * 8]; /* ep_hpx_map_words(2, MAXW) */
+static uint64_t hpx_work[7 * (12 * 16 + 1) + MAXW * 12]; /* ep_hpx_map_words(2, MAXW) */
 static ep_q2node q2nodes[256];
 static uint32_t work[MAXW * MAXH + 2 * MAXH];
 

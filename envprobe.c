@@ -1512,8 +1512,8 @@ static void q2_dir(const int64_t mv[3], uint32_t idx, unsigned level, uint8_t pl
 {
     uint64_t big = 0;
     unsigned c;
-    for (c = 0; c < 3; c++) {
-        uint64_t a = (uint64_t)(mv[c] < 0 ? -mv[c] : mv[c]);
+    for (c = 0; c < 3; c++) { /* magnitudes in unsigned arithmetic: −INT64_MIN does not exist */
+        uint64_t a = mv[c] < 0 ? 0 - (uint64_t)mv[c] : (uint64_t)mv[c];
         if (a > big) big = a;
     }
     if (placement == EP_PLACE_CENTROID && big) {

@@ -1457,21 +1457,24 @@ static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q)
     return ((t->a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)t->b_q16 * q->level;
 }
 
-/* Heap order: higher importance first; ties to the lower level, then the lower index. */
-static int q2_before(const ep_q2node *a, const ep_q2node *b)
+/* Heap order: higher importance first; ties to the lower level, then the lower index.
+ * (Comparators take the map's order, which only the position order below needs.) */
+static int q2_before(const ep_q2node *a, const ep_q2node *b, unsigned order)
 {
+    (void)order;
     if (a->prio != b->prio) return a->prio > b->prio;
     if (a->level != b->level) return a->level < b->level;
     return a->idx < b->idx;
 }
 
-static void q2_sift_down(ep_q2node *h, uint32_t n, uint32_t i, int (*before)(const ep_q2node *, const ep_q2node *))
+static void q2_sift_down(ep_q2node *h, uint32_t n, uint32_t i, int (*before)(const ep_q2node *, const ep_q2node *, unsigned),
+                         unsigned order)
 {
     for (;;) {
         uint32_t l = 2 * i + 1, r = l + 1, best = i;
         ep_q2node t;
-        if (l < n && before(&h[l], &h[best])) best = l;
-        if (r < n && before(&h[r], &h[best])) best = r;
+        if (l < n && before(&h[l], &h[best], order)) best = l;
+        if (r < n && before(&h[r], &h[best], order)) best = r;
         if (best == i) return;
         t = h[i]; h[i] = h[best]; h[best] = t;
         i = best;
@@ -1482,7 +1485,7 @@ static void q2_push(ep_q2node *h, uint32_t *n, ep_q2node q)
 {
     uint32_t i = (*n)++;
     h[i] = q;
-    while (i && q2_before(&h[i], &h[(i - 1) / 2])) {
+    while (i && q2_before(&h[i], &h[(i - 1) / 2], 0)) {
         ep_q2node t = h[i]; h[i] = h[(i - 1) / 2]; h[(i - 1) / 2] = t;
         i = (i - 1) / 2;
     }
@@ -1490,10 +1493,9 @@ static void q2_push(ep_q2node *h, uint32_t *n, ep_q2node q)
 
 /* Nested position order (the start of each quad's range at the finest level): the inverse
  * of "before" for a max-heap used as a sort, so the sorted array ascends. */
-static unsigned q2_sort_order;
-static int q2_later(const ep_q2node *a, const ep_q2node *b)
+static int q2_later(const ep_q2node *a, const ep_q2node *b, unsigned order)
 {
-    return (a->idx << 2 * (q2_sort_order - a->level)) > (b->idx << 2 * (q2_sort_order - b->level));
+    return (a->idx << 2 * (order - a->level)) > (b->idx << 2 * (order - b->level));
 }
 
 /* A deterministic jitter in [−side/16, side/16) from the quad's identity (a 32-bit mix):
@@ -1685,7 +1687,7 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
     while (heap && heap + done < want && (!a || a->error_ppm > tolerance_ppm)) {
         ep_q2node top = nodes[0], child;
         nodes[0] = nodes[--heap];
-        q2_sift_down(nodes, heap, 0, q2_before);
+        q2_sift_down(nodes, heap, 0, q2_before, 0);
         if (top.level >= m->order) { nodes[cap - 1 - done++] = top; continue; }
         if (a) auto_apply(a, m, top.idx, top.level, placement, -1);
         for (i = 0; i < 4; i++) {
@@ -1701,11 +1703,10 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
     memmove(nodes + heap, nodes + cap - done, done * sizeof *nodes); /* the regions may overlap */
     t->count = heap + done;
     /* heapsort into nested order, so lights come out in a fixed spatial order */
-    q2_sort_order = m->order;
-    for (i = t->count / 2; i-- > 0;) q2_sift_down(nodes, t->count, i, q2_later);
+    for (i = t->count / 2; i-- > 0;) q2_sift_down(nodes, t->count, i, q2_later, m->order);
     for (i = t->count; i-- > 1;) {
         ep_q2node x = nodes[0]; nodes[0] = nodes[i]; nodes[i] = x;
-        q2_sift_down(nodes, i, 0, q2_later);
+        q2_sift_down(nodes, i, 0, q2_later, m->order);
     }
     return EP_OK;
 }

@@ -23,6 +23,9 @@ for cpu in cortex-m0 cortex-m3; do
     if [ -z "$hits" ]; then ok "$cpu soft-float: no malloc/free, no float helpers ($(arm-none-eabi-nm -u "$out/$cpu.o" | awk '{print $2}' | tr '\n' ' '))"; else bad "$cpu references: $hits"; fi
   else bad "$cpu build"; cat "$out/$cpu.err"; fi
 done
+# no mutable static state in the core (reentrant, and every buffer the caller's): no .data, no .bss
+db=$(arm-none-eabi-size "$out/cortex-m3.o" | awk 'NR == 2 {print $2 + $3}')
+if [ "$db" = 0 ]; then ok "the core has no .data or .bss (no hidden state)"; else bad "the core has $db bytes of .data/.bss"; fi
 # the core includes nothing beyond its header, <stdint.h>, <stddef.h> and <string.h>
 inc=$(grep -hE '^[[:space:]]*#[[:space:]]*include' envprobe.c envprobe.h | grep -vE '<(stdint|stddef|string)\.h>|"envprobe\.h"')
 if [ -z "$inc" ]; then ok "the core includes only stdint.h, stddef.h and string.h"; else bad "the core includes: $inc"; fi

@@ -1582,13 +1582,14 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
     sh = q2_set_shift(peak);
     out->rgb_log2 = (int16_t)(m->unit_log2 + (int)sh);
     out->method = EP_METHOD_Q2TREE;
-    out->count = t->count;
+    out->count = 0;
     for (i = 0; i < t->count; i++) {
         uint64_t sum[3];
         int64_t mv[3];
         q2_range(m, &t->node[i], &lo, &hi);
         for (c = 0; c < 3; c++) { sum[c] = q2_sum(m, c, lo, hi); mv[c] = m->mom[c][hi] - m->mom[c][lo]; }
-        q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[i]);
+        if (!(sum[0] | sum[1] | sum[2])) continue; /* a dark quad (below a hemisphere probe's horizon) gives no light */
+        q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[out->count++]);
     }
     return EP_OK;
 }
@@ -1902,9 +1903,12 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
     sh = q2_set_shift(peak);
     out->rgb_log2 = (int16_t)(t->unit_log2 + (int)t->value_shift + (int)sh);
     out->method = EP_METHOD_Q2TREE;
-    out->count = t->count;
-    for (i = 0; i < t->count; i++)
-        q2_light(t->leaf[i].sum, t->leaf[i].mom, t->leaf[i].idx, t->leaf[i].level, placement, t->unit_mant, sh, &out->light[i]);
+    out->count = 0;
+    for (i = 0; i < t->count; i++) {
+        const ep_q2leaf *q = &t->leaf[i];
+        if (!(q->sum[0] | q->sum[1] | q->sum[2])) continue; /* as ep_q2_lights: a dark quad gives no light */
+        q2_light(q->sum, q->mom, q->idx, q->level, placement, t->unit_mant, sh, &out->light[out->count++]);
+    }
     return EP_OK;
 }
 

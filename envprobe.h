@@ -309,9 +309,10 @@ uint32_t ep_q2_count(uint32_t n);
  * defaults) before the call. */
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap);
 
-/* One light per leaf, in the leaves' order: rgb the quad's integrated power; the direction
- * its energy centroid (the normalised first moment; the centre where a quad holds no light),
- * or its centre moved by a deterministic jitter of up to 1/16 of the quad's side. */
+/* One light per leaf that holds any light, in the leaves' order (so a hemisphere probe's dark
+ * southern quads give none, and out->count may be below t->count): rgb the quad's integrated
+ * power; the direction its energy centroid (the normalised first moment), or its centre moved
+ * by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
 
 /* ---- An automatic light count: no more lights than the scene needs

@@ -3,7 +3,8 @@
  *   bench FILE.hdr                        the timing table
  *   bench --stage NAME -n N --order K FILE.hdr   one run of one stage, collected by callgrind
  * Stages: map (resampling onto HEALPix and the prefix sums), sat-tree (prefix sums, tree and
- * lights, the paper's "sample generation"), pharr (CDFs and samples). */
+ * lights, the paper's "sample generation"), update and rebuild (the next frame's tree and
+ * lights, incrementally or from scratch, on its ready map), pharr (CDFs and samples). */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -22,7 +23,7 @@ static double now_ms(void)
 static int cmp_double(const void *a, const void *b) { double x = *(const double *)a, y = *(const double *)b; return x < y ? -1 : x > y; }
 
 typedef struct {
-    ep_image im;
+    ep_image im, next;  /* a frame, and the next: turned by one column, with a lamp on */
     ep_hpx_map m;
     uint64_t *work, *perpix;
     size_t words;
@@ -30,6 +31,9 @@ typedef struct {
     ep_lightset ls;
     uint32_t *pwork;
     ep_pharr ph;
+    ep_q2dyn dyn;
+    ep_q2dnode *pool;
+    ep_q2hent *ha, *hb;
 } ctx;
 
 /* The map's sums back to per-pixel values, so that ep_hpx_map_finish can be run again. */
@@ -48,6 +52,15 @@ static void run_stage(ctx *c, const char *stage, unsigned order, uint32_t n)
         ep_hpx_map_finish(&c->m);
         ep_q2_build(&t, &c->m, n, c->nodes, n);
         ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
+    } else if (!strcmp(stage, "update")) { /* the live tree, from the last frame's to this one's */
+        ep_q2tree t = {0};
+        ep_q2dyn_update(&c->dyn, &c->m, n);
+        ep_q2dyn_tree(&c->dyn, &t, c->nodes, n);
+        ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
+    } else if (!strcmp(stage, "rebuild")) { /* the same frame from scratch */
+        ep_q2tree t = {0};
+        ep_q2_build(&t, &c->m, n, c->nodes, n);
+        ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
     } else if (!strcmp(stage, "pharr")) {
         ep_pharr_build(&c->ph, &c->im, c->pwork, ep_pharr_work_words(c->im.w, c->im.h));
         ep_pharr_sample(&c->ph, n, &c->ls);
@@ -55,11 +68,16 @@ static void run_stage(ctx *c, const char *stage, unsigned order, uint32_t n)
 }
 
 /* Prepares the state a stage starts from (not measured). */
-static void prepare(ctx *c, const char *stage, unsigned order)
+static void prepare(ctx *c, const char *stage, unsigned order, uint32_t lights)
 {
     size_t n;
     c->words = ep_hpx_map_words(order, c->im.w);
     ep_hpx_map_build(&c->m, &c->im, order, c->work, c->words);
+    if (!strcmp(stage, "update") || !strcmp(stage, "rebuild")) { /* the tree of this frame, then the next frame's map */
+        ep_q2dyn_init(&c->dyn, c->pool, c->ha, c->hb, ep_q2dyn_nodes(65535));
+        ep_q2dyn_update(&c->dyn, &c->m, lights);
+        ep_hpx_map_build(&c->m, &c->next, order, c->work, c->words);
+    }
     n = 7 * ((size_t)c->m.npix + 1);
     if (!strcmp(stage, "sat-tree")) { /* keep per-pixel values: difference the prefix sums */
         size_t k, i;
@@ -102,8 +120,20 @@ int main(int argc, char **argv)
     c.nodes = malloc(sizeof *c.nodes * 65536);
     c.ls.light = malloc(sizeof *c.ls.light * 65536); c.ls.cap = 65536;
     c.pwork = malloc(ep_pharr_work_words(c.im.w, c.im.h) * sizeof *c.pwork);
+    c.pool = malloc(sizeof *c.pool * ep_q2dyn_nodes(65535));
+    c.ha = malloc(sizeof *c.ha * ep_q2dyn_nodes(65535));
+    c.hb = malloc(sizeof *c.hb * ep_q2dyn_nodes(65535));
+    c.next = c.im;
+    c.next.px = malloc(c.im.cap_px * 12);
+    {
+        size_t v, u;
+        for (v = 0; v < c.im.h; v++)
+            for (u = 0; u < c.im.w; u++)
+                memcpy(c.next.px + (v * c.im.w + u) * 3, c.im.px + (v * c.im.w + (u + 1) % c.im.w) * 3, 12);
+        c.next.px[(c.im.h / 3 * c.im.w + c.im.w / 5) * 3 + 1] |= 0xF0000000u;
+    }
     if (stage) { /* one measured run: callgrind collects only between the toggles */
-        prepare(&c, stage, order);
+        prepare(&c, stage, order, n);
         CALLGRIND_TOGGLE_COLLECT;
         run_stage(&c, stage, order, n);
         CALLGRIND_TOGGLE_COLLECT;
@@ -121,7 +151,7 @@ int main(int argc, char **argv)
                     double t[9];
                     if (s == 0 && k) continue;      /* the map does not depend on the count */
                     if (s == 2 && o == 7) continue; /* nor does Pharr on the order */
-                    prepare(&c, stages[s], o);
+                    prepare(&c, stages[s], o, counts[k]);
                     for (r = 0; r < 9; r++) {
                         double t0;
                         if (s == 1) unprefix(&c);

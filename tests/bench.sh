@@ -26,6 +26,14 @@ for order in 6 7; do
   printf '%-10s %6s %7s %14s %16s %14s %s\n' map $nside - "$i" - - "(resampling onto HEALPix, once per frame)"
   echo "map,$nside,0,$i,," >> "$csv"
 done
+echo "bench: the next frame's tree, incrementally against a rebuild (nside 64, map ready):"
+printf '%-10s %7s %14s %14s\n' "" lights update rebuild
+for n in 200 1000 10000; do
+  u=$(count update $n 6) r=$(count rebuild $n 6)
+  printf '%-10s %7s %14s %14s\n' live $n "$u" "$r"
+  echo "update,64,$n,$u,,"  >> "$csv"
+  echo "rebuild,64,$n,$r,," >> "$csv"
+done
 for n in 200 1000 10000; do
   i=$(count pharr $n 6)
   case $n in 200) cyc=6000000;; 1000) cyc=6000000;; 10000) cyc=48000000;; esac

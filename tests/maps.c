@@ -153,6 +153,41 @@ int main(int argc, char **argv)
                 }
                 free(work); free(nodes); free(el); free(ls.light);
             }
+            /* a live sequence: the map turns by a column a frame while a lamp switches; the
+               incremental tree must equal a rebuild at every frame */
+            {
+                ep_hpx_map m;
+                ep_q2dyn d;
+                ep_q2tree t = {0}, r = {0};
+                size_t words = ep_hpx_map_words(6, im.w), np = (size_t)im.w * im.h;
+                uint64_t *work = malloc(words * sizeof *work);
+                uint32_t cap = ep_q2dyn_nodes(255), f, k, same = 1, swaps = 0;
+                ep_q2dnode *pool = malloc(sizeof *pool * cap);
+                ep_q2hent *ha = malloc(sizeof *ha * cap), *hb = malloc(sizeof *hb * cap);
+                ep_q2node *a = malloc(sizeof *a * 255), *b = malloc(sizeof *b * 255);
+                ep_image fr = im;
+                fr.px = malloc(np * 12);
+                ep_q2dyn_init(&d, pool, ha, hb, cap);
+                for (f = 0; f < 8; f++) {
+                    size_t v, u;
+                    for (v = 0; v < im.h; v++)
+                        for (u = 0; u < im.w; u++)
+                            memcpy(fr.px + (v * im.w + u) * 3, im.px + (v * im.w + (u + f) % im.w) * 3, 12);
+                    if (f % 3 == 1) fr.px[(im.h / 3 * im.w + im.w / 5) * 3 + 1] |= 0xF0000000u; /* a lamp */
+                    ep_hpx_map_build(&m, &fr, 6, work, words);
+                    CHECK_EQ(ep_q2dyn_update(&d, &m, 255), EP_OK);
+                    ep_q2dyn_tree(&d, &t, a, 255);
+                    r.a_q16 = r.b_q16 = 0;
+                    ep_q2_build(&r, &m, 255, b, 255);
+                    same &= t.count == r.count;
+                    for (k = 0; k < t.count && k < r.count; k++) same &= a[k].idx == b[k].idx && a[k].level == b[k].level;
+                    if (f) swaps += d.splits + d.merges;
+                }
+                printf("  %-14s %-16s %6u  8 frames turning and switching: equal to rebuilds %s, %u splits and merges against %u\n",
+                       de->d_name, "q2tree-live", 255u, same ? "yes" : "NO", (unsigned)swaps, 7u * 81);
+                CHECK(same);
+                free(work); free(pool); free(ha); free(hb); free(a); free(b); free(fr.px);
+            }
             /* the fixed-point tree against its float twin: diffuse error within 10% */
             for (c = 0; c < 2; c++) {
                 unsigned n2 = c ? 255 : 63;

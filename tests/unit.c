@@ -687,6 +687,20 @@ static void test_q2tree(void)
             }
         }
     }
+    TEST("Q2-Tree: a hemisphere probe's dark quads give no light") {
+        ep_image hemi;
+        uint32_t j;
+        ep_image_init(&hemi, px_b, MAXW * MAXH, 36, 9, EP_HEMISPHERE);
+        ep_resample(&im, &hemi);
+        CHECK_EQ(ep_hpx_map_build(&m, &hemi, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]), EP_OK);
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
+        CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+        CHECK(ls.count < t.count);
+        for (j = 0; j < ls.count; j++) CHECK(ls.light[j].rgb[0] | ls.light[j].rgb[1] | ls.light[j].rgb[2]);
+        for (j = 0; j < ls.count; j++) CHECK(ls.light[j].dir_q30[2] > -(1 << 20)); /* none below the horizon */
+        ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+    }
     TEST("Q2-Tree: bit-exact across platforms, and the same on a rebuild") {
         uint32_t h1;
         t.a_q16 = t.b_q16 = 0;
@@ -730,7 +744,8 @@ static void test_q2compact(void)
             for (i = 0; i < c.count; i++) CHECK(c.leaf[i].idx == t.node[i].idx && c.leaf[i].level == t.node[i].level);
             CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &a), EP_OK);
             CHECK_EQ(ep_q2c_lights(&c, EP_PLACE_CENTROID, &b), EP_OK);
-            for (i = 0; i < c.count; i++) {
+            CHECK_EQ(a.count, b.count);
+            for (i = 0; i < a.count && i < b.count; i++) {
                 unsigned ch;
                 CHECK(memcmp(a.light[i].dir_q30, b.light[i].dir_q30, sizeof a.light[i].dir_q30) == 0);
                 for (ch = 0; ch < 3; ch++) { /* the same power, to 2^-20 of the brightest light */

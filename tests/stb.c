@@ -128,10 +128,18 @@ int main(int argc, char **argv)
         free(im.px); free(m.p); free(src);
     }
     /* 3. the real maps, if present: both decoders agree exactly within the 2^24 range */
-    TEST("the shared maps decode exactly as stb decodes them") {
+    {
         const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
         const char *names[] = {"apartment", "city", "forest", "studio", "sunset", "workshop"};
         int found = 0;
+        for (k = 0; k < 6; k++) { /* a test only where there are maps to compare */
+            char path[512];
+            FILE *fp;
+            snprintf(path, sizeof path, "%s/%s.hdr", dir, names[k]);
+            if ((fp = fopen(path, "rb"))) { found++; fclose(fp); }
+        }
+        if (!found) printf("  no maps in %s: the real-map comparison did not run\n", dir);
+        else TEST("the shared maps decode exactly as stb decodes them")
         for (k = 0; k < 6; k++) {
             char path[512];
             FILE *fp;
@@ -146,7 +154,6 @@ int main(int argc, char **argv)
             buf = malloc((size_t)n);
             if (fread(buf, 1, (size_t)n, fp) != (size_t)n) n = 0;
             fclose(fp);
-            found++;
             CHECK_EQ(read_mem(buf, (size_t)n, &im), EP_OK);
             f = stbi_loadf_from_memory(buf, (int)n, &w, &h, &c, 3);
             CHECK(f != NULL);
@@ -160,7 +167,6 @@ int main(int argc, char **argv)
             free(im.px);
             free(buf);
         }
-        if (!found) printf("  no maps in %s: nothing compared\n", dir);
     }
     return check_summary("stb");
 }

@@ -27,11 +27,12 @@ static const char usage[] =
     "      --placement centroid|centre  q2tree: a light at each quad's energy centroid\n"
     "                                (default) or at its jittered centre, as in the paper\n"
     "      --nside K                 q2tree: HEALPix resolution, a power of two to 128 (default 64)\n"
+    "      --importance A,B          q2tree: split by L^A · dω^B (default 1,0.25, as in the paper)\n"
     "      --hemisphere              sample the upper hemisphere only, as the paper's\n"
     "                                360x90 polar probe (--probe WxH to change its size)\n"
     "  eval [--hemisphere] FILE.hdr LIGHTS.csv\n"
     "                                diffuse, occluded and power errors (DESIGN.md)\n"
-    "  tree --method q2tree [-n N] [--nside K] FILE.hdr -o TREE.bin\n"
+    "  tree --method q2tree [-n N] [--nside K] [--importance A,B] FILE.hdr -o TREE.bin\n"
     "                                the compact Q2-Tree (versioned binary, see envprobe.h)\n"
     "  scene [-w W] [-h H] [--variant K] -o FILE.hdr\n"
     "                                write the built-in procedural scene (default 512x256)\n"
@@ -131,7 +132,19 @@ typedef struct {
     int placement;       /* EP_PLACE_* */
     unsigned order;      /* HEALPix order: nside = 2^order */
     long tolerance_ppm;  /* for -n auto: the diffuse error to meet; < 0 for a fixed count */
+    int32_t a_q16, b_q16;/* q2tree importance L^a · dω^b; 0, 0 for the defaults (1, 1/4) */
 } sample_opts;
+
+/* "--importance A,B": the exponents of L^a · dω^b, each 0..4. */
+static int parse_importance(const char *s, sample_opts *o)
+{
+    double a, b;
+    char tail;
+    if (sscanf(s, "%lf,%lf%c", &a, &b, &tail) != 2 || a < 0 || b < 0 || a > 4 || b > 4 || (a == 0 && b == 0)) return 0;
+    o->a_q16 = (int32_t)(a * 65536 + 0.5);
+    o->b_q16 = (int32_t)(b * 65536 + 0.5);
+    return 1;
+}
 
 static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
 {
@@ -152,6 +165,7 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         ep_hpx_map map;
         ep_q2tree t = {0};
         size_t words = ep_hpx_map_words(o->order, im->w);
+        t.a_q16 = o->a_q16; t.b_q16 = o->b_q16;
         uint64_t *work = malloc(words * sizeof *work);
         ep_q2node *nodes = malloc((size_t)n * sizeof *nodes);
         if (!work || !nodes) { free(work); free(nodes); return fail("%s%s", "out of memory", ""); }
@@ -187,6 +201,7 @@ static int cmd_tree(int argc, char **argv)
     ep_image im;
     ep_hpx_map map;
     ep_q2tree t = {0};
+    sample_opts imp = {"q2tree", EP_PLACE_CENTROID, 6, -1, 0, 0};
     ep_buf sink;
     ep_err e;
     uint64_t *work;
@@ -198,6 +213,8 @@ static int cmd_tree(int argc, char **argv)
         else if (!strcmp(argv[i], "--nside") && i + 1 < argc) {
             if (!parse_count(argv[++i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1))) return fail("--nside is a power of two up to 128, not '%s'%s", argv[i], "");
             for (order = 0; (1L << order) < ns; order++) {}
+        } else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
+            if (!parse_importance(argv[++i], &imp)) return fail("--importance wants A,B, each 0 to 4 and not both 0, not '%s'%s", argv[i], "");
         } else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] == '-' && argv[i][1]) return fail("tree: unknown option '%s' (see --help)%s", argv[i], "");
         else path = argv[i];
@@ -210,6 +227,7 @@ static int cmd_tree(int argc, char **argv)
     sink.buf = malloc(sink.cap);
     sink.len = 0;
     if (!work || !nodes || !sink.buf) { free(work); free(nodes); free(sink.buf); free(im.px); return fail("%s%s", "out of memory", ""); }
+    t.a_q16 = imp.a_q16; t.b_q16 = imp.b_q16;
     e = ep_hpx_map_build(&map, &im, order, work, ep_hpx_map_words(order, im.w));
     if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
     if (e == EP_OK) e = ep_q2_write(&t, ep_buf_write, &sink);
@@ -263,7 +281,7 @@ static int cmd_info(int argc, char **argv)
 static int cmd_lights(int argc, char **argv)
 {
     const char *path = NULL;
-    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1};
+    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0};
     long n = 64, pw = 360, ph = 90;
     int n_auto = 0;
     int json = 0, hemi = 0, i, r;
@@ -271,7 +289,9 @@ static int cmd_lights(int argc, char **argv)
     ep_lightset ls;
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--method") && i + 1 < argc) o.method = argv[++i];
-        else if (!strcmp(argv[i], "--placement") && i + 1 < argc) {
+        else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
+            if (!parse_importance(argv[++i], &o)) return fail("--importance wants A,B, each 0 to 4 and not both 0 (default 1,0.25), not '%s'%s", argv[i], "");
+        } else if (!strcmp(argv[i], "--placement") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "centroid")) o.placement = EP_PLACE_CENTROID;
             else if (!strcmp(argv[i], "centre") || !strcmp(argv[i], "center")) o.placement = EP_PLACE_CENTRE;
@@ -414,7 +434,7 @@ static int cmd_demo(int argc, char **argv)
     ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
     scene_render(&im, 0);
     {
-        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1};
+        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0};
         if (sample(&im, &o, n, &ls)) { free(im.px); return 1; }
     }
     fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);

@@ -28,7 +28,7 @@
 static const char *const ep_err_text[EP_E__COUNT] = {
     "ok",
     "invalid argument",
-    "not a Radiance file (no #?RADIANCE or #?RGBE signature)",
+    "bad signature (not a Radiance file, or not a compact tree)",
     "malformed header",
     "unsupported variant",
     "header line too long",

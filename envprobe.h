@@ -41,7 +41,7 @@ extern "C" {
 
 /* ---- Limits: override with -D before including, in both the core and its users. */
 #ifndef EP_MAX_WIDTH
-#define EP_MAX_WIDTH 4096      /* pixels; keeps every row sum below 2^44 */
+#define EP_MAX_WIDTH 4096      /* pixels; keeps a row's luminance sum (8 fraction bits) below 2^52 */
 #endif
 #ifndef EP_MAX_HEIGHT
 #define EP_MAX_HEIGHT 2048     /* pixels */
@@ -57,14 +57,14 @@ extern "C" {
 typedef enum {
     EP_OK = 0,
     EP_E_ARG,         /* a NULL pointer or an argument outside its documented range */
-    EP_E_SIGNATURE,   /* not a Radiance file: no #?RADIANCE or #?RGBE first line */
+    EP_E_SIGNATURE,   /* a bad signature: no #?RADIANCE or #?RGBE first line, or no EPQ2 magic */
     EP_E_FORMAT,      /* missing FORMAT= line, or a malformed header */
-    EP_E_UNSUPPORTED, /* well formed, but not handled: FORMAT=32-bit_rle_xyze, or an orientation other than -Y H +X W */
+    EP_E_UNSUPPORTED, /* well formed, but not handled: FORMAT=32-bit_rle_xyze, an orientation other than -Y H +X W, a compact-tree version other than 1 */
     EP_E_LINE,        /* a header line longer than EP_MAX_HDR_LINE */
     EP_E_SIZE,        /* a zero, negative or unreadable image size */
     EP_E_RANGE,       /* a size or count beyond its EP_MAX_* limit */
-    EP_E_TRUNCATED,   /* the input ends before the image is complete */
-    EP_E_RUN,         /* an RLE run of length 0, or one that passes the end of its row */
+    EP_E_TRUNCATED,   /* the input ends before it is complete */
+    EP_E_RUN,         /* a Radiance RLE run of length 0, or one that passes the end of its row */
     EP_E_SPACE,       /* a caller buffer is too small; nothing was truncated silently */
     EP_E_EMPTY,       /* nothing to sample: the map holds no light */
     EP_E_AGAIN,       /* incomplete input: feed more (streaming parsers) */
@@ -112,7 +112,7 @@ ep_err ep_image_init(ep_image *im, uint32_t *px, size_t cap_px, uint16_t w, uint
 /* Rec. 709 luminance Y = 0.2126 R + 0.7152 G + 0.0722 B of one pixel,
  * weights in Q24 (3566836, 11999065, 1211315; they sum to exactly 2^24, so grey stays
  * grey and the result never exceeds the largest channel), rounded to nearest:
- * within 1 LSB + 3e-8 relative of the exact weights. */
+ * within 1 LSB + 3e-8 · (R + G + B) of the exact weights. */
 uint32_t ep_luminance(const uint32_t rgb[3]);
 
 /* The share of the whole sphere that row v of an h-row map in the given layout
@@ -124,7 +124,7 @@ uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout);
  * (ep_image_init). Each destination pixel takes the solid-angle-weighted mean of the
  * source pixels it overlaps, so Σ L dω over dst equals Σ L dω over the part of src
  * that dst covers (a sphere into a hemisphere keeps θ ≤ π/2), to within rounding:
- * half an LSB per pixel and a relative 4e-6 from the row shares. Any sizes, either way. */
+ * half an LSB per pixel and a relative 1e-5 from the row shares. Any sizes, either way. */
 ep_err ep_resample(const ep_image *src, ep_image *dst);
 
 /* ---- HEALPix (Górski et al. 2005), nested scheme, nside = 2^order
@@ -216,7 +216,7 @@ typedef struct {
 ep_err ep_lights_csv(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 
-/* Formats q * 2^exp2 with 6 significant digits (like %g) into out, which must hold
+/* Formats q * 2^exp2 exactly as printf("%.6g") would (tested) into out, which must hold
  * at least EP_NUM_CHARS bytes; returns the length. */
 #define EP_NUM_CHARS 16
 size_t ep_format_num(char *out, int64_t q, int exp2);

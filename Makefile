@@ -27,7 +27,7 @@ HOST_HDR   := envprobe.h port/linux/eval.h port/sim/scene.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu \
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check
 
 all: $(BUILD)/envprobe
@@ -70,6 +70,9 @@ $(BUILD)/host/stb: tests/stb.c tests/check.h port/sim/scene.c $(CORE)
 $(BUILD)/host/healpix: tests/healpix.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/healpix.c envprobe.c -lchealpix -lm -o $@
+$(BUILD)/host/stress: tests/stress.c tests/check.h tests/twin.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/stress.c envprobe.c -lm -o $@
 $(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
@@ -97,6 +100,9 @@ check-stb: $(BUILD)/host/stb | deps-check
 check-healpix: $(BUILD)/host/healpix | deps-check
 	@mkdir -p $(LOGS)
 	@$< > $(LOGS)/healpix.log 2>&1; s=$$?; cat $(LOGS)/healpix.log; exit $$s
+check-stress: $(BUILD)/host/stress
+	@mkdir -p $(LOGS)
+	@$< > $(LOGS)/stress.log 2>&1; s=$$?; cat $(LOGS)/stress.log; exit $$s
 check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: measuring Pharr on the maps in $(HDRI) (about 10 s a map)"
@@ -121,9 +127,9 @@ check-mcu: $(BUILD)/mcu/unit.elf | deps-check
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-maps check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
-	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/maps.log \
+	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log \
 	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map

@@ -11,33 +11,33 @@
 
 #define TWIN_PI 3.14159265358979323846
 
-static double twin_angle(uint32_t a) { return a * (2.0 * TWIN_PI / 4294967296.0); }
+static inline double twin_angle(uint32_t a) { return a * (2.0 * TWIN_PI / 4294967296.0); }
 
-static double twin_luminance(double r, double g, double b) { return 0.2126 * r + 0.7152 * g + 0.0722 * b; }
+static inline double twin_luminance(double r, double g, double b) { return 0.2126 * r + 0.7152 * g + 0.0722 * b; }
 
-static double twin_radinv(uint32_t i, unsigned base)
+static inline double twin_radinv(uint32_t i, unsigned base)
 {
     double f = 1.0, r = 0.0;
     while (i) { f /= base; r += f * (i % base); i /= base; }
     return r;
 }
 
-static double twin_theta_max(uint8_t layout) { return layout == EP_HEMISPHERE ? TWIN_PI / 2 : TWIN_PI; }
+static inline double twin_theta_max(uint8_t layout) { return layout == EP_HEMISPHERE ? TWIN_PI / 2 : TWIN_PI; }
 
 /* (cos θ0 − cos θ1) / 2 for row v. */
-static double twin_row_share(unsigned v, unsigned h, uint8_t layout)
+static inline double twin_row_share(unsigned v, unsigned h, uint8_t layout)
 {
     double tm = twin_theta_max(layout);
     return (cos(tm * v / h) - cos(tm * (v + 1) / h)) / 2;
 }
 
-static double twin_px(const ep_image *im, unsigned u, unsigned v, unsigned c)
+static inline double twin_px(const ep_image *im, unsigned u, unsigned v, unsigned c)
 {
     return ldexp((double)im->px[((size_t)v * im->w + u) * 3 + c], im->scale_log2);
 }
 
 /* ∫ L dω of channel c (c = 3: luminance) over the map, in radiance·sr. */
-static double twin_power(const ep_image *im, unsigned c)
+static inline double twin_power(const ep_image *im, unsigned c)
 {
     double sum = 0;
     unsigned u, v;
@@ -51,7 +51,7 @@ static double twin_power(const ep_image *im, unsigned c)
 }
 
 /* Resampling by exact overlaps: out[(v*w+u)*3+c] in radiance units. */
-static void twin_resample(const ep_image *src, unsigned wd, unsigned hd, uint8_t layout, double *out)
+static inline void twin_resample(const ep_image *src, unsigned wd, unsigned hd, uint8_t layout, double *out)
 {
     double tms = twin_theta_max(src->layout), tmd = twin_theta_max(layout);
     unsigned vd, ud, vs, us, c;
@@ -81,14 +81,14 @@ static void twin_resample(const ep_image *src, unsigned wd, unsigned hd, uint8_t
  * CDFs at Halton points 0..n-1, base 2 for rows and base 3 for columns. */
 typedef struct { double dir[3]; double y; } twin_light;
 
-static int twin_find(const double *cdf, unsigned n, double t)
+static inline int twin_find(const double *cdf, unsigned n, double t)
 {
     unsigned lo = 0, hi = n - 1;
     while (lo < hi) { unsigned mid = (lo + hi) / 2; if (cdf[mid] > t) hi = mid; else lo = mid + 1; }
     return (int)lo;
 }
 
-static void twin_pharr(const ep_image *im, unsigned n, twin_light *out)
+static inline void twin_pharr(const ep_image *im, unsigned n, twin_light *out)
 {
     unsigned w = im->w, h = im->h, u, v, i;
     double *cond = malloc(sizeof(double) * w * h), *marg = malloc(sizeof(double) * h);

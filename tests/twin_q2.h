@@ -15,7 +15,7 @@
 
 typedef struct { double p; int level; long idx; } tq_node;
 
-static int tq_before(const tq_node *a, const tq_node *b)
+static inline int tq_before(const tq_node *a, const tq_node *b)
 {
     if (a->p != b->p) return a->p > b->p;
     if (a->level != b->level) return a->level < b->level;
@@ -23,7 +23,7 @@ static int tq_before(const tq_node *a, const tq_node *b)
 }
 
 /* n lights (rounded down to 12 + 3k) from im at nside 2^order, centroid placement. */
-static size_t twin_q2(const ep_image *im, unsigned order, unsigned n, double a, double b, ev_light *out)
+static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, double a, double b, ev_light *out)
 {
     long nside = 1L << order, npix = 12 * nside * nside, i;
     unsigned w = im->w, h = im->h, u, v, S = 4, si, sj, c;

@@ -1718,6 +1718,7 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (cap < ep_q2_count(n)) return EP_E_SPACE;
+    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
     return q2_grow(t, m, ep_q2_count(n), nodes, cap, NULL, 0, 0);
 }
 
@@ -1727,6 +1728,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
     uint32_t limit;
     if (!t || !m || !nodes || !a || !m->sum[0] || placement > EP_PLACE_CENTRE) return EP_E_ARG;
     if (cap < 12) return EP_E_SPACE;
+    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
     limit = ep_q2_count(cap < EP_MAX_LIGHTS ? cap : EP_MAX_LIGHTS);
     /* aim 2% under the tolerance: the estimate sees the map on its grid, and came within
        0.5% of the full metric on 18 real maps, so the result keeps the tolerance itself */
@@ -2081,6 +2083,7 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (d->used && d->map && d->map->order != m->order) return EP_E_ARG;
+    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
     if (!d->a_q16 && !d->b_q16) { d->a_q16 = 65536; d->b_q16 = 16384; }
     d->map = m;
     d->splits = d->merges = 0;

@@ -306,7 +306,7 @@ uint32_t ep_q2_count(uint32_t n);
  * split (so a request beyond 12 · 4^order stops there). Ties go to the lower level, then the
  * lower index, so the result is one and the same everywhere. O(n log n) with a heap in
  * nodes (cap entries, at least ep_q2_count(n)). a_q16 and b_q16 must be set (or 0 for the
- * defaults) before the call. */
+ * defaults) before the call. EP_E_EMPTY when the map holds no light (as for Pharr). */
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap);
 
 /* One light per leaf that holds any light, in the leaves' order (so a hemisphere probe's dark

@@ -875,6 +875,67 @@ static void test_q2auto(void)
     }
 }
 
+/* Random sparse maps: a dim floor, a few lamps, sometimes one bright pixel at a pole. */
+static void random_map(ep_image *im)
+{
+    unsigned i, lamps = 1 + rng() % 6;
+    ep_image_init(im, px_a, MAXW * MAXH, 64, 32, (uint8_t)(rng() % 4 == 0));
+    for (i = 0; i < 64 * 32 * 3; i++) px_a[i] = rng() % 3 ? 0 : rng() >> (20 + rng() % 12);
+    for (i = 0; i < lamps; i++) {
+        uint32_t *p = px_a + (size_t)(rng() % (64 * 32)) * 3, v = rng() >> (rng() % 16);
+        p[0] = v; p[1] = v / 2 + (rng() >> 8); p[2] = v / 3;
+    }
+    if (rng() % 5 == 0) { px_a[0] = px_a[1] = px_a[2] = 0xFFFFFFFFu; } /* the pole, saturated */
+    im->scale_log2 = (int16_t)((int)(rng() % 40) - 30);
+}
+
+static void test_q2_random(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t, r;
+    ep_q2dyn d;
+    ep_lightset ls;
+    unsigned k, f;
+    ls.light = lights; ls.cap = 512;
+    TEST("Q2-Tree on 60 random sparse maps: power kept, leaves tile the sphere, live = rebuild") {
+        ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280);
+        for (f = 0; f < 60; f++) {
+            uint32_t n = 12 + rng() % 150, i;
+            uint64_t cover = 0, tot = 0, want;
+            int sh;
+            random_map(&im);
+            CHECK_EQ(ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]), EP_OK);
+            CHECK(m.sum[1][m.npix] == m.source_sum[1]);
+            r.a_q16 = r.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&r, &m, n, q2nodes, 256), EP_OK);
+            for (i = 0; i < r.count; i++) {
+                uint32_t lo = r.node[i].idx << 2 * (2 - r.node[i].level);
+                CHECK_EQ(lo, cover);
+                cover = lo + (1u << 2 * (2 - r.node[i].level));
+            }
+            CHECK_EQ(cover, 192);
+            CHECK_EQ(ep_q2_lights(&r, EP_PLACE_CENTROID, &ls), EP_OK);
+            for (i = 0; i < ls.count; i++) tot += ls.light[i].rgb[1];
+            sh = ls.rgb_log2 - m.unit_log2;
+            want = mulshr_test(m.sum[1][m.npix], m.unit_mant, (unsigned)sh);
+            CHECK(tot <= want && tot + ls.count >= want);
+            CHECK_EQ(ep_q2dyn_update(&d, &m, n), EP_OK); /* the live tree follows the random frames */
+            CHECK_EQ(ep_q2dyn_tree(&d, &t, scratch.dyn.tree, 200), EP_OK);
+            CHECK_EQ(t.count, r.count);
+            for (k = 0; k < t.count && k < r.count; k++) CHECK(t.node[k].idx == r.node[k].idx && t.node[k].level == r.node[k].level);
+        }
+    }
+    TEST("Q2-Tree refuses a map with no light, like Pharr") {
+        ep_image_init(&im, px_a, MAXW * MAXH, 64, 32, EP_SPHERE);
+        CHECK_EQ(ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]), EP_OK);
+        r.a_q16 = r.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&r, &m, 63, q2nodes, 256), EP_E_EMPTY);
+        ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280);
+        CHECK_EQ(ep_q2dyn_update(&d, &m, 63), EP_E_EMPTY);
+    }
+}
+
 static void test_embedded_probe(void)
 {
     ep_image im;
@@ -1026,6 +1087,7 @@ int main(int argc, char **argv)
     test_q2compact();
     test_q2dyn();
     test_q2auto();
+    test_q2_random();
     if (golden) { /* the header the ARM builds compare against */
         printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
                (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);

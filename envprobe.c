@@ -6,16 +6,16 @@
  *   2. Fixed-point helpers: bit lengths, 96-bit products, saturation
  *   3. Trigonometry, directions and the Halton sequence
  *   4. Images, luminance and row solid angles
- *  4b. HEALPix
  *   5. Resampling between equirectangular layouts
  *   6. Radiance .hdr reader
  *   7. Radiance .hdr writer
  *   8. Numbers as text, and light output
  *   9. The Pharr sampler
- *  10. Maps of light on the HEALPix grid
- *  11. The Q2-Tree, and an automatic light count
- *  12. The compact tree
- *  13. The Q2-Tree for live sequences
+ *  10. HEALPix
+ *  11. Maps of light on the HEALPix grid
+ *  12. The Q2-Tree, and an automatic light count
+ *  13. The compact tree
+ *  14. The Q2-Tree for live sequences
  */
 #include "envprobe.h"
 
@@ -307,152 +307,6 @@ uint32_t ep_row_share_q31(uint16_t v, uint16_t h, uint8_t layout)
 {
     if (h == 0 || v >= h) return 0;
     return band_share_q31(row_edge(v, h, layout), row_edge(v + 1u, h, layout));
-}
-
-/* ===================================================================== */
-/* 4b. HEALPix                                                            */
-/* ===================================================================== */
-/* The nested scheme of Górski et al., after the formulas of the HEALPix library
- * (loc2pix and xyf2loc), in fixed point. The faces: 0..3 around the north pole, 4..7
- * on the equator, 8..11 around the south pole; jrll and jpll give each face's ring and
- * azimuth offsets. Polar caps measure the distance from the pole by sin(θ/2), which
- * keeps its precision where 1 − |cos θ| would cancel. */
-
-static const uint8_t hpx_jrll[12] = {2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4};
-static const uint8_t hpx_jpll[12] = {1, 3, 5, 7, 0, 2, 4, 6, 1, 3, 5, 7};
-#define SQRT6_Q30 2630119584u /* √6 · 2^30 */
-
-/* The bits of v spread to the even positions (16 bits in, 32 out) and back. */
-static uint32_t spread_bits(uint32_t v)
-{
-    v &= 0xFFFFu;
-    v = (v | v << 8) & 0x00FF00FFu;
-    v = (v | v << 4) & 0x0F0F0F0Fu;
-    v = (v | v << 2) & 0x33333333u;
-    v = (v | v << 1) & 0x55555555u;
-    return v;
-}
-
-static uint32_t compress_bits(uint32_t v)
-{
-    v &= 0x55555555u;
-    v = (v | v >> 1) & 0x33333333u;
-    v = (v | v >> 2) & 0x0F0F0F0Fu;
-    v = (v | v >> 4) & 0x00FF00FFu;
-    v = (v | v >> 8) & 0x0000FFFFu;
-    return v;
-}
-
-uint32_t ep_hpx_xyf2nest(unsigned order, unsigned face, uint32_t x, uint32_t y)
-{
-    return ((uint32_t)face << (2 * order)) + spread_bits(x) + (spread_bits(y) << 1);
-}
-
-void ep_hpx_nest2xyf(unsigned order, uint32_t pix, unsigned *face, uint32_t *x, uint32_t *y)
-{
-    uint32_t in_face = pix & ((1u << (2 * order)) - 1u);
-    *face = pix >> (2 * order);
-    *x = compress_bits(in_face);
-    *y = compress_bits(in_face >> 1);
-}
-
-/* What ang2pix needs of θ alone, so that a ring of points at one θ costs little each. */
-typedef struct {
-    unsigned order;
-    int polar;      /* in a polar cap */
-    int64_t z;      /* cos θ, Q2.30 */
-    uint64_t tmp;   /* in a cap: √6 · sin(θ'/2), Q2.30, θ' from the nearer pole */
-} hpx_ring;
-
-static hpx_ring hpx_ring_at(unsigned order, uint32_t theta)
-{
-    hpx_ring r;
-    int64_t za;
-    r.order = order;
-    r.z = ep_cos_q30(theta);
-    za = r.z < 0 ? -r.z : r.z;
-    r.polar = 3 * za > ((int64_t)2 << 30);
-    r.tmp = 0;
-    if (r.polar) {
-        /* nside·sqrt(3(1 − |z|)) = nside·√6·sin(θ'/2): the sine keeps its precision near the pole */
-        uint32_t tq = theta <= (1u << 30) ? theta : (1u << 31) - theta;
-        r.tmp = ((uint64_t)SQRT6_Q30 * (uint32_t)ep_sin_q30(tq >> 1)) >> 30;
-    }
-    return r;
-}
-
-static uint32_t hpx_ring_pix(const hpx_ring *r, uint32_t phi)
-{
-    unsigned order = r->order;
-    uint64_t nside = 1u << order;
-    if (!r->polar) {
-        /* equatorial belt: the ascending and descending edge lines through the point, in
-           units of 2^-32: nside·(0.5 + tt) ∓ nside·0.75·z, with tt = φ in quarter turns */
-        uint64_t t1 = nside * (((uint64_t)1 << 29) + phi) * 4;
-        int64_t t2 = (int64_t)nside * 3 * r->z;
-        uint64_t jp = (uint64_t)((int64_t)t1 - t2) >> 32, jm = (uint64_t)((int64_t)t1 + t2) >> 32;
-        uint64_t ifp = jp >> order, ifm = jm >> order;
-        unsigned face = ifp == ifm ? (unsigned)(ifp | 4) : ifp < ifm ? (unsigned)ifp : (unsigned)(ifm + 8);
-        return ep_hpx_xyf2nest(order, face, (uint32_t)(jm & (nside - 1)), (uint32_t)(nside - (jp & (nside - 1)) - 1));
-    } else {
-        unsigned ntt = phi >> 30;
-        uint64_t tp = phi & 0x3FFFFFFFu;
-        uint64_t jp = mulshr_u64(tp * nside, (uint32_t)r->tmp, 60); /* tp·tmp·nside; tmp < √6/2 < 2^32 */
-        uint64_t jm = mulshr_u64(((1u << 30) - tp) * nside, (uint32_t)r->tmp, 60);
-        if (jp > nside - 1) jp = nside - 1;
-        if (jm > nside - 1) jm = nside - 1;
-        if (r->z >= 0) return ep_hpx_xyf2nest(order, ntt, (uint32_t)(nside - jm - 1), (uint32_t)(nside - jp - 1));
-        return ep_hpx_xyf2nest(order, ntt + 8, (uint32_t)jp, (uint32_t)jm);
-    }
-}
-
-uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi)
-{
-    hpx_ring r = hpx_ring_at(order, theta);
-    return hpx_ring_pix(&r, phi);
-}
-
-uint32_t ep_hpx_vec2pix(unsigned order, const int32_t d[3])
-{
-    uint32_t r = ep_isqrt64((uint64_t)((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1]));
-    return ep_hpx_ang2pix(order, ep_atan2((int32_t)r, d[2]), ep_atan2(d[1], d[0]));
-}
-
-void ep_hpx_face_dir(unsigned face, uint32_t fx, uint32_t fy, int32_t d[3], uint32_t *theta_out, uint32_t *phi_out)
-{
-    int64_t jr = ((int64_t)hpx_jrll[face % 12] << 30) - fx - fy, nr, z, tmp;
-    uint32_t sth, phi;
-    if (jr < ((int64_t)1 << 30) || jr > ((int64_t)3 << 30)) {
-        /* a polar cap: nr is the distance from the pole in rings; sinθ = nr·sqrt((2 − nr²/3)/3) */
-        uint64_t nr2;
-        nr = jr < ((int64_t)1 << 30) ? jr : ((int64_t)4 << 30) - jr;
-        nr2 = (uint64_t)(nr * nr); /* Q60 */
-        z = ((int64_t)1 << 30) - (int64_t)((nr2 / 3 + (1u << 29)) >> 30);
-        sth = (uint32_t)(((uint64_t)nr * ep_isqrt64((((uint64_t)2 << 60) - nr2 / 3) / 3) + (1u << 29)) >> 30);
-        if (jr > ((int64_t)3 << 30)) z = -z;
-    } else {
-        nr = (int64_t)1 << 30;
-        z = ((((int64_t)2 << 30) - jr) * 2) / 3;
-        sth = ep_isqrt64((uint64_t)(((int64_t)1 << 60) - z * z));
-    }
-    tmp = (int64_t)hpx_jpll[face % 12] * nr + fx - fy;
-    if (tmp < 0) tmp += (int64_t)8 << 30;
-    if (tmp >= ((int64_t)8 << 30)) tmp -= (int64_t)8 << 30;
-    phi = nr ? (uint32_t)(((uint64_t)tmp << 29) / (uint64_t)nr) : 0; /* φ = (π/4)·tmp/nr; mod 2^32 is mod 2π */
-    d[0] = mul_q30((int32_t)sth, ep_cos_q30(phi));
-    d[1] = mul_q30((int32_t)sth, ep_sin_q30(phi));
-    d[2] = (int32_t)z;
-    if (theta_out) *theta_out = ep_atan2((int32_t)sth, (int32_t)z);
-    if (phi_out) *phi_out = phi;
-}
-
-void ep_hpx_pix2vec(unsigned order, uint32_t pix, int32_t d[3], uint32_t *theta, uint32_t *phi)
-{
-    unsigned face;
-    uint32_t x, y;
-    ep_hpx_nest2xyf(order, pix, &face, &x, &y);
-    /* the centre (x + 0.5) / nside as a fraction of the face, exactly */
-    ep_hpx_face_dir(face, (2 * x + 1) << (29 - order), (2 * y + 1) << (29 - order), d, theta, phi);
 }
 
 /* ===================================================================== */
@@ -1299,7 +1153,153 @@ ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out)
 }
 
 /* ===================================================================== */
-/* 10. Maps of light on the HEALPix grid                                  */
+/* 10. HEALPix                                                            */
+/* ===================================================================== */
+/* The nested scheme of Górski et al., after the formulas of the HEALPix library
+ * (loc2pix and xyf2loc), in fixed point. The faces: 0..3 around the north pole, 4..7
+ * on the equator, 8..11 around the south pole; jrll and jpll give each face's ring and
+ * azimuth offsets. Polar caps measure the distance from the pole by sin(θ/2), which
+ * keeps its precision where 1 − |cos θ| would cancel. */
+
+static const uint8_t hpx_jrll[12] = {2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4};
+static const uint8_t hpx_jpll[12] = {1, 3, 5, 7, 0, 2, 4, 6, 1, 3, 5, 7};
+#define SQRT6_Q30 2630119584u /* √6 · 2^30 */
+
+/* The bits of v spread to the even positions (16 bits in, 32 out) and back. */
+static uint32_t spread_bits(uint32_t v)
+{
+    v &= 0xFFFFu;
+    v = (v | v << 8) & 0x00FF00FFu;
+    v = (v | v << 4) & 0x0F0F0F0Fu;
+    v = (v | v << 2) & 0x33333333u;
+    v = (v | v << 1) & 0x55555555u;
+    return v;
+}
+
+static uint32_t compress_bits(uint32_t v)
+{
+    v &= 0x55555555u;
+    v = (v | v >> 1) & 0x33333333u;
+    v = (v | v >> 2) & 0x0F0F0F0Fu;
+    v = (v | v >> 4) & 0x00FF00FFu;
+    v = (v | v >> 8) & 0x0000FFFFu;
+    return v;
+}
+
+uint32_t ep_hpx_xyf2nest(unsigned order, unsigned face, uint32_t x, uint32_t y)
+{
+    return ((uint32_t)face << (2 * order)) + spread_bits(x) + (spread_bits(y) << 1);
+}
+
+void ep_hpx_nest2xyf(unsigned order, uint32_t pix, unsigned *face, uint32_t *x, uint32_t *y)
+{
+    uint32_t in_face = pix & ((1u << (2 * order)) - 1u);
+    *face = pix >> (2 * order);
+    *x = compress_bits(in_face);
+    *y = compress_bits(in_face >> 1);
+}
+
+/* What ang2pix needs of θ alone, so that a ring of points at one θ costs little each. */
+typedef struct {
+    unsigned order;
+    int polar;      /* in a polar cap */
+    int64_t z;      /* cos θ, Q2.30 */
+    uint64_t tmp;   /* in a cap: √6 · sin(θ'/2), Q2.30, θ' from the nearer pole */
+} hpx_ring;
+
+static hpx_ring hpx_ring_at(unsigned order, uint32_t theta)
+{
+    hpx_ring r;
+    int64_t za;
+    r.order = order;
+    r.z = ep_cos_q30(theta);
+    za = r.z < 0 ? -r.z : r.z;
+    r.polar = 3 * za > ((int64_t)2 << 30);
+    r.tmp = 0;
+    if (r.polar) {
+        /* nside·sqrt(3(1 − |z|)) = nside·√6·sin(θ'/2): the sine keeps its precision near the pole */
+        uint32_t tq = theta <= (1u << 30) ? theta : (1u << 31) - theta;
+        r.tmp = ((uint64_t)SQRT6_Q30 * (uint32_t)ep_sin_q30(tq >> 1)) >> 30;
+    }
+    return r;
+}
+
+static uint32_t hpx_ring_pix(const hpx_ring *r, uint32_t phi)
+{
+    unsigned order = r->order;
+    uint64_t nside = 1u << order;
+    if (!r->polar) {
+        /* equatorial belt: the ascending and descending edge lines through the point, in
+           units of 2^-32: nside·(0.5 + tt) ∓ nside·0.75·z, with tt = φ in quarter turns */
+        uint64_t t1 = nside * (((uint64_t)1 << 29) + phi) * 4;
+        int64_t t2 = (int64_t)nside * 3 * r->z;
+        uint64_t jp = (uint64_t)((int64_t)t1 - t2) >> 32, jm = (uint64_t)((int64_t)t1 + t2) >> 32;
+        uint64_t ifp = jp >> order, ifm = jm >> order;
+        unsigned face = ifp == ifm ? (unsigned)(ifp | 4) : ifp < ifm ? (unsigned)ifp : (unsigned)(ifm + 8);
+        return ep_hpx_xyf2nest(order, face, (uint32_t)(jm & (nside - 1)), (uint32_t)(nside - (jp & (nside - 1)) - 1));
+    } else {
+        unsigned ntt = phi >> 30;
+        uint64_t tp = phi & 0x3FFFFFFFu;
+        uint64_t jp = mulshr_u64(tp * nside, (uint32_t)r->tmp, 60); /* tp·tmp·nside; tmp < √6/2 < 2^32 */
+        uint64_t jm = mulshr_u64(((1u << 30) - tp) * nside, (uint32_t)r->tmp, 60);
+        if (jp > nside - 1) jp = nside - 1;
+        if (jm > nside - 1) jm = nside - 1;
+        if (r->z >= 0) return ep_hpx_xyf2nest(order, ntt, (uint32_t)(nside - jm - 1), (uint32_t)(nside - jp - 1));
+        return ep_hpx_xyf2nest(order, ntt + 8, (uint32_t)jp, (uint32_t)jm);
+    }
+}
+
+uint32_t ep_hpx_ang2pix(unsigned order, uint32_t theta, uint32_t phi)
+{
+    hpx_ring r = hpx_ring_at(order, theta);
+    return hpx_ring_pix(&r, phi);
+}
+
+uint32_t ep_hpx_vec2pix(unsigned order, const int32_t d[3])
+{
+    uint32_t r = ep_isqrt64((uint64_t)((int64_t)d[0] * d[0] + (int64_t)d[1] * d[1]));
+    return ep_hpx_ang2pix(order, ep_atan2((int32_t)r, d[2]), ep_atan2(d[1], d[0]));
+}
+
+void ep_hpx_face_dir(unsigned face, uint32_t fx, uint32_t fy, int32_t d[3], uint32_t *theta_out, uint32_t *phi_out)
+{
+    int64_t jr = ((int64_t)hpx_jrll[face % 12] << 30) - fx - fy, nr, z, tmp;
+    uint32_t sth, phi;
+    if (jr < ((int64_t)1 << 30) || jr > ((int64_t)3 << 30)) {
+        /* a polar cap: nr is the distance from the pole in rings; sinθ = nr·sqrt((2 − nr²/3)/3) */
+        uint64_t nr2;
+        nr = jr < ((int64_t)1 << 30) ? jr : ((int64_t)4 << 30) - jr;
+        nr2 = (uint64_t)(nr * nr); /* Q60 */
+        z = ((int64_t)1 << 30) - (int64_t)((nr2 / 3 + (1u << 29)) >> 30);
+        sth = (uint32_t)(((uint64_t)nr * ep_isqrt64((((uint64_t)2 << 60) - nr2 / 3) / 3) + (1u << 29)) >> 30);
+        if (jr > ((int64_t)3 << 30)) z = -z;
+    } else {
+        nr = (int64_t)1 << 30;
+        z = ((((int64_t)2 << 30) - jr) * 2) / 3;
+        sth = ep_isqrt64((uint64_t)(((int64_t)1 << 60) - z * z));
+    }
+    tmp = (int64_t)hpx_jpll[face % 12] * nr + fx - fy;
+    if (tmp < 0) tmp += (int64_t)8 << 30;
+    if (tmp >= ((int64_t)8 << 30)) tmp -= (int64_t)8 << 30;
+    phi = nr ? (uint32_t)(((uint64_t)tmp << 29) / (uint64_t)nr) : 0; /* φ = (π/4)·tmp/nr; mod 2^32 is mod 2π */
+    d[0] = mul_q30((int32_t)sth, ep_cos_q30(phi));
+    d[1] = mul_q30((int32_t)sth, ep_sin_q30(phi));
+    d[2] = (int32_t)z;
+    if (theta_out) *theta_out = ep_atan2((int32_t)sth, (int32_t)z);
+    if (phi_out) *phi_out = phi;
+}
+
+void ep_hpx_pix2vec(unsigned order, uint32_t pix, int32_t d[3], uint32_t *theta, uint32_t *phi)
+{
+    unsigned face;
+    uint32_t x, y;
+    ep_hpx_nest2xyf(order, pix, &face, &x, &y);
+    /* the centre (x + 0.5) / nside as a fraction of the face, exactly */
+    ep_hpx_face_dir(face, (2 * x + 1) << (29 - order), (2 * y + 1) << (29 - order), d, theta, phi);
+}
+
+/* ===================================================================== */
+/* 11. Maps of light on the HEALPix grid                                  */
 /* ===================================================================== */
 
 /* log2 x in Q16 (x ≥ 1), by repeated squaring of the normalised mantissa: each square
@@ -1429,7 +1429,7 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
 }
 
 /* ===================================================================== */
-/* 11. The Q2-Tree, and an automatic light count                         */
+/* 12. The Q2-Tree, and an automatic light count                         */
 /* ===================================================================== */
 /* Algorithm 1: leaves in a max-heap by importance p = L^a · dω^b, compared as logarithms:
  * log2 p = a·log2 L + b·log2 dω, and dω of a level-j quad is (π/3)·4^-j, so with the common
@@ -1736,7 +1736,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
 }
 
 /* ===================================================================== */
-/* 12. The compact tree                                                   */
+/* 13. The compact tree                                                   */
 /* ===================================================================== */
 /* Values are the map's sums shifted right so the brightest leaf fits 32 bits (2^-32 of it
  * is the resolution), then written as varints: a dim leaf costs a byte or two. */
@@ -1915,7 +1915,7 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
 }
 
 /* ===================================================================== */
-/* 13. The Q2-Tree for live sequences                                     */
+/* 14. The Q2-Tree for live sequences                                     */
 /* ===================================================================== */
 /* Two heaps with lazy deletion: splittable leaves, best first, and mergeable interior
  * nodes (all four children leaves), worst first. An entry carries its own key, so a stale

@@ -1437,6 +1437,8 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
 
 uint32_t ep_q2_count(uint32_t n) { return n <= 12 ? 12 : 12 + (n - 12) / 3 * 3; }
 
+uint32_t ep_q2_nodes(uint32_t n) { return 4 * ep_q2_count(n) + 12; }
+
 /* The quad's nested range at the map's order. */
 static void q2_range(const ep_hpx_map *m, const ep_q2node *q, uint32_t *lo, uint32_t *hi)
 {
@@ -1447,13 +1449,15 @@ static void q2_range(const ep_hpx_map *m, const ep_q2node *q, uint32_t *lo, uint
 
 static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi) { return m->sum[c][hi] - m->sum[c][lo]; }
 
+#define Q2_DARK (INT64_MIN / 4) /* the importance of a quad without light: it is never split */
+
 static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q)
 {
     uint32_t lo, hi;
     uint64_t y;
     q2_range(t->map, q, &lo, &hi);
     y = q2_sum(t->map, 3, lo, hi);
-    if (!y) return INT64_MIN / 4; /* a dark quad is never worth splitting */
+    if (!y) return Q2_DARK;
     return ((t->a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)t->b_q16 * q->level;
 }
 
@@ -1572,13 +1576,15 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
     uint64_t peak = 0;
     uint32_t i, lo, hi;
     unsigned c, sh;
+    uint32_t lit = 0;
     if (!t || !t->map || !t->node || !out || !out->light || placement > EP_PLACE_CENTRE) return EP_E_ARG;
-    if (t->count > out->cap) return EP_E_SPACE;
     m = t->map;
     for (i = 0; i < t->count; i++) {
         q2_range(m, &t->node[i], &lo, &hi);
+        lit += q2_sum(m, 3, lo, hi) != 0;
         for (c = 0; c < 3; c++) if (q2_sum(m, c, lo, hi) > peak) peak = q2_sum(m, c, lo, hi);
     }
+    if (lit > out->cap) return EP_E_SPACE;
     sh = q2_set_shift(peak);
     out->rgb_log2 = (int16_t)(m->unit_log2 + (int)sh);
     out->method = EP_METHOD_Q2TREE;
@@ -1588,7 +1594,7 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
         int64_t mv[3];
         q2_range(m, &t->node[i], &lo, &hi);
         for (c = 0; c < 3; c++) { sum[c] = q2_sum(m, c, lo, hi); mv[c] = m->mom[c][hi] - m->mom[c][lo]; }
-        if (!(sum[0] | sum[1] | sum[2])) continue; /* a dark quad (below a hemisphere probe's horizon) gives no light */
+        if (!q2_sum(m, 3, lo, hi)) continue; /* a dark quad (below a hemisphere probe's horizon) gives no light */
         q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[out->count++]);
     }
     return EP_OK;
@@ -1675,26 +1681,32 @@ static void auto_start(ep_q2auto *a, const ep_hpx_map *m, uint8_t placement)
 static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2node *nodes, uint32_t cap,
                       ep_q2auto *a, uint32_t tolerance_ppm, uint8_t placement)
 {
-    uint32_t heap = 0, done = 0, i;
+    uint32_t heap = 0, done = 0, lit = 0, i;
+    int full = 0;
     if (!t->a_q16 && !t->b_q16) { t->a_q16 = 65536; t->b_q16 = 16384; }
     t->map = m; t->node = nodes; t->cap = cap;
     for (i = 0; i < 12; i++) {
         ep_q2node q;
         q.idx = i; q.level = 0;
         q.prio = q2_prio(t, &q);
+        lit += q.prio != Q2_DARK;
         q2_push(nodes, &heap, q);
     }
     if (a) auto_start(a, m, placement);
-    while (heap && heap + done < want && (!a || a->error_ppm > tolerance_ppm)) {
+    /* the count is of leaves with light: a dark quad (a hemisphere probe's south) costs none */
+    while (heap && lit < want && (!a || a->error_ppm > tolerance_ppm)) {
         ep_q2node top = nodes[0], child;
         nodes[0] = nodes[--heap];
         q2_sift_down(nodes, heap, 0, q2_before, 0);
-        if (top.level >= m->order) { nodes[cap - 1 - done++] = top; continue; }
+        if (top.level >= m->order || top.prio == Q2_DARK) { nodes[cap - 1 - done++] = top; continue; }
+        if (heap + done + 4 > cap) { q2_push(nodes, &heap, top); full = 1; break; } /* no room for the children */
         if (a) auto_apply(a, m, top.idx, top.level, placement, -1);
+        lit--;
         for (i = 0; i < 4; i++) {
             child.level = (uint8_t)(top.level + 1);
             child.idx = top.idx * 4 + i;
             child.prio = q2_prio(t, &child);
+            lit += child.prio != Q2_DARK;
             q2_push(nodes, &heap, child);
             if (a) auto_apply(a, m, child.idx, child.level, placement, 1);
         }
@@ -1709,7 +1721,9 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
         ep_q2node x = nodes[0]; nodes[0] = nodes[i]; nodes[i] = x;
         q2_sift_down(nodes, i, 0, q2_later, m->order);
     }
-    return EP_OK;
+    t->lit = lit;
+    /* out of room before the count was reached: the tree is whole, with fewer lights than asked */
+    return full && !a ? EP_E_SPACE : EP_OK;
 }
 
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap)
@@ -1898,17 +1912,20 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
     uint64_t peak = 0;
     uint32_t i;
     unsigned c, sh;
+    uint32_t lit = 0;
     if (!t || !t->leaf || !out || !out->light || placement > EP_PLACE_CENTRE) return EP_E_ARG;
-    if (t->count > out->cap) return EP_E_SPACE;
-    for (i = 0; i < t->count; i++)
+    for (i = 0; i < t->count; i++) {
+        lit += t->leaf[i].sum[3] != 0;
         for (c = 0; c < 3; c++) if (t->leaf[i].sum[c] > peak) peak = t->leaf[i].sum[c];
+    }
+    if (lit > out->cap) return EP_E_SPACE;
     sh = q2_set_shift(peak);
     out->rgb_log2 = (int16_t)(t->unit_log2 + (int)t->value_shift + (int)sh);
     out->method = EP_METHOD_Q2TREE;
     out->count = 0;
     for (i = 0; i < t->count; i++) {
         const ep_q2leaf *q = &t->leaf[i];
-        if (!(q->sum[0] | q->sum[1] | q->sum[2])) continue; /* as ep_q2_lights: a dark quad gives no light */
+        if (!q->sum[3]) continue; /* as ep_q2_lights: a dark quad gives no light */
         q2_light(q->sum, q->mom, q->idx, q->level, placement, t->unit_mant, sh, &out->light[out->count++]);
     }
     return EP_OK;
@@ -1928,7 +1945,7 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
 #define Q2_INTERIOR 2
 #define Q2_NONE 0xFFFFFFFFu
 
-uint32_t ep_q2dyn_nodes(uint32_t n) { return ep_q2_count(n) + (ep_q2_count(n) - 12) / 3 + 12; }
+uint32_t ep_q2dyn_nodes(uint32_t n) { return ep_q2_nodes(n) + ep_q2_nodes(n) / 3 + 12; /* leaves and interior nodes */ }
 
 ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap)
 {
@@ -1977,7 +1994,19 @@ static ep_q2hent dyn_entry(const ep_q2dyn *d, uint32_t p)
     return e;
 }
 
-static int dyn_splittable(const ep_q2dyn *d, uint32_t p) { return d->pool[p].state == Q2_LEAF && d->pool[p].level < d->map->order; }
+static int dyn_splittable(const ep_q2dyn *d, uint32_t p)
+{
+    return d->pool[p].state == Q2_LEAF && d->pool[p].level < d->map->order && d->pool[p].prio != Q2_DARK;
+}
+
+static uint32_t dyn_lit(const ep_q2dyn *d, uint32_t p) { return d->pool[p].prio != Q2_DARK; }
+
+/* Lit leaves among the four children of p. */
+static uint32_t dyn_lit_children(const ep_q2dyn *d, uint32_t p)
+{
+    uint32_t c = d->pool[p].child;
+    return dyn_lit(d, c) + dyn_lit(d, c + 1) + dyn_lit(d, c + 2) + dyn_lit(d, c + 3);
+}
 
 static int dyn_mergeable(const ep_q2dyn *d, uint32_t p)
 {
@@ -2055,6 +2084,7 @@ static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
     d->pool[p].state = Q2_INTERIOR;
     d->pool[p].child = c;
     d->nleaf += 3;
+    d->nlit += dyn_lit_children(d, p) - dyn_lit(d, p);
     d->splits++;
     for (k = 0; k < 4; k++) if (dyn_splittable(d, c + k)) dyn_push(d, c + k, 0);
     dyn_push(d, p, 1);
@@ -2064,6 +2094,7 @@ static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
 static void dyn_merge(ep_q2dyn *d, uint32_t p)
 {
     uint32_t c = d->pool[p].child, k;
+    d->nlit += dyn_lit(d, p) - dyn_lit_children(d, p);
     for (k = 0; k < 4; k++) d->pool[c + k].state = Q2_FREE;
     d->pool[c].child = d->free_block; /* the block goes on the free list */
     d->free_block = c;
@@ -2095,18 +2126,22 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
         }
         d->used = 12;
         d->nleaf = 12;
+        d->nlit = 0;
     }
+    d->nlit = 0;
     for (p = 0; p < d->used; p++) /* the new map's importances */
-        if (d->pool[p].state != Q2_FREE) d->pool[p].prio = dyn_prio(d, d->pool[p].idx, d->pool[p].level);
+        if (d->pool[p].state != Q2_FREE) {
+            d->pool[p].prio = dyn_prio(d, d->pool[p].idx, d->pool[p].level);
+            if (d->pool[p].state == Q2_LEAF) d->nlit += dyn_lit(d, p);
+        }
     dyn_reheap(d);
-    /* to the asked count: split the best leaves, or merge the worst interior nodes */
-    while (d->nleaf < want && (p = dyn_top(d, 0)) != Q2_NONE)
-        if ((e = dyn_split(d, p)) != EP_OK) return e;
-    while (d->nleaf > want && (p = dyn_top(d, 1)) != Q2_NONE) dyn_merge(d, p);
-    /* then swap while the best leaf beats the worst interior node */
+    /* first swap, while the best leaf beats the worst interior node: the tree becomes the
+       most important splits for its size */
     for (;;) {
-        uint32_t leaf = dyn_top(d, 0), in = dyn_top(d, 1);
+        uint32_t leaf, in = dyn_top(d, 1);
         ep_q2hent a, b;
+        if (in != Q2_NONE && d->pool[in].prio == Q2_DARK) { dyn_merge(d, in); continue; } /* gone dark: no rebuild splits it */
+        leaf = dyn_top(d, 0);
         if (leaf == Q2_NONE || in == Q2_NONE) break;
         a = dyn_entry(d, leaf); b = dyn_entry(d, in);
         if (d->hysteresis ? a.prio <= b.prio + d->hysteresis : !hent_before(&a, &b)) break;
@@ -2114,6 +2149,11 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
         if ((e = dyn_split(d, leaf)) != EP_OK) return e;
         dyn_merge(d, in);
     }
+    /* then to the fewest splits that give the asked count of lit leaves: splitting the best
+       leaf or merging the worst interior node keeps the tree the most important for its size */
+    while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE)
+        if ((e = dyn_split(d, p)) != EP_OK) return e;
+    while ((p = dyn_top(d, 1)) != Q2_NONE && d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want) dyn_merge(d, p);
     return EP_OK;
 }
 
@@ -2136,7 +2176,7 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
             p++;
         }
     }
-    t->map = d->map; t->node = nodes; t->cap = cap; t->count = k;
+    t->map = d->map; t->node = nodes; t->cap = cap; t->count = k; t->lit = d->nlit;
     t->a_q16 = d->a_q16; t->b_q16 = d->b_q16;
     return EP_OK;
 }

@@ -292,25 +292,34 @@ typedef struct {
     const ep_hpx_map *map;
     ep_q2node *node;     /* the leaves, in nested order after a build; owned by the caller */
     uint32_t cap, count; /* capacity and leaves in use */
+    uint32_t lit;        /* leaves that hold light: the lights ep_q2_lights gives */
     int32_t a_q16, b_q16;/* importance p = L^a · dω^b, a, b ≥ 0; 65536 and 16384 (a = 1, b = 1/4) by default */
 } ep_q2tree;
 
 enum { EP_PLACE_CENTROID = 0, EP_PLACE_CENTRE = 1 };
 
-/* The leaf count a request for n lights gives: counts go 12 + 3k, and n is rounded down
- * (never more lights than asked), with 12 at the least. */
+/* The lights a request for n gives on a map with light everywhere: counts go 12 + 3k, and n
+ * is rounded down (never more lights than asked), with 12 at the least. Where quads are dark,
+ * a split may gain one, two or three lights, so the last one can pass this by up to two. */
 uint32_t ep_q2_count(uint32_t n);
 
+/* Node entries a build of n lights needs: ep_q2_count(n) where the map has light everywhere;
+ * where it has dark quads (a hemisphere probe's south, black regions), those are leaves too but
+ * cost no light, so more: this allows three dark leaves for every lit one. */
+uint32_t ep_q2_nodes(uint32_t n);
+
 /* Builds the tree over m: from the 12 base quads, splits the leaf of highest importance into
- * its four children until ep_q2_count(n) leaves exist; a leaf at the map's order is never
- * split (so a request beyond 12 · 4^order stops there). Ties go to the lower level, then the
- * lower index, so the result is one and the same everywhere. O(n log n) with a heap in
- * nodes (cap entries, at least ep_q2_count(n)). a_q16 and b_q16 must be set (or 0 for the
- * defaults) before the call. EP_E_EMPTY when the map holds no light (as for Pharr). */
+ * its four children until ep_q2_count(n) leaves hold light (dark leaves do not count, and are
+ * never split); a leaf at the map's order is never split (so a request beyond 12 · 4^order
+ * stops there). Ties go to the lower level, then the lower index, so the result is one and the
+ * same everywhere. O(n log n) with a heap in nodes (cap entries, at least ep_q2_count(n);
+ * EP_E_SPACE, with a whole tree of fewer lights, where dark leaves need more: ep_q2_nodes).
+ * a_q16 and b_q16 must be set (or 0 for the defaults) before the call. EP_E_EMPTY when the
+ * map holds no light (as for Pharr). */
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap);
 
-/* One light per leaf that holds any light, in the leaves' order (so a hemisphere probe's dark
- * southern quads give none, and out->count may be below t->count): rgb the quad's integrated
+/* One light per leaf that holds light (luminance), in the leaves' order, so t->lit of them (a
+ * hemisphere probe's dark southern quads give none; out->cap must hold t->lit): rgb the quad's integrated
  * power; the direction its energy centroid (the normalised first moment), or its centre moved
  * by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
@@ -365,20 +374,21 @@ typedef struct {
     const ep_hpx_map *map;
     ep_q2dnode *pool;     /* cap nodes, owned by the caller */
     ep_q2hent *leafheap, *mergeheap; /* cap entries each, owned by the caller */
-    uint32_t cap, used, free_block, nleaf, nheap_leaf, nheap_merge;
+    uint32_t cap, used, free_block, nleaf, nlit, nheap_leaf, nheap_merge;
     int32_t a_q16, b_q16; /* importance exponents (0, 0: a = 1, b = 1/4) */
     int64_t hysteresis;   /* Q16 log2 units; 0 reproduces a rebuild */
     uint32_t splits, merges; /* done by the last update */
 } ep_q2dyn;
 
-/* Node pool entries a tree of up to n lights needs: every leaf and every interior node. */
+/* Node pool entries a tree of up to n lights needs: every leaf (dark ones too, as
+ * ep_q2_nodes allows) and every interior node. */
 uint32_t ep_q2dyn_nodes(uint32_t n);
 
 /* Sets up an empty tree over caller memory: pool and both heaps of cap entries. */
 ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap);
 
-/* Brings the tree to ep_q2_count(n) leaves on map m (which may change between calls, at the
- * same order). The first call builds it from the 12 base quads. O(n) to re-evaluate, plus
+/* Brings the tree to ep_q2_count(n) lit leaves on map m (which may change between calls, at
+ * the same order), as ep_q2_build would. The first call builds it from the 12 base quads. O(n) to re-evaluate, plus
  * O(log n) for each split or merge. */
 ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n);
 

@@ -50,16 +50,16 @@ static void run_stage(ctx *c, const char *stage, unsigned order, uint32_t n)
     } else if (!strcmp(stage, "sat-tree")) {
         ep_q2tree t = {0};
         ep_hpx_map_finish(&c->m);
-        ep_q2_build(&t, &c->m, n, c->nodes, n);
+        ep_q2_build(&t, &c->m, n, c->nodes, ep_q2_nodes(n));
         ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
     } else if (!strcmp(stage, "update")) { /* the live tree, from the last frame's to this one's */
         ep_q2tree t = {0};
         ep_q2dyn_update(&c->dyn, &c->m, n);
-        ep_q2dyn_tree(&c->dyn, &t, c->nodes, n);
+        ep_q2dyn_tree(&c->dyn, &t, c->nodes, ep_q2_nodes(n));
         ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
     } else if (!strcmp(stage, "rebuild")) { /* the same frame from scratch */
         ep_q2tree t = {0};
-        ep_q2_build(&t, &c->m, n, c->nodes, n);
+        ep_q2_build(&t, &c->m, n, c->nodes, ep_q2_nodes(n));
         ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
     } else if (!strcmp(stage, "pharr")) {
         ep_pharr_build(&c->ph, &c->im, c->pwork, ep_pharr_work_words(c->im.w, c->im.h));
@@ -117,7 +117,7 @@ int main(int argc, char **argv)
     if (ep_hdr_read(buf, (size_t)len, &c.im, &info) != EP_OK) { fprintf(stderr, "bench: %s: not a Radiance file\n", path); return 2; }
     c.work = malloc(ep_hpx_map_words(7, c.im.w) * sizeof *c.work);
     c.perpix = malloc(ep_hpx_map_words(7, c.im.w) * sizeof *c.perpix);
-    c.nodes = malloc(sizeof *c.nodes * 65536);
+    c.nodes = malloc(sizeof *c.nodes * ep_q2_nodes(65535));
     c.ls.light = malloc(sizeof *c.ls.light * 65536); c.ls.cap = 65536;
     c.pwork = malloc(ep_pharr_work_words(c.im.w, c.im.h) * sizeof *c.pwork);
     c.pool = malloc(sizeof *c.pool * ep_q2dyn_nodes(65535));

@@ -48,8 +48,8 @@ static double median(double *v, int n)
 static int make_lights(const ep_image *im, const config *cf, ep_lightset *ls)
 {
     ep_err e;
-    ls->light = malloc(sizeof *ls->light * cf->n);
-    ls->cap = cf->n;
+    ls->light = malloc(sizeof *ls->light * (cf->n + 2));
+    ls->cap = cf->n + 2;
     if (cf->method == EP_METHOD_PHARR) {
         ep_pharr ph;
         size_t words = ep_pharr_work_words(im->w, im->h);
@@ -62,13 +62,13 @@ static int make_lights(const ep_image *im, const config *cf, ep_lightset *ls)
         ep_q2tree t = {0};
         size_t words = ep_hpx_map_words(6, im->w);
         uint64_t *work = malloc(words * sizeof *work);
-        ep_q2node *nodes = malloc(sizeof *nodes * cf->n);
+        ep_q2node *nodes = malloc(sizeof *nodes * ep_q2_nodes(cf->n));
         e = ep_hpx_map_build(&m, im, 6, work, words);
         if (e == EP_OK) {
             /* the map's integer sum equals the source's, exactly */
             unsigned c;
             for (c = 0; c < 4; c++) CHECK(m.sum[c][m.npix] == m.source_sum[c]);
-            e = ep_q2_build(&t, &m, cf->n, nodes, cf->n);
+            e = ep_q2_build(&t, &m, cf->n, nodes, ep_q2_nodes(cf->n));
         }
         if (e == EP_OK) e = ep_q2_lights(&t, (uint8_t)cf->placement, ls);
         free(work);
@@ -134,13 +134,13 @@ int main(int argc, char **argv)
                 ev_result r;
                 size_t words = ep_hpx_map_words(6, im.w);
                 uint64_t *work = malloc(words * sizeof *work);
-                ep_q2node *nodes = malloc(sizeof *nodes * 4095);
-                ev_light *el = malloc(sizeof *el * 4095);
-                ls.light = malloc(sizeof *ls.light * 4095); ls.cap = 4095;
+                ep_q2node *nodes = malloc(sizeof *nodes * ep_q2_nodes(4095));
+                ev_light *el = malloc(sizeof *el * 4097);
+                ls.light = malloc(sizeof *ls.light * 4097); ls.cap = 4097;
                 CHECK_EQ(ep_hpx_map_build(&m, &im, 6, work, words), EP_OK);
                 for (c = 0; c < 2; c++) {
                     double est;
-                    CHECK_EQ(ep_q2_build_auto(&t, &m, (uint32_t)(tols[c] * 1e6), EP_PLACE_CENTROID, nodes, 4095, &au), EP_OK);
+                    CHECK_EQ(ep_q2_build_auto(&t, &m, (uint32_t)(tols[c] * 1e6), EP_PLACE_CENTROID, nodes, ep_q2_nodes(4095), &au), EP_OK);
                     CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
                     CHECK_EQ(ev_evaluate(&im, el, ev_from_lightset(&ls, el), &r), 0);
                     est = au.error_ppm / 1e6;
@@ -161,10 +161,10 @@ int main(int argc, char **argv)
                 ep_q2tree t = {0}, r = {0};
                 size_t words = ep_hpx_map_words(6, im.w), np = (size_t)im.w * im.h;
                 uint64_t *work = malloc(words * sizeof *work);
-                uint32_t cap = ep_q2dyn_nodes(255), f, k, same = 1, swaps = 0;
+                uint32_t cap = ep_q2dyn_nodes(255), nn = ep_q2_nodes(255), f, k, same = 1, swaps = 0;
                 ep_q2dnode *pool = malloc(sizeof *pool * cap);
                 ep_q2hent *ha = malloc(sizeof *ha * cap), *hb = malloc(sizeof *hb * cap);
-                ep_q2node *a = malloc(sizeof *a * 255), *b = malloc(sizeof *b * 255);
+                ep_q2node *a = malloc(sizeof *a * nn), *b = malloc(sizeof *b * nn);
                 ep_image fr = im;
                 fr.px = malloc(np * 12);
                 ep_q2dyn_init(&d, pool, ha, hb, cap);
@@ -176,9 +176,9 @@ int main(int argc, char **argv)
                     if (f % 3 == 1) fr.px[(im.h / 3 * im.w + im.w / 5) * 3 + 1] |= 0xF0000000u; /* a lamp */
                     ep_hpx_map_build(&m, &fr, 6, work, words);
                     CHECK_EQ(ep_q2dyn_update(&d, &m, 255), EP_OK);
-                    ep_q2dyn_tree(&d, &t, a, 255);
+                    ep_q2dyn_tree(&d, &t, a, nn);
                     r.a_q16 = r.b_q16 = 0;
-                    ep_q2_build(&r, &m, 255, b, 255);
+                    ep_q2_build(&r, &m, 255, b, nn);
                     same &= t.count == r.count;
                     for (k = 0; k < t.count && k < r.count; k++) same &= a[k].idx == b[k].idx && a[k].level == b[k].level;
                     if (f) swaps += d.splits + d.merges;
@@ -191,10 +191,10 @@ int main(int argc, char **argv)
             /* the fixed-point tree against its float twin: diffuse error within 10% */
             for (c = 0; c < 2; c++) {
                 unsigned n2 = c ? 255 : 63;
-                ev_light *tl = malloc(sizeof *tl * n2);
+                ev_light *tl = malloc(sizeof *tl * (n2 + 2));
                 ev_result r;
                 size_t k = twin_q2(&im, 6, n2, 1.0, 0.25, tl);
-                CHECK_EQ(k, n2);
+                CHECK(k >= n2 && k <= n2 + 2); /* a split adds up to three lit leaves */
                 CHECK_EQ(ev_evaluate(&im, tl, k, &r), 0);
                 twin_ratio[c][nmaps] = diff[2 + c][nmaps] / r.diffuse;
                 printf("  %-14s %-16s %6u %9.3f%% %9.3f%% %+9.4f%%  (integer/float %.3f, bound 0.9..1.1)\n", de->d_name,

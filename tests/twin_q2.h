@@ -22,15 +22,16 @@ static inline int tq_before(const tq_node *a, const tq_node *b)
     return a->idx < b->idx;
 }
 
-/* n lights (rounded down to 12 + 3k) from im at nside 2^order, centroid placement. */
+/* n lights (rounded down to 12 + 3k; leaves without light neither count nor split) from im at
+ * nside 2^order, centroid placement; returns the lights written (at most n + 2). */
 static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, double a, double b, ev_light *out)
 {
     long nside = 1L << order, npix = 12 * nside * nside, i;
     unsigned w = im->w, h = im->h, u, v, S = 4, si, sj, c;
     double tm = im->layout == EP_HEMISPHERE ? TQ_PI / 2 : TQ_PI;
     double (*acc)[7] = calloc((size_t)npix + 1, sizeof *acc), (*pre)[7] = calloc((size_t)npix + 1, sizeof *pre);
-    tq_node *leaf = malloc(sizeof *leaf * (n + 4));
-    size_t count = 12, want = n <= 12 ? 12 : 12 + (n - 12) / 3 * 3, k;
+    tq_node *leaf = malloc(sizeof *leaf * (4 * n + 16));
+    size_t count = 12, want = n <= 12 ? 12 : 12 + (n - 12) / 3 * 3, k, lit = 0, out_n = 0;
     for (v = 0; v < h; v++) {
         double dom = 2 * TQ_PI / w * (cos(tm * v / h) - cos(tm * (v + 1) / h)) / (S * S);
         for (u = 0; u < w; u++) {
@@ -51,34 +52,39 @@ static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, dou
     for (i = 0; i < npix; i++) for (c = 0; c < 7; c++) pre[i + 1][c] = pre[i][c] + acc[i][c];
 #define TQ_SUM(q, ch) (pre[((q).idx + 1) << (2 * (order - (q).level))][ch] - pre[(q).idx << (2 * (order - (q).level))][ch])
 #define TQ_PRIO(q) (TQ_SUM(q, 3) > 0 ? pow(TQ_SUM(q, 3), a) * pow(TQ_PI / 3 / pow(4, (q).level), b) : -1)
-    for (i = 0; i < 12; i++) { leaf[i].level = 0; leaf[i].idx = i; leaf[i].p = TQ_PRIO(leaf[i]); }
-    while (count < want) { /* a linear scan is plenty for a reference */
+    for (i = 0; i < 12; i++) { leaf[i].level = 0; leaf[i].idx = i; leaf[i].p = TQ_PRIO(leaf[i]); lit += leaf[i].p > 0; }
+    while (lit < want) { /* only leaves with light count, and only they split; a linear scan is plenty */
         size_t best = count;
         for (k = 0; k < count; k++)
-            if (leaf[k].level < (int)order && (best == count || tq_before(&leaf[k], &leaf[best]))) best = k;
+            if (leaf[k].level < (int)order && leaf[k].p > 0 && (best == count || tq_before(&leaf[k], &leaf[best]))) best = k;
         if (best == count) break;
         {
             tq_node p = leaf[best];
             leaf[best] = leaf[--count];
+            lit--;
             for (i = 0; i < 4; i++) {
                 tq_node q; q.level = p.level + 1; q.idx = p.idx * 4 + i; q.p = TQ_PRIO(q);
+                lit += q.p > 0;
                 leaf[count++] = q;
             }
         }
     }
-    for (k = 0; k < count; k++) {
+    for (k = 0; k < count; k++) { /* one light a leaf with light */
         double mx = TQ_SUM(leaf[k], 4), my = TQ_SUM(leaf[k], 5), mz = TQ_SUM(leaf[k], 6), len = sqrt(mx * mx + my * my + mz * mz);
-        for (c = 0; c < 3; c++) out[k].rgb[c] = TQ_SUM(leaf[k], c);
-        if (len > 0) { out[k].dir[0] = mx / len; out[k].dir[1] = my / len; out[k].dir[2] = mz / len; }
+        ev_light *o = &out[out_n];
+        if (!(leaf[k].p > 0)) continue;
+        for (c = 0; c < 3; c++) o->rgb[c] = TQ_SUM(leaf[k], c);
+        if (len > 0) { o->dir[0] = mx / len; o->dir[1] = my / len; o->dir[2] = mz / len; }
         else { /* the quad's centre */
             double th, ph;
             pix2ang_nest(1L << leaf[k].level, leaf[k].idx, &th, &ph);
-            out[k].dir[0] = sin(th) * cos(ph); out[k].dir[1] = sin(th) * sin(ph); out[k].dir[2] = cos(th);
+            o->dir[0] = sin(th) * cos(ph); o->dir[1] = sin(th) * sin(ph); o->dir[2] = cos(th);
         }
+        out_n++;
     }
 #undef TQ_SUM
 #undef TQ_PRIO
     free(acc); free(pre); free(leaf);
-    return count;
+    return out_n;
 }
 #endif

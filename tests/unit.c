@@ -687,7 +687,7 @@ static void test_q2tree(void)
             }
         }
     }
-    TEST("Q2-Tree: a hemisphere probe's dark quads give no light") {
+    TEST("Q2-Tree: a hemisphere probe's dark quads give no light and cost none") {
         ep_image hemi;
         uint32_t j;
         ep_image_init(&hemi, px_b, MAXW * MAXH, 36, 9, EP_HEMISPHERE);
@@ -696,7 +696,9 @@ static void test_q2tree(void)
         t.a_q16 = t.b_q16 = 0;
         CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
         CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
-        CHECK(ls.count < t.count);
+        CHECK(ls.count < t.count);                   /* dark leaves stay in the tree */
+        CHECK(ls.count >= 63 && ls.count <= 65);     /* but the light budget goes to the lit half */
+        CHECK_EQ(ls.count, t.lit);
         for (j = 0; j < ls.count; j++) CHECK(ls.light[j].rgb[0] | ls.light[j].rgb[1] | ls.light[j].rgb[2]);
         for (j = 0; j < ls.count; j++) CHECK(ls.light[j].dir_q30[2] > -(1 << 20)); /* none below the horizon */
         ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);

@@ -149,8 +149,8 @@ static int parse_importance(const char *s, sample_opts *o)
 static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
 {
     ep_err e;
-    ls->light = malloc((size_t)n * sizeof *ls->light);
-    ls->cap = (uint32_t)n;
+    ls->light = malloc(((size_t)n + 2) * sizeof *ls->light); /* a Q2-Tree split may add up to two past n */
+    ls->cap = (uint32_t)n + 2;
     ls->frame = 0;
     if (!ls->light) return fail("%s%s", "out of memory", "");
     if (!strcmp(o->method, "pharr")) {
@@ -167,20 +167,21 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         size_t words = ep_hpx_map_words(o->order, im->w);
         t.a_q16 = o->a_q16; t.b_q16 = o->b_q16;
         uint64_t *work = malloc(words * sizeof *work);
-        ep_q2node *nodes = malloc((size_t)n * sizeof *nodes);
+        uint32_t cap = ep_q2_nodes((uint32_t)n);
+        ep_q2node *nodes = malloc((size_t)cap * sizeof *nodes);
         if (!work || !nodes) { free(work); free(nodes); return fail("%s%s", "out of memory", ""); }
         e = ep_hpx_map_build(&map, im, o->order, work, words);
         if (e == EP_OK && o->tolerance_ppm >= 0) {
             ep_q2auto *a = malloc(sizeof *a);
             if (!a) e = EP_E_SPACE;
             else {
-                e = ep_q2_build_auto(&t, &map, (uint32_t)o->tolerance_ppm, (uint8_t)o->placement, nodes, (uint32_t)n, a);
+                e = ep_q2_build_auto(&t, &map, (uint32_t)o->tolerance_ppm, (uint8_t)o->placement, nodes, cap, a);
                 if (e == EP_OK)
                     fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t.count,
                             a->error_ppm / 1e4, o->tolerance_ppm / 1e4, a->met ? "" : ", NOT met: the limit came first (raise -n or --nside)");
                 free(a);
             }
-        } else if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
+        } else if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, cap);
         if (e == EP_OK) e = ep_q2_lights(&t, (uint8_t)o->placement, ls);
         free(work);
         free(nodes);
@@ -222,14 +223,14 @@ static int cmd_tree(int argc, char **argv)
     if (!path || !out) return fail("tree needs FILE.hdr and -o TREE.bin (see --help)%s%s", "", "");
     if (load_hdr(path, &im)) return 1;
     work = malloc(ep_hpx_map_words(order, im.w) * sizeof *work);
-    nodes = malloc((size_t)n * sizeof *nodes);
-    sink.cap = (size_t)n * 80 + 1024;
+    nodes = malloc((size_t)ep_q2_nodes((uint32_t)n) * sizeof *nodes);
+    sink.cap = (size_t)ep_q2_nodes((uint32_t)n) * 80 + 1024;
     sink.buf = malloc(sink.cap);
     sink.len = 0;
     if (!work || !nodes || !sink.buf) { free(work); free(nodes); free(sink.buf); free(im.px); return fail("%s%s", "out of memory", ""); }
     t.a_q16 = imp.a_q16; t.b_q16 = imp.b_q16;
     e = ep_hpx_map_build(&map, &im, order, work, ep_hpx_map_words(order, im.w));
-    if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, (uint32_t)n);
+    if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, ep_q2_nodes((uint32_t)n));
     if (e == EP_OK) e = ep_q2_write(&t, ep_buf_write, &sink);
     free(work); free(nodes); free(im.px);
     if (e != EP_OK) { free(sink.buf); return fail("tree: %s%s", ep_strerror(e), ""); }

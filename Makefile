@@ -105,7 +105,7 @@ check-stress: $(BUILD)/host/stress
 	@$< > $(LOGS)/stress.log 2>&1; s=$$?; cat $(LOGS)/stress.log; exit $$s
 check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
-	@echo "maps: measuring Pharr on the maps in $(HDRI) (about 10 s a map)"
+	@echo "maps: Pharr, the Q2-Tree, its twin, live and automatic counts on the maps in $(HDRI) (about 10 s a map)"
 	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 check-fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2 | deps-check

@@ -1377,31 +1377,33 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
     for (v = 0; v < h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
         const uint32_t *row = src->px + (size_t)v * w * 3;
-        for (i = 0; i < S; i++) {
+        hpx_ring ring[8];
+        int32_t st[8];
+        for (i = 0; i < S; i++) { /* the rows of points across this source row, once for the row */
             uint32_t theta = (uint32_t)(span * (2 * ((uint64_t)v * S + i) + 1) / (2 * (uint64_t)h * S));
-            hpx_ring ring = hpx_ring_at(order, theta);
-            int32_t st = ep_sin_q30(theta), ct = (int32_t)ring.z;
-            for (u = 0; u < w; u++) {
-                const uint32_t *p = row + u * 3;
-                uint64_t pw[4], q[4], r[4];
-                pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
-                pw[1] = ((uint64_t)p[1] * share) >> ps;
-                pw[2] = ((uint64_t)p[2] * share) >> ps;
-                pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
-                if (!(pw[0] | pw[1] | pw[2] | pw[3])) continue;
-                for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
-                if (i == 0) for (c = 0; c < 4; c++) m->source_sum[c] += pw[c];
+            ring[i] = hpx_ring_at(order, theta);
+            st[i] = ep_sin_q30(theta);
+        }
+        for (u = 0; u < w; u++) {
+            const uint32_t *p = row + u * 3;
+            uint64_t pw[4], q[4], r[4];
+            pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
+            pw[1] = ((uint64_t)p[1] * share) >> ps;
+            pw[2] = ((uint64_t)p[2] * share) >> ps;
+            pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+            if (!(pw[0] | pw[1] | pw[2] | pw[3])) continue;
+            for (c = 0; c < 4; c++) { m->source_sum[c] += pw[c]; q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
+            for (i = 0; i < S; i++)
                 for (j = 0; j < S; j++) {
                     uint32_t k = i * S + j, col = u * S + j; /* point k of S² gets q, plus 1 while k < r */
-                    uint32_t pix = hpx_ring_pix(&ring, (uint32_t)trig[3 * col]) + 1;
+                    uint32_t pix = hpx_ring_pix(&ring[i], (uint32_t)trig[3 * col]) + 1;
                     int64_t y;
                     for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] + (k < r[c]);
                     y = (int64_t)((q[3] + (k < r[3])) >> m->mom_shift);
-                    m->mom[0][pix] += (y * mul_q30(st, trig[3 * col + 1]) + (1 << 29)) >> 30;
-                    m->mom[1][pix] += (y * mul_q30(st, trig[3 * col + 2]) + (1 << 29)) >> 30;
-                    m->mom[2][pix] += (y * ct + (1 << 29)) >> 30;
+                    m->mom[0][pix] += (y * mul_q30(st[i], trig[3 * col + 1]) + (1 << 29)) >> 30;
+                    m->mom[1][pix] += (y * mul_q30(st[i], trig[3 * col + 2]) + (1 << 29)) >> 30;
+                    m->mom[2][pix] += (y * ring[i].z + (1 << 29)) >> 30;
                 }
-            }
         }
     }
     /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */

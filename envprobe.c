@@ -1453,15 +1453,19 @@ static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi
 
 #define Q2_DARK (INT64_MIN / 4) /* the importance of a quad without light: it is never split */
 
-static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q)
+static int64_t q2_importance(const ep_hpx_map *m, int32_t a_q16, int32_t b_q16, uint32_t idx, unsigned level)
 {
+    ep_q2node q;
     uint32_t lo, hi;
     uint64_t y;
-    q2_range(t->map, q, &lo, &hi);
-    y = q2_sum(t->map, 3, lo, hi);
+    q.idx = idx; q.level = (uint8_t)level;
+    q2_range(m, &q, &lo, &hi);
+    y = q2_sum(m, 3, lo, hi);
     if (!y) return Q2_DARK;
-    return ((t->a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)t->b_q16 * q->level;
+    return ((a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)b_q16 * level;
 }
+
+static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q) { return q2_importance(t->map, t->a_q16, t->b_q16, q->idx, q->level); }
 
 /* Heap order: higher importance first; ties to the lower level, then the lower index.
  * (Comparators take the map's order, which only the position order below needs.) */
@@ -1958,12 +1962,8 @@ ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2he
     return EP_OK;
 }
 
-static int hent_before(const ep_q2hent *a, const ep_q2hent *b)
-{
-    if (a->prio != b->prio) return a->prio > b->prio;
-    if (a->level != b->level) return a->level < b->level;
-    return a->idx < b->idx;
-}
+/* The build's own order, so that the live tree and a rebuild agree on every tie. */
+static int hent_before(const ep_q2hent *a, const ep_q2hent *b) { return q2_before(&a->key, &b->key, 0); }
 static int hent_after(const ep_q2hent *a, const ep_q2hent *b) { return hent_before(b, a); }
 
 static void hent_sift_down(ep_q2hent *h, uint32_t n, uint32_t i, int (*first)(const ep_q2hent *, const ep_q2hent *))
@@ -1992,7 +1992,7 @@ static void hent_push(ep_q2hent *h, uint32_t *n, ep_q2hent e, int (*first)(const
 static ep_q2hent dyn_entry(const ep_q2dyn *d, uint32_t p)
 {
     ep_q2hent e;
-    e.prio = d->pool[p].prio; e.idx = d->pool[p].idx; e.level = d->pool[p].level; e.pool = p;
+    e.key.prio = d->pool[p].prio; e.key.idx = d->pool[p].idx; e.key.level = d->pool[p].level; e.pool = p;
     return e;
 }
 
@@ -2023,7 +2023,7 @@ static int dyn_mergeable(const ep_q2dyn *d, uint32_t p)
 static int dyn_live(const ep_q2dyn *d, const ep_q2hent *e, int merge)
 {
     const ep_q2dnode *n = &d->pool[e->pool];
-    if (n->idx != e->idx || n->level != e->level || n->prio != e->prio) return 0;
+    if (n->idx != e->key.idx || n->level != e->key.level || n->prio != e->key.prio) return 0;
     return merge ? dyn_mergeable(d, e->pool) : dyn_splittable(d, e->pool);
 }
 
@@ -2059,14 +2059,7 @@ static uint32_t dyn_top(ep_q2dyn *d, int merge)
     return *n ? h[0].pool : Q2_NONE;
 }
 
-static int64_t dyn_prio(const ep_q2dyn *d, uint32_t idx, unsigned level)
-{
-    ep_q2tree t;
-    ep_q2node q;
-    t.map = d->map; t.a_q16 = d->a_q16; t.b_q16 = d->b_q16;
-    q.idx = idx; q.level = (uint8_t)level;
-    return q2_prio(&t, &q);
-}
+static int64_t dyn_prio(const ep_q2dyn *d, uint32_t idx, unsigned level) { return q2_importance(d->map, d->a_q16, d->b_q16, idx, level); }
 
 static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
 {
@@ -2146,7 +2139,7 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
         leaf = dyn_top(d, 0);
         if (leaf == Q2_NONE || in == Q2_NONE) break;
         a = dyn_entry(d, leaf); b = dyn_entry(d, in);
-        if (d->hysteresis ? a.prio <= b.prio + d->hysteresis : !hent_before(&a, &b)) break;
+        if (d->hysteresis ? a.key.prio <= b.key.prio + d->hysteresis : !hent_before(&a, &b)) break;
         if (d->pool[leaf].parent == in) break; /* only with negative exponents, where importance can grow downwards */
         if ((e = dyn_split(d, leaf)) != EP_OK) return e;
         dyn_merge(d, in);

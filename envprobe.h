@@ -365,9 +365,8 @@ typedef struct {
 } ep_q2dnode;
 
 typedef struct {
-    int64_t prio;
-    uint32_t idx, pool;
-    uint8_t level;
+    ep_q2node key;  /* the node's importance, index and level, ordered as the build orders them */
+    uint32_t pool;  /* its slot in the pool */
 } ep_q2hent;
 
 typedef struct {

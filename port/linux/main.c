@@ -1,5 +1,6 @@
 /* envprobe — the command line (a host tool: libc, floats and malloc are fine here). */
 #include <errno.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -41,10 +42,15 @@ static const char usage[] =
     "Errors go to stderr with a nonzero exit status. Limits: maps up to "
     EP_STR(EP_MAX_WIDTH) " x " EP_STR(EP_MAX_HEIGHT) " pixels, " EP_STR(EP_MAX_LIGHTS) " lights.\n";
 
-static int fail(const char *fmt, const char *a, const char *b)
+/* An error in words on stderr, prefixed "envprobe: "; returns the exit status 1. */
+static int fail(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+static int fail(const char *fmt, ...)
 {
+    va_list ap;
     fprintf(stderr, "envprobe: ");
-    fprintf(stderr, fmt, a, b);
+    va_start(ap, fmt);
+    vfprintf(stderr, fmt, ap);
+    va_end(ap);
     fputc('\n', stderr);
     return 1;
 }
@@ -115,11 +121,11 @@ static int to_probe(ep_image *im, unsigned pw, unsigned ph)
     ep_err e;
     if (im->layout == EP_HEMISPHERE) return 0;
     px = malloc((size_t)pw * ph * 3 * sizeof *px);
-    if (!px) return fail("%s%s", "out of memory", "");
+    if (!px) return fail("out of memory");
     if ((e = ep_image_init(&probe, px, (size_t)pw * ph, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE)) != EP_OK ||
         (e = ep_resample(im, &probe)) != EP_OK) {
         free(px);
-        return fail("resampling to the polar probe: %s%s", ep_strerror(e), "");
+        return fail("resampling to the polar probe: %s", ep_strerror(e));
     }
     free(im->px);
     *im = probe;
@@ -152,12 +158,12 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
     ls->light = malloc(((size_t)n + 2) * sizeof *ls->light); /* a Q2-Tree split may add up to two past n */
     ls->cap = (uint32_t)n + 2;
     ls->frame = 0;
-    if (!ls->light) return fail("%s%s", "out of memory", "");
+    if (!ls->light) return fail("out of memory");
     if (!strcmp(o->method, "pharr")) {
         ep_pharr ph;
         size_t words = ep_pharr_work_words(im->w, im->h);
         uint32_t *work = malloc(words * sizeof *work);
-        if (!work) return fail("%s%s", "out of memory", "");
+        if (!work) return fail("out of memory");
         e = ep_pharr_build(&ph, im, work, words);
         if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
         free(work);
@@ -169,7 +175,7 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         uint64_t *work = malloc(words * sizeof *work);
         uint32_t cap = ep_q2_nodes((uint32_t)n);
         ep_q2node *nodes = malloc((size_t)cap * sizeof *nodes);
-        if (!work || !nodes) { free(work); free(nodes); return fail("%s%s", "out of memory", ""); }
+        if (!work || !nodes) { free(work); free(nodes); return fail("out of memory"); }
         e = ep_hpx_map_build(&map, im, o->order, work, words);
         if (e == EP_OK && o->tolerance_ppm >= 0) {
             ep_q2auto *a = malloc(sizeof *a);
@@ -186,9 +192,9 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         free(work);
         free(nodes);
     } else {
-        return fail("unknown method '%s' (available: pharr, q2tree)%s", o->method, "");
+        return fail("unknown method '%s' (available: pharr, q2tree)", o->method);
     }
-    if (e != EP_OK) return fail("sampling: %s%s", ep_strerror(e), "");
+    if (e != EP_OK) return fail("sampling: %s", ep_strerror(e));
     return 0;
 }
 
@@ -209,31 +215,31 @@ static int cmd_tree(int argc, char **argv)
     ep_q2node *nodes;
     FILE *f;
     for (i = 0; i < argc; i++) {
-        if (!strcmp(argv[i], "--method") && i + 1 < argc) { if (strcmp(argv[++i], "q2tree")) return fail("tree: only --method q2tree has a tree, not '%s'%s", argv[i], ""); }
-        else if (!strcmp(argv[i], "-n") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants 1 to 65536, not '%s'%s", argv[i], ""); }
+        if (!strcmp(argv[i], "--method") && i + 1 < argc) { if (strcmp(argv[++i], "q2tree")) return fail("tree: only --method q2tree has a tree, not '%s'", argv[i]); }
+        else if (!strcmp(argv[i], "-n") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants 1 to 65536, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "--nside") && i + 1 < argc) {
-            if (!parse_count(argv[++i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1))) return fail("--nside is a power of two up to 128, not '%s'%s", argv[i], "");
+            if (!parse_count(argv[++i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1))) return fail("--nside is a power of two up to 128, not '%s'", argv[i]);
             for (order = 0; (1L << order) < ns; order++) {}
         } else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
-            if (!parse_importance(argv[++i], &imp)) return fail("--importance wants A,B, each 0 to 4 and not both 0, not '%s'%s", argv[i], "");
+            if (!parse_importance(argv[++i], &imp)) return fail("--importance wants A,B, each 0 to 4 and not both 0, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
-        else if (argv[i][0] == '-' && argv[i][1]) return fail("tree: unknown option '%s' (see --help)%s", argv[i], "");
+        else if (argv[i][0] == '-' && argv[i][1]) return fail("tree: unknown option '%s' (see --help)", argv[i]);
         else path = argv[i];
     }
-    if (!path || !out) return fail("tree needs FILE.hdr and -o TREE.bin (see --help)%s%s", "", "");
+    if (!path || !out) return fail("tree needs FILE.hdr and -o TREE.bin (see --help)");
     if (load_hdr(path, &im)) return 1;
     work = malloc(ep_hpx_map_words(order, im.w) * sizeof *work);
     nodes = malloc((size_t)ep_q2_nodes((uint32_t)n) * sizeof *nodes);
     sink.cap = (size_t)ep_q2_nodes((uint32_t)n) * 80 + 1024;
     sink.buf = malloc(sink.cap);
     sink.len = 0;
-    if (!work || !nodes || !sink.buf) { free(work); free(nodes); free(sink.buf); free(im.px); return fail("%s%s", "out of memory", ""); }
+    if (!work || !nodes || !sink.buf) { free(work); free(nodes); free(sink.buf); free(im.px); return fail("out of memory"); }
     t.a_q16 = imp.a_q16; t.b_q16 = imp.b_q16;
     e = ep_hpx_map_build(&map, &im, order, work, ep_hpx_map_words(order, im.w));
     if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, ep_q2_nodes((uint32_t)n));
     if (e == EP_OK) e = ep_q2_write(&t, ep_buf_write, &sink);
     free(work); free(nodes); free(im.px);
-    if (e != EP_OK) { free(sink.buf); return fail("tree: %s%s", ep_strerror(e), ""); }
+    if (e != EP_OK) { free(sink.buf); return fail("tree: %s", ep_strerror(e)); }
     f = fopen(out, "wb");
     if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
     fprintf(stderr, "envprobe tree: %u leaves, %zu bytes, nside %ld\n", t.count, sink.len, ns);
@@ -246,9 +252,9 @@ static int print_lights(const ep_lightset *ls, int json)
     size_t cap = 64 + (size_t)ls->count * 120, len;
     char *text = malloc(cap);
     ep_err e;
-    if (!text) return fail("%s%s", "out of memory", "");
+    if (!text) return fail("out of memory");
     e = json ? ep_lights_json(ls, text, cap, &len) : ep_lights_csv(ls, text, cap, &len);
-    if (e != EP_OK) { free(text); return fail("formatting lights: %s%s", ep_strerror(e), ""); }
+    if (e != EP_OK) { free(text); return fail("formatting lights: %s", ep_strerror(e)); }
     fwrite(text, 1, len, stdout);
     if (json) fputc('\n', stdout);
     free(text);
@@ -260,7 +266,7 @@ static int cmd_info(int argc, char **argv)
     ep_image im;
     double ymin = INFINITY, ymax = 0, ysum = 0;
     size_t i, n, zeros = 0;
-    if (argc != 1) return fail("info takes one FILE.hdr (see --help)%s%s", "", "");
+    if (argc != 1) return fail("info takes one FILE.hdr (see --help)");
     if (load_hdr(argv[0], &im)) return 1;
     n = (size_t)im.w * im.h;
     for (i = 0; i < n; i++) {
@@ -291,47 +297,47 @@ static int cmd_lights(int argc, char **argv)
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--method") && i + 1 < argc) o.method = argv[++i];
         else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
-            if (!parse_importance(argv[++i], &o)) return fail("--importance wants A,B, each 0 to 4 and not both 0 (default 1,0.25), not '%s'%s", argv[i], "");
+            if (!parse_importance(argv[++i], &o)) return fail("--importance wants A,B, each 0 to 4 and not both 0 (default 1,0.25), not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--placement") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "centroid")) o.placement = EP_PLACE_CENTROID;
             else if (!strcmp(argv[i], "centre") || !strcmp(argv[i], "center")) o.placement = EP_PLACE_CENTRE;
-            else return fail("--placement is centroid or centre, not '%s'%s", argv[i], "");
+            else return fail("--placement is centroid or centre, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--nside") && i + 1 < argc) {
             long ns;
             i++;
             if (!parse_count(argv[i], 1, 1L << EP_HPX_MAX_ORDER, &ns) || (ns & (ns - 1)))
-                return fail("--nside is a power of two from 1 to " EP_STR(EP_HPX_MAX_ORDER_NSIDE) ", not '%s'%s", argv[i], "");
+                return fail("--nside is a power of two from 1 to " EP_STR(EP_HPX_MAX_ORDER_NSIDE) ", not '%s'", argv[i]);
             for (o.order = 0; (1L << o.order) < ns; o.order++) {}
         }
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
             if (!strcmp(argv[++i], "auto")) n_auto = 1;
-            else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'%s", argv[i], "");
+            else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
             char *end;
             double t = strtod(argv[++i], &end);
             if (*end == '%') { t /= 100; end++; }
-            if (end == argv[i] || *end || !(t > 0) || t >= 1) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'%s", argv[i], "");
+            if (end == argv[i] || *end || !(t > 0) || t >= 1) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
             o.tolerance_ppm = (long)(t * 1e6 + 0.5);
         } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "json")) json = 1;
-            else if (strcmp(argv[i], "csv")) return fail("--format is csv or json, not '%s'%s", argv[i], "");
+            else if (strcmp(argv[i], "csv")) return fail("--format is csv or json, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--hemisphere")) hemi = 1;
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
             if (sscanf(argv[++i], "%ldx%ld", &pw, &ph) != 2 || pw < 1 || ph < 1 || pw > EP_MAX_WIDTH || ph > EP_MAX_HEIGHT)
-                return fail("--probe wants WxH within the limits, not '%s'%s", argv[i], "");
+                return fail("--probe wants WxH within the limits, not '%s'", argv[i]);
             hemi = 1;
-        } else if (argv[i][0] == '-' && argv[i][1]) return fail("lights: unknown option '%s' (see --help)%s", argv[i], "");
+        } else if (argv[i][0] == '-' && argv[i][1]) return fail("lights: unknown option '%s' (see --help)", argv[i]);
         else if (!path) path = argv[i];
-        else return fail("lights takes one FILE.hdr, got '%s' too%s", argv[i], "");
+        else return fail("lights takes one FILE.hdr, got '%s' too", argv[i]);
     }
-    if (!path) return fail("lights needs a FILE.hdr (see --help)%s%s", "", "");
+    if (!path) return fail("lights needs a FILE.hdr (see --help)");
     if (n_auto) {
-        if (strcmp(o.method, "q2tree")) return fail("-n auto needs --method q2tree%s%s", "", "");
+        if (strcmp(o.method, "q2tree")) return fail("-n auto needs --method q2tree");
         if (o.tolerance_ppm < 0) o.tolerance_ppm = 5000; /* 0.5% by default */
         n = 4095; /* the most lights auto may choose: 12 + 3k */
-    } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto%s%s", "", "");
+    } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto");
     if (load_hdr(path, &im)) return 1;
     if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
     r = sample(&im, &o, n, &ls);
@@ -371,7 +377,7 @@ static int cmd_eval(int argc, char **argv)
     long n;
     int hemi = 0;
     if (argc && !strcmp(argv[0], "--hemisphere")) { hemi = 1; argc--; argv++; }
-    if (argc != 2) return fail("eval takes FILE.hdr LIGHTS.csv (see --help)%s%s", "", "");
+    if (argc != 2) return fail("eval takes FILE.hdr LIGHTS.csv (see --help)");
     if (load_hdr(argv[0], &im)) return 1;
     if (hemi && im.layout == EP_SPHERE) keep_upper(&im);
     text = slurp(argv[1], &len);
@@ -379,7 +385,7 @@ static int cmd_eval(int argc, char **argv)
     n = ev_parse_csv((const char *)text, len, &lights, err, sizeof err);
     free(text);
     if (n < 0) { free(im.px); return fail("%s: %s", argv[1], err); }
-    if (ev_evaluate(&im, lights, (size_t)n, &res)) { free(im.px); free(lights); return fail("%s%s", "out of memory", ""); }
+    if (ev_evaluate(&im, lights, (size_t)n, &res)) { free(im.px); free(lights); return fail("out of memory"); }
     printf("lights %ld\n", n);
     print_result("errors", &res);
     free(lights);
@@ -397,24 +403,24 @@ static int cmd_scene(int argc, char **argv)
     int i;
     ep_err e;
     for (i = 0; i < argc; i++) {
-        if (!strcmp(argv[i], "-w") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_WIDTH, &w)) return fail("-w: bad width '%s'%s", argv[i], ""); }
-        else if (!strcmp(argv[i], "-h") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_HEIGHT, &h)) return fail("-h: bad height '%s'%s", argv[i], ""); }
-        else if (!strcmp(argv[i], "--variant") && i + 1 < argc) { if (!parse_count(argv[++i], 0, 1000, &variant)) return fail("--variant: bad number '%s'%s", argv[i], ""); }
+        if (!strcmp(argv[i], "-w") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_WIDTH, &w)) return fail("-w: bad width '%s'", argv[i]); }
+        else if (!strcmp(argv[i], "-h") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_HEIGHT, &h)) return fail("-h: bad height '%s'", argv[i]); }
+        else if (!strcmp(argv[i], "--variant") && i + 1 < argc) { if (!parse_count(argv[++i], 0, 1000, &variant)) return fail("--variant: bad number '%s'", argv[i]); }
         else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
-        else return fail("scene: unknown argument '%s' (see --help)%s", argv[i], "");
+        else return fail("scene: unknown argument '%s' (see --help)", argv[i]);
     }
-    if (!out) return fail("scene needs -o FILE.hdr%s%s", "", "");
+    if (!out) return fail("scene needs -o FILE.hdr");
     im.px = malloc((size_t)w * h * 3 * sizeof *im.px);
-    if (!im.px) return fail("%s%s", "out of memory", "");
+    if (!im.px) return fail("out of memory");
     ep_image_init(&im, im.px, (size_t)w * h, (uint16_t)w, (uint16_t)h, EP_SPHERE);
     scene_render(&im, (unsigned)variant);
     sink.cap = (size_t)w * h * 4 + 4096 + (size_t)h * 8;
     sink.buf = malloc(sink.cap);
     sink.len = 0;
-    if (!sink.buf) { free(im.px); return fail("%s%s", "out of memory", ""); }
+    if (!sink.buf) { free(im.px); return fail("out of memory"); }
     e = ep_hdr_write(&im, ep_buf_write, &sink);
     free(im.px);
-    if (e != EP_OK) { free(sink.buf); return fail("writing: %s%s", ep_strerror(e), ""); }
+    if (e != EP_OK) { free(sink.buf); return fail("writing: %s", ep_strerror(e)); }
     f = fopen(out, "wb");
     if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
     free(sink.buf);
@@ -428,10 +434,10 @@ static int cmd_demo(int argc, char **argv)
     ep_lightset ls;
     ev_light *el;
     ev_result res;
-    if (argc == 2 && !strcmp(argv[0], "-n")) { if (!parse_count(argv[1], 1, EP_MAX_LIGHTS, &n)) return fail("-n: bad count '%s'%s", argv[1], ""); }
-    else if (argc) return fail("demo takes only -n N%s%s", "", "");
+    if (argc == 2 && !strcmp(argv[0], "-n")) { if (!parse_count(argv[1], 1, EP_MAX_LIGHTS, &n)) return fail("-n: bad count '%s'", argv[1]); }
+    else if (argc) return fail("demo takes only -n N");
     im.px = malloc((size_t)256 * 128 * 3 * sizeof *im.px);
-    if (!im.px) return fail("%s%s", "out of memory", "");
+    if (!im.px) return fail("out of memory");
     ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
     scene_render(&im, 0);
     {

@@ -16,19 +16,19 @@ MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128  # a smaller est
 MCU_LINK   := --specs=nano.specs --specs=rdimon.specs -nostartfiles -T port/mcu/mps2-an385.ld
 QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 
-PKGS_RUN   := gcc libc6-dev
-PKGS_CHECK := $(PKGS_RUN) libstb-dev clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
+PKGS_RUN   := gcc libc6-dev libstb-dev
+PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
               qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev \
               valgrind bsdextrautils
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/eval.c port/sim/scene.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/sim/scene.h
-UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h $(CORE) $(BUILD)/gen/probe_data.h
+HOST_SRC   := port/linux/main.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/sim/scene.c port/sim/camera.c envprobe.c
+HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/sim/scene.h port/sim/camera.h
+UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-fuzz check-arm check-mcu \
-        size fuzz clean deps-run deps-check
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-fuzz check-arm check-mcu \
+        size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
 
@@ -36,10 +36,12 @@ deps-run:
 	@sh tests/deps.sh $(PKGS_RUN)
 deps-check:
 	@sh tests/deps.sh $(PKGS_CHECK)
+deps-bench:
+	@sh tests/deps.sh $(PKGS_CHECK) python3-opencv python3-numpy
 
 $(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR) | deps-run
 	@mkdir -p $(BUILD)
-	$(CC) $(HOSTFLAGS) -O2 -o $@ $(HOST_SRC) -lm
+	$(CC) $(HOSTFLAGS) -O2 -o $@ $(HOST_SRC) -lstb -lm
 
 # Until the device server exists, the main job prints the lights of the built-in scene.
 run: $(BUILD)/envprobe
@@ -53,7 +55,7 @@ $(BUILD)/gen/probe_data.h: $(BUILD)/gen/probe.hdr tests/bin2c.sh
 	sh tests/bin2c.sh $< ep_probe_hdr > $@
 $(BUILD)/gen-host/golden.h:
 	@mkdir -p $(BUILD)/gen-host
-	printf '#define EP_GOLDEN_PIXELS 0u\n#define EP_GOLDEN_LIGHTS 0u\n#define EP_GOLDEN_PROBE 0u\n#define EP_GOLDEN_Q2 0u\n' > $@
+	printf '#define EP_GOLDEN_PIXELS 0u\n#define EP_GOLDEN_LIGHTS 0u\n#define EP_GOLDEN_PROBE 0u\n#define EP_GOLDEN_Q2 0u\n#define EP_GOLDEN_CAPTURE 0u\n' > $@
 $(BUILD)/host/unit-plain: $(UNIT_DEPS) $(BUILD)/gen-host/golden.h
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -DEP_TEST_FLOAT -I$(BUILD)/gen-host -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
@@ -76,6 +78,10 @@ $(BUILD)/host/stress: tests/stress.c tests/check.h tests/twin.h $(CORE)
 $(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
+CAPTURE_SRC := tests/capture.c port/linux/capture.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/capture: $(CAPTURE_SRC) tests/check.h port/linux/cli.h port/sim/camera.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) $(CAPTURE_SRC) -lstb -lm -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -84,8 +90,11 @@ $(BUILD)/arm/unit: $(UNIT_DEPS) $(BUILD)/gen/golden.h
 	$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_TEST_FLOAT -DEP_SUITE='"unit-arm"' -I$(BUILD)/gen tests/unit.c envprobe.c -lm -o $@
 $(BUILD)/mcu/unit.elf: $(UNIT_DEPS) $(BUILD)/gen/golden.h port/mcu/startup.c port/mcu/mps2-an385.ld
 	@mkdir -p $(BUILD)/mcu
-	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -DEP_SUITE='"unit-mcu"' -I$(BUILD)/gen $(MCU_LINK) \
+	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -DEP_NO_CAPTURE -DEP_SUITE='"unit-mcu"' -I$(BUILD)/gen $(MCU_LINK) \
 	    port/mcu/startup.c tests/unit.c envprobe.c -o $@
+$(BUILD)/mcu/capture.elf: tests/mcu_capture.c tests/capture_stream.h tests/check.h $(CORE) $(BUILD)/gen/golden.h port/mcu/startup.c port/mcu/mps2-an385.ld
+	@mkdir -p $(BUILD)/mcu
+	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -I$(BUILD)/gen $(MCU_LINK) port/mcu/startup.c tests/mcu_capture.c envprobe.c -o $@
 
 # ---- the suites; each leaves a log whose last line is "suite: N passed, N failed"
 check-rules: | deps-check
@@ -103,34 +112,40 @@ check-healpix: $(BUILD)/host/healpix | deps-check
 check-stress: $(BUILD)/host/stress
 	@mkdir -p $(LOGS)
 	@$< > $(LOGS)/stress.log 2>&1; s=$$?; cat $(LOGS)/stress.log; exit $$s
+check-capture: $(BUILD)/host/capture | deps-check
+	@mkdir -p $(LOGS)
+	@echo "capture: the simulated camera, fusion at remap and the targets on the maps in $(HDRI) (about 5 s a map)"
+	@$< $(HDRI) > $(LOGS)/capture.log 2>&1; s=$$?; cat $(LOGS)/capture.log; exit $$s
 check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: Pharr, the Q2-Tree, its twin, live and automatic counts on the maps in $(HDRI) (about 10 s a map)"
 	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
-check-fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2 | deps-check
+FUZZERS := hdr q2 calib
+check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	@mkdir -p $(LOGS)
-	@rm -f $(LOGS)/fuzz.log; fails=0; for t in hdr q2; do \
+	@rm -f $(LOGS)/fuzz.log; fails=0; for t in $(FUZZERS); do \
 	  mkdir -p $(BUILD)/fuzz/corpus-$$t; \
 	  echo "fuzz: $(FUZZ_SECONDS) s of libFuzzer on the $$t parser"; \
 	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t > $(LOGS)/fuzz-$$t.log 2>&1 \
 	    && echo "  fuzz $$t: $$(grep -c '' $(LOGS)/fuzz-$$t.log) log lines, no crash" \
 	    || { fails=$$((fails + 1)); tail -n 20 $(LOGS)/fuzz-$$t.log; echo "  fuzz $$t: CRASH (input saved in the working directory)"; }; \
-	done; echo "fuzz: $$((2 - fails)) passed, $$fails failed" | tee $(LOGS)/fuzz.log; [ $$fails -eq 0 ]
+	done; echo "fuzz: $$(($(words $(FUZZERS)) - fails)) passed, $$fails failed" | tee $(LOGS)/fuzz.log; [ $$fails -eq 0 ]
 check-arm: $(BUILD)/arm/unit | deps-check
 	@mkdir -p $(LOGS)
 	@$(QEMU_ARM) $< > $(LOGS)/unit-arm.log 2>&1; s=$$?; cat $(LOGS)/unit-arm.log; exit $$s
-check-mcu: $(BUILD)/mcu/unit.elf | deps-check
+check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf | deps-check
 	@mkdir -p $(LOGS)
-	@arm-none-eabi-size $<
-	@timeout 600 $(QEMU_MCU) $< > $(LOGS)/unit-mcu.log 2>&1; s=$$?; cat $(LOGS)/unit-mcu.log; exit $$s
+	@arm-none-eabi-size $^
+	@timeout 600 $(QEMU_MCU) $(BUILD)/mcu/unit.elf > $(LOGS)/unit-mcu.log 2>&1; s=$$?; cat $(LOGS)/unit-mcu.log; \
+	 timeout 600 $(QEMU_MCU) $(BUILD)/mcu/capture.elf > $(LOGS)/capture-mcu.log 2>&1; t=$$?; cat $(LOGS)/capture-mcu.log; [ $$s -eq 0 ] && [ $$t -eq 0 ]
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
-	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log \
-	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log
+	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
+	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)
@@ -139,24 +154,33 @@ $(BUILD)/gen/scene512.hdr: $(BUILD)/envprobe
 	$(BUILD)/envprobe scene -w 512 -h 256 -o $@
 $(BUILD)/bench: tests/bench.c $(CORE)
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench.c envprobe.c -o $@
-bench: $(BUILD)/bench $(BUILD)/gen/scene512.hdr | deps-check
+$(BUILD)/bench_capture: tests/bench_capture.c port/sim/camera.c port/sim/scene.c port/sim/camera.h $(CORE)
+	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_capture.c port/sim/camera.c port/sim/scene.c envprobe.c -lm -o $@
+bench: $(BUILD)/bench $(BUILD)/bench_capture $(BUILD)/envprobe $(BUILD)/gen/scene512.hdr | deps-bench
 	@sh tests/bench.sh $(BUILD)/bench $(BENCH_MAP) $(BUILD)/bench-out
+	@sh tests/bench_capture.sh $(BUILD)/bench_capture $(BUILD)/envprobe $(BUILD)/bench-out $(wildcard $(HDRI)/city.hdr)
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
-fuzz: $(BUILD)/fuzz/fuzz_hdr $(BUILD)/fuzz/fuzz_q2
-	@for t in hdr q2; do mkdir -p $(BUILD)/fuzz/corpus-$$t; \
+fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%)
+	@for t in $(FUZZERS); do mkdir -p $(BUILD)/fuzz/corpus-$$t; \
 	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t || exit 1; done
 
-# text/data/bss of the core for Cortex-M3 and Cortex-A8, and the RAM of the default context
+# text/data/bss of the core for Cortex-M3 and Cortex-A8, and the RAM of the static contexts
 size: | deps-check
 	@mkdir -p $(BUILD)/size
 	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c envprobe.c -o $(BUILD)/size/core-m3.o
 	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -c envprobe.c -o $(BUILD)/size/core-a8.o
 	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c tests/size_ctx.c -o $(BUILD)/size/ctx-m3.o
+	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_SIZE_CONFIG=2 -c tests/size_ctx.c -o $(BUILD)/size/ctx-n900.o
+	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -DEP_SIZE_CONFIG=3 -c tests/size_ctx.c -o $(BUILD)/size/ctx-mcu-capture.o
 	@echo "core (envprobe.c), Cortex-M3 -Os:"; arm-none-eabi-size $(BUILD)/size/core-m3.o | tail -n 1
 	@echo "core (envprobe.c), Cortex-A8 -O2:"; arm-linux-gnueabihf-size $(BUILD)/size/core-a8.o | tail -n 1
 	@echo "default static context (360x90 probe + Pharr CDFs + 256 lights), bss bytes on Cortex-M3:"
 	@arm-none-eabi-size $(BUILD)/size/ctx-m3.o | tail -n 1
+	@echo "N900 capture (640x480 UYVY bursts into 360x90, flags and motion rejection; frames in the V4L2 buffers), bss on Cortex-A8:"
+	@arm-linux-gnueabihf-size $(BUILD)/size/ctx-n900.o | tail -n 1
+	@echo "microcontroller capture (320x240 RGB565 lines into 180x45), bss on Cortex-M3 (the target: 160 KiB = 163840):"
+	@arm-none-eabi-size $(BUILD)/size/ctx-mcu-capture.o | tail -n 1
 
 clean:
 	rm -rf $(BUILD)

@@ -780,9 +780,11 @@ static void pixel_rgbe(const uint32_t *p, int scale_log2, uint8_t out[4])
     ex = b + scale_log2 + 128;
     if (ex > 255) { out[0] = out[1] = out[2] = out[3] = 255; return; } /* saturate, never wrap */
     sh = b - 8;
+    if (sh > 0 && shr_round(m, (unsigned)sh) > 255) { sh++; ex++; } /* rounds up to 256: one exponent more */
+    if (ex > 255) { out[0] = out[1] = out[2] = out[3] = 255; return; }
     if (ex < 1) { sh += 1 - ex; ex = 1; } /* below the smallest exponent: denormalise */
-    for (ch = 0; ch < 3; ch++)
-        out[ch] = (uint8_t)(sh >= 32 ? 0 : sh >= 0 ? p[ch] >> sh : p[ch] << -sh);
+    for (ch = 0; ch < 3; ch++) /* to nearest: truncating would bias every file 0.2% dark */
+        out[ch] = (uint8_t)(sh >= 64 ? 0 : sh > 0 ? shr_round(p[ch], (unsigned)sh) : (uint64_t)p[ch] << -sh);
     out[3] = (uint8_t)ex;
     if (!out[0] && !out[1] && !out[2]) out[3] = 0;
 }
@@ -2173,5 +2175,735 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
     }
     t->map = d->map; t->node = nodes; t->cap = cap; t->count = k; t->lit = d->nlit;
     t->a_q16 = d->a_q16; t->b_q16 = d->b_q16;
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 15. Capture: lenses, the remap table, and HDR fusion at remap          */
+/* ===================================================================== */
+/* The paper fuses whole frames and then remaps them. Here the remap table comes first:
+ * it lists, for each probe pixel, the four sensor pixels it interpolates, and fusion
+ * touches only those. The table is sorted by sensor row, so a frame can be consumed
+ * line by line as a DMA engine delivers it. */
+
+/* ---- Calibration text */
+
+void ep_calib_default(ep_calib *c)
+{
+    unsigned z;
+    memset(c, 0, sizeof *c);
+    c->lens.model = EP_LENS_EQUIDISTANT;
+    c->lens.w = 640; c->lens.h = 480;
+    c->lens.cx_q16 = (int32_t)(3195 << 16) / 10; /* (w − 1) / 2, (h − 1) / 2 */
+    c->lens.cy_q16 = (int32_t)(2395 << 16) / 10;
+    c->lens.fov = 0x838E38E4u;                   /* 185° */
+    c->lens.f_q16 = 9667051;                     /* 147.5 px/rad: 92.5° at radius 238 px */
+    c->lens.scale_q16 = 1u << 16;
+    c->bits = 8;
+    for (z = 0; z < 256; z++) c->response[z] = (uint16_t)((z * 65535u + 127) / 255);
+}
+
+/* One signed decimal token as a fixed-point value with `frac` fraction bits, saturated
+ * to ±(2^31 − 1) (the caller checks ranges); 0 when the token is not a number. */
+static int parse_fixed(const char *s, size_t n, unsigned frac, int64_t *out)
+{
+    ep_bfloat b;
+    int neg = 0, sh;
+    uint64_t v;
+    if (n && (s[0] == '-')) { neg = 1; s++; n--; }
+    if (!n || !parse_decimal((const uint8_t *)s, n, &b)) return 0;
+    sh = b.e + (int)frac;
+    if (!b.m) v = 0;
+    else if (sh >= 0) v = sh > 31 ? (uint64_t)INT32_MAX : ((uint64_t)b.m << sh);
+    else v = shr_round(b.m, (unsigned)-sh);
+    if (v > INT32_MAX) v = INT32_MAX;
+    *out = neg ? -(int64_t)v : (int64_t)v;
+    return 1;
+}
+
+/* Degrees (Q16) to a binary angle, rounded: 2^32 / (360 · 2^16) = 2^16 / 360. */
+static uint32_t deg_to_angle(int64_t deg_q16) { return (uint32_t)((((deg_q16 % (360 << 16) + (360 << 16)) << 16) + 180) / 360); }
+
+typedef struct { const char *s; size_t n; } ep_tok;
+
+static int tok_is(ep_tok t, const char *w) { return t.n == strlen(w) && memcmp(t.s, w, t.n) == 0; }
+
+/* The next blank-separated token of [*pos, end), stopping at '#'; 0 at the end of the line. */
+static int next_tok(const char *buf, size_t *pos, size_t end, ep_tok *t)
+{
+    size_t i = *pos;
+    while (i < end && (buf[i] == ' ' || buf[i] == '\t' || buf[i] == '\r')) i++;
+    if (i == end || buf[i] == '#') { *pos = end; return 0; }
+    t->s = buf + i;
+    while (i < end && buf[i] != ' ' && buf[i] != '\t' && buf[i] != '\r' && buf[i] != '#') i++;
+    t->n = (size_t)(buf + i - t->s);
+    *pos = i;
+    return 1;
+}
+
+ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsigned *line_out, const char **why)
+{
+    ep_calib tmp;
+    size_t pos = 0, i;
+    unsigned line = 0, resp_n = 0, in_resp = 0, bits_seen = 0;
+    const char *err = NULL;
+    if (line_out) *line_out = 0;
+    if (why) *why = NULL;
+    if (!c || (!buf && len)) return EP_E_ARG;
+    if (keep) tmp = *c; else ep_calib_default(&tmp);
+    for (i = 0; i < len; i++) /* a text file: no control bytes but tab, CR and LF */
+        if (((unsigned char)buf[i] < 32 && buf[i] != '\t' && buf[i] != '\r' && buf[i] != '\n') || buf[i] == 127) {
+            for (line = 1; pos < i; pos++) line += buf[pos] == '\n';
+            err = "a control byte";
+            break;
+        }
+    while (pos < len && !err) {
+        ep_tok key, t[6];
+        unsigned nt = 0, k;
+        int64_t v[5] = {0, 0, 0, 0, 0};
+        size_t end = pos, at;
+        while (end < len && buf[end] != '\n') end++;
+        line++;
+        at = pos;
+        pos = end < len ? end + 1 : end;
+        if (!next_tok(buf, &at, end, &key)) continue;
+        /* response values: after the key, and on the lines that follow until 2^bits are read */
+        if (tok_is(key, "response") || (in_resp && key.s[0] != '_' && !(key.s[0] >= 'a' && key.s[0] <= 'z'))) {
+            ep_tok tv = key;
+            int more = !tok_is(key, "response") || next_tok(buf, &at, end, &tv);
+            in_resp = 1;
+            if (tok_is(key, "response")) resp_n = 0;
+            while (more && !err) {
+                int64_t g;
+                if (!parse_fixed(tv.s, tv.n, 16, &g) || g < 0 || g > 65536) err = "a response value outside [0, 1]";
+                else if (resp_n >= (1u << tmp.bits)) err = "more response values than 2^bits";
+                else if (resp_n && (g > 65535 ? 65535 : g) < tmp.response[resp_n - 1]) err = "the response decreases";
+                else tmp.response[resp_n++] = (uint16_t)(g > 65535 ? 65535 : g);
+                more = next_tok(buf, &at, end, &tv);
+            }
+            continue;
+        }
+        if (in_resp && resp_n < (1u << tmp.bits)) { err = "fewer response values than 2^bits"; break; }
+        in_resp = 0;
+        while (next_tok(buf, &at, end, &t[nt < 6 ? nt : 5])) if (++nt > 5) { err = "too many values"; break; }
+        if (err) break;
+        if (!tok_is(key, "model"))
+            for (k = 0; k < nt; k++)
+                if (!parse_fixed(t[k].s, t[k].n, tok_is(key, "kb") || tok_is(key, "vignetting") ? 24 : 16, &v[k])) { err = "not a number"; break; }
+        if (err) break;
+#define NEED(n) if (nt != (n)) { err = "wrong number of values"; break; }
+        if (tok_is(key, "model")) {
+            NEED(1);
+            if (tok_is(t[0], "equidistant")) tmp.lens.model = EP_LENS_EQUIDISTANT;
+            else if (tok_is(t[0], "equisolid")) tmp.lens.model = EP_LENS_EQUISOLID;
+            else if (tok_is(t[0], "kannala-brandt")) tmp.lens.model = EP_LENS_KB;
+            else if (tok_is(t[0], "ocam")) tmp.lens.model = EP_LENS_OCAM;
+            else err = "unknown lens model (equidistant, equisolid, kannala-brandt or ocam)";
+        } else if (tok_is(key, "size")) {
+            NEED(2);
+            if (v[0] < (2 << 16) || v[1] < (2 << 16) || v[0] > ((int64_t)EP_MAX_WIDTH << 16) ||
+                v[1] > ((int64_t)EP_MAX_HEIGHT << 16) || (v[0] & 0xFFFF) || (v[1] & 0xFFFF))
+                err = "size wants whole numbers from 2 to EP_MAX_WIDTH x EP_MAX_HEIGHT";
+            else { tmp.lens.w = (uint16_t)(v[0] >> 16); tmp.lens.h = (uint16_t)(v[1] >> 16); }
+        } else if (tok_is(key, "centre") || tok_is(key, "center")) {
+            NEED(2);
+            tmp.lens.cx_q16 = (int32_t)v[0]; tmp.lens.cy_q16 = (int32_t)v[1];
+        } else if (tok_is(key, "focal")) {
+            NEED(1);
+            if (v[0] <= 0) err = "focal wants a positive length in pixels";
+            else tmp.lens.f_q16 = (int32_t)v[0];
+        } else if (tok_is(key, "kb")) {
+            NEED(4);
+            for (k = 0; k < 4; k++) tmp.lens.k_q24[k] = (int32_t)v[k];
+        } else if (tok_is(key, "ocam")) {
+            NEED(5);
+            for (k = 0; k < 5 && !err; k++) { /* a_k · 256^k in Q16: the same digits with 8k more fraction bits */
+                int64_t a;
+                if (!parse_fixed(t[k].s, t[k].n, 16 + 8 * k, &a) || a >= INT32_MAX || a <= -INT32_MAX) err = "an ocam coefficient out of range";
+                else tmp.lens.ocam_q16[k] = (int32_t)a;
+            }
+            if (!err && tmp.lens.ocam_q16[0] >= 0) err = "ocam wants a0 < 0 (OCamCalib's sign)";
+        } else if (tok_is(key, "fov")) {
+            NEED(1);
+            if (v[0] <= 0 || v[0] > (360 << 16)) err = "fov wants degrees in (0, 360]";
+            else tmp.lens.fov = v[0] == (360 << 16) ? 0xFFFFFFFFu : deg_to_angle(v[0]);
+        } else if (tok_is(key, "rotation")) {
+            NEED(1);
+            tmp.lens.rot = deg_to_angle(v[0]);
+        } else if (tok_is(key, "scale")) { /* any magnitude: a mantissa and an exponent */
+            ep_bfloat b;
+            NEED(1);
+            if (!parse_decimal((const uint8_t *)t[0].s, t[0].n, &b) || !b.m || b.e < -200 || b.e > 200) err = "scale wants a positive number";
+            else { tmp.lens.scale_q16 = b.m >> 15; tmp.lens.scale_log2 = (int16_t)(b.e + 31); }
+        } else if (tok_is(key, "vignetting")) {
+            NEED(2);
+            tmp.lens.vig_q24[0] = (int32_t)v[0]; tmp.lens.vig_q24[1] = (int32_t)v[1];
+        } else if (tok_is(key, "bits")) {
+            NEED(1);
+            if (v[0] != (8 << 16) && v[0] != (10 << 16)) err = "bits wants 8 or 10";
+            else { tmp.bits = (uint8_t)(v[0] >> 16); resp_n = 0; bits_seen = 1; }
+        } else err = "unknown key";
+#undef NEED
+    }
+    if (!err && (in_resp || bits_seen) && resp_n < (1u << tmp.bits)) err = "fewer response values than 2^bits";
+    if (err) {
+        if (line_out) *line_out = line;
+        if (why) *why = err;
+        return EP_E_FORMAT;
+    }
+    *c = tmp;
+    return EP_OK;
+}
+
+/* ---- Lens projection */
+
+/* θ (a binary angle) in radians, Q2.30 held in 64 bits. */
+static int64_t angle_rad_q30(uint32_t a) { return (int64_t)(((uint64_t)a * PI_Q30 + (1u << 30)) >> 31); }
+
+/* The ocam polynomial F(ρ) in pixels, Q16, for ρ in pixels Q16; saturated to ±2^40. */
+static int64_t ocam_poly(const ep_lens *l, int64_t rho_q16)
+{
+    int64_t s = rho_q16 >> 8, p = l->ocam_q16[4]; /* s = ρ / 256 px, Q16 */
+    int k;
+    for (k = 3; k >= 0; k--) {
+        p = (p * s) / 65536 + l->ocam_q16[k];
+        if (p > ((int64_t)1 << 40)) p = (int64_t)1 << 40;
+        if (p < -((int64_t)1 << 40)) p = -((int64_t)1 << 40);
+    }
+    return p;
+}
+
+/* The polar angle of the ocam ray at radius ρ (Q16 px), as a binary angle. */
+static uint32_t ocam_theta(const ep_lens *l, int64_t rho_q16)
+{
+    int64_t f = -ocam_poly(l, rho_q16), r = rho_q16;
+    while (f > INT32_MAX / 2 || f < -INT32_MAX / 2 || r > INT32_MAX / 2) { f /= 2; r /= 2; }
+    return ep_atan2((int32_t)r, (int32_t)f);
+}
+
+/* ρ(θ) by the model, in pixels Q16 (see lens_rho). */
+static int64_t lens_rho_model(const ep_lens *l, uint32_t theta)
+{
+    int64_t t = angle_rad_q30(theta), f = l->f_q16;
+    if (theta > l->fov / 2) return -1;
+    switch (l->model) {
+    case EP_LENS_EQUIDISTANT: return (f * t) >> 30;
+    case EP_LENS_EQUISOLID: return (2 * f * ep_sin_q30(theta / 2)) >> 30;
+    case EP_LENS_KB: {
+        int64_t t2 = ((t >> 1) * (t >> 1)) >> 28, p = l->k_q24[3], d; /* θ² in Q30: halves first, θ reaches π */ /* θ² in Q30; the polynomial in Q24 */
+        int k;
+        const int64_t cap = (int64_t)1 << 29; /* ±32: a wild calibration gives nonsense, never overflow */
+        if (p > cap) p = cap;
+        if (p < -cap) p = -cap;
+        for (k = 2; k >= 0; k--) {
+            p = ((p * t2) >> 30) + l->k_q24[k];
+            if (p > cap) p = cap;
+            if (p < -cap) p = -cap;
+        }
+        p = (1 << 24) + ((p * t2) >> 30);
+        if (p > cap) p = cap;
+        if (p < 0) return -1; /* the model folds back */
+        d = (t * p) >> 24; /* θd, Q30 */
+        if (d > ((int64_t)1 << 32)) return -1; /* beyond 4 rad: off any sensor */
+        return d < 0 ? -1 : (f * d) >> 30;
+    }
+    case EP_LENS_OCAM: { /* θ(ρ) rises with ρ over the calibrated range: bisect */
+        int64_t lo = 0, hi = (int64_t)(l->w > l->h ? l->w : l->h) << 17; /* twice the sensor size */
+        if (ocam_theta(l, hi) < theta) return -1;
+        while (hi - lo > 1) {
+            int64_t mid = (lo + hi) / 2;
+            if (ocam_theta(l, mid) < theta) lo = mid; else hi = mid;
+        }
+        return hi;
+    }
+    default: return -1;
+    }
+}
+
+/* ρ(θ) in pixels, Q16; −1 beyond the field of view, where the model folds back, or past
+ * 32768 pixels (off any sensor; it keeps the products below within 64 bits). */
+static int64_t lens_rho(const ep_lens *l, uint32_t theta)
+{
+    int64_t rho = lens_rho_model(l, theta);
+    return rho > INT32_MAX ? -1 : rho;
+}
+
+int ep_lens_project(const ep_lens *l, uint32_t theta, uint32_t phi, int32_t *x_q16, int32_t *y_q16)
+{
+    int64_t rho = lens_rho(l, theta), x, y;
+    uint32_t a = phi - l->rot;
+    if (rho < 0 || rho > INT32_MAX) return 0;
+    x = l->cx_q16 + ((rho * ep_cos_q30(a)) >> 30);
+    y = l->cy_q16 + ((rho * ep_sin_q30(a)) >> 30);
+    if (x < INT32_MIN || x > INT32_MAX || y < INT32_MIN || y > INT32_MAX) return 0;
+    *x_q16 = (int32_t)x;
+    *y_q16 = (int32_t)y;
+    return 1;
+}
+
+/* ---- The remap table */
+
+size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps) { return (size_t)taps * pw * ph + sh + 1u + ph; }
+
+/* Photometric scale over vignetting for probe row v, Q16. */
+static uint32_t remap_row_gain(const ep_lens *l, int64_t rho, int64_t rho90)
+{
+    int64_t r2, g, r;
+    if (rho < 0) rho = 0; /* an unseen row: its gain is never used */
+    if (rho90 <= 0) rho90 = rho > 0 ? rho : 1;
+    r = (rho << 12) / rho90; /* ρ/ρ90 in Q12, at most 2 (the polynomial is no model beyond) */
+    if (r > (2 << 12)) r = 2 << 12;
+    r2 = r * r; /* Q24 */
+    g = (1 << 24) + ((l->vig_q24[0] * r2) >> 24) + ((((l->vig_q24[1] * r2) >> 24) * r2) >> 24);
+    if (g < (1 << 20)) g = 1 << 20; /* a falloff past 1/16 is a bad calibration: cap the gain */
+    g = ((int64_t)l->scale_q16 << 24) / g; /* the scale's exponent goes to the image (ep_fuse_end) */
+    return g > 0xFFFFFFFF ? 0xFFFFFFFFu : (uint32_t)g;
+}
+
+/* The tap of probe pixel p at radius rho (Q16 px) and azimuth phi, packed; *ok = 0 when the
+ * point is off the sensor (or beyond the fov, rho < 0). *row gets the tap's top row. */
+static uint32_t remap_tap(const ep_remap *r, const ep_lens *l, int64_t rho, uint32_t phi, uint32_t p, uint16_t *row, int *ok)
+{
+    uint32_t a = phi - l->rot;
+    int64_t x = l->cx_q16 + ((rho * ep_cos_q30(a)) >> 30), y = l->cy_q16 + ((rho * ep_sin_q30(a)) >> 30);
+    int64_t xmax = (int64_t)(r->sw - 1) << 16, ymax = (int64_t)(r->sh - 1) << 16;
+    uint32_t fx, fy, x0, y0, one = 1u << r->frac_bits;
+    *ok = 0;
+    if (rho < 0 || x < 0 || y < 0 || x > xmax || y > ymax) return 0;
+    x0 = (uint32_t)(x >> 16); y0 = (uint32_t)(y >> 16);
+    fx = (uint32_t)((x & 0xFFFF) + (1u << (15 - r->frac_bits))) >> (16 - r->frac_bits);
+    fy = (uint32_t)((y & 0xFFFF) + (1u << (15 - r->frac_bits))) >> (16 - r->frac_bits);
+    if (fx == one) { fx = 0; x0++; } /* rounded up to the next pixel */
+    if (fy == one) { fy = 0; y0++; }
+    if (x0 >= r->sw - 1u) { x0 = r->sw - 2u; fx = one - 1; } /* the last column: lean on it */
+    if (y0 >= r->sh - 1u) { y0 = r->sh - 2u; fy = one - 1; }
+    *row = (uint16_t)y0;
+    *ok = 1;
+    return p << (r->x_bits + 2 * r->frac_bits) | x0 << (2 * r->frac_bits) | fx << r->frac_bits | fy;
+}
+
+ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words)
+{
+    uint32_t npx = (uint32_t)pw * ph, y, total = 0;
+    uint16_t u, v;
+    unsigned pass, bits, side = taps == 4 ? 2 : 1, s, t;
+    int64_t rho90;
+    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps != 1 && taps != 4)) return EP_E_ARG;
+    if (npx > EP_MAX_PROBE_PX || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if (words < ep_remap_words(pw, ph, l->h, taps)) return EP_E_SPACE;
+    memset(r, 0, sizeof *r);
+    r->pw = pw; r->ph = ph; r->sw = l->w; r->sh = l->h; r->taps = taps;
+    r->idx_bits = (uint8_t)bitlen64(npx - 1);
+    r->x_bits = (uint8_t)bitlen64(l->w - 1u);
+    bits = 32u - r->idx_bits - r->x_bits;
+    r->frac_bits = (uint8_t)(bits / 2 > 8 ? 8 : bits / 2);
+    if (r->frac_bits < 2) return EP_E_RANGE; /* a probe and sensor this large need a wider entry */
+    r->entry = work;
+    r->row_start = work + (size_t)taps * npx;
+    r->row_gain_q16 = r->row_start + l->h + 1;
+    memset(r->row_start, 0, sizeof *r->row_start * (l->h + 1u));
+    rho90 = lens_rho(l, 1u << 30);
+    if (rho90 <= 0) rho90 = lens_rho(l, l->fov / 2);
+    /* pass 0 counts the entries of each tap row, pass 1 places them (a counting sort). With
+     * four taps, each sits at the centre of a quarter of the probe pixel */
+    for (pass = 0; pass < 2; pass++) {
+        for (v = 0; v < ph; v++) {
+            int64_t rho[2];
+            for (s = 0; s < side; s++) /* θ = (π/2)(v + (2s + 1)/(2 side))/ph, π/2 being 2^30 */
+                rho[s] = lens_rho(l, (uint32_t)(((2ull * side * v + 2 * s + 1) << 30) / (2ull * side * ph)));
+            if (pass == 0) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
+            for (u = 0; u < pw; u++) {
+                uint32_t p = (uint32_t)v * pw + u;
+                int seen = 0;
+                for (s = 0; s < side; s++)
+                    for (t = 0; t < side; t++) {
+                        uint32_t phi = (uint32_t)(((2ull * side * u + 2 * t + 1) << 32) / (2ull * side * pw));
+                        uint16_t row;
+                        int ok;
+                        uint32_t e = remap_tap(r, l, rho[s], phi, p, &row, &ok);
+                        if (!ok) continue;
+                        seen = 1;
+                        if (pass == 0) r->row_start[row + 1]++;
+                        else r->entry[r->row_start[row]++] = e;
+                    }
+                if (pass == 0 && !seen) r->unseen++;
+            }
+        }
+        if (pass == 0) {
+            for (y = 0; y < l->h; y++) { total += r->row_start[y + 1]; r->row_start[y + 1] = total; }
+            r->count = total; /* row_start[y] is now where row y begins; pass 1 advances it to its end */
+        }
+    }
+    /* each row_start[y] now holds row y's end, which is row y + 1's start: shift back */
+    for (y = l->h; y > 0; y--) r->row_start[y] = r->row_start[y - 1];
+    r->row_start[0] = 0;
+    return EP_OK;
+}
+
+/* ---- Fusion at remap */
+
+#define FUSE_W_MAX 31      /* the hat weight's peak: EP_MAX_FRAMES · 31 stays below the two markers */
+#define FUSE_DARK_FB 254   /* wsum marker: no frame was exposed well; the longest one's value is held */
+#define FUSE_SAT_FB 255    /* wsum marker: every frame saturated; the shortest one's value is held */
+typedef char fuse_markers_fit[EP_MAX_FRAMES * FUSE_W_MAX < FUSE_DARK_FB ? 1 : -1];
+
+ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8_t format,
+                     const uint32_t *times_us, unsigned n, ep_image *probe, uint8_t *wsum,
+                     uint8_t *flags, uint32_t *best)
+{
+    uint32_t npx, z, zmax, lo, hi, k;
+    uint64_t bound = 0;
+    if (!f || !map || !cal || !times_us || !probe || !probe->px || !wsum) return EP_E_ARG;
+    if (n == 0 || n > EP_MAX_FRAMES || format > EP_PIX_RGB16) return EP_E_ARG;
+    if ((cal->bits != 8 && cal->bits != 10) || (cal->bits != 8 && format != EP_PIX_RGB16)) return EP_E_ARG;
+    if (probe->w != map->pw || probe->h != map->ph || probe->layout != EP_HEMISPHERE) return EP_E_ARG;
+    memset(f, 0, sizeof *f);
+    f->map = map; f->probe = probe; f->wsum = wsum; f->flags = flags; f->best = best;
+    f->g = cal->response; f->bits = cal->bits; f->scale_log2 = cal->lens.scale_log2; f->format = format; f->nframes = (uint8_t)n;
+    f->motion_q8 = 16; /* a fused value 1/16 away from the best-exposed frame (plus two code values) moved */
+    for (k = 0; k < n; k++) {
+        if (!times_us[k]) return EP_E_ARG;
+        if (times_us[k] > times_us[f->longest]) f->longest = (uint8_t)k;
+        if (times_us[k] < times_us[f->shortest]) f->shortest = (uint8_t)k;
+    }
+    for (k = 0; k < n; k++) {
+        uint64_t m = ((uint64_t)times_us[f->longest] << 8) / times_us[k];
+        if (m > (1u << 24)) return EP_E_RANGE; /* exposures more than 65536 : 1 apart */
+        f->m_q8[k] = (uint32_t)m;
+        bound += (uint64_t)FUSE_W_MAX * 65535u * m;
+    }
+    f->shift = (uint8_t)(bitlen64(bound) > 32 ? bitlen64(bound) - 32 : 0);
+    f->time_unit_q16 = (uint32_t)((1000000ull << 16) / times_us[f->longest]);
+    /* the hat over code values, 31 at mid-range; zero in the top 1/32 (saturation) and where
+     * the linear exposure is below 1/256 of full scale (there read noise and quantisation
+     * dominate, however steep the response's toe spreads those codes) */
+    zmax = (1u << f->bits) - 1;
+    for (lo = 0; lo < zmax && cal->response[lo] < 256; lo++) {}
+    hi = zmax - zmax / 32;
+    if (lo + 2 > hi) return EP_E_ARG; /* a response without a usable range */
+    for (z = 0; z <= zmax; z++)
+        f->wlut[z] = (uint8_t)(z < lo || z > hi ? 0 : 1 + (FUSE_W_MAX - 1) * (z - lo < hi - z ? z - lo : hi - z) / ((hi - lo + 1) / 2));
+    npx = (uint32_t)map->pw * map->ph;
+    memset(probe->px, 0, sizeof *probe->px * 3u * npx);
+    memset(wsum, 0, 3u * npx);
+    if (flags) memset(flags, 0, npx);
+    if (best) memset(best, 0, sizeof *best * 4u * npx);
+    return EP_OK;
+}
+
+/* Inlined into each caller: a loop per pixel format, so its fetches become a few loads. */
+#if defined(__GNUC__)
+#define EP_ALWAYS_INLINE static inline __attribute__((always_inline))
+#else
+#define EP_ALWAYS_INLINE static inline
+#endif
+
+/* The code values of pixel x of a row. */
+EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row, uint32_t x, uint32_t z[3])
+{
+    switch (fmt) {
+    case EP_PIX_RGB888: row += 3 * x; z[0] = row[0]; z[1] = row[1]; z[2] = row[2]; return;
+    case EP_PIX_RGB565: {
+        uint32_t p = row[2 * x] | (uint32_t)row[2 * x + 1] << 8, r5 = p >> 11, g6 = (p >> 5) & 63, b5 = p & 31;
+        z[0] = r5 << 3 | r5 >> 2; z[1] = g6 << 2 | g6 >> 4; z[2] = b5 << 3 | b5 >> 2; /* replicate: 31 → 255 */
+        return;
+    }
+    case EP_PIX_RGB16: {
+        uint32_t c;
+        row += 6 * x;
+        for (c = 0; c < 3; c++) { z[c] = row[2 * c] | (uint32_t)row[2 * c + 1] << 8; if (z[c] > zmax) z[c] = zmax; }
+        return;
+    }
+    default: { /* YUYV, UYVY: two pixels share U and V; BT.601 full range in Q8 */
+        const uint8_t *q = row + 4 * (x >> 1);
+        int32_t yy, cu, cv, r, g, b;
+        if (fmt == EP_PIX_YUYV) { yy = q[(x & 1) * 2]; cu = q[1] - 128; cv = q[3] - 128; }
+        else { yy = q[1 + (x & 1) * 2]; cu = q[0] - 128; cv = q[2] - 128; }
+        r = yy + ((359 * cv + 128) >> 8);
+        g = yy - ((88 * cu + 183 * cv + 128) >> 8);
+        b = yy + ((454 * cu + 128) >> 8);
+        z[0] = (uint32_t)(r < 0 ? 0 : r > 255 ? 255 : r);
+        z[1] = (uint32_t)(g < 0 ? 0 : g > 255 ? 255 : g);
+        z[2] = (uint32_t)(b < 0 ? 0 : b > 255 ? 255 : b);
+        return;
+    }
+    }
+}
+
+/* What the loop reads, copied out of the state so the compiler may keep it in registers
+ * (stores into the probe could otherwise alias the state's fields). */
+typedef struct {
+    const uint16_t *g;
+    const uint8_t *wlut;
+    uint32_t *px, *best;
+    uint8_t *wsum;
+    uint32_t m, mid, k;
+    unsigned shift;
+    int fb_short, fb_long; /* this frame is the shortest, the longest */
+} fuse_loop;
+
+/* One channel of one probe pixel: bilinear in the linear domain, weighed by the worst of the
+ * four taps, added to the probe's sums. */
+EP_ALWAYS_INLINE void fuse_channel(const fuse_loop *L, uint32_t p, unsigned c, uint32_t a, uint32_t b, uint32_t d, uint32_t e,
+                                   uint32_t w00, uint32_t w01, uint32_t w10, uint32_t w11, unsigned fb2)
+{
+    uint32_t lin = (L->g[a] * w00 + L->g[b] * w01 + L->g[d] * w10 + L->g[e] * w11) >> fb2;
+    uint32_t zm = a > b ? a : b, zn = d > e ? d : e, wt, val;
+    uint32_t *px = L->px + 3 * p + c;
+    uint8_t *ws = L->wsum + 3 * p + c;
+    if (zn > zm) zm = zn;
+    wt = L->wlut[zm];
+    val = (uint32_t)(((uint64_t)lin * L->m) >> L->shift);
+    if (wt) {
+        uint64_t acc;
+        if (*ws >= FUSE_DARK_FB) { *ws = 0; *px = 0; } /* a real sample replaces a fallback */
+        acc = *px + (uint64_t)wt * val;
+        *px = acc > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)acc;
+        *ws = (uint8_t)(*ws + wt);
+        if (L->best) { /* the best-exposed frame so far, for motion rejection */
+            uint32_t *bp = L->best + 4 * p, bw = (bp[3] >> (5 * c)) & 31;
+            if (wt > bw || (wt == bw && L->k < ((bp[3] >> (15 + 3 * c)) & 7))) { /* ties to the lower frame: any order gives one answer */
+                bp[c] = val;
+                bp[3] = (bp[3] & ~(31u << (5 * c)) & ~(7u << (15 + 3 * c))) | wt << (5 * c) | L->k << (15 + 3 * c);
+            }
+        }
+    } else if (*ws == 0 || *ws >= FUSE_DARK_FB) { /* no good sample yet: hold a fallback */
+        if (zm >= L->mid && L->fb_short) { *px = val; *ws = FUSE_SAT_FB; }
+        else if (zm < L->mid && L->fb_long && *ws != FUSE_SAT_FB) { *px = val; *ws = FUSE_DARK_FB; }
+    }
+}
+
+/* The entries [i, end) of one tap row in frame k. */
+EP_ALWAYS_INLINE void fuse_span(ep_fuse *f, uint8_t fmt, unsigned k, uint32_t i, uint32_t end, const uint8_t *row0, const uint8_t *row1)
+{
+    const ep_remap *r = f->map;
+    const uint32_t *entry = r->entry;
+    uint32_t fb = r->frac_bits, fmask = (1u << fb) - 1, xmask = (1u << r->x_bits) - 1, one = 1u << fb;
+    uint32_t zmax = (1u << f->bits) - 1;
+    unsigned pshift = r->x_bits + 2 * fb;
+    fuse_loop L;
+    L.g = f->g; L.wlut = f->wlut; L.px = f->probe->px; L.best = f->best; L.wsum = f->wsum;
+    L.m = f->m_q8[k]; L.mid = 1u << (f->bits - 1); L.k = k; L.shift = f->shift;
+    L.fb_short = k == f->shortest; L.fb_long = k == f->longest;
+    for (; i < end; i++) {
+        uint32_t e = entry[i], p = e >> pshift, x = (e >> (2 * fb)) & xmask;
+        uint32_t fx = (e >> fb) & fmask, fy = e & fmask;
+        uint32_t w00 = (one - fx) * (one - fy), w01 = fx * (one - fy), w10 = (one - fx) * fy, w11 = fx * fy;
+        uint32_t z00[3], z01[3], z10[3], z11[3];
+        fuse_fetch(fmt, zmax, row0, x, z00); fuse_fetch(fmt, zmax, row0, x + 1, z01);
+        fuse_fetch(fmt, zmax, row1, x, z10); fuse_fetch(fmt, zmax, row1, x + 1, z11);
+        fuse_channel(&L, p, 0, z00[0], z01[0], z10[0], z11[0], w00, w01, w10, w11, 2 * fb);
+        fuse_channel(&L, p, 1, z00[1], z01[1], z10[1], z11[1], w00, w01, w10, w11, 2 * fb);
+        fuse_channel(&L, p, 2, z00[2], z01[2], z10[2], z11[2], w00, w01, w10, w11, 2 * fb);
+    }
+}
+
+ep_err ep_fuse_rows(ep_fuse *f, unsigned k, uint16_t y, const uint8_t *row0, const uint8_t *row1)
+{
+    uint32_t i, end;
+    if (!f || !f->map || !row0 || !row1 || k >= f->nframes) return EP_E_ARG;
+    if (y + 1u >= f->map->sh || f->map->taps != 1) return EP_E_ARG; /* 4 taps: ep_fuse_burst */
+    i = f->map->row_start[y];
+    end = f->map->row_start[y + 1];
+    switch (f->format) { /* one loop per format, so each fetch inlines to a few loads */
+    case EP_PIX_RGB888: fuse_span(f, EP_PIX_RGB888, k, i, end, row0, row1); break;
+    case EP_PIX_YUYV: fuse_span(f, EP_PIX_YUYV, k, i, end, row0, row1); break;
+    case EP_PIX_UYVY: fuse_span(f, EP_PIX_UYVY, k, i, end, row0, row1); break;
+    case EP_PIX_RGB565: fuse_span(f, EP_PIX_RGB565, k, i, end, row0, row1); break;
+    default: fuse_span(f, EP_PIX_RGB16, k, i, end, row0, row1); break;
+    }
+    return EP_OK;
+}
+
+ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride)
+{
+    uint16_t y;
+    ep_err e;
+    if (!f || !f->map || !frame) return EP_E_ARG;
+    for (y = 0; y + 1u < f->map->sh; y++)
+        if ((e = ep_fuse_rows(f, k, y, frame + y * stride, frame + (y + 1u) * stride)) != EP_OK) return e;
+    return EP_OK;
+}
+
+/* ---- Fusion of a whole burst at once: each tap pixel fused on its own, then interpolated */
+
+/* Work memory: per frame a table g(z)·m_k >> shift, and two sensor rows of fused values
+ * with a flag byte each (as words). */
+size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits)
+{
+    return (size_t)nframes * ((size_t)1 << bits) + 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
+}
+
+typedef struct {
+    uint32_t *val[2];   /* fused R, G, B of the sensor row held in each slot */
+    uint8_t *fl[2];     /* its EP_FUSE_* bits */
+    int32_t row[2];     /* which sensor row a slot holds (−1: none) */
+    uint32_t lo[2], hi[2]; /* the fused span [lo, hi) of that row */
+    const uint32_t *gm; /* per frame, 2^bits entries */
+} fuse_rows_cache;
+
+/* Sensor pixels [x0, x1) of row y across the burst, per channel: Σ w g/t / Σ w over their own
+ * codes (the textbook per-pixel merge), with the fallbacks and, when asked, motion rejection.
+ * What the loop reads is copied into locals first: stores through out and fl could alias f. */
+EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *const *frames, size_t row_off,
+                                      uint32_t x0, uint32_t x1, const uint32_t *gm, uint32_t *out, uint8_t *fl)
+{
+    const uint8_t *wlut = f->wlut, *rows[EP_MAX_FRAMES];
+    uint32_t x, k, c, zmax = (1u << f->bits) - 1, mid = 1u << (f->bits - 1), nz = zmax + 1, n = f->nframes;
+    uint32_t ks = f->shortest, kl = f->longest, motion = f->best != NULL, motion_q8 = f->motion_q8;
+    uint32_t sat = 0, dark = 0, moved = 0, floor2[EP_MAX_FRAMES];
+    for (k = 0; k < n; k++) {
+        rows[k] = frames[k] + row_off;
+        floor2[k] = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[k]) >> f->shift); /* two codes of frame k */
+    }
+    for (x = x0; x < x1; x++) {
+        uint32_t z[EP_MAX_FRAMES][3];
+        uint8_t flags = 0;
+        for (k = 0; k < n; k++) fuse_fetch(fmt, zmax, rows[k], x, z[k]);
+        for (c = 0; c < 3; c++) {
+            uint32_t num = 0, den = 0, best = 0, bw = 0, v;
+            for (k = 0; k < n; k++) {
+                uint32_t w = wlut[z[k][c]];
+                num += w * gm[k * nz + z[k][c]]; /* the bound chosen in ep_fuse_begin keeps this within 32 bits */
+                den += w;
+                if (w > bw) { bw = w; best = k; }
+            }
+            if (motion && den) { /* frames that disagree with the best-exposed one beyond the noise moved: drop them */
+                uint32_t vb = gm[best * nz + z[best][c]];
+                num = den = 0;
+                for (k = 0; k < n; k++) {
+                    uint32_t w = wlut[z[k][c]], d;
+                    if (!w) continue;
+                    v = gm[k * nz + z[k][c]];
+                    d = v > vb ? v - vb : vb - v;
+                    if ((uint64_t)d > (((uint64_t)vb * motion_q8) >> 8) + (floor2[k] > floor2[best] ? floor2[k] : floor2[best])) { flags |= EP_FUSE_MOTION; moved++; continue; }
+                    num += w * v;
+                    den += w;
+                }
+            }
+            if (den) v = (num + den / 2) / den;
+            else if (z[ks][c] >= mid) { v = gm[ks * nz + z[ks][c]]; flags |= EP_FUSE_SATURATED; sat++; }
+            else { v = gm[kl * nz + z[kl][c]]; flags |= EP_FUSE_DARK; dark++; }
+            out[3 * x + c] = v;
+        }
+        fl[x] = flags;
+    }
+    f->saturated += sat; f->dark += dark; f->moved += moved;
+}
+
+/* Makes slot y & 1 hold row y fused over at least [x0, x1). */
+static void fuse_cache_row(ep_fuse *f, fuse_rows_cache *rc, const uint8_t *const *frames, size_t stride, uint32_t y, uint32_t x0, uint32_t x1)
+{
+    unsigned s = y & 1;
+    size_t off = (size_t)y * stride;
+    uint32_t *out = rc->val[s];
+    uint8_t *fl = rc->fl[s];
+    if (rc->row[s] != (int32_t)y) { rc->row[s] = (int32_t)y; rc->lo[s] = rc->hi[s] = x0; }
+#define FUSE_SPAN(a, b) switch (f->format) { /* one loop per format, so the fetches inline */ \
+    case EP_PIX_RGB888: fuse_span_burst(f, EP_PIX_RGB888, frames, off, a, b, rc->gm, out, fl); break; \
+    case EP_PIX_YUYV: fuse_span_burst(f, EP_PIX_YUYV, frames, off, a, b, rc->gm, out, fl); break; \
+    case EP_PIX_UYVY: fuse_span_burst(f, EP_PIX_UYVY, frames, off, a, b, rc->gm, out, fl); break; \
+    case EP_PIX_RGB565: fuse_span_burst(f, EP_PIX_RGB565, frames, off, a, b, rc->gm, out, fl); break; \
+    default: fuse_span_burst(f, EP_PIX_RGB16, frames, off, a, b, rc->gm, out, fl); break; }
+    if (x0 < rc->lo[s]) { FUSE_SPAN(x0, rc->lo[s]); rc->lo[s] = x0; }
+    if (x1 > rc->hi[s]) { FUSE_SPAN(rc->hi[s], x1); rc->hi[s] = x1; }
+#undef FUSE_SPAN
+}
+
+ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words)
+{
+    const ep_remap *r;
+    fuse_rows_cache rc;
+    uint32_t fb, fmask, xmask, one, y, i, k, z, nz, *gm;
+    if (!f || !f->map || !frames || !work) return EP_E_ARG;
+    for (k = 0; k < f->nframes; k++) if (!frames[k]) return EP_E_ARG;
+    r = f->map;
+    if (words < ep_fuse_burst_words(r->sw, f->nframes, f->bits)) return EP_E_SPACE;
+    fb = r->frac_bits; fmask = (1u << fb) - 1; xmask = (1u << r->x_bits) - 1; one = 1u << fb;
+    nz = 1u << f->bits;
+    gm = work;
+    for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
+        for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)(((uint64_t)f->g[z] * f->m_q8[k]) >> f->shift);
+    rc.gm = gm;
+    rc.val[0] = work + (size_t)f->nframes * nz;
+    rc.val[1] = rc.val[0] + 3u * r->sw;
+    rc.fl[0] = (uint8_t *)(rc.val[1] + 3u * r->sw);
+    rc.fl[1] = rc.fl[0] + r->sw;
+    rc.row[0] = rc.row[1] = -1;
+    rc.lo[0] = rc.lo[1] = rc.hi[0] = rc.hi[1] = 0;
+    f->burst = 1;
+    f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
+    for (y = 0; y + 1u < r->sh; y++) {
+        uint32_t x0 = 0xFFFFFFFFu, x1 = 0, b0 = r->row_start[y], b1 = r->row_start[y + 1];
+        const uint32_t *v0, *v1;
+        const uint8_t *f0, *f1;
+        if (b0 == b1) continue;
+        for (i = b0; i < b1; i++) { /* the span this row's taps need */
+            uint32_t x = (r->entry[i] >> (2 * fb)) & xmask;
+            if (x < x0) x0 = x;
+            if (x + 2 > x1) x1 = x + 2;
+        }
+        fuse_cache_row(f, &rc, frames, stride, y, x0, x1);
+        fuse_cache_row(f, &rc, frames, stride, y + 1, x0, x1);
+        v0 = rc.val[y & 1]; v1 = rc.val[(y + 1) & 1];
+        f0 = rc.fl[y & 1]; f1 = rc.fl[(y + 1) & 1];
+        for (i = b0; i < b1; i++) {
+            uint32_t e = r->entry[i], p = e >> (r->x_bits + 2 * fb), x = (e >> (2 * fb)) & xmask;
+            uint32_t fx = (e >> fb) & fmask, fy = e & fmask, c;
+            uint64_t w00 = (one - fx) * (one - fy), w01 = fx * (one - fy), w10 = (one - fx) * fy, w11 = fx * fy;
+            for (c = 0; c < 3; c++) {
+                uint64_t lin = (w00 * v0[3 * x + c] + w01 * v0[3 * x + 3 + c] + w10 * v1[3 * x + c] + w11 * v1[3 * x + 3 + c]) >> (2 * fb);
+                uint64_t acc = f->probe->px[3 * p + c] + lin;
+                f->probe->px[3 * p + c] = acc > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)acc;
+                f->wsum[3 * p + c]++; /* taps counted, so ep_fuse_end averages them */
+            }
+            if (f->flags) f->flags[p] |= f0[x] | f0[x + 1] | f1[x] | f1[x + 1];
+        }
+    }
+    return EP_OK;
+}
+
+ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
+{
+    const ep_remap *r;
+    uint64_t gmax = 0;
+    int e;
+    uint16_t u, v;
+    if (!f || !f->map) return EP_E_ARG;
+    r = f->map;
+    for (v = 0; v < r->ph; v++) {
+        uint64_t g = (uint64_t)r->row_gain_q16[v] * f->time_unit_q16;
+        if (g > gmax) gmax = g;
+    }
+    e = (int)bitlen64(gmax) - 24;
+    if (!f->burst) f->saturated = f->dark = f->moved = 0;
+    for (v = 0; v < r->ph; v++) {
+        uint64_t g = (uint64_t)r->row_gain_q16[v] * f->time_unit_q16;
+        uint32_t mr = (uint32_t)(e >= 0 ? g >> e : g << -e); /* this row's gain, < 2^24 */
+        for (u = 0; u < r->pw; u++) {
+            uint32_t p = (uint32_t)v * r->pw + u, c, *px = f->probe->px + 3 * p;
+            uint8_t fl = 0;
+            for (c = 0; c < 3; c++) {
+                uint32_t ws = f->wsum[3 * p + c], val = px[c];
+                if (f->burst) val = ws ? (val + ws / 2) / ws : 0; /* the mean of the taps, each fused already */
+                else if (ws == FUSE_SAT_FB) { f->saturated++; fl |= EP_FUSE_SATURATED; }
+                else if (ws == FUSE_DARK_FB) { f->dark++; fl |= EP_FUSE_DARK; }
+                else if (ws) {
+                    val = (val + ws / 2) / ws;
+                    if (f->best) { /* frames that disagree beyond the noise: keep the best-exposed one */
+                        const uint32_t *b = f->best + 4 * p;
+                        uint32_t bk = (b[3] >> (15 + 3 * c)) & 7, bv = b[c];
+                        uint32_t floor2 = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[bk]) >> f->shift);
+                        uint32_t diff = val > bv ? val - bv : bv - val;
+                        if ((uint64_t)diff > (((uint64_t)bv * f->motion_q8) >> 8) + floor2) { val = bv; f->moved++; fl |= EP_FUSE_MOTION; }
+                    }
+                }
+                px[c] = (uint32_t)(((uint64_t)val * mr) >> 24);
+            }
+            if (f->flags && !f->burst) f->flags[p] = fl;
+            if (luma) luma[p] = ep_luminance(px);
+        }
+    }
+    f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
     return EP_OK;
 }

@@ -438,6 +438,154 @@ ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out);
 /* The lights of a parsed tree, exactly as ep_q2_lights gives them from the map. */
 ep_err ep_q2c_lights(const ep_q2compact *c, uint8_t placement, ep_lightset *out);
 
+
+/* ---- Capture: a fisheye lens, its remap table, and HDR fusion at remap
+ * The camera looks up (+Z). Image coordinates follow OpenCV: x right, y down, the centre
+ * of pixel (i, j) at (i, j). A world direction at polar angle θ and azimuth φ lands at
+ * radius ρ(θ) from the principal point, at image angle φ − rot:
+ *   (x, y) = (cx + ρ cos(φ − rot), cy + ρ sin(φ − rot)).
+ * Lens models, ρ in pixels:
+ *   equidistant      ρ = f θ
+ *   equisolid        ρ = 2 f sin(θ / 2)
+ *   kannala-brandt   ρ = f θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)   (OpenCV's fisheye model, fx = fy)
+ *   ocam             the ray of radius ρ is (ρ, −F(ρ)) with F(ρ) = a0 + a1 ρ + ... + a4 ρ⁴
+ *                    (Scaramuzza's OCamCalib; a0 < 0), so θ = atan2(ρ, −F(ρ)), inverted numerically. */
+#ifndef EP_MAX_FRAMES
+#define EP_MAX_FRAMES 8        /* exposures in one burst */
+#endif
+#ifndef EP_MAX_PROBE_PX
+#define EP_MAX_PROBE_PX 65536  /* probe pixels (360 x 180 at most for 1° pixels); indexes fit 16 bits */
+#endif
+#define EP_RESPONSE_MAX 1024   /* response table entries: 10-bit sensors */
+
+enum { EP_LENS_EQUIDISTANT = 0, EP_LENS_EQUISOLID, EP_LENS_KB, EP_LENS_OCAM };
+
+typedef struct {
+    uint8_t model;           /* EP_LENS_* */
+    uint16_t w, h;           /* sensor size in pixels */
+    int32_t cx_q16, cy_q16;  /* principal point, pixels, Q16.16 */
+    int32_t f_q16;           /* focal length, pixels per radian, Q16.16 (not ocam) */
+    int32_t k_q24[4];        /* kannala-brandt k1..k4, Q8.24 */
+    int32_t ocam_q16[5];     /* ocam a0..a4 with ρ counted in units of 256 pixels (a_i · 256^i), Q16.16 */
+    uint32_t fov;            /* full field of view, binary angle; directions beyond fov/2 are not seen */
+    uint32_t rot;            /* azimuth rotation (binary angle): the world azimuth of image +x */
+    uint32_t scale_q16;      /* photometric scale: probe radiance = scale · fused sensor value, */
+    int16_t scale_log2;      /* scale = scale_q16 / 2^16 · 2^scale_log2, scale_q16 in [2^16, 2^17) */
+    int32_t vig_q24[2];      /* vignetting: the sensor sees L (1 + v1 r² + v2 r⁴), r = ρ / ρ(90°); divided out */
+} ep_lens;
+
+/* A calibration: the lens, and the camera's response table (code value to linear). */
+typedef struct {
+    ep_lens lens;
+    uint8_t bits;                      /* code values 0 .. 2^bits − 1 (8 or 10); 0 when no response given */
+    uint16_t response[EP_RESPONSE_MAX];/* g(z): linear exposure of code z, Q0.16 of full scale, non-decreasing */
+} ep_calib;
+
+/* Reads a calibration text from buf[0..len): one "key values..." a line, '#' comments:
+ *   model equidistant|equisolid|kannala-brandt|ocam     size W H       centre CX CY
+ *   focal F        kb K1 K2 K3 K4      ocam A0 A1 A2 A3 A4 (OCamCalib's pixel units)
+ *   fov DEGREES    rotation DEGREES    scale S          vignetting V1 V2
+ *   bits B         response G0 G1 ... (2^B values in [0, 1], over as many lines as needed)
+ * Keys missing keep the defaults of ep_calib_default. Lens and response may be in one file
+ * or two (parse the second into the same ep_calib with keep = 1). Never reads past len;
+ * on error *line gets the 1-based line and *why a reason. */
+ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsigned *line, const char **why);
+
+/* Defaults: equidistant, 640 x 480, centred, 185° within the height, rotation 0, scale 1,
+ * no vignetting, an 8-bit linear response. */
+void ep_calib_default(ep_calib *c);
+
+/* The remap table: for every probe pixel one bilinear tap at its centre (taps = 1), or four
+ * at the centres of its quarters (taps = 4: the pixel's footprint, a 1° probe pixel covering
+ * about 2.6 x 0.1..4 sensor pixels, is sampled instead of its centre alone), each tap being
+ * four sensor pixels. Sorted by the tap's top row, so frames can stream in line by line
+ * (ep_fuse_rows). An entry packs (probe index, x, fx, fy) into 32 bits; fx, fy are the
+ * bilinear fractions in frac_bits bits (what the index and x leave of the word, at most 8). */
+typedef struct {
+    uint32_t *entry;      /* count entries, sorted by tap row */
+    uint32_t *row_start;  /* sensor h + 1: the entries of tap row y are [row_start[y], row_start[y+1]) */
+    uint32_t *row_gain_q16; /* per probe row: photometric scale over vignetting, Q16.16 */
+    uint16_t pw, ph;      /* probe size (hemisphere layout) */
+    uint16_t sw, sh;      /* sensor size */
+    uint8_t idx_bits, x_bits, frac_bits;
+    uint8_t taps;         /* 1 or 4 a probe pixel */
+    uint32_t count;       /* entries: taps on the sensor */
+    uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
+} ep_remap;
+
+/* 32-bit words of work memory for a pw x ph probe from a sensor sh rows high. */
+size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps);
+
+/* Builds the table once per calibration, in O(taps·pw·ph + sh). */
+ep_err ep_remap_build(ep_remap *r, const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words);
+
+/* Where the lens puts direction (θ, φ): *x, *y in pixels Q16.16; 0 when outside the fov. */
+int ep_lens_project(const ep_lens *lens, uint32_t theta, uint32_t phi, int32_t *x_q16, int32_t *y_q16);
+
+/* Sensor pixel formats. */
+enum {
+    EP_PIX_RGB888 = 0, /* 3 bytes: R, G, B */
+    EP_PIX_YUYV,       /* 4 bytes for 2 pixels: Y0 U Y1 V (BT.601 full range, as UVC webcams) */
+    EP_PIX_UYVY,       /* 4 bytes for 2 pixels: U Y0 V Y1 (the N900) */
+    EP_PIX_RGB565,     /* 2 bytes little-endian: R 5, G 6, B 5 bits (microcontroller sensors) */
+    EP_PIX_RGB16       /* 6 bytes: R, G, B as little-endian u16 holding `bits` bits (10-bit sensors) */
+};
+
+/* Fusion state. E = Σ_k w(z_k) g(z_k) / t_k / Σ_k w(z_k), per channel, where z_k is the code
+ * value at the probe pixel in frame k and w a hat weight from the largest of the four taps
+ * (a tap near saturation or the noise floor spoils the interpolation). The sums accumulate in
+ * the probe image itself and in 3 bytes per probe pixel, so frames may arrive in any order,
+ * whole or line by line, and the burst never needs to sit in RAM. */
+typedef struct {
+    const ep_remap *map;
+    ep_image *probe;          /* the output; accumulates Σ w g m_k >> shift until ep_fuse_end */
+    uint8_t *wsum;            /* 3 per probe pixel: Σ w (w ≤ 31, at most EP_MAX_FRAMES frames) */
+    uint8_t *flags;           /* optional (NULL), 1 per probe pixel: EP_FUSE_* bits */
+    uint32_t *best;           /* optional (NULL): 4 words per probe pixel for motion rejection */
+    const uint16_t *g;        /* response, 2^bits entries */
+    uint8_t wlut[EP_RESPONSE_MAX];
+    uint32_t m_q8[EP_MAX_FRAMES]; /* t_longest / t_k, Q24.8 */
+    uint8_t nframes, bits, format, shift, longest, shortest;
+    uint8_t burst;            /* set by ep_fuse_burst */
+    int16_t scale_log2;       /* the lens scale's exponent */
+    uint16_t motion_q8;       /* motion tolerance: relative disagreement that counts as motion, Q8.8 */
+    uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end */
+    uint32_t time_unit_q16;   /* 1 / t_longest in s⁻¹, Q16.16 (scaled into the output exponent) */
+} ep_fuse;
+
+enum { EP_FUSE_SATURATED = 1, EP_FUSE_DARK = 2, EP_FUSE_MOTION = 4 };
+
+/* Starts a burst of n frames with exposure times in microseconds onto probe (ep_image_init,
+ * hemisphere layout, the table's size). wsum holds 3 bytes per probe pixel; flags and best
+ * (4 words per probe pixel: motion rejection, 0 to disable) may be NULL. */
+ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8_t format,
+                     const uint32_t *times_us, unsigned n, ep_image *probe, uint8_t *wsum,
+                     uint8_t *flags, uint32_t *best);
+
+/* Feeds sensor rows y and y + 1 of frame k (rows in the given format); call for each y from
+ * 0 to h − 2 as lines arrive, keeping the previous line. Needs a table of 1 tap. */
+ep_err ep_fuse_rows(ep_fuse *f, unsigned k, uint16_t y, const uint8_t *row0, const uint8_t *row1);
+
+/* Feeds a whole frame k: rows stride bytes apart. */
+ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride);
+
+/* Fuses a whole burst at once (frames[k] for every k of ep_fuse_begin, rows stride bytes
+ * apart), for ports that hold it in memory (V4L2 mmap buffers): each sensor pixel the taps
+ * need is fused once on its own weights, Σ w g/t / Σ w over its codes, and only then
+ * interpolated, so a probe pixel where a sun meets the sky takes each from the frames that
+ * expose it. Works with 1 or 4 taps. Motion rejection (best given) drops, pixel by pixel, the
+ * frames that disagree with the best-exposed one; the best buffer itself is not used. The
+ * counts in f then count sensor samples (pixels and channels). work holds
+ * ep_fuse_burst_words(sensor w, frames, bits) words (a table per frame and two fused rows). */
+size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits);
+ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words);
+
+/* Ends the burst: divides out the weights, falls back to the shortest exposure where every
+ * one saturated and to the longest where every one was dark (both flagged), applies the
+ * row gains and sets probe->scale_log2 so radiance is in units of (full-scale code) / second
+ * times the photometric scale. luma (NULL or one word a probe pixel) receives luminance. */
+ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
+
 #ifdef __cplusplus
 }
 #endif

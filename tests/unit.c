@@ -605,7 +605,7 @@ static void small_scene(ep_image *im, uint16_t w, uint16_t h)
     im->scale_log2 = -12;
 }
 
-static uint32_t hashes[4]; /* decoded scene pixels, Pharr lights, embedded probe lights */
+static uint32_t hashes[5]; /* decoded scene pixels, Pharr lights, embedded probe lights, Q2 lights, captured probe */
 
 /* floor(a · b / 2^s) for a < 2^64, b < 2^32, without 128-bit types. */
 static uint64_t mulshr_test(uint64_t a, uint32_t b, unsigned s)
@@ -1074,6 +1074,10 @@ static void test_pharr(void)
 #endif
 }
 
+#ifndef EP_NO_CAPTURE
+#include "capture_stream.h"
+#endif
+
 int main(int argc, char **argv)
 {
     int golden = argc > 1 && strcmp(argv[1], "--golden") == 0;
@@ -1090,9 +1094,12 @@ int main(int argc, char **argv)
     test_q2dyn();
     test_q2auto();
     test_q2_random();
+#ifndef EP_NO_CAPTURE
+    test_capture_stream(&hashes[4]);
+#endif
     if (golden) { /* the header the ARM builds compare against */
-        printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n",
-               (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3]);
+        printf("#define EP_GOLDEN_PIXELS 0x%08lxu\n#define EP_GOLDEN_LIGHTS 0x%08lxu\n#define EP_GOLDEN_PROBE 0x%08lxu\n#define EP_GOLDEN_Q2 0x%08lxu\n#define EP_GOLDEN_CAPTURE 0x%08lxu\n",
+               (unsigned long)hashes[0], (unsigned long)hashes[1], (unsigned long)hashes[2], (unsigned long)hashes[3], (unsigned long)hashes[4]);
         return check_failed ? 1 : 0;
     }
     return check_summary("unit");

@@ -9,6 +9,7 @@
 #include "../../envprobe.h"
 #include "../sim/scene.h"
 #include "eval.h"
+#include "cli.h"
 
 #define EP_STR2(x) #x
 #define EP_STR(x) EP_STR2(x)
@@ -23,7 +24,7 @@ static const char usage[] =
     "      --method pharr|q2tree     the sampler (default pharr)\n"
     "      -n N|auto                 number of lights, 1..65536 (default 64); auto (q2tree):\n"
     "                                the fewest whose estimated diffuse error is within\n"
-    "      --tolerance T             T, a fraction or a percentage (default 0.5%%)\n"
+    "      --tolerance T             T, a fraction or a percentage (default 0.5%)\n"
     "      --format csv|json         output form (default csv)\n"
     "      --placement centroid|centre  q2tree: a light at each quad's energy centroid\n"
     "                                (default) or at its jittered centre, as in the paper\n"
@@ -35,6 +36,19 @@ static const char usage[] =
     "                                diffuse, occluded and power errors (DESIGN.md)\n"
     "  tree --method q2tree [-n N] [--nside K] [--importance A,B] FILE.hdr -o TREE.bin\n"
     "                                the compact Q2-Tree (versioned binary, see envprobe.h)\n"
+    "      --burst DIR               sample a captured burst: fuse DIR's frames (as sim\n"
+    "                                writes them) into the polar probe first\n"
+    "  sim [--hdr FILE] [--lens L] [--times T1,T2,..] [--seed S] [--format F] [--bits 8|10]\n"
+    "      [--time SEC] [--source th,ph,rad,r,g,b[,kind,rate,amp]] [--no-noise] [--probe WxH] -o DIR\n"
+    "                                the simulated fisheye camera: DIR/frame*.png (or raw\n"
+    "                                .yuyv .uyvy .rgb565 .rgb16), times.txt, lens.txt,\n"
+    "                                response.txt and truth.hdr (without --hdr: the built-in scene)\n"
+    "  fuse --lens L [--response R] --times T1,T2,.. [--probe WxH] [--no-motion] [--taps 4|1] [--stream]\n"
+    "      FRAME... -o PROBE.hdr       HDR fusion at remap, in the integer core: the whole burst, each\n"
+    "                                sensor pixel on its own, 4 taps a probe pixel (default); --stream\n"
+    "                                feeds it frame by frame with 1 tap, as a microcontroller does\n"
+    "  calibrate-response FRAME.png... --times T1,T2,.. [--lambda L (100)] [-o R.txt]\n"
+    "                                the response curve by Debevec-Malik least squares\n"
     "  scene [-w W] [-h H] [--variant K] -o FILE.hdr\n"
     "                                write the built-in procedural scene (default 512x256)\n"
     "  demo [-n N]                   lights and errors of the built-in scene (make run)\n"
@@ -43,76 +57,6 @@ static const char usage[] =
     EP_STR(EP_MAX_WIDTH) " x " EP_STR(EP_MAX_HEIGHT) " pixels, " EP_STR(EP_MAX_LIGHTS) " lights.\n";
 
 /* An error in words on stderr, prefixed "envprobe: "; returns the exit status 1. */
-static int fail(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
-static int fail(const char *fmt, ...)
-{
-    va_list ap;
-    fprintf(stderr, "envprobe: ");
-    va_start(ap, fmt);
-    vfprintf(stderr, fmt, ap);
-    va_end(ap);
-    fputc('\n', stderr);
-    return 1;
-}
-
-/* Reads a whole file; NULL with errno set on failure. */
-static uint8_t *slurp(const char *path, size_t *len)
-{
-    FILE *f = fopen(path, "rb");
-    uint8_t *buf = NULL;
-    size_t cap = 0, n = 0;
-    if (!f) return NULL;
-    for (;;) {
-        size_t got;
-        if (n == cap) {
-            uint8_t *nb = realloc(buf, cap = cap ? cap * 2 : 1 << 16);
-            if (!nb) { free(buf); fclose(f); errno = ENOMEM; return NULL; }
-            buf = nb;
-        }
-        got = fread(buf + n, 1, cap - n, f);
-        n += got;
-        if (got == 0) break;
-    }
-    if (ferror(f)) { free(buf); fclose(f); errno = EIO; return NULL; }
-    fclose(f);
-    *len = n;
-    return buf;
-}
-
-/* Loads a Radiance file into a freshly allocated image; prints why on failure. */
-static int load_hdr(const char *path, ep_image *im)
-{
-    size_t len;
-    uint8_t *buf = slurp(path, &len);
-    ep_hdr_info info;
-    ep_err e;
-    if (!buf) return fail("%s: %s", path, strerror(errno));
-    e = ep_hdr_peek(buf, len, &info);
-    if (e == EP_OK) {
-        im->cap_px = (size_t)info.w * info.h;
-        im->px = malloc(im->cap_px * 3 * sizeof *im->px);
-        if (!im->px) { free(buf); return fail("%s: %s", path, "out of memory"); }
-        e = ep_hdr_read(buf, len, im, &info);
-    }
-    free(buf);
-    if (e != EP_OK) {
-        fprintf(stderr, "envprobe: %s: %s (%s, at byte %zu)\n", path, info.why ? info.why : ep_strerror(e), ep_strerror(e), info.error_offset);
-        return 1;
-    }
-    return 0;
-}
-
-static int parse_count(const char *s, long lo, long hi, long *out)
-{
-    char *end;
-    long v;
-    errno = 0;
-    v = strtol(s, &end, 10);
-    if (errno || end == s || *end || v < lo || v > hi) return 0;
-    *out = v;
-    return 1;
-}
-
 /* The paper's polar probe from a full-sphere map (or the map itself if it already is one). */
 static int to_probe(ep_image *im, unsigned pw, unsigned ph)
 {
@@ -287,7 +231,7 @@ static int cmd_info(int argc, char **argv)
 
 static int cmd_lights(int argc, char **argv)
 {
-    const char *path = NULL;
+    const char *path = NULL, *burst = NULL;
     sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0};
     long n = 64, pw = 360, ph = 90;
     int n_auto = 0;
@@ -328,17 +272,18 @@ static int cmd_lights(int argc, char **argv)
             if (sscanf(argv[++i], "%ldx%ld", &pw, &ph) != 2 || pw < 1 || ph < 1 || pw > EP_MAX_WIDTH || ph > EP_MAX_HEIGHT)
                 return fail("--probe wants WxH within the limits, not '%s'", argv[i]);
             hemi = 1;
-        } else if (argv[i][0] == '-' && argv[i][1]) return fail("lights: unknown option '%s' (see --help)", argv[i]);
+        } else if (!strcmp(argv[i], "--burst") && i + 1 < argc) burst = argv[++i];
+        else if (argv[i][0] == '-' && argv[i][1]) return fail("lights: unknown option '%s' (see --help)", argv[i]);
         else if (!path) path = argv[i];
         else return fail("lights takes one FILE.hdr, got '%s' too", argv[i]);
     }
-    if (!path) return fail("lights needs a FILE.hdr (see --help)");
+    if (!path == !burst) return fail("lights needs a FILE.hdr or --burst DIR (see --help)");
     if (n_auto) {
         if (strcmp(o.method, "q2tree")) return fail("-n auto needs --method q2tree");
         if (o.tolerance_ppm < 0) o.tolerance_ppm = 5000; /* 0.5% by default */
         n = 4095; /* the most lights auto may choose: 12 + 3k */
     } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto");
-    if (load_hdr(path, &im)) return 1;
+    if (burst ? burst_probe(burst, (unsigned)pw, (unsigned)ph, &im) : load_hdr(path, &im)) return 1;
     if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
     r = sample(&im, &o, n, &ls);
     if (!r) r = print_lights(&ls, json);
@@ -468,6 +413,9 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "scene")) return cmd_scene(argc - 2, argv + 2);
     if (!strcmp(cmd, "tree")) return cmd_tree(argc - 2, argv + 2);
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
+    if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);
+    if (!strcmp(cmd, "fuse")) return cmd_fuse(argc - 2, argv + 2);
+    if (!strcmp(cmd, "calibrate-response")) return cmd_calibrate(argc - 2, argv + 2);
     fputs(usage, stderr);
     if (argc > 1) fprintf(stderr, "\nenvprobe: unknown command '%s'\n", cmd);
     return 2;

@@ -1,0 +1,102 @@
+/* Helpers shared by the command-line tools (host only). */
+#include <errno.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "cli.h"
+
+int fail(const char *fmt, ...)
+{
+    va_list ap;
+    fprintf(stderr, "envprobe: ");
+    va_start(ap, fmt);
+    vfprintf(stderr, fmt, ap);
+    va_end(ap);
+    fputc('\n', stderr);
+    return 1;
+}
+
+/* Reads a whole file; NULL with errno set on failure. */
+uint8_t *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    uint8_t *buf = NULL;
+    size_t cap = 0, n = 0;
+    if (!f) return NULL;
+    for (;;) {
+        size_t got;
+        if (n == cap) {
+            uint8_t *nb = realloc(buf, cap = cap ? cap * 2 : 1 << 16);
+            if (!nb) { free(buf); fclose(f); errno = ENOMEM; return NULL; }
+            buf = nb;
+        }
+        got = fread(buf + n, 1, cap - n, f);
+        n += got;
+        if (got == 0) break;
+    }
+    if (ferror(f)) { free(buf); fclose(f); errno = EIO; return NULL; }
+    fclose(f);
+    *len = n;
+    return buf;
+}
+
+int parse_count(const char *s, long lo, long hi, long *out)
+{
+    char *end;
+    long v;
+    errno = 0;
+    v = strtol(s, &end, 10);
+    if (errno || end == s || *end || v < lo || v > hi) return 0;
+    *out = v;
+    return 1;
+}
+
+
+int write_file(const char *path, const void *data, size_t len)
+{
+    FILE *f = fopen(path, "wb");
+    if (!f || fwrite(data, 1, len, f) != len) { if (f) fclose(f); return fail("%s: %s", path, strerror(errno)); }
+    if (fclose(f)) return fail("%s: %s", path, strerror(errno));
+    return 0;
+}
+
+int write_hdr(const char *path, const ep_image *im)
+{
+    ep_buf sink;
+    ep_err e;
+    int r;
+    sink.cap = (size_t)im->w * im->h * 4 + 4096 + (size_t)im->h * 8;
+    sink.buf = malloc(sink.cap);
+    sink.len = 0;
+    if (!sink.buf) return fail("out of memory");
+    e = ep_hdr_write(im, ep_buf_write, &sink);
+    r = e != EP_OK ? fail("%s: writing: %s", path, ep_strerror(e)) : write_file(path, sink.buf, sink.len);
+    free(sink.buf);
+    return r;
+}
+
+/* Loads a Radiance file into a freshly allocated image; prints why on failure. */
+int load_hdr(const char *path, ep_image *im)
+{
+    size_t len;
+    uint8_t *buf = slurp(path, &len);
+    ep_hdr_info info;
+    ep_err e;
+    if (!buf) return fail("%s: %s", path, strerror(errno));
+    e = ep_hdr_peek(buf, len, &info);
+    if (e == EP_OK) {
+        im->cap_px = (size_t)info.w * info.h;
+        im->px = malloc(im->cap_px * 3 * sizeof *im->px);
+        if (!im->px) { free(buf); return fail("%s: %s", path, "out of memory"); }
+        e = ep_hdr_read(buf, len, im, &info);
+    }
+    free(buf);
+    if (e != EP_OK) {
+        fprintf(stderr, "envprobe: %s: %s (%s, at byte %zu)\n", path, info.why ? info.why : ep_strerror(e), ep_strerror(e), info.error_offset);
+        return 1;
+    }
+    return 0;
+}
+

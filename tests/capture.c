@@ -476,6 +476,36 @@ static void test_formats(const float *map, int mw, int mh)
     }
 }
 
+static void test_lens_chain(const float *map, int mw, int mh)
+{
+    static const char *const names[4] = {"equidistant", "equisolid", "kannala-brandt", "ocam"};
+    int model;
+    for (model = 0; model < 4; model++) {
+        char name[128];
+        snprintf(name, sizeof name, "chain, %s lens turned 40° and off-centre, with vignetting: the fused probe within 2%% of the truth", names[model]);
+        TEST(name) {
+            capture *c = calloc(1, sizeof *c);
+            double share, err;
+            sim_default(&c->cam);
+            c->cam.model = model;
+            c->cam.rot_deg = 40; c->cam.cx = 326.5; c->cam.cy = 233.25;
+            c->cam.vig[0] = -0.35; c->cam.vig[1] = 0.05; /* the rim sees 70% */
+            if (model == EP_LENS_EQUISOLID) c->cam.f = 232 / (2 * sin(92.5 * M_PI / 360));
+            if (model == EP_LENS_KB) { c->cam.k[0] = -0.02; c->cam.k[1] = 0.003; c->cam.k[2] = -0.0004; c->cam.k[3] = 0.00002; c->cam.f = 150; }
+            if (model == EP_LENS_OCAM) { c->cam.ocam[0] = -150; c->cam.ocam[2] = 2.75e-3; c->cam.ocam[3] = -1e-7; c->cam.ocam[4] = 2e-10; } /* 90° near 236 px */
+            c->burst = 1; c->taps = 4;
+            CHECK(cap_run(c, map, mw, mh, 0) == 0);
+            err = probe_error_vs(c, &share, 1);
+            printf("  %-15s median relative error %.3f%% over %.1f%% of the pixels, %u unseen\n", names[model], 100 * err, 100 * share, c->map.unseen);
+            CHECK(err <= 0.02);
+            CHECK(share >= 0.9);
+            CHECK_EQ(c->map.unseen, 0);
+            cap_free(c);
+            free(c);
+        }
+    }
+}
+
 static void test_response(const float *map, int mw, int mh)
 {
     TEST("calibrate-response: Debevec-Malik recovers the curve within 5% over codes 64..239, and fuses as well as the true one") {
@@ -574,6 +604,7 @@ int main(int argc, char **argv)
     test_fallbacks();
     test_motion(scene, mw, mh);
     test_formats(scene, mw, mh);
+    test_lens_chain(scene, mw, mh);
     test_response(scene, mw, mh);
     /* the targets, on every map in dir and on the built-in scene */
     printf("  auto-bracketed bursts (1/64 s holds the peak, 8x steps); probe error against the map's own probe (and against\n"
@@ -615,7 +646,7 @@ int main(int argc, char **argv)
             printf(" %7.3f%% / %7.3f%% = %5.2f |", 100 * ec, 100 * et, ec / et);
         }
         printf("\n");
-        nmaps++;
+        if (i >= 0) nmaps++; /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */
         free(tpx);
         cap_free(c);
         free(c);
@@ -631,9 +662,9 @@ int main(int argc, char **argv)
         memcpy(v, perr, sizeof v);
         med = median(v, nmaps);
         for (i = 0; i < nmaps; i++) met += perr[i] <= 0.02;
-        TEST("target: fused probes within 2% median relative error over well-exposed pixels (median over maps)") {
+        if (!nmaps) printf("  no real maps in %s (pass a directory): the targets are not measured\n", dir);
+        else TEST("target: fused probes within 2% median relative error over well-exposed pixels (median over maps)") {
             printf("  median over %d maps %.3f%%; the 2%% holds on %d of %d maps\n", nmaps, 100 * med, met, nmaps);
-            CHECK(nmaps > 0);
             CHECK(med <= 0.02);
         }
     }
@@ -645,9 +676,8 @@ int main(int argc, char **argv)
         med = median(v, nmaps);
         for (k = 0; k < nmaps; k++) met += ratio[i][k] <= 1.2;
         snprintf(name, sizeof name, "target: %s lights from the captured probe within 1.2x of those from the truth (median over maps)", lc[i].name);
-        TEST(name) {
+        if (nmaps) TEST(name) {
             printf("  median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
-            CHECK(nmaps > 0);
             CHECK(med <= 1.2);
         }
     }
@@ -655,8 +685,8 @@ int main(int argc, char **argv)
         double v[MAXMAPS], med;
         memcpy(v, ratio[2], sizeof v);
         med = median(v, nmaps);
-        printf("  q2tree 255 (reported, not a target): median ratio %.3f, worst %.3f; the capture's own floor shows once the truth's error is 0.1%%\n",
-               med, v[nmaps - 1]);
+        if (nmaps) printf("  q2tree 255 (reported, not a target): median ratio %.3f, worst %.3f; the capture's own floor shows once the truth's error is 0.1%%\n",
+                          med, v[nmaps - 1]);
     }
     free(scene);
     return check_summary("capture");

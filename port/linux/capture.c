@@ -250,6 +250,15 @@ int cmd_sim(int argc, char **argv)
         else if (!strcmp(argv[i], "--bits") && i + 1 < argc) { long b; if (!parse_count(argv[++i], 8, 10, &b) || b == 9) return fail("--bits is 8 or 10, not '%s'", argv[i]); cam.bits = (int)b; }
         else if (!strcmp(argv[i], "--time") && i + 1 < argc) { char *e; tsec = strtod(argv[++i], &e); if (*e || tsec < 0) return fail("--time wants seconds, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "--no-noise")) cam.full_well = 0;
+        else if (!strcmp(argv[i], "--curve") && i + 1 < argc) {
+            char tail;
+            if (sscanf(argv[++i], "%lf,%lf%c", &cam.resp_p, &cam.resp_c, &tail) != 2 || !(cam.resp_p > 0) || cam.resp_p > 4 || !(cam.resp_c > 0) || cam.resp_c > 100)
+                return fail("--curve wants P,C for z = (1 + C) x^P / (x^P + C), P in (0, 4], C in (0, 100], not '%s'", argv[i]);
+        } else if (!strcmp(argv[i], "--noise") && i + 1 < argc) {
+            char tail;
+            if (sscanf(argv[++i], "%lf,%lf%c", &cam.full_well, &cam.read_noise, &tail) != 2 || !(cam.full_well >= 10) || cam.read_noise < 0)
+                return fail("--noise wants FULL_WELL,READ_NOISE in electrons (default 20000,4), not '%s'", argv[i]);
+        }
         else if (!strcmp(argv[i], "--source") && i + 1 < argc) {
             if (cam.nsrc == SIM_MAX_SOURCES) return fail("at most %d sources", SIM_MAX_SOURCES);
             if (!parse_source(argv[++i], &cam.src[cam.nsrc])) return fail("--source wants theta,phi,radius,r,g,b[,static|move|switch|swing|flicker,rate,amp], not '%s'", argv[i]);

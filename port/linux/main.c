@@ -39,7 +39,8 @@ static const char usage[] =
     "      --burst DIR               sample a captured burst: fuse DIR's frames (as sim\n"
     "                                writes them) into the polar probe first\n"
     "  sim [--hdr FILE] [--lens L] [--times T1,T2,..] [--seed S] [--format F] [--bits 8|10]\n"
-    "      [--time SEC] [--source th,ph,rad,r,g,b[,kind,rate,amp]] [--no-noise] [--probe WxH] -o DIR\n"
+    "      [--time SEC] [--source th,ph,rad,r,g,b[,kind,rate,amp]] [--curve P,C] [--noise FW,READ]\n"
+    "      [--no-noise] [--probe WxH] -o DIR\n"
     "                                the simulated fisheye camera: DIR/frame*.png (or raw\n"
     "                                .yuyv .uyvy .rgb565 .rgb16), times.txt, lens.txt,\n"
     "                                response.txt and truth.hdr (without --hdr: the built-in scene)\n"
@@ -99,8 +100,9 @@ static int parse_importance(const char *s, sample_opts *o)
 static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
 {
     ep_err e;
-    ls->light = malloc(((size_t)n + 2) * sizeof *ls->light); /* a Q2-Tree split may add up to two past n */
-    ls->cap = (uint32_t)n + 2;
+    long cap = (n < 12 ? 12 : n) + 2; /* a Q2-Tree has 12 leaves at least, and a split may add up to two past n */
+    ls->light = malloc((size_t)cap * sizeof *ls->light);
+    ls->cap = (uint32_t)cap;
     ls->frame = 0;
     if (!ls->light) return fail("out of memory");
     if (!strcmp(o->method, "pharr")) {

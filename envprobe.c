@@ -2742,53 +2742,70 @@ typedef struct {
     const uint32_t *gm; /* per frame, 2^bits entries */
 } fuse_rows_cache;
 
-/* Sensor pixels [x0, x1) of row y across the burst, per channel: Σ w g/t / Σ w over their own
- * codes (the textbook per-pixel merge), with the fallbacks and, when asked, motion rejection.
- * What the loop reads is copied into locals first: stores through out and fl could alias f. */
+/* What the per-pixel merge reads, in locals: stores through the outputs could alias f. */
+typedef struct {
+    const uint8_t *wlut, *rows[EP_MAX_FRAMES];
+    const uint32_t *gm[EP_MAX_FRAMES]; /* frame k's g(z)/t_k table */
+    uint32_t floor2[EP_MAX_FRAMES];    /* two code values of frame k, for motion */
+    uint32_t zmax, mid, ks, kl, motion, motion_q8, sat, dark, moved;
+} burst_loop;
+
+/* One sensor pixel x across n frames, per channel: Σ w g/t / Σ w over its own codes (the
+ * textbook per-pixel merge), with the fallbacks and, when asked, motion rejection. n is a
+ * constant where it is inlined for the default burst of three, so the loops unroll. */
+EP_ALWAYS_INLINE uint8_t burst_pixel(burst_loop *L, uint8_t fmt, uint32_t n, uint32_t x, uint32_t *out)
+{
+    uint32_t z[EP_MAX_FRAMES][3], k, c;
+    uint8_t flags = 0;
+    for (k = 0; k < n; k++) fuse_fetch(fmt, L->zmax, L->rows[k], x, z[k]);
+    for (c = 0; c < 3; c++) {
+        uint32_t num = 0, den = 0, v;
+        for (k = 0; k < n; k++) {
+            uint32_t w = L->wlut[z[k][c]];
+            num += w * L->gm[k][z[k][c]]; /* the bound chosen in ep_fuse_begin keeps this within 32 bits */
+            den += w;
+        }
+        if (L->motion && den) { /* frames that disagree with the best-exposed one beyond the noise moved: drop them */
+            uint32_t best = 0, bw = 0, vb;
+            for (k = 0; k < n; k++) if (L->wlut[z[k][c]] > bw) { bw = L->wlut[z[k][c]]; best = k; }
+            vb = L->gm[best][z[best][c]];
+            num = den = 0;
+            for (k = 0; k < n; k++) {
+                uint32_t w = L->wlut[z[k][c]], d;
+                if (!w) continue;
+                v = L->gm[k][z[k][c]];
+                d = v > vb ? v - vb : vb - v;
+                if ((uint64_t)d > (((uint64_t)vb * L->motion_q8) >> 8) + (L->floor2[k] > L->floor2[best] ? L->floor2[k] : L->floor2[best])) {
+                    flags |= EP_FUSE_MOTION; L->moved++; continue;
+                }
+                num += w * v;
+                den += w;
+            }
+        }
+        if (den) v = (num + den / 2) / den;
+        else if (z[L->ks][c] >= L->mid) { v = L->gm[L->ks][z[L->ks][c]]; flags |= EP_FUSE_SATURATED; L->sat++; }
+        else { v = L->gm[L->kl][z[L->kl][c]]; flags |= EP_FUSE_DARK; L->dark++; }
+        out[c] = v;
+    }
+    return flags;
+}
+
+/* Sensor pixels [x0, x1) of the row at row_off, fused into out (3 a pixel) and fl. */
 EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *const *frames, size_t row_off,
                                       uint32_t x0, uint32_t x1, const uint32_t *gm, uint32_t *out, uint8_t *fl)
 {
-    const uint8_t *wlut = f->wlut, *rows[EP_MAX_FRAMES];
-    uint32_t x, k, c, zmax = (1u << f->bits) - 1, mid = 1u << (f->bits - 1), nz = zmax + 1, n = f->nframes;
-    uint32_t ks = f->shortest, kl = f->longest, motion = f->best != NULL, motion_q8 = f->motion_q8;
-    uint32_t sat = 0, dark = 0, moved = 0, floor2[EP_MAX_FRAMES];
+    burst_loop L;
+    uint32_t x, k, n = f->nframes, nz = 1u << f->bits;
+    L.wlut = f->wlut; L.zmax = nz - 1; L.mid = nz / 2; L.ks = f->shortest; L.kl = f->longest;
+    L.motion = f->best != NULL; L.motion_q8 = f->motion_q8; L.sat = L.dark = L.moved = 0;
     for (k = 0; k < n; k++) {
-        rows[k] = frames[k] + row_off;
-        floor2[k] = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[k]) >> f->shift); /* two codes of frame k */
+        L.rows[k] = frames[k] + row_off;
+        L.gm[k] = gm + (size_t)k * nz;
+        L.floor2[k] = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[k]) >> f->shift);
     }
-    for (x = x0; x < x1; x++) {
-        uint32_t z[EP_MAX_FRAMES][3];
-        uint8_t flags = 0;
-        for (k = 0; k < n; k++) fuse_fetch(fmt, zmax, rows[k], x, z[k]);
-        for (c = 0; c < 3; c++) {
-            uint32_t num = 0, den = 0, best = 0, bw = 0, v;
-            for (k = 0; k < n; k++) {
-                uint32_t w = wlut[z[k][c]];
-                num += w * gm[k * nz + z[k][c]]; /* the bound chosen in ep_fuse_begin keeps this within 32 bits */
-                den += w;
-                if (w > bw) { bw = w; best = k; }
-            }
-            if (motion && den) { /* frames that disagree with the best-exposed one beyond the noise moved: drop them */
-                uint32_t vb = gm[best * nz + z[best][c]];
-                num = den = 0;
-                for (k = 0; k < n; k++) {
-                    uint32_t w = wlut[z[k][c]], d;
-                    if (!w) continue;
-                    v = gm[k * nz + z[k][c]];
-                    d = v > vb ? v - vb : vb - v;
-                    if ((uint64_t)d > (((uint64_t)vb * motion_q8) >> 8) + (floor2[k] > floor2[best] ? floor2[k] : floor2[best])) { flags |= EP_FUSE_MOTION; moved++; continue; }
-                    num += w * v;
-                    den += w;
-                }
-            }
-            if (den) v = (num + den / 2) / den;
-            else if (z[ks][c] >= mid) { v = gm[ks * nz + z[ks][c]]; flags |= EP_FUSE_SATURATED; sat++; }
-            else { v = gm[kl * nz + z[kl][c]]; flags |= EP_FUSE_DARK; dark++; }
-            out[3 * x + c] = v;
-        }
-        fl[x] = flags;
-    }
-    f->saturated += sat; f->dark += dark; f->moved += moved;
+    if (n == 3) for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, 3, x, out + 3 * x);
+    else for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, n, x, out + 3 * x);
+    f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
 }
 
 /* Makes slot y & 1 hold row y fused over at least [x0, x1). */

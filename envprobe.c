@@ -2182,9 +2182,11 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
 /* 15. Capture: lenses, the remap table, and HDR fusion at remap          */
 /* ===================================================================== */
 /* The paper fuses whole frames and then remaps them. Here the remap table comes first:
- * it lists, for each probe pixel, the four sensor pixels it interpolates, and fusion
- * touches only those. The table is sorted by sensor row, so a frame can be consumed
- * line by line as a DMA engine delivers it. */
+ * it lists, for each probe pixel, one or four bilinear taps of four sensor pixels each, and
+ * fusion touches only those. The table is sorted by sensor row, so a frame can be consumed
+ * line by line as a DMA engine delivers it (ep_fuse_rows, the probe pixel weighed on its
+ * worst tap), or a burst held in memory fused pixel by pixel two rows at a time
+ * (ep_fuse_burst, each sensor pixel on its own weights). */
 
 /* ---- Calibration text */
 

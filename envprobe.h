@@ -477,7 +477,7 @@ typedef struct {
 /* A calibration: the lens, and the camera's response table (code value to linear). */
 typedef struct {
     ep_lens lens;
-    uint8_t bits;                      /* code values 0 .. 2^bits − 1 (8 or 10); 0 when no response given */
+    uint8_t bits;                      /* code values 0 .. 2^bits − 1 (8 or 10; the default is 8, linear) */
     uint16_t response[EP_RESPONSE_MAX];/* g(z): linear exposure of code z, Q0.16 of full scale, non-decreasing */
 } ep_calib;
 
@@ -532,8 +532,9 @@ enum {
 };
 
 /* Fusion state. E = Σ_k w(z_k) g(z_k) / t_k / Σ_k w(z_k), per channel, where z_k is the code
- * value at the probe pixel in frame k and w a hat weight from the largest of the four taps
- * (a tap near saturation or the noise floor spoils the interpolation). The sums accumulate in
+ * value at the probe pixel in frame k and w a hat weight (zero in the top 1/32 of codes and
+ * below 1/256 of full-scale exposure). Frame by frame, the weight comes from the largest code
+ * of the four taps (a tap near saturation spoils the interpolation) and the sums accumulate in
  * the probe image itself and in 3 bytes per probe pixel, so frames may arrive in any order,
  * whole or line by line, and the burst never needs to sit in RAM. */
 typedef struct {
@@ -549,7 +550,7 @@ typedef struct {
     uint8_t burst;            /* set by ep_fuse_burst */
     int16_t scale_log2;       /* the lens scale's exponent */
     uint16_t motion_q8;       /* motion tolerance: relative disagreement that counts as motion, Q8.8 */
-    uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end */
+    uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end (sensor samples after ep_fuse_burst) */
     uint32_t time_unit_q16;   /* 1 / t_longest in s⁻¹, Q16.16 (scaled into the output exponent) */
 } ep_fuse;
 

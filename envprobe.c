@@ -2563,6 +2563,7 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
     f->map = map; f->probe = probe; f->wsum = wsum; f->flags = flags; f->best = best;
     f->g = cal->response; f->bits = cal->bits; f->scale_log2 = cal->lens.scale_log2; f->format = format; f->nframes = (uint8_t)n;
     f->motion_q8 = 16; /* a fused value 1/16 away from the best-exposed frame (plus two code values) moved */
+    f->motion = best != NULL;
     for (k = 0; k < n; k++) {
         if (!times_us[k]) return EP_E_ARG;
         if (times_us[k] > times_us[f->longest]) f->longest = (uint8_t)k;
@@ -2799,7 +2800,7 @@ EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *co
     burst_loop L;
     uint32_t x, k, n = f->nframes, nz = 1u << f->bits;
     L.wlut = f->wlut; L.zmax = nz - 1; L.mid = nz / 2; L.ks = f->shortest; L.kl = f->longest;
-    L.motion = f->best != NULL; L.motion_q8 = f->motion_q8; L.sat = L.dark = L.moved = 0;
+    L.motion = f->motion; L.motion_q8 = f->motion_q8; L.sat = L.dark = L.moved = 0;
     for (k = 0; k < n; k++) {
         L.rows[k] = frames[k] + row_off;
         L.gm[k] = gm + (size_t)k * nz;

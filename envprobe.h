@@ -548,6 +548,8 @@ typedef struct {
     uint32_t m_q8[EP_MAX_FRAMES]; /* t_longest / t_k, Q24.8 */
     uint8_t nframes, bits, format, shift, longest, shortest;
     uint8_t burst;            /* set by ep_fuse_burst */
+    uint8_t motion;           /* motion rejection: set by ep_fuse_begin when best is given; ep_fuse_burst
+                                 needs no buffer for it, so set it to 1 after ep_fuse_begin there */
     int16_t scale_log2;       /* the lens scale's exponent */
     uint16_t motion_q8;       /* motion tolerance: relative disagreement that counts as motion, Q8.8 */
     uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end (sensor samples after ep_fuse_burst) */
@@ -574,8 +576,8 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * apart), for ports that hold it in memory (V4L2 mmap buffers): each sensor pixel the taps
  * need is fused once on its own weights, Σ w g/t / Σ w over its codes, and only then
  * interpolated, so a probe pixel where a sun meets the sky takes each from the frames that
- * expose it. Works with 1 or 4 taps. Motion rejection (best given) drops, pixel by pixel, the
- * frames that disagree with the best-exposed one; the best buffer itself is not used. The
+ * expose it. Works with 1 or 4 taps. Motion rejection (f->motion) drops, pixel by pixel, the
+ * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
  * ep_fuse_burst_words(sensor w, frames, bits) words (a table per frame and two fused rows). */
 size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits);

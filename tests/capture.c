@@ -81,8 +81,9 @@ static ep_err cap_fuse(capture *c, int motion)
     for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
     if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->taps ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
-    if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion ? c->best : NULL)) != EP_OK) return e;
+    if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
     if (c->burst) {
+        c->fu.motion = (uint8_t)motion; /* no buffer needed there */
         size_t words = ep_fuse_burst_words(c->cal.lens.w, c->cam.nexp, c->cal.bits);
         uint32_t *bw = malloc(words * sizeof *bw);
         e = ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, fmt_stride(c), bw, words);
@@ -426,29 +427,35 @@ static double rows_error(const capture *c, int v0, int v1)
 
 static void test_motion(const float *map, int mw, int mh)
 {
-    TEST("fusion: motion rejection halves the error where one exposure saw something else, with under 1% false alarms") {
-        capture *c = calloc(1, sizeof *c);
-        int x, y, moved_out = 0;
-        unsigned k;
-        double before, after;
-        sim_default(&c->cam);
-        CHECK(cap_run(c, map, mw, mh, 0) == 0);
-        /* something bright passes through the middle exposure only, over the zenith: there it
-         * reads half as bright again */
-        for (y = 200; y < 280; y++)
-            for (x = 280 * 3; x < 360 * 3; x++) { uint8_t *z = c->frames[1] + (size_t)y * 640 * 3 + x; if (*z < 160) *z = (uint8_t)(*z * 3 / 2); }
-        CHECK(cap_fuse(c, 0) == EP_OK);
-        before = rows_error(c, 0, 10);
-        CHECK(cap_fuse(c, 1) == EP_OK);
-        after = rows_error(c, 0, 10);
-        for (k = 20 * PW; k < NPX; k++) if (c->flags[k] & EP_FUSE_MOTION) moved_out++; /* the patch reaches row 16 */
-        printf("  near the zenith: median error %.2f%% without rejection, %.2f%% with; %d of %d pixels elsewhere flagged\n",
-               100 * before, 100 * after, moved_out, NPX - 20 * PW);
-        CHECK(after <= before / 2);
-        CHECK(moved_out <= (NPX - 20 * PW) / 100);
-        cap_free(c);
-        free(c);
-    }
+    static const char *const names[2] = {
+        "fusion frame by frame: motion rejection halves the error where one exposure saw something else, under 1% false alarms",
+        "fusion of the whole burst: motion rejection halves the error where one exposure saw something else, under 1% false alarms"};
+    int mode;
+    for (mode = 0; mode < 2; mode++)
+        TEST(names[mode]) {
+            capture *c = calloc(1, sizeof *c);
+            int x, y, moved_out = 0;
+            unsigned k;
+            double before, after;
+            sim_default(&c->cam);
+            CHECK(cap_run(c, map, mw, mh, 0) == 0);
+            /* something bright passes through the middle exposure only, over the zenith: there it
+             * reads half as bright again */
+            for (y = 200; y < 280; y++)
+                for (x = 280 * 3; x < 360 * 3; x++) { uint8_t *z = c->frames[1] + (size_t)y * 640 * 3 + x; if (*z < 160) *z = (uint8_t)(*z * 3 / 2); }
+            c->burst = mode; c->taps = 4;
+            CHECK(cap_fuse(c, 0) == EP_OK);
+            before = rows_error(c, 0, 10);
+            CHECK(cap_fuse(c, 1) == EP_OK);
+            after = rows_error(c, 0, 10);
+            for (k = 20 * PW; k < NPX; k++) if (c->flags[k] & EP_FUSE_MOTION) moved_out++; /* the patch reaches row 16 */
+            printf("  near the zenith: median error %.2f%% without rejection, %.2f%% with; %d of %d pixels elsewhere flagged\n",
+                   100 * before, 100 * after, moved_out, NPX - 20 * PW);
+            CHECK(after <= before / 2);
+            CHECK(moved_out <= (NPX - 20 * PW) / 100);
+            cap_free(c);
+            free(c);
+        }
 }
 
 static void test_formats(const float *map, int mw, int mh)

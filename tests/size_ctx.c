@@ -1,8 +1,8 @@
 /* The RAM of the static contexts a firmware would declare; `make size` compiles this once per
  * configuration (EP_SIZE_CONFIG) and reports its bss:
  *   1  sampling: the paper's 360x90 polar probe, its Pharr CDFs and 256 lights
- *   2  N900 capture: 640x480 UYVY bursts fused at remap into the 360x90 probe, with the
- *      flags and motion rejection (the frames themselves live in the V4L2 mmap buffers)
+ *   2  N900 capture: 640x480 UYVY bursts fused whole into the 360x90 probe with four taps a
+ *      pixel, flags and motion rejection (the frames themselves live in the V4L2 mmap buffers)
  *   3  microcontroller capture: 320x240 RGB565 frames streamed two lines at a time into a
  *      180x45 probe, without flags or motion rejection */
 #include "../envprobe.h"
@@ -40,6 +40,7 @@ int ep_default_context(void)
 #define PH 90
 #define FORMAT EP_PIX_UYVY
 #define EXTRAS 1
+#define TAPS 4
 #else
 #define SW 320
 #define SH 240
@@ -47,15 +48,16 @@ int ep_default_context(void)
 #define PH 45
 #define FORMAT EP_PIX_RGB565
 #define EXTRAS 0
+#define TAPS 1
 #endif
 static uint32_t probe_px[PW * PH * 3];
-static uint32_t table[PW * PH + SH + 1 + PH];
+static uint32_t table[TAPS * PW * PH + SH + 1 + PH];
 static uint8_t wsum[PW * PH * 3];
 #if EXTRAS
 static uint8_t flags[PW * PH];
-static uint32_t best[PW * PH * 4];
+static uint32_t burst_work[3 * 256 + 2 * 3 * SW + 2 * ((SW + 3) / 4)]; /* ep_fuse_burst_words(SW, 3, 8) */
 #define FLAGS flags
-#define BEST best
+#define BEST NULL
 #else
 static uint8_t lines[2][SW * 2]; /* the DMA line pair */
 #define FLAGS NULL
@@ -73,10 +75,16 @@ int ep_capture_context(const uint8_t *frame, unsigned k)
     ep_calib_default(&cal);
     cal.lens.w = SW; cal.lens.h = SH;
     if (ep_image_init(&probe, probe_px, PW * PH, PW, PH, EP_HEMISPHERE) != EP_OK) return 1;
-    if (ep_remap_build(&map, &cal.lens, PW, PH, 1, table, sizeof table / 4) != EP_OK) return 2;
+    if (ep_remap_build(&map, &cal.lens, PW, PH, TAPS, table, sizeof table / 4) != EP_OK) return 2;
     if (ep_fuse_begin(&fuse, &map, &cal, FORMAT, times, 3, &probe, wsum, FLAGS, BEST) != EP_OK) return 3;
 #if EXTRAS
-    if (ep_fuse_frame(&fuse, k, frame, SW * 2) != EP_OK) return 4;
+    {
+        const uint8_t *frames[3];
+        frames[0] = frames[1] = frames[2] = frame;
+        (void)k;
+        fuse.motion = 1;
+        if (ep_fuse_burst(&fuse, frames, SW * 2, burst_work, sizeof burst_work / 4) != EP_OK) return 4;
+    }
 #else
     (void)frame;
     if (ep_fuse_rows(&fuse, k, 0, lines[0], lines[1]) != EP_OK) return 4;

@@ -102,20 +102,22 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
     ep_fuse fu;
     uint8_t t = (uint8_t)(taps ? taps : 1);
     size_t words = ep_remap_words((uint16_t)pw, (uint16_t)ph, cal->lens.h, t), npx = (size_t)pw * ph;
-    uint32_t *work = malloc(words * sizeof *work), *best = motion ? malloc(npx * 4 * sizeof *best) : NULL;
+    uint32_t *work = malloc(words * sizeof *work), *best = motion && !taps ? malloc(npx * 4 * sizeof *best) : NULL;
     uint32_t times_us[EP_MAX_FRAMES];
     uint8_t *wsum = malloc(npx * 3);
     size_t stride = (size_t)cal->lens.w * (format == EP_PIX_RGB888 ? 3 : format == EP_PIX_RGB16 ? 6 : 2);
     unsigned k;
     ep_err e;
     probe->px = malloc(npx * 3 * sizeof *probe->px);
-    if (!work || !wsum || !probe->px || (motion && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
+    if (!work || !wsum || !probe->px || (motion && !taps && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
     for (k = 0; k < n; k++) times_us[k] = (uint32_t)(times[k] * 1e6 + 0.5) ? (uint32_t)(times[k] * 1e6 + 0.5) : 1;
     e = ep_image_init(probe, probe->px, npx, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE);
     if (e == EP_OK) e = ep_remap_build(&map, &cal->lens, (uint16_t)pw, (uint16_t)ph, t, work, words);
     if (e == EP_OK) e = ep_fuse_begin(&fu, &map, cal, (uint8_t)format, times_us, n, probe, wsum, NULL, best);
     if (taps && e == EP_OK) {
-        size_t bw = ep_fuse_burst_words(cal->lens.w, n, cal->bits);
+        size_t bw;
+        fu.motion = (uint8_t)motion; /* the burst path rejects motion pixel by pixel, without a buffer */
+        bw = ep_fuse_burst_words(cal->lens.w, n, cal->bits);
         uint32_t *bwork = malloc(bw * sizeof *bwork);
         e = bwork ? ep_fuse_burst(&fu, (const uint8_t *const *)frames, stride, bwork, bw) : EP_E_SPACE;
         free(bwork);

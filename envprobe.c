@@ -2488,9 +2488,9 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
 {
     uint32_t npx = (uint32_t)pw * ph, y, total = 0;
     uint16_t u, v;
-    unsigned pass, bits, side = taps == 4 ? 2 : 1, s, t;
+    unsigned pass, bits, side = taps == 16 ? 4 : taps == 4 ? 2 : 1, s, t;
     int64_t rho90;
-    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps != 1 && taps != 4)) return EP_E_ARG;
+    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps != 1 && taps != 4 && taps != 16)) return EP_E_ARG;
     if (npx > EP_MAX_PROBE_PX || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return EP_E_RANGE;
     if (words < ep_remap_words(pw, ph, l->h, taps)) return EP_E_SPACE;
     memset(r, 0, sizeof *r);
@@ -2510,7 +2510,7 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
      * four taps, each sits at the centre of a quarter of the probe pixel */
     for (pass = 0; pass < 2; pass++) {
         for (v = 0; v < ph; v++) {
-            int64_t rho[2];
+            int64_t rho[4];
             for (s = 0; s < side; s++) /* θ = (π/2)(v + (2s + 1)/(2 side))/ph, π/2 being 2^30 */
                 rho[s] = lens_rho(l, (uint32_t)(((2ull * side * v + 2 * s + 1) << 30) / (2ull * side * ph)));
             if (pass == 0) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);

@@ -495,9 +495,10 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
  * no vignetting, an 8-bit linear response. */
 void ep_calib_default(ep_calib *c);
 
-/* The remap table: for every probe pixel one bilinear tap at its centre (taps = 1), or four
- * at the centres of its quarters (taps = 4: the pixel's footprint, a 1° probe pixel covering
- * about 2.6 x 0.1..4 sensor pixels, is sampled instead of its centre alone), each tap being
+/* The remap table: for every probe pixel one bilinear tap at its centre (taps = 1), or 4 or 16
+ * at the centres of a 2 x 2 or 4 x 4 split of it (the pixel's footprint, a 1° probe pixel
+ * covering about 2.6 x 0.1..4 sensor pixels, is sampled instead of its centre alone; 16 taps
+ * catch the energy of a sun about one sensor pixel wide), each tap being
  * four sensor pixels. Sorted by the tap's top row, so frames can stream in line by line
  * (ep_fuse_rows). An entry packs (probe index, x, fx, fy) into 32 bits; fx, fy are the
  * bilinear fractions in frac_bits bits (what the index and x leave of the word, at most 8). */
@@ -508,7 +509,7 @@ typedef struct {
     uint16_t pw, ph;      /* probe size (hemisphere layout) */
     uint16_t sw, sh;      /* sensor size */
     uint8_t idx_bits, x_bits, frac_bits;
-    uint8_t taps;         /* 1 or 4 a probe pixel */
+    uint8_t taps;         /* 1, 4 or 16 a probe pixel */
     uint32_t count;       /* entries: taps on the sensor */
     uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
 } ep_remap;
@@ -576,7 +577,7 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * apart), for ports that hold it in memory (V4L2 mmap buffers): each sensor pixel the taps
  * need is fused once on its own weights, Σ w g/t / Σ w over its codes, and only then
  * interpolated, so a probe pixel where a sun meets the sky takes each from the frames that
- * expose it. Works with 1 or 4 taps. Motion rejection (f->motion) drops, pixel by pixel, the
+ * expose it. Works with 1, 4 or 16 taps. Motion rejection (f->motion) drops, pixel by pixel, the
  * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
  * ep_fuse_burst_words(sensor w, frames, bits) words (a table per frame and two fused rows). */

@@ -1,5 +1,5 @@
 /* The capture step under callgrind (instructions repeat exactly) and on the clock:
- *   bench_capture --stage fuse|burst1|burst4|paper [--format F] [--probe WxH]   one measured run
+ *   bench_capture --stage fuse|burst1|burst4|burst16|paper [--format F] [--probe WxH]   one measured run
  *   bench_capture                                                  wall-clock medians
  * fuse: the frame step as the device runs it (a 3 x 640 x 480 burst fused at remap into the
  * polar probe, with luminance), frame by frame with one tap; burst1, burst4: the whole burst at
@@ -63,7 +63,7 @@ static void setup(ctx *c, int format, unsigned pw, unsigned ph)
     i = sim_calib_text(&c->cam, text, sizeof text, 1);
     ep_calib_parse(&c->cal, text, i, 0, NULL, NULL);
     c->pw = pw; c->ph = ph;
-    words = ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.h, 4);
+    words = ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.h, 16);
     c->work = malloc(words * 4);
     c->px = malloc((size_t)pw * ph * 12);
     c->luma = malloc((size_t)pw * ph * 4);
@@ -137,8 +137,8 @@ int main(int argc, char **argv)
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) { if (sscanf(argv[++i], "%ux%u", &pw, &ph) != 2 || pw > PW_MAX || ph > PH_MAX) return 2; }
     }
     setup(&c, format, pw, ph);
-    if (stage && (!strcmp(stage, "burst1") || !strcmp(stage, "burst4"))) /* the table for this stage, not measured */
-        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, stage[5] == '4' ? 4 : 1, c.work, c.words);
+    if (stage && !strncmp(stage, "burst", 5)) /* the table for this stage (burst1, burst4, burst16), not measured */
+        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, (uint8_t)atoi(stage + 5), c.work, c.words);
     if (stage) {
         CALLGRIND_START_INSTRUMENTATION;
         CALLGRIND_TOGGLE_COLLECT;

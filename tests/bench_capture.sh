@@ -26,7 +26,7 @@ for p in 180x45 480x120; do
   printf '%-8s %-8s %-8s %14s %12s %s\n' fuse rgb888 $p "$i" - "(probe size)"
   echo "fuse,rgb888,$p,$i," >> "$csv"
 done
-for st in burst1 burst4; do
+for st in burst1 burst4 burst16; do
   i=$(count $st 0 360x90)
   printf '%-8s %-8s %-8s %14s %12s %s\n' $st rgb888 360x90 "$i" - "(the whole burst at once, each tap pixel fused on its own: the Linux default is burst4)"
   echo "$st,rgb888,360x90,$i," >> "$csv"

@@ -54,7 +54,7 @@ typedef struct {
     uint8_t wsum[NPX * 3], flags[NPX];
     uint32_t best[NPX * 4];
     ep_remap map;
-    uint32_t work[4 * NPX + 2048 + PH];
+    uint32_t work[16 * NPX + 2048 + PH];
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
     uint8_t taps;   /* for the burst: 1 or 4 */
@@ -249,7 +249,7 @@ static double twin_pixel(const capture *c, int x, int y, int ch, int lo, int hi)
  * averaged over the taps (1, or the centres of the four quarters). */
 static void twin_burst(const capture *c, int taps, double *out)
 {
-    int u, v, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32, side = taps == 4 ? 2 : 1;
+    int u, v, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32, side = taps == 16 ? 4 : taps == 4 ? 2 : 1;
     while (c->cal.response[lo] < 256) lo++;
     for (v = 0; v < PH; v++)
         for (u = 0; u < PW; u++) {
@@ -314,12 +314,13 @@ static void test_lens_twin(void)
 
 static void test_fuse_twin(const float *map, int mw, int mh)
 {
-    static const char *const names[3] = {
+    static const char *const names[4] = {
         "fusion frame by frame: the integer probe within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 1 tap: within 0.3% (median) and 2% (99th percentile) of the float twin",
-        "fusion of the whole burst, 4 taps: within 0.3% (median) and 2% (99th percentile) of the float twin"};
+        "fusion of the whole burst, 4 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
+        "fusion of the whole burst, 16 taps: within 0.3% (median) and 2% (99th percentile) of the float twin"};
     int mode;
-    for (mode = 0; mode < 3; mode++)
+    for (mode = 0; mode < 4; mode++)
         TEST(names[mode]) {
             capture *c = calloc(1, sizeof *c);
             double *tw = malloc(sizeof *tw * NPX * 3), *r = malloc(sizeof *r * NPX * 3), med, p99;
@@ -327,7 +328,7 @@ static void test_fuse_twin(const float *map, int mw, int mh)
             sim_default(&c->cam);
             c->cam.rot_deg = 33;
             CHECK(cap_run(c, map, mw, mh, 0) == 0);
-            c->burst = mode > 0; c->taps = mode == 2 ? 4 : 1;
+            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1;
             CHECK(cap_fuse(c, 0) == EP_OK);
             if (mode == 0) twin_fuse(c, tw); else twin_burst(c, c->taps, tw);
             for (i = 0; i < NPX * 3; i++) {

@@ -93,7 +93,7 @@ static uint8_t *load_frame(const char *path, const ep_lens *l, int *format)
     return buf;
 }
 
-/* Fuses frames into a freshly allocated pw x ph probe; prints the flags. taps 4 or 1 fuses the
+/* Fuses frames into a freshly allocated pw x ph probe; prints the flags. taps 16, 4 or 1 fuses the
  * whole burst at once (ep_fuse_burst); taps 0 feeds it frame by frame, one tap (ep_fuse_frame). */
 static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
                        unsigned pw, unsigned ph, int motion, int taps, ep_image *probe)
@@ -127,7 +127,7 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
     free(work); free(wsum); free(best);
     if (e != EP_OK) { free(probe->px); return fail("fusion: %s", ep_strerror(e)); }
     fprintf(stderr, "envprobe: fused %u frames into %ux%u (%s); %u probe pixels unseen; %s: %u saturated in every frame, %u dark in every frame, %u moved\n",
-            n, pw, ph, taps ? (taps == 4 ? "the whole burst, 4 taps a pixel" : "the whole burst, 1 tap") : "frame by frame, 1 tap",
+            n, pw, ph, taps ? (taps == 16 ? "the whole burst, 16 taps a pixel" : taps == 4 ? "the whole burst, 4 taps a pixel" : "the whole burst, 1 tap") : "frame by frame, 1 tap",
             map.unseen, taps ? "sensor samples" : "probe channels", fu.saturated, fu.dark, fu.moved);
     return 0;
 }
@@ -353,8 +353,8 @@ int cmd_fuse(int argc, char **argv)
         } else if (!strcmp(argv[i], "--no-motion")) motion = 0;
         else if (!strcmp(argv[i], "--taps") && i + 1 < argc) {
             i++;
-            if (!strcmp(argv[i], "1")) taps = 1; else if (!strcmp(argv[i], "4")) taps = 4;
-            else return fail("--taps is 1 or 4, not '%s'", argv[i]);
+            if (!strcmp(argv[i], "1")) taps = 1; else if (!strcmp(argv[i], "4")) taps = 4; else if (!strcmp(argv[i], "16")) taps = 16;
+            else return fail("--taps is 1, 4 or 16, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--stream")) taps = 0;
         else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] == '-') return fail("fuse: unknown option '%s' (see --help)", argv[i]);

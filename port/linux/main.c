@@ -44,7 +44,7 @@ static const char usage[] =
     "                                the simulated fisheye camera: DIR/frame*.png (or raw\n"
     "                                .yuyv .uyvy .rgb565 .rgb16), times.txt, lens.txt,\n"
     "                                response.txt and truth.hdr (without --hdr: the built-in scene)\n"
-    "  fuse --lens L [--response R] --times T1,T2,.. [--probe WxH] [--no-motion] [--taps 4|1] [--stream]\n"
+    "  fuse --lens L [--response R] --times T1,T2,.. [--probe WxH] [--no-motion] [--taps 4|16|1] [--stream]\n"
     "      FRAME... -o PROBE.hdr       HDR fusion at remap, in the integer core: the whole burst, each\n"
     "                                sensor pixel on its own, 4 taps a probe pixel (default); --stream\n"
     "                                feeds it frame by frame with 1 tap, as a microcontroller does\n"

@@ -514,6 +514,65 @@ static void test_lens_chain(const float *map, int mw, int mh)
     }
 }
 
+/* The luminance-weighted centroid azimuth (degrees) and power of the probe within 8° of a direction. */
+static void disc_stats(const float *rgb, double scale, double th0, double ph0, double *az, double *power)
+{
+    double sx = 0, sy = 0, p = 0, d0[3] = {sin(th0) * cos(ph0), sin(th0) * sin(ph0), cos(th0)};
+    int u, v;
+    for (v = 0; v < PH; v++)
+        for (u = 0; u < PW; u++) {
+            double th = (M_PI / 2) * (v + 0.5) / PH, ph = 2 * M_PI * (u + 0.5) / PW, d[3] = {sin(th) * cos(ph), sin(th) * sin(ph), cos(th)};
+            const float *q = rgb + ((size_t)v * PW + u) * 3;
+            double y = (0.2126 * q[0] + 0.7152 * q[1] + 0.0722 * q[2]) * scale * sin(th);
+            if (d[0] * d0[0] + d[1] * d0[1] + d[2] * d0[2] < cos(8 * M_PI / 180)) continue;
+            sx += y * cos(ph); sy += y * sin(ph); p += y;
+        }
+    *az = atan2(sy, sx) * 180 / M_PI;
+    *power = p;
+}
+
+static void test_sources(const float *map, int mw, int mh)
+{
+    TEST("sources: a moving disc is captured where and as bright as the truth has it, 1 s apart") {
+        double az[2][2], pw[2][2];
+        int step;
+        for (step = 0; step < 2; step++) {
+            capture *c = calloc(1, sizeof *c);
+            float *fused = malloc(sizeof *fused * NPX * 3);
+            sim_source *s = &c->cam.src[0];
+            int i;
+            sim_default(&c->cam);
+            c->cam.nsrc = 1;
+            s->theta_deg = 60; s->phi_deg = 100; s->radius_deg = 3;
+            s->rgb[0] = s->rgb[1] = s->rgb[2] = 2.0; /* a third of the light within 8° of it */
+            s->kind = SIM_MOVE; s->rate_hz = 10.0 / 360; /* 10° a second */
+            c->burst = 1; c->taps = 4;
+            CHECK(cap_run(c, map, mw, mh, step) == 0);
+            for (i = 0; i < NPX * 3; i++) fused[i] = (float)ldexp(c->px[i], c->probe.scale_log2);
+            {
+                /* the disc's own power: the cap's, less the map's there (the truth without the source) */
+                float *bg = malloc(sizeof *bg * NPX * 3);
+                double azb, pb;
+                sim_camera nos = c->cam;
+                nos.nsrc = 0;
+                sim_truth(&nos, map, mw, mh, step, PW, PH, bg);
+                disc_stats(bg, 1, 60 * M_PI / 180, (100 + 10 * step) * M_PI / 180, &azb, &pb);
+                for (i = 0; i < NPX * 3; i++) { fused[i] -= bg[i]; bg[i] = c->truth[i] - bg[i]; }
+                disc_stats(fused, 1, 60 * M_PI / 180, (100 + 10 * step) * M_PI / 180, &az[step][0], &pw[step][0]);
+                disc_stats(bg, 1, 60 * M_PI / 180, (100 + 10 * step) * M_PI / 180, &az[step][1], &pw[step][1]);
+                printf("  t = %d s: disc at %.2f° (truth %.2f°), its power %.4g (truth %.4g, on %.4g of the map's)\n",
+                       step, az[step][0], az[step][1], pw[step][0], pw[step][1], pb);
+                free(bg);
+            }
+            CHECK(fabs(az[step][0] - az[step][1]) < 0.5);
+            CHECK(fabs(pw[step][0] / pw[step][1] - 1) < 0.03);
+            cap_free(c);
+            free(fused); free(c);
+        }
+        CHECK(fabs(az[1][0] - az[0][0] - 10) < 1);
+    }
+}
+
 static void test_response(const float *map, int mw, int mh)
 {
     TEST("calibrate-response: Debevec-Malik recovers the curve within 5% over codes 64..239, and fuses as well as the true one") {
@@ -613,6 +672,7 @@ int main(int argc, char **argv)
     test_motion(scene, mw, mh);
     test_formats(scene, mw, mh);
     test_lens_chain(scene, mw, mh);
+    test_sources(scene, mw, mh);
     test_response(scene, mw, mh);
     /* the targets, on every map in dir and on the built-in scene */
     printf("  auto-bracketed bursts (1/64 s holds the peak, 8x steps); probe error against the map's own probe (and against\n"

@@ -162,13 +162,14 @@ static int32_t poly_cos(int64_t x)
 }
 
 /* Binary angle r (0..2^29, i.e. 0..π/4) to radians in Q2.30. */
-static int64_t octant_rad_q30(uint32_t r) { return (int64_t)(((uint64_t)r * PI_Q30 + (1u << 30)) >> 31); }
+/* A binary angle in radians, Q2.30 held in 64 bits (any angle: the product stays below 2^64). */
+static int64_t angle_rad_q30(uint32_t r) { return (int64_t)(((uint64_t)r * PI_Q30 + (1u << 30)) >> 31); }
 
 /* sin of r in [0, 2^30] (a quarter turn), folding the upper octant onto cos. */
 static int32_t quarter_sin(uint32_t r)
 {
-    if (r <= (1u << 29)) return poly_sin(octant_rad_q30(r));
-    return poly_cos(octant_rad_q30((1u << 30) - r));
+    if (r <= (1u << 29)) return poly_sin(angle_rad_q30(r));
+    return poly_cos(angle_rad_q30((1u << 30) - r));
 }
 
 int32_t ep_sin_q30(uint32_t a)
@@ -2359,8 +2360,6 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
 
 /* ---- Lens projection */
 
-/* θ (a binary angle) in radians, Q2.30 held in 64 bits. */
-static int64_t angle_rad_q30(uint32_t a) { return (int64_t)(((uint64_t)a * PI_Q30 + (1u << 30)) >> 31); }
 
 /* The ocam polynomial F(ρ) in pixels, Q16, for ρ in pixels Q16; saturated to ±2^40. */
 static int64_t ocam_poly(const ep_lens *l, int64_t rho_q16)
@@ -2548,6 +2547,9 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
 #define FUSE_DARK_FB 254   /* wsum marker: no frame was exposed well; the longest one's value is held */
 #define FUSE_SAT_FB 255    /* wsum marker: every frame saturated; the shortest one's value is held */
 typedef char fuse_markers_fit[EP_MAX_FRAMES * FUSE_W_MAX < FUSE_DARK_FB ? 1 : -1];
+
+/* Motion's noise floor for frame k: two code values of a linear response, in the sums' units. */
+static uint32_t fuse_floor2(const ep_fuse *f, unsigned k) { return (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[k]) >> f->shift); }
 
 ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8_t format,
                      const uint32_t *times_us, unsigned n, ep_image *probe, uint8_t *wsum,
@@ -2804,7 +2806,7 @@ EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *co
     for (k = 0; k < n; k++) {
         L.rows[k] = frames[k] + row_off;
         L.gm[k] = gm + (size_t)k * nz;
-        L.floor2[k] = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[k]) >> f->shift);
+        L.floor2[k] = fuse_floor2(f, k);
     }
     if (n == 3) for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, 3, x, out + 3 * x);
     else for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, n, x, out + 3 * x);
@@ -2913,7 +2915,7 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
                     if (f->best) { /* frames that disagree beyond the noise: keep the best-exposed one */
                         const uint32_t *b = f->best + 4 * p;
                         uint32_t bk = (b[3] >> (15 + 3 * c)) & 7, bv = b[c];
-                        uint32_t floor2 = (uint32_t)((((uint64_t)2 << 16 >> f->bits) * f->m_q8[bk]) >> f->shift);
+                        uint32_t floor2 = fuse_floor2(f, bk);
                         uint32_t diff = val > bv ? val - bv : bv - val;
                         if ((uint64_t)diff > (((uint64_t)bv * f->motion_q8) >> 8) + floor2) { val = bv; f->moved++; fl |= EP_FUSE_MOTION; }
                     }

@@ -24,25 +24,6 @@
 
 static double lum(const double *c) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
 
-/* A full-sphere float map from a file, or the built-in scene when path is NULL. */
-static float *map_load(const char *path, int *w, int *h)
-{
-    ep_image im;
-    float *m;
-    size_t i;
-    if (path) { if (load_hdr(path, &im)) return NULL; }
-    else {
-        im.px = malloc((size_t)512 * 256 * 3 * sizeof *im.px);
-        ep_image_init(&im, im.px, 512 * 256, 512, 256, EP_SPHERE);
-        scene_render(&im, 0);
-    }
-    m = malloc((size_t)im.w * im.h * 3 * sizeof *m);
-    for (i = 0; i < (size_t)im.w * im.h * 3; i++) m[i] = (float)ldexp(im.px[i], im.scale_log2);
-    *w = im.w; *h = im.h;
-    free(im.px);
-    return m;
-}
-
 /* One captured burst and what the core made of it. */
 typedef struct {
     sim_camera cam;
@@ -71,8 +52,6 @@ static int cap_calib(capture *c, int with_response)
     return n && ep_calib_parse(&c->cal, text, n, 0, &line, &why) == EP_OK;
 }
 
-static size_t fmt_stride(const capture *c) { return sim_stride(&c->cam); }
-
 static ep_err cap_fuse(capture *c, int motion)
 {
     uint32_t t_us[EP_MAX_FRAMES];
@@ -86,11 +65,11 @@ static ep_err cap_fuse(capture *c, int motion)
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
         size_t words = ep_fuse_burst_words(c->cal.lens.w, c->cam.nexp, c->cal.bits);
         uint32_t *bw = malloc(words * sizeof *bw);
-        e = ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, fmt_stride(c), bw, words);
+        e = ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, sim_stride(&c->cam), bw, words);
         free(bw);
         if (e != EP_OK) return e;
     }
-    else for (k = 0; k < c->cam.nexp; k++) if ((e = ep_fuse_frame(&c->fu, k, c->frames[k], fmt_stride(c))) != EP_OK) return e;
+    else for (k = 0; k < c->cam.nexp; k++) if ((e = ep_fuse_frame(&c->fu, k, c->frames[k], sim_stride(&c->cam))) != EP_OK) return e;
     return ep_fuse_end(&c->fu, NULL);
 }
 
@@ -194,9 +173,7 @@ static double twin_rho(const sim_camera *c, double th)
 static void twin_fuse(const capture *c, double *out)
 {
     int u, v, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32;
-    double tl = 0;
     unsigned k;
-    for (k = 0; k < c->cam.nexp; k++) if (c->cam.times[k] > tl) tl = c->cam.times[k];
     while (c->cal.response[lo] < 256) lo++; /* below 1/256 of full scale: noise */
     for (v = 0; v < PH; v++)
         for (u = 0; u < PW; u++) {
@@ -225,7 +202,6 @@ static void twin_fuse(const capture *c, double *out)
                 out[((size_t)v * PW + u) * 3 + ch] = den > 0 ? num / den / c->cam.gain : -1;
             }
         }
-    (void)tl;
 }
 
 /* One sensor pixel's channel fused on its own codes, in floating point (the burst path's
@@ -276,9 +252,23 @@ static void twin_burst(const capture *c, int taps, double *out)
 
 /* ---- the tests */
 
+static const char *const lens_names[4] = {"equidistant", "equisolid", "kannala-brandt", "ocam"};
+
+/* The default camera with lens model `model`, turned and off-centre, each model's parameters
+ * putting the horizon inside the 480-pixel height. */
+static void test_lens(sim_camera *cam, int model, double rot_deg, double cx, double cy)
+{
+    sim_default(cam);
+    cam->model = model;
+    cam->rot_deg = rot_deg; cam->cx = cx; cam->cy = cy;
+    if (model == EP_LENS_EQUISOLID) cam->f = 232 / (2 * sin(92.5 * M_PI / 360));
+    if (model == EP_LENS_KB) { cam->k[0] = -0.02; cam->k[1] = 0.003; cam->k[2] = -0.0004; cam->k[3] = 0.00002; cam->f = 150; }
+    if (model == EP_LENS_OCAM) { cam->ocam[0] = -150; cam->ocam[2] = 2.75e-3; cam->ocam[3] = -1e-7; cam->ocam[4] = 2e-10; } /* 90° near 236 px */
+}
+
 static void test_lens_twin(void)
 {
-    static const char *const names[] = {"equidistant", "equisolid", "kannala-brandt", "ocam"};
+    const char *const *names = lens_names;
     int model;
     for (model = 0; model < 4; model++) {
         char name[64];
@@ -287,12 +277,7 @@ static void test_lens_twin(void)
             capture *c = calloc(1, sizeof *c);
             double worst = 0;
             int i;
-            sim_default(&c->cam);
-            c->cam.model = model;
-            c->cam.rot_deg = 17.5; c->cam.cx = 322.25; c->cam.cy = 236.75;
-            if (model == EP_LENS_EQUISOLID) c->cam.f = 238 / (2 * sin(92.5 * M_PI / 360));
-            if (model == EP_LENS_KB) { c->cam.k[0] = -0.02; c->cam.k[1] = 0.003; c->cam.k[2] = -0.0004; c->cam.k[3] = 0.00002; c->cam.f = 150; }
-            if (model == EP_LENS_OCAM) { c->cam.ocam[0] = -150; c->cam.ocam[2] = 1.2e-3; c->cam.ocam[3] = -8e-7; c->cam.ocam[4] = 1.5e-9; }
+            test_lens(&c->cam, model, 17.5, 322.25, 236.75);
             c->cam.gain = 1;
             CHECK(cap_calib(c, 0));
             for (i = 0; i < 20000; i++) {
@@ -486,7 +471,7 @@ static void test_formats(const float *map, int mw, int mh)
 
 static void test_lens_chain(const float *map, int mw, int mh)
 {
-    static const char *const names[4] = {"equidistant", "equisolid", "kannala-brandt", "ocam"};
+    const char *const *names = lens_names;
     int model;
     for (model = 0; model < 4; model++) {
         char name[128];
@@ -494,13 +479,8 @@ static void test_lens_chain(const float *map, int mw, int mh)
         TEST(name) {
             capture *c = calloc(1, sizeof *c);
             double share, err;
-            sim_default(&c->cam);
-            c->cam.model = model;
-            c->cam.rot_deg = 40; c->cam.cx = 326.5; c->cam.cy = 233.25;
+            test_lens(&c->cam, model, 40, 326.5, 233.25);
             c->cam.vig[0] = -0.35; c->cam.vig[1] = 0.05; /* the rim sees 70% */
-            if (model == EP_LENS_EQUISOLID) c->cam.f = 232 / (2 * sin(92.5 * M_PI / 360));
-            if (model == EP_LENS_KB) { c->cam.k[0] = -0.02; c->cam.k[1] = 0.003; c->cam.k[2] = -0.0004; c->cam.k[3] = 0.00002; c->cam.f = 150; }
-            if (model == EP_LENS_OCAM) { c->cam.ocam[0] = -150; c->cam.ocam[2] = 2.75e-3; c->cam.ocam[3] = -1e-7; c->cam.ocam[4] = 2e-10; } /* 90° near 236 px */
             c->burst = 1; c->taps = 4;
             CHECK(cap_run(c, map, mw, mh, 0) == 0);
             err = probe_error_vs(c, &share, 1);
@@ -658,7 +638,7 @@ int main(int argc, char **argv)
 {
     const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
     int mw, mh, nmaps = 0, i;
-    float *scene = map_load(NULL, &mw, &mh);
+    float *scene = load_map(NULL, 512, &mw, &mh);
     double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS];
     static const struct { int method; unsigned n; const char *name; } lc[3] = {
         {EP_METHOD_PHARR, 64, "pharr 64"}, {EP_METHOD_Q2TREE, 63, "q2tree 63"}, {EP_METHOD_Q2TREE, 255, "q2tree 255"}};
@@ -695,7 +675,7 @@ int main(int argc, char **argv)
             if (len < 5 || strcmp(de->d_name + len - 4, ".hdr")) { i--; continue; }
             snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
             label = de->d_name;
-            if (!(map = map_load(path, &w, &h))) { i--; continue; }
+            if (!(map = load_map(path, 512, &w, &h))) { i--; continue; }
         } else { map = scene; w = mw; h = mh; }
         c = calloc(1, sizeof *c);
         sim_default(&c->cam);

@@ -206,17 +206,17 @@ static int parse_source(const char *s, sim_source *src)
     return 1;
 }
 
-/* A full-sphere map as float RGB: from a file, or the built-in scene. */
-static float *load_map(const char *path, int *w, int *h)
+float *load_map(const char *path, int scene_w, int *w, int *h)
 {
     ep_image im;
     float *m;
     size_t i;
     if (path) { if (load_hdr(path, &im)) return NULL; }
     else {
-        im.px = malloc((size_t)1024 * 512 * 3 * sizeof *im.px);
+        size_t n = (size_t)scene_w * (scene_w / 2);
+        im.px = malloc(n * 3 * sizeof *im.px);
         if (!im.px) { fail("out of memory"); return NULL; }
-        ep_image_init(&im, im.px, 1024 * 512, 1024, 512, EP_SPHERE);
+        ep_image_init(&im, im.px, n, (uint16_t)scene_w, (uint16_t)(scene_w / 2), EP_SPHERE);
         scene_render(&im, 0);
     }
     if (im.layout != EP_SPHERE) { free(im.px); fail("%s: the simulated camera needs a full-sphere map", path); return NULL; }
@@ -279,7 +279,7 @@ int cmd_sim(int argc, char **argv)
         if (load_text_calib(lens, &c, 0)) return 1;
         camera_from_lens(&cam, &c.lens);
     }
-    if (!(map = load_map(hdr, &mw, &mh))) return 1;
+    if (!(map = load_map(hdr, 1024, &mw, &mh))) return 1;
     if (auto_times) sim_auto_bracket(&cam, map, mw, mh);
     else sim_auto_gain(&cam, map, mw, mh, 1);
     for (k = 0; k < cam.nexp; k++) if (!(frames[k] = malloc(sim_stride(&cam) * cam.h))) return fail("out of memory");

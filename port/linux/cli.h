@@ -15,6 +15,9 @@ int write_file(const char *path, const void *data, size_t len);
 int write_hdr(const char *path, const ep_image *im);
 /* Loads a Radiance file into a freshly allocated image; prints why on failure. */
 int load_hdr(const char *path, ep_image *im);
+/* A full-sphere map as float RGB (malloc'ed): from a Radiance file, or with path NULL the
+ * built-in scene at scene_w x scene_w/2; prints why and returns NULL on failure. */
+float *load_map(const char *path, int scene_w, int *w, int *h);
 /* A whole number in [lo, hi]. */
 int parse_count(const char *s, long lo, long hi, long *out);
 

@@ -280,7 +280,8 @@ ep_err ep_image_init(ep_image *im, uint32_t *px, size_t cap_px, uint16_t w, uint
 #define Y_B 1211315u  /* 0.0722 · 2^24; the three sum to 2^24 exactly */
 
 /* Luminance times 2^24, exact (< 2^56). */
-static uint64_t luma_q24(const uint32_t *rgb) { return Y_R * (uint64_t)rgb[0] + Y_G * (uint64_t)rgb[1] + Y_B * (uint64_t)rgb[2]; }
+static uint64_t luma3_q24(uint32_t r, uint32_t g, uint32_t b) { return Y_R * (uint64_t)r + Y_G * (uint64_t)g + Y_B * (uint64_t)b; }
+static uint64_t luma_q24(const uint32_t *rgb) { return luma3_q24(rgb[0], rgb[1], rgb[2]); }
 
 uint32_t ep_luminance(const uint32_t rgb[3]) { return (uint32_t)((luma_q24(rgb) + 0x800000u) >> 24); }
 
@@ -2444,7 +2445,7 @@ int ep_lens_project(const ep_lens *l, uint32_t theta, uint32_t phi, int32_t *x_q
 
 /* ---- The remap table */
 
-size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps) { return (size_t)taps * pw * ph + sh + 1u + ph; }
+size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps) { return (size_t)(taps ? taps : 1) * pw * ph + sh + 1u + ph; }
 
 /* Photometric scale over vignetting for probe row v, Q16. */
 static uint32_t remap_row_gain(const ep_lens *l, int64_t rho, int64_t rho90)
@@ -2461,16 +2462,23 @@ static uint32_t remap_row_gain(const ep_lens *l, int64_t rho, int64_t rho90)
     return g > 0xFFFFFFFF ? 0xFFFFFFFFu : (uint32_t)g;
 }
 
-/* The tap of probe pixel p at radius rho (Q16 px) and azimuth phi, packed; *ok = 0 when the
- * point is off the sensor (or beyond the fov, rho < 0). *row gets the tap's top row. */
-static uint32_t remap_tap(const ep_remap *r, const ep_lens *l, int64_t rho, uint32_t phi, uint32_t p, uint16_t *row, int *ok)
+/* Where the point at radius rho (Q16 px) and azimuth phi falls on the sensor, Q16 px; 0 when it
+ * is off the sensor (or beyond the fov, rho < 0). */
+static int remap_point(const ep_remap *r, const ep_lens *l, int64_t rho, uint32_t phi, int64_t *x, int64_t *y)
 {
     uint32_t a = phi - l->rot;
-    int64_t x = l->cx_q16 + ((rho * ep_cos_q30(a)) >> 30), y = l->cy_q16 + ((rho * ep_sin_q30(a)) >> 30);
-    int64_t xmax = (int64_t)(r->sw - 1) << 16, ymax = (int64_t)(r->sh - 1) << 16;
+    *x = l->cx_q16 + ((rho * ep_cos_q30(a)) >> 30);
+    *y = l->cy_q16 + ((rho * ep_sin_q30(a)) >> 30);
+    return rho >= 0 && *x >= 0 && *y >= 0 && *x <= (int64_t)(r->sw - 1) << 16 && *y <= (int64_t)(r->sh - 1) << 16;
+}
+
+/* The tap of probe pixel p at radius rho and azimuth phi, packed; *ok = 0 off the sensor.
+ * *row gets the tap's top row. */
+static uint32_t remap_tap(const ep_remap *r, const ep_lens *l, int64_t rho, uint32_t phi, uint32_t p, uint16_t *row, int *ok)
+{
+    int64_t x, y;
     uint32_t fx, fy, x0, y0, one = 1u << r->frac_bits;
-    *ok = 0;
-    if (rho < 0 || x < 0 || y < 0 || x > xmax || y > ymax) return 0;
+    if (!(*ok = remap_point(r, l, rho, phi, &x, &y))) return 0;
     x0 = (uint32_t)(x >> 16); y0 = (uint32_t)(y >> 16);
     fx = (uint32_t)((x & 0xFFFF) + (1u << (15 - r->frac_bits))) >> (16 - r->frac_bits);
     fy = (uint32_t)((y & 0xFFFF) + (1u << (15 - r->frac_bits))) >> (16 - r->frac_bits);
@@ -2479,8 +2487,23 @@ static uint32_t remap_tap(const ep_remap *r, const ep_lens *l, int64_t rho, uint
     if (x0 >= r->sw - 1u) { x0 = r->sw - 2u; fx = one - 1; } /* the last column: lean on it */
     if (y0 >= r->sh - 1u) { y0 = r->sh - 2u; fy = one - 1; }
     *row = (uint16_t)y0;
-    *ok = 1;
     return p << (r->x_bits + 2 * r->frac_bits) | x0 << (2 * r->frac_bits) | fx << r->frac_bits | fy;
+}
+
+/* The nearest table: entry[p] = y << 16 | x of the sensor pixel nearest probe pixel p's centre,
+ * in probe order, or EP_REMAP_UNSEEN. */
+static void remap_nearest(ep_remap *r, const ep_lens *l)
+{
+    uint16_t u, v;
+    for (v = 0; v < r->ph; v++) {
+        int64_t rho = lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / r->ph)), x, y;
+        for (u = 0; u < r->pw; u++) {
+            uint32_t p = (uint32_t)v * r->pw + u, phi = (uint32_t)(((2ull * u + 1) << 31) / r->pw);
+            if (!remap_point(r, l, rho, phi, &x, &y)) { r->entry[p] = EP_REMAP_UNSEEN; r->unseen++; continue; }
+            r->entry[p] = (uint32_t)((y + 0x8000) >> 16) << 16 | (uint32_t)((x + 0x8000) >> 16);
+        }
+    }
+    r->count = (uint32_t)r->pw * r->ph - r->unseen;
 }
 
 ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words)
@@ -2489,7 +2512,7 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
     uint16_t u, v;
     unsigned pass, bits, side = taps == 16 ? 4 : taps == 4 ? 2 : 1, s, t;
     int64_t rho90;
-    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps != 1 && taps != 4 && taps != 16)) return EP_E_ARG;
+    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps > 1 && taps != 4 && taps != 16)) return EP_E_ARG;
     if (npx > EP_MAX_PROBE_PX || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return EP_E_RANGE;
     if (words < ep_remap_words(pw, ph, l->h, taps)) return EP_E_SPACE;
     memset(r, 0, sizeof *r);
@@ -2498,13 +2521,15 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
     r->x_bits = (uint8_t)bitlen64(l->w - 1u);
     bits = 32u - r->idx_bits - r->x_bits;
     r->frac_bits = (uint8_t)(bits / 2 > 8 ? 8 : bits / 2);
-    if (r->frac_bits < 2) return EP_E_RANGE; /* a probe and sensor this large need a wider entry */
+    if (taps && r->frac_bits < 2) return EP_E_RANGE; /* a probe and sensor this large need a wider entry */
     r->entry = work;
-    r->row_start = work + (size_t)taps * npx;
+    r->row_start = work + (size_t)(taps ? taps : 1) * npx;
     r->row_gain_q16 = r->row_start + l->h + 1;
     memset(r->row_start, 0, sizeof *r->row_start * (l->h + 1u));
     rho90 = lens_rho(l, 1u << 30);
     if (rho90 <= 0) rho90 = lens_rho(l, l->fov / 2);
+    for (v = 0; v < ph; v++) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
+    if (taps == EP_TAPS_NEAREST) { remap_nearest(r, l); return EP_OK; }
     /* pass 0 counts the entries of each tap row, pass 1 places them (a counting sort). With
      * four taps, each sits at the centre of a quarter of the probe pixel */
     for (pass = 0; pass < 2; pass++) {
@@ -2512,7 +2537,6 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
             int64_t rho[4];
             for (s = 0; s < side; s++) /* θ = (π/2)(v + (2s + 1)/(2 side))/ph, π/2 being 2^30 */
                 rho[s] = lens_rho(l, (uint32_t)(((2ull * side * v + 2 * s + 1) << 30) / (2ull * side * ph)));
-            if (pass == 0) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
             for (u = 0; u < pw; u++) {
                 uint32_t p = (uint32_t)v * pw + u;
                 int seen = 0;
@@ -2589,8 +2613,10 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
     for (z = 0; z <= zmax; z++)
         f->wlut[z] = (uint8_t)(z < lo || z > hi ? 0 : 1 + (FUSE_W_MAX - 1) * (z - lo < hi - z ? z - lo : hi - z) / ((hi - lo + 1) / 2));
     npx = (uint32_t)map->pw * map->ph;
-    memset(probe->px, 0, sizeof *probe->px * 3u * npx);
-    memset(wsum, 0, 3u * npx);
+    if (map->taps != EP_TAPS_NEAREST) { /* the nearest path writes every pixel and needs no sums */
+        memset(probe->px, 0, sizeof *probe->px * 3u * npx);
+        memset(wsum, 0, 3u * npx);
+    }
     if (flags) memset(flags, 0, npx);
     if (best) memset(best, 0, sizeof *best * 4u * npx);
     return EP_OK;
@@ -2601,6 +2627,13 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 #define EP_ALWAYS_INLINE static inline __attribute__((always_inline))
 #else
 #define EP_ALWAYS_INLINE static inline
+#endif
+
+/* Unrolls the loop over the three channels, so per-channel arrays stay in registers. */
+#if defined(__GNUC__) && (__GNUC__ >= 8 || defined(__clang__))
+#define EP_UNROLL _Pragma("GCC unroll 4")
+#else
+#define EP_UNROLL
 #endif
 
 /* The code values of pixel x of a row. */
@@ -2736,7 +2769,8 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * with a flag byte each (as words). */
 size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits)
 {
-    return (size_t)nframes * ((size_t)1 << bits) + 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
+    size_t tables = (size_t)nframes << bits, rows = 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
+    return tables + (rows > 2 * tables + 512 ? rows : 2 * tables + 512); /* the nearest path: 2 words an entry, and 2 x 256 reciprocals */
 }
 
 typedef struct {
@@ -2795,19 +2829,25 @@ EP_ALWAYS_INLINE uint8_t burst_pixel(burst_loop *L, uint8_t fmt, uint32_t n, uin
     return flags;
 }
 
+static void burst_loop_init(const ep_fuse *f, burst_loop *L, const uint32_t *gm)
+{
+    uint32_t k, nz = 1u << f->bits;
+    L->wlut = f->wlut; L->zmax = nz - 1; L->mid = nz / 2; L->ks = f->shortest; L->kl = f->longest;
+    L->motion = f->motion; L->motion_q8 = f->motion_q8; L->sat = L->dark = L->moved = 0;
+    for (k = 0; k < f->nframes; k++) {
+        L->gm[k] = gm + (size_t)k * nz;
+        L->floor2[k] = fuse_floor2(f, k);
+    }
+}
+
 /* Sensor pixels [x0, x1) of the row at row_off, fused into out (3 a pixel) and fl. */
 EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *const *frames, size_t row_off,
                                       uint32_t x0, uint32_t x1, const uint32_t *gm, uint32_t *out, uint8_t *fl)
 {
     burst_loop L;
-    uint32_t x, k, n = f->nframes, nz = 1u << f->bits;
-    L.wlut = f->wlut; L.zmax = nz - 1; L.mid = nz / 2; L.ks = f->shortest; L.kl = f->longest;
-    L.motion = f->motion; L.motion_q8 = f->motion_q8; L.sat = L.dark = L.moved = 0;
-    for (k = 0; k < n; k++) {
-        L.rows[k] = frames[k] + row_off;
-        L.gm[k] = gm + (size_t)k * nz;
-        L.floor2[k] = fuse_floor2(f, k);
-    }
+    uint32_t x, k, n = f->nframes;
+    burst_loop_init(f, &L, gm);
+    for (k = 0; k < n; k++) L.rows[k] = frames[k] + row_off;
     if (n == 3) for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, 3, x, out + 3 * x);
     else for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, n, x, out + 3 * x);
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
@@ -2832,6 +2872,142 @@ static void fuse_cache_row(ep_fuse *f, fuse_rows_cache *rc, const uint8_t *const
 #undef FUSE_SPAN
 }
 
+/* ---- Fusion of a whole burst at the nearest sensor pixel: the fast path */
+
+/* The exponent that brings every row's gain times 1/t_longest below 2^24 (see fuse_row_gain). */
+static int fuse_gain_exp(const ep_fuse *f)
+{
+    uint64_t gmax = 0;
+    uint16_t v;
+    for (v = 0; v < f->map->ph; v++) {
+        uint64_t g = (uint64_t)f->map->row_gain_q16[v] * f->time_unit_q16;
+        if (g > gmax) gmax = g;
+    }
+    return (int)bitlen64(gmax) - 24;
+}
+
+/* Probe row v's gain over 2^e, below 2^24: a fused value times it, >> 24, is the output. */
+static uint32_t fuse_row_gain(const ep_fuse *f, uint16_t v, int e)
+{
+    uint64_t g = (uint64_t)f->map->row_gain_q16[v] * f->time_unit_q16;
+    return (uint32_t)(e >= 0 ? g >> e : g << -e);
+}
+
+/* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift) << 8 | w(z), so a single 64-bit
+ * add sums a frame's numerator and its weight (their sum stays below 256, fuse_markers_fit).
+ * memcpy reads it from the word array without breaking C's aliasing rules; it compiles to loads. */
+EP_ALWAYS_INLINE uint64_t nearest_wg(const uint8_t *wg, uint32_t z) { uint64_t v; memcpy(&v, wg + 8 * (size_t)z, sizeof v); return v; }
+
+/* The general merge of one sensor pixel, which rejects frames that moved: out of line, so the
+ * fast loop keeps its registers. */
+static uint8_t nearest_motion(burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x, uint32_t out[3])
+{
+    uint32_t k;
+    for (k = 0; k < n; k++) L->rows[k] = fr[k] + off;
+    return burst_pixel(L, fmt, n, x, out);
+}
+
+/* The rare pixel where no frame exposed the channels in mask well: the shortest frame's value
+ * where it saturated, the longest one's where it was dark. */
+static uint8_t nearest_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off, uint32_t x, const uint32_t *gm, unsigned mask, uint32_t out[3])
+{
+    uint32_t zs[3], zl[3], c, zmax = (1u << f->bits) - 1;
+    uint8_t fl = 0;
+    fuse_fetch(f->format, zmax, fr[f->shortest] + off, x, zs);
+    fuse_fetch(f->format, zmax, fr[f->longest] + off, x, zl);
+    for (c = 0; c < 3; c++) {
+        if (!(mask >> c & 1)) continue;
+        if (zs[c] > zmax / 2) { out[c] = gm[((uint32_t)f->shortest << f->bits) + zs[c]]; fl |= EP_FUSE_SATURATED; f->saturated++; }
+        else { out[c] = gm[((uint32_t)f->longest << f->bits) + zl[c]]; fl |= EP_FUSE_DARK; f->dark++; }
+    }
+    return fl;
+}
+
+/* Every probe pixel from its one sensor pixel, fused on its own codes and scaled to the output
+ * at once (ep_fuse_end has only the luminance left). n is a constant where it is inlined; what
+ * the loop reads sits in locals, since a store through flags (bytes) could alias any field. */
+EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
+                                   const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *rowrecip)
+{
+    const uint32_t *entry = f->map->entry;
+    const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
+    uint32_t *px = f->probe->px, pw = f->map->pw, ph = f->map->ph, zmax = (1u << f->bits) - 1, dmax = n * FUSE_W_MAX, u, v, k, d;
+    uint32_t *luma = f->luma;
+    uint8_t *flags = f->flags;
+    int e = fuse_gain_exp(f);
+    burst_loop L;
+    burst_loop_init(f, &L, gm);
+    for (k = 0; k < n; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
+    for (v = 0; v < ph; v++) {
+        uint32_t mr = fuse_row_gain(f, (uint16_t)v, e), *o = px + 3 * pw * v, *lu = luma ? luma + pw * v : NULL;
+        const uint32_t *ent = entry + pw * v;
+        uint8_t *fo = flags ? flags + pw * v : NULL;
+        for (d = 0; d <= dmax; d++) rowrecip[d] = (uint32_t)(((uint64_t)recip[d] * mr + (1u << 23)) >> 24); /* the row's gain over Σw */
+        for (u = 0; u < pw; u++, o += 3) {
+            uint32_t sp = ent[u], x = sp & 0xFFFF, out[3], r0, r1, r2;
+            size_t off = (size_t)(sp >> 16) * stride;
+            uint8_t fl = 0;
+            if (sp == EP_REMAP_UNSEEN) { r0 = r1 = r2 = 0; }
+            else if (motion) {
+                fl = nearest_motion(&L, fmt, n, fr, off, x, out);
+                r0 = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
+                r1 = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
+                r2 = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+            } else {
+                uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
+                EP_UNROLL
+                for (k = 0; k < n; k++) {
+                    uint32_t z[3];
+                    fuse_fetch(fmt, zmax, fr[k] + off, x, z);
+                    s0 += nearest_wg(tab[k], z[0]); s1 += nearest_wg(tab[k], z[1]); s2 += nearest_wg(tab[k], z[2]);
+                }
+                r0 = (uint32_t)(((s0 >> 8) * rowrecip[s0 & 0xFF]) >> 32);
+                r1 = (uint32_t)(((s1 >> 8) * rowrecip[s1 & 0xFF]) >> 32);
+                r2 = (uint32_t)(((s2 >> 8) * rowrecip[s2 & 0xFF]) >> 32);
+                if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
+                    fl = nearest_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
+                    if (!(s0 & 0xFF)) r0 = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
+                    if (!(s1 & 0xFF)) r1 = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
+                    if (!(s2 & 0xFF)) r2 = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+                }
+            }
+            o[0] = r0; o[1] = r1; o[2] = r2;
+            if (lu) *lu++ = (uint32_t)((luma3_q24(r0, r1, r2) + 0x800000u) >> 24); /* ep_luminance, from registers */
+            if (fo) *fo++ = fl;
+        }
+    }
+    f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved; /* what the motion path counted */
+    f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
+}
+
+/* work: gm (frames · 2^bits words), the packed tables (twice that), 1/Σw and the row's gain over
+ * Σw (256 words each). */
+static void fuse_nearest(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
+{
+    uint32_t k, z, nz = 1u << f->bits, *recip = wg + 2 * (size_t)f->nframes * nz, *rowrecip = recip + 256;
+    for (k = 0; k < f->nframes; k++)
+        for (z = 0; z < nz; z++) {
+            uint64_t v = (uint64_t)f->wlut[z] * gm[k * nz + z] << 8 | f->wlut[z];
+            memcpy(wg + 2 * (k * nz + z), &v, sizeof v);
+        }
+    recip[0] = 0;
+    for (z = 1; z < 256; z++) recip[z] = (uint32_t)((0xFFFFFFFFull + z / 2) / z); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
+    f->burst = 2; /* the probe holds the output already */
+    if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
+        nearest_rows(f, f->format, f->nframes, f->motion, frames, stride, gm, wg, recip, rowrecip);
+        return;
+    }
+#define NEAREST(fmt) nearest_rows(f, fmt, 3, 0, frames, stride, gm, wg, recip, rowrecip)
+    switch (f->format) { /* the default burst of three without motion: one loop per format, so the fetches inline */
+    case EP_PIX_RGB888: NEAREST(EP_PIX_RGB888); break;
+    case EP_PIX_YUYV: NEAREST(EP_PIX_YUYV); break;
+    case EP_PIX_UYVY: NEAREST(EP_PIX_UYVY); break;
+    case EP_PIX_RGB565: NEAREST(EP_PIX_RGB565); break;
+    default: NEAREST(EP_PIX_RGB16); break;
+    }
+#undef NEAREST
+}
+
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words)
 {
     const ep_remap *r;
@@ -2844,8 +3020,11 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     fb = r->frac_bits; fmask = (1u << fb) - 1; xmask = (1u << r->x_bits) - 1; one = 1u << fb;
     nz = 1u << f->bits;
     gm = work;
+    f->burst = 1;
+    f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
     for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
         for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)(((uint64_t)f->g[z] * f->m_q8[k]) >> f->shift);
+    if (r->taps == EP_TAPS_NEAREST) { fuse_nearest(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
     rc.gm = gm;
     rc.val[0] = work + (size_t)f->nframes * nz;
     rc.val[1] = rc.val[0] + 3u * r->sw;
@@ -2853,8 +3032,6 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     rc.fl[1] = rc.fl[0] + r->sw;
     rc.row[0] = rc.row[1] = -1;
     rc.lo[0] = rc.lo[1] = rc.hi[0] = rc.hi[1] = 0;
-    f->burst = 1;
-    f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
     for (y = 0; y + 1u < r->sh; y++) {
         uint32_t x0 = 0xFFFFFFFFu, x1 = 0, b0 = r->row_start[y], b1 = r->row_start[y + 1];
         const uint32_t *v0, *v1;
@@ -2888,23 +3065,24 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
 ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
 {
     const ep_remap *r;
-    uint64_t gmax = 0;
     int e;
     uint16_t u, v;
+    uint32_t p, npx;
     if (!f || !f->map) return EP_E_ARG;
     r = f->map;
-    for (v = 0; v < r->ph; v++) {
-        uint64_t g = (uint64_t)r->row_gain_q16[v] * f->time_unit_q16;
-        if (g > gmax) gmax = g;
+    npx = (uint32_t)r->pw * r->ph;
+    if (f->burst == 2) { /* the nearest path wrote the output, and f->luma if it was set */
+        if (luma && luma != f->luma) for (p = 0; p < npx; p++) luma[p] = ep_luminance(f->probe->px + 3 * p);
+        return EP_OK;
     }
-    e = (int)bitlen64(gmax) - 24;
+    e = fuse_gain_exp(f);
     if (!f->burst) f->saturated = f->dark = f->moved = 0;
     for (v = 0; v < r->ph; v++) {
-        uint64_t g = (uint64_t)r->row_gain_q16[v] * f->time_unit_q16;
-        uint32_t mr = (uint32_t)(e >= 0 ? g >> e : g << -e); /* this row's gain, < 2^24 */
+        uint32_t mr = fuse_row_gain(f, v, e);
         for (u = 0; u < r->pw; u++) {
-            uint32_t p = (uint32_t)v * r->pw + u, c, *px = f->probe->px + 3 * p;
+            uint32_t c, *px;
             uint8_t fl = 0;
+            p = (uint32_t)v * r->pw + u; px = f->probe->px + 3 * p;
             for (c = 0; c < 3; c++) {
                 uint32_t ws = f->wsum[3 * p + c], val = px[c];
                 if (f->burst) val = ws ? (val + ws / 2) / ws : 0; /* the mean of the taps, each fused already */

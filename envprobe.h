@@ -501,7 +501,10 @@ void ep_calib_default(ep_calib *c);
  * catch the energy of a sun about one sensor pixel wide), each tap being
  * four sensor pixels. Sorted by the tap's top row, so frames can stream in line by line
  * (ep_fuse_rows). An entry packs (probe index, x, fx, fy) into 32 bits; fx, fy are the
- * bilinear fractions in frac_bits bits (what the index and x leave of the word, at most 8). */
+ * bilinear fractions in frac_bits bits (what the index and x leave of the word, at most 8).
+ * taps = EP_TAPS_NEAREST instead stores, in probe order, the one sensor pixel nearest each probe
+ * pixel's centre (y << 16 | x): the fast path of ep_fuse_burst, a point sample that aliases
+ * fine texture and small suns more than the taps do. */
 typedef struct {
     uint32_t *entry;      /* count entries, sorted by tap row */
     uint32_t *row_start;  /* sensor h + 1: the entries of tap row y are [row_start[y], row_start[y+1]) */
@@ -509,10 +512,13 @@ typedef struct {
     uint16_t pw, ph;      /* probe size (hemisphere layout) */
     uint16_t sw, sh;      /* sensor size */
     uint8_t idx_bits, x_bits, frac_bits;
-    uint8_t taps;         /* 1, 4 or 16 a probe pixel */
+    uint8_t taps;         /* 1, 4 or 16 a probe pixel, or EP_TAPS_NEAREST */
     uint32_t count;       /* entries: taps on the sensor */
     uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
 } ep_remap;
+
+#define EP_TAPS_NEAREST 0        /* taps: the nearest sensor pixel of each probe pixel's centre, the fast path */
+#define EP_REMAP_UNSEEN 0xFFFFFFFFu /* a nearest entry off the sensor */
 
 /* 32-bit words of work memory for a pw x ph probe from a sensor sh rows high. */
 size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps);
@@ -555,6 +561,8 @@ typedef struct {
     uint16_t motion_q8;       /* motion tolerance: relative disagreement that counts as motion, Q8.8 */
     uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end (sensor samples after ep_fuse_burst) */
     uint32_t time_unit_q16;   /* 1 / t_longest in s⁻¹, Q16.16 (scaled into the output exponent) */
+    uint32_t *luma;           /* optional (NULL), set after ep_fuse_begin: the nearest path of ep_fuse_burst
+                                 writes luminance here as it goes, and ep_fuse_end(f, f->luma) keeps it */
 } ep_fuse;
 
 enum { EP_FUSE_SATURATED = 1, EP_FUSE_DARK = 2, EP_FUSE_MOTION = 4 };
@@ -577,10 +585,12 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * apart), for ports that hold it in memory (V4L2 mmap buffers): each sensor pixel the taps
  * need is fused once on its own weights, Σ w g/t / Σ w over its codes, and only then
  * interpolated, so a probe pixel where a sun meets the sky takes each from the frames that
- * expose it. Works with 1, 4 or 16 taps. Motion rejection (f->motion) drops, pixel by pixel, the
+ * expose it. Works with 1, 4 or 16 taps, and with a nearest table (the fast path: about 90
+ * instructions a probe pixel for 3 RGB888 frames, rows scaled as they are written, luminance
+ * into f->luma if set, no division). Motion rejection (f->motion) drops, pixel by pixel, the
  * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
- * ep_fuse_burst_words(sensor w, frames, bits) words (a table per frame and two fused rows). */
+ * ep_fuse_burst_words(sensor w, frames, bits) words (tables per frame, two fused rows). */
 size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits);
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words);
 

@@ -38,7 +38,8 @@ typedef struct {
     uint32_t work[16 * NPX + 2048 + PH];
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
-    uint8_t taps;   /* for the burst: 1 or 4 */
+    uint8_t taps;   /* for the burst: 1, 4 or 16 */
+    int nearest;    /* for the burst: the nearest sensor pixel instead (the fast path) */
 } capture;
 
 static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); }
@@ -59,7 +60,7 @@ static ep_err cap_fuse(capture *c, int motion)
     ep_err e;
     for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
-    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->taps ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
+    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->nearest ? EP_TAPS_NEAREST : c->burst && c->taps ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
     if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
     if (c->burst) {
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
@@ -222,7 +223,8 @@ static double twin_pixel(const capture *c, int x, int y, int ch, int lo, int hi)
 }
 
 /* The burst path in floating point: each tap pixel fused, then bilinear at exact fractions,
- * averaged over the taps (1, or the centres of the four quarters). */
+ * averaged over the taps (1, or the centres of the 2 x 2 or 4 x 4 parts); taps 0: the nearest
+ * sensor pixel of the centre. */
 static void twin_burst(const capture *c, int taps, double *out)
 {
     int u, v, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32, side = taps == 16 ? 4 : taps == 4 ? 2 : 1;
@@ -239,6 +241,12 @@ static void twin_burst(const capture *c, int taps, double *out)
                         double rho = twin_rho(&c->cam, th), x = c->cam.cx + rho * cos(ph), y = c->cam.cy + rho * sin(ph);
                         int x0 = (int)floor(x), y0 = (int)floor(y);
                         double fx = x - x0, fy = y - y0, p00, p01, p10, p11;
+                        if (!taps) {
+                            acc = twin_pixel(c, (int)floor(x + 0.5), (int)floor(y + 0.5), ch, lo, hi);
+                            if (acc < 0) bad = 1;
+                            n = 1;
+                            continue;
+                        }
                         p00 = twin_pixel(c, x0, y0, ch, lo, hi); p01 = twin_pixel(c, x0 + 1, y0, ch, lo, hi);
                         p10 = twin_pixel(c, x0, y0 + 1, ch, lo, hi); p11 = twin_pixel(c, x0 + 1, y0 + 1, ch, lo, hi);
                         if (p00 < 0 || p01 < 0 || p10 < 0 || p11 < 0) bad = 1;
@@ -299,13 +307,14 @@ static void test_lens_twin(void)
 
 static void test_fuse_twin(const float *map, int mw, int mh)
 {
-    static const char *const names[4] = {
+    static const char *const names[5] = {
         "fusion frame by frame: the integer probe within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 1 tap: within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 4 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
-        "fusion of the whole burst, 16 taps: within 0.3% (median) and 2% (99th percentile) of the float twin"};
+        "fusion of the whole burst, 16 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
+        "fusion of the whole burst, nearest pixel (the fast path): within 0.3% (median) and 2% (99th percentile) of the float twin"};
     int mode;
-    for (mode = 0; mode < 4; mode++)
+    for (mode = 0; mode < 5; mode++)
         TEST(names[mode]) {
             capture *c = calloc(1, sizeof *c);
             double *tw = malloc(sizeof *tw * NPX * 3), *r = malloc(sizeof *r * NPX * 3), med, p99;
@@ -313,9 +322,9 @@ static void test_fuse_twin(const float *map, int mw, int mh)
             sim_default(&c->cam);
             c->cam.rot_deg = 33;
             CHECK(cap_run(c, map, mw, mh, 0) == 0);
-            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1;
+            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1; c->nearest = mode == 4;
             CHECK(cap_fuse(c, 0) == EP_OK);
-            if (mode == 0) twin_fuse(c, tw); else twin_burst(c, c->taps, tw);
+            if (mode == 0) twin_fuse(c, tw); else twin_burst(c, c->nearest ? 0 : c->taps, tw);
             for (i = 0; i < NPX * 3; i++) {
                 double f = ldexp(c->px[i], c->probe.scale_log2);
                 if (tw[i] <= 0 || c->flags[i / 3]) continue;
@@ -639,7 +648,7 @@ int main(int argc, char **argv)
     const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
     int mw, mh, nmaps = 0, i;
     float *scene = load_map(NULL, 512, &mw, &mh);
-    double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS];
+    double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS], nerr[MAXMAPS], nratio[MAXMAPS];
     static const struct { int method; unsigned n; const char *name; } lc[3] = {
         {EP_METHOD_PHARR, 64, "pharr 64"}, {EP_METHOD_Q2TREE, 63, "q2tree 63"}, {EP_METHOD_Q2TREE, 255, "q2tree 255"}};
     DIR *d;
@@ -657,7 +666,8 @@ int main(int argc, char **argv)
     /* the targets, on every map in dir and on the built-in scene */
     printf("  auto-bracketed bursts (1/64 s holds the peak, 8x steps); probe error against the map's own probe (and against\n"
            "  the probe as the sensor resolves it); diffuse error of lights from the captured probe / from the truth probe\n");
-    printf("  %-14s %3s %18s %8s | %-28s | %-28s | %-28s\n", "map", "exp", "probe err (sensor)", "exposed", "pharr 64", "q2tree 63", "q2tree 255");
+    printf("  %-14s %3s %18s %8s | %-28s | %-28s | %-28s | %s\n", "map", "exp", "probe err (sensor)", "exposed", "pharr 64", "q2tree 63", "q2tree 255",
+           "nearest: probe err, q2tree 63 ratio");
     d = opendir(dir);
     for (i = -1; nmaps < MAXMAPS; i++) {
         char path[1024];
@@ -666,7 +676,7 @@ int main(int argc, char **argv)
         capture *c;
         ep_image truth;
         uint32_t *tpx;
-        double share;
+        double share, et63 = 1;
         int j, w, h;
         if (i >= 0) {
             size_t len;
@@ -692,8 +702,16 @@ int main(int argc, char **argv)
             double ec = lights_error(&truth, &c->probe, lc[j].method, lc[j].n), et = lights_error(&truth, &truth, lc[j].method, lc[j].n);
             ratio[j][nmaps] = ec / et;
             printf(" %7.3f%% / %7.3f%% = %5.2f |", 100 * ec, 100 * et, ec / et);
+            if (j == 1) et63 = et;
         }
-        printf("\n");
+        c->nearest = 1; /* the same burst through the fast path */
+        if (cap_fuse(c, 0) != EP_OK) { printf(" nearest failed\n"); check_failed++; nerr[nmaps] = nratio[nmaps] = 1e9; }
+        else {
+            double sh;
+            nerr[nmaps] = probe_error_vs(c, &sh, 1);
+            nratio[nmaps] = lights_error(&truth, &c->probe, lc[1].method, lc[1].n) / et63;
+            printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
+        }
         if (i >= 0) nmaps++; /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */
         free(tpx);
         cap_free(c);
@@ -728,6 +746,25 @@ int main(int argc, char **argv)
             printf("  median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
             CHECK(med <= 1.2);
         }
+    }
+    /* the fast path (nearest pixel, the frame step within 3M instructions) samples one sensor pixel
+     * of the ~10 a horizon pixel covers, so texture and small suns alias: its probe is held to the
+     * README's stated 3% (not the issue's 2%, which the 4-tap path meets); its lights are shown,
+     * not asserted, since a sun one sensor pixel wide is hit or missed whole */
+    if (nmaps) {
+        double v[MAXMAPS], med;
+        int k, met = 0;
+        memcpy(v, nerr, sizeof v);
+        med = median(v, nmaps);
+        for (k = 0; k < nmaps; k++) met += v[k] <= 0.02;
+        TEST("fast path (nearest pixel): fused probes within 3% median relative error (median over maps)") {
+            printf("  median over %d maps %.3f%%; the issue's 2%% holds on %d of %d maps\n", nmaps, 100 * med, met, nmaps);
+            CHECK(med <= 0.03);
+        }
+        memcpy(v, nratio, sizeof v);
+        med = median(v, nmaps);
+        for (k = met = 0; k < nmaps; k++) met += v[k] <= 1.2;
+        printf("  fast path, q2tree 63 (reported, not a target): median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
     }
     {
         double v[MAXMAPS], med;

@@ -94,27 +94,31 @@ static uint8_t *load_frame(const char *path, const ep_lens *l, int *format)
 }
 
 /* Fuses frames into a freshly allocated pw x ph probe; prints the flags. taps 16, 4 or 1 fuses the
- * whole burst at once (ep_fuse_burst); taps 0 feeds it frame by frame, one tap (ep_fuse_frame). */
+ * whole burst at once (ep_fuse_burst), and so does EP_TAPS_NEAREST (0), the fast path; taps -1
+ * feeds it frame by frame, one tap (ep_fuse_frame). */
 static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
                        unsigned pw, unsigned ph, int motion, int taps, ep_image *probe)
 {
     ep_remap map;
     ep_fuse fu;
-    uint8_t t = (uint8_t)(taps ? taps : 1);
+    int stream = taps < 0;
+    uint8_t t = (uint8_t)(stream ? 1 : taps);
     size_t words = ep_remap_words((uint16_t)pw, (uint16_t)ph, cal->lens.h, t), npx = (size_t)pw * ph;
-    uint32_t *work = malloc(words * sizeof *work), *best = motion && !taps ? malloc(npx * 4 * sizeof *best) : NULL;
+    uint32_t *work = malloc(words * sizeof *work), *best = motion && stream ? malloc(npx * 4 * sizeof *best) : NULL;
     uint32_t times_us[EP_MAX_FRAMES];
     uint8_t *wsum = malloc(npx * 3);
     size_t stride = (size_t)cal->lens.w * (format == EP_PIX_RGB888 ? 3 : format == EP_PIX_RGB16 ? 6 : 2);
     unsigned k;
     ep_err e;
+    static const char *const how[17] = {[0] = "the whole burst, the nearest sensor pixel (the fast path)", [1] = "the whole burst, 1 tap",
+                                        [4] = "the whole burst, 4 taps a pixel", [16] = "the whole burst, 16 taps a pixel"};
     probe->px = malloc(npx * 3 * sizeof *probe->px);
-    if (!work || !wsum || !probe->px || (motion && !taps && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
+    if (!work || !wsum || !probe->px || (motion && stream && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
     for (k = 0; k < n; k++) times_us[k] = (uint32_t)(times[k] * 1e6 + 0.5) ? (uint32_t)(times[k] * 1e6 + 0.5) : 1;
     e = ep_image_init(probe, probe->px, npx, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE);
     if (e == EP_OK) e = ep_remap_build(&map, &cal->lens, (uint16_t)pw, (uint16_t)ph, t, work, words);
     if (e == EP_OK) e = ep_fuse_begin(&fu, &map, cal, (uint8_t)format, times_us, n, probe, wsum, NULL, best);
-    if (taps && e == EP_OK) {
+    if (!stream && e == EP_OK) {
         size_t bw;
         fu.motion = (uint8_t)motion; /* the burst path rejects motion pixel by pixel, without a buffer */
         bw = ep_fuse_burst_words(cal->lens.w, n, cal->bits);
@@ -122,13 +126,12 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
         e = bwork ? ep_fuse_burst(&fu, (const uint8_t *const *)frames, stride, bwork, bw) : EP_E_SPACE;
         free(bwork);
     }
-    else if (!taps) for (k = 0; k < n && e == EP_OK; k++) e = ep_fuse_frame(&fu, k, frames[k], stride);
+    else if (stream) for (k = 0; k < n && e == EP_OK; k++) e = ep_fuse_frame(&fu, k, frames[k], stride);
     if (e == EP_OK) e = ep_fuse_end(&fu, NULL);
     free(work); free(wsum); free(best);
     if (e != EP_OK) { free(probe->px); return fail("fusion: %s", ep_strerror(e)); }
     fprintf(stderr, "envprobe: fused %u frames into %ux%u (%s); %u probe pixels unseen; %s: %u saturated in every frame, %u dark in every frame, %u moved\n",
-            n, pw, ph, taps ? (taps == 16 ? "the whole burst, 16 taps a pixel" : taps == 4 ? "the whole burst, 4 taps a pixel" : "the whole burst, 1 tap") : "frame by frame, 1 tap",
-            map.unseen, taps ? "sensor samples" : "probe channels", fu.saturated, fu.dark, fu.moved);
+            n, pw, ph, stream ? "frame by frame, 1 tap" : how[t], map.unseen, stream ? "probe channels" : "sensor samples", fu.saturated, fu.dark, fu.moved);
     return 0;
 }
 
@@ -354,8 +357,9 @@ int cmd_fuse(int argc, char **argv)
         else if (!strcmp(argv[i], "--taps") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "1")) taps = 1; else if (!strcmp(argv[i], "4")) taps = 4; else if (!strcmp(argv[i], "16")) taps = 16;
-            else return fail("--taps is 1, 4 or 16, not '%s'", argv[i]);
-        } else if (!strcmp(argv[i], "--stream")) taps = 0;
+            else if (!strcmp(argv[i], "nearest")) taps = EP_TAPS_NEAREST;
+            else return fail("--taps is 1, 4, 16 or nearest, not '%s'", argv[i]);
+        } else if (!strcmp(argv[i], "--stream")) taps = -1;
         else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] == '-') return fail("fuse: unknown option '%s' (see --help)", argv[i]);
         else if (n == EP_MAX_FRAMES) return fail("fuse: at most %d frames", EP_MAX_FRAMES);

@@ -177,7 +177,7 @@ size: | deps-check
 	@echo "core (envprobe.c), Cortex-A8 -O2:"; arm-linux-gnueabihf-size $(BUILD)/size/core-a8.o | tail -n 1
 	@echo "default static context (360x90 probe + Pharr CDFs + 256 lights), bss bytes on Cortex-M3:"
 	@arm-none-eabi-size $(BUILD)/size/ctx-m3.o | tail -n 1
-	@echo "N900 capture (640x480 UYVY bursts fused whole into 360x90, 4 taps, flags, motion rejection; frames in the V4L2 buffers), bss on Cortex-A8:"
+	@echo "N900 capture (640x480 UYVY bursts fused whole into 360x90 by area, flags, motion rejection; frames in the V4L2 buffers), bss on Cortex-A8:"
 	@arm-linux-gnueabihf-size $(BUILD)/size/ctx-n900.o | tail -n 1
 	@echo "microcontroller capture (320x240 RGB565 lines into 180x45), bss on Cortex-M3 (the target: 160 KiB = 163840):"
 	@arm-none-eabi-size $(BUILD)/size/ctx-mcu-capture.o | tail -n 1

@@ -2445,7 +2445,7 @@ int ep_lens_project(const ep_lens *l, uint32_t theta, uint32_t phi, int32_t *x_q
 
 /* ---- The remap table */
 
-size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps) { return (size_t)(taps ? taps : 1) * pw * ph + sh + 1u + ph; }
+size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps) { return (size_t)(taps == 0 || taps == EP_TAPS_AREA ? 1 : taps) * pw * ph + sh + 1u + ph; }
 
 /* Photometric scale over vignetting for probe row v, Q16. */
 static uint32_t remap_row_gain(const ep_lens *l, int64_t rho, int64_t rho90)
@@ -2506,15 +2506,87 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
     r->count = (uint32_t)r->pw * r->ph - r->unseen;
 }
 
+size_t ep_remap_area_words(uint16_t pw, uint16_t ph, uint16_t sw, uint16_t sh)
+{
+    size_t npx = (size_t)pw * ph;
+    return npx + sh + 1u + ph + sh + npx + ph + 1u + (size_t)sw * sh;
+}
+
+/* The area part. Each sensor pixel's footprint goes to probe coordinates: its centre's φ from
+ * its azimuth, θ by ρ against the rows' edge radii (the lens's ρ(θ) rises; linear between edges),
+ * and a pixel's width around it. Its value is then shared among the probe pixels the footprint
+ * overlaps, by overlap (a box filter; Q8 weights, 7-bit fractions, at most 2 x 2, so a footprint
+ * wider than a probe pixel counts as one), so every probe pixel's weight sum follows the area
+ * the sensor covers of it, unlike a count of the pixel centres inside it; area_w[p] keeps that
+ * sum. Entries pack p << 16 | wrap << 14 | fu << 7 | fv (wrap: u is the last column).
+ * Pixels past the horizon, or that would push a sum past EP_AREA_MAX pixels' worth, are skipped. */
+static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *edge)
+{
+    uint32_t npx = (uint32_t)r->pw * r->ph, y, x, v, total = 0, wmax = EP_AREA_MAX * 256u;
+    int64_t e;
+    for (v = 0; v <= r->ph; v++) { /* ρ at row v's top edge, θ = (π/2) v / ph, Q16 px */
+        e = lens_rho(l, (uint32_t)(((uint64_t)v << 30) / r->ph));
+        edge[v] = e < 0 ? 0xFFFFFFFFu : e > 0xFFFFFFFE ? 0xFFFFFFFEu : (uint32_t)e;
+    }
+    for (v = 1; v <= r->ph; v++) if (edge[v] <= edge[v - 1]) edge[v] = edge[v - 1] + 1; /* a lens that folds back: keep it rising */
+    memset(r->area_w, 0, sizeof *r->area_w * npx);
+    r->row_start[0] = 0;
+    for (y = 0; y < r->sh; y++) {
+        int64_t dy = ((int64_t)y << 16) - l->cy_q16;
+        uint32_t x0 = r->sw, x1 = 0;
+        for (x = 0; x < r->sw; x++) { /* the span below the horizon */
+            int64_t dx = ((int64_t)x << 16) - l->cx_q16;
+            if (ep_isqrt64((uint64_t)(dx * dx + dy * dy)) < edge[r->ph]) { if (x0 == r->sw) x0 = x; x1 = x + 1; }
+        }
+        r->row_x0[y] = x0;
+        for (x = x0; x < x1; x++) {
+            int64_t dx = ((int64_t)x << 16) - l->cx_q16, uq, vq;
+            uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = r->ph, u0, v0, fu, fv, w[4], q[4], k, wrap;
+            uint32_t phi = ep_atan2((int32_t)(dy >> 4), (int32_t)(dx >> 4)) + l->rot; /* >> 4: within atan2's range */
+            if (rho >= edge[r->ph]) { r->area_idx[total++] = EP_REMAP_UNSEEN; continue; }
+            while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (edge[m] <= rho) lo = m; else hi = m; } /* edge[lo] <= ρ < edge[lo + 1] */
+            {   /* the pixel's footprint, one pixel wide, in probe units (Q16): φ from its centre ± 1/(2ρ), θ ± half a pixel */
+                int64_t de = (int64_t)edge[lo + 1] - edge[lo], half = 1 << 15, pu, pv;
+                int64_t uc = (int64_t)(((uint64_t)phi * r->pw) >> 16), vc = ((int64_t)lo << 16) + (((int64_t)(rho - edge[lo]) << 16) / de);
+                int64_t hu = rho ? (int64_t)(((((uint64_t)r->pw << 32) / rho) * 5215) >> 16) : half; /* pw / (4π ρ): 5215 = 2^16 / 4π */
+                int64_t hv = ((int64_t)1 << 31) / de;
+                if (hu > half) hu = half; /* a footprint wider than a probe pixel (near the zenith): its centre's two */
+                if (hv > half) hv = half;
+                uq = uc - hu; vq = vc - hv;
+                if (uq < 0) uq += (int64_t)r->pw << 16;
+                if (vq < 0) vq = 0;
+                u0 = (uint32_t)(uq >> 16); v0 = (uint32_t)(vq >> 16);
+                pu = (uq & 0xFFFF) + 2 * hu - 65536; /* how far the footprint reaches past the next column's edge */
+                pv = (vq & 0xFFFF) + 2 * hv - 65536;
+                fu = pu > 0 ? (uint32_t)((pu << 7) / (2 * hu)) : 0; /* that share, Q7 */
+                fv = pv > 0 ? (uint32_t)((pv << 7) / (2 * hv)) : 0;
+                if (fu > 127) fu = 127;
+                if (fv > 127) fv = 127;
+                if (u0 >= r->pw) u0 -= r->pw;
+                if (v0 >= r->ph - 1u) { v0 = r->ph - 1u; fv = 0; }
+            }
+            wrap = u0 == r->pw - 1u;
+            q[0] = v0 * r->pw + u0; q[1] = wrap ? q[0] + 1 - r->pw : q[0] + 1; q[2] = q[0] + r->pw; q[3] = q[1] + r->pw;
+            w[0] = ((128 - fu) * (128 - fv)) >> 6; w[1] = (fu * (128 - fv)) >> 6; w[2] = ((128 - fu) * fv) >> 6; w[3] = (fu * fv) >> 6;
+            for (k = 0; k < 4; k++) if (w[k] && r->area_w[q[k]] + w[k] > wmax) break;
+            if (k < 4) { r->area_idx[total++] = EP_REMAP_UNSEEN; continue; }
+            for (k = 0; k < 4; k++) if (w[k]) r->area_w[q[k]] += w[k];
+            r->area_idx[total++] = q[0] << 16 | wrap << 14 | fu << 7 | fv;
+        }
+        r->row_start[y + 1] = total;
+    }
+    r->count = total;
+}
+
 ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words)
 {
     uint32_t npx = (uint32_t)pw * ph, y, total = 0;
     uint16_t u, v;
     unsigned pass, bits, side = taps == 16 ? 4 : taps == 4 ? 2 : 1, s, t;
     int64_t rho90;
-    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps > 1 && taps != 4 && taps != 16)) return EP_E_ARG;
+    if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps > 2 && taps != 4 && taps != 16)) return EP_E_ARG;
     if (npx > EP_MAX_PROBE_PX || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return EP_E_RANGE;
-    if (words < ep_remap_words(pw, ph, l->h, taps)) return EP_E_SPACE;
+    if (words < (taps == EP_TAPS_AREA ? ep_remap_area_words(pw, ph, l->w, l->h) : ep_remap_words(pw, ph, l->h, taps))) return EP_E_SPACE;
     memset(r, 0, sizeof *r);
     r->pw = pw; r->ph = ph; r->sw = l->w; r->sh = l->h; r->taps = taps;
     r->idx_bits = (uint8_t)bitlen64(npx - 1);
@@ -2523,13 +2595,21 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
     r->frac_bits = (uint8_t)(bits / 2 > 8 ? 8 : bits / 2);
     if (taps && r->frac_bits < 2) return EP_E_RANGE; /* a probe and sensor this large need a wider entry */
     r->entry = work;
-    r->row_start = work + (size_t)(taps ? taps : 1) * npx;
+    r->row_start = work + (size_t)(taps == 0 || taps == EP_TAPS_AREA ? 1 : taps) * npx;
     r->row_gain_q16 = r->row_start + l->h + 1;
     memset(r->row_start, 0, sizeof *r->row_start * (l->h + 1u));
     rho90 = lens_rho(l, 1u << 30);
     if (rho90 <= 0) rho90 = lens_rho(l, l->fov / 2);
     for (v = 0; v < ph; v++) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
-    if (taps == EP_TAPS_NEAREST) { remap_nearest(r, l); return EP_OK; }
+    if (taps == EP_TAPS_NEAREST || taps == EP_TAPS_AREA) remap_nearest(r, l);
+    if (taps == EP_TAPS_AREA) {
+        if (npx > 65535u) return EP_E_RANGE; /* an area entry holds the probe index in 16 bits */
+        r->row_x0 = r->row_gain_q16 + ph;
+        r->area_w = r->row_x0 + l->h;
+        r->area_idx = r->area_w + npx + ph + 1u;
+        remap_area(r, l, r->area_idx - (ph + 1u));
+    }
+    if (taps == EP_TAPS_NEAREST || taps == EP_TAPS_AREA) return EP_OK;
     /* pass 0 counts the entries of each tap row, pass 1 places them (a counting sort). With
      * four taps, each sits at the centre of a quarter of the probe pixel */
     for (pass = 0; pass < 2; pass++) {
@@ -2923,56 +3003,125 @@ static uint8_t nearest_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off
     return fl;
 }
 
-/* Every probe pixel from its one sensor pixel, fused on its own codes and scaled to the output
- * at once (ep_fuse_end has only the luminance left). n is a constant where it is inlined; what
- * the loop reads sits in locals, since a store through flags (bytes) could alias any field. */
-EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
+/* One sensor pixel (x of the row at off) fused on its own codes into r[3], times the gain mr/2^24:
+ * rtab[Σw] is mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself). */
+EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
+                                  const uint8_t *const *tab, size_t off, uint32_t x, const uint32_t *rtab, uint32_t mr,
+                                  const uint32_t *gm, uint32_t r[3])
+{
+    uint32_t out[3], k, zmax = (1u << f->bits) - 1;
+    uint8_t fl = 0;
+    if (motion) {
+        fl = nearest_motion(L, fmt, n, fr, off, x, out);
+        r[0] = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
+        r[1] = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
+        r[2] = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+    } else {
+        uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
+        EP_UNROLL
+        for (k = 0; k < n; k++) {
+            uint32_t z[3];
+            fuse_fetch(fmt, zmax, fr[k] + off, x, z);
+            s0 += nearest_wg(tab[k], z[0]); s1 += nearest_wg(tab[k], z[1]); s2 += nearest_wg(tab[k], z[2]);
+        }
+        r[0] = (uint32_t)(((s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
+        r[1] = (uint32_t)(((s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
+        r[2] = (uint32_t)(((s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
+        if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
+            fl = nearest_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
+            if (!(s0 & 0xFF)) r[0] = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
+            if (!(s1 & 0xFF)) r[1] = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
+            if (!(s2 & 0xFF)) r[2] = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+        }
+    }
+    return fl;
+}
+
+/* The frames and each frame's packed table, in locals of the caller. */
+static void nearest_setup(const ep_fuse *f, const uint8_t *const *frames, const uint32_t *wg, const uint8_t **fr, const uint8_t **tab)
+{
+    uint32_t k;
+    for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
+}
+
+/* Adds w·v / 2^8 to probe pixel q's sums, rounded (the darkest well-exposed values are above 2^9,
+ * so the rounding stays under 0.1% once a pixel's contributions are averaged). */
+EP_ALWAYS_INLINE void area_add(uint32_t *px, uint32_t q, uint32_t w, const uint32_t v[3])
+{
+    px[3 * q] += (w * (uint64_t)v[0] + 128) >> 8;
+    px[3 * q + 1] += (w * (uint64_t)v[1] + 128) >> 8;
+    px[3 * q + 2] += (w * (uint64_t)v[2] + 128) >> 8;
+}
+
+/* An area table's first pass: every sensor pixel below the horizon fused and splatted onto its
+ * 2 x 2 probe pixels (a pixel's weights sum to at most EP_AREA_MAX · 2^8 and each value is below
+ * 2^32 / 31, so its sums stay below 2^32), flags or'ed in. */
+EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
+                                const uint32_t *gm, const uint32_t *wg, const uint32_t *recip)
+{
+    const ep_remap *m = f->map;
+    const uint32_t *idx = m->area_idx;
+    const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
+    uint32_t *px = f->probe->px, y, i, pw = m->pw;
+    uint8_t *flags = f->flags;
+    burst_loop L;
+    burst_loop_init(f, &L, gm);
+    nearest_setup(f, frames, wg, fr, tab);
+    for (y = 0; y < m->sh; y++) {
+        size_t off = (size_t)y * stride;
+        uint32_t x = m->row_x0[y], end = m->row_start[y + 1];
+        for (i = m->row_start[y]; i < end; i++, x++) {
+            uint32_t en = idx[i], v[3], q0, q1, fu, fv;
+            uint8_t fl;
+            if (en == EP_REMAP_UNSEEN) continue;
+            fl = fuse_one(f, &L, fmt, n, motion, fr, tab, off, x, recip, 1u << 24, gm, v);
+            q0 = en >> 16; q1 = en & (1u << 14) ? q0 + 1 - pw : q0 + 1; fu = (en >> 7) & 127; fv = en & 127;
+            area_add(px, q0, ((128 - fu) * (128 - fv)) >> 6, v);
+            if (fu) area_add(px, q1, (fu * (128 - fv)) >> 6, v);
+            if (fv) { area_add(px, q0 + pw, ((128 - fu) * fv) >> 6, v); if (fu) area_add(px, q1 + pw, (fu * fv) >> 6, v); }
+            if (fl && flags) { flags[q0] |= fl; flags[q1] |= fl; if (fv) { flags[q0 + pw] |= fl; flags[q1 + pw] |= fl; } }
+        }
+    }
+    f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
+}
+
+/* Every probe pixel to the output: with an area table the mean of its sensor pixels, otherwise
+ * (or where none fell) its nearest sensor pixel fused, each scaled by its row's gain at once, so
+ * ep_fuse_end has nothing left (luminance goes to f->luma as it is written). n is a constant
+ * where it is inlined; what the loop reads sits in locals, since a store through flags (bytes)
+ * could alias any field. */
+EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, int area, const uint8_t *const *frames, size_t stride,
                                    const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *rowrecip)
 {
     const uint32_t *entry = f->map->entry;
     const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
-    uint32_t *px = f->probe->px, pw = f->map->pw, ph = f->map->ph, zmax = (1u << f->bits) - 1, dmax = n * FUSE_W_MAX, u, v, k, d;
+    uint32_t *px = f->probe->px, pw = f->map->pw, ph = f->map->ph, dmax = n * FUSE_W_MAX, u, v, d;
     uint32_t *luma = f->luma;
     uint8_t *flags = f->flags;
     int e = fuse_gain_exp(f);
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    for (k = 0; k < n; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
+    nearest_setup(f, frames, wg, fr, tab);
     for (v = 0; v < ph; v++) {
         uint32_t mr = fuse_row_gain(f, (uint16_t)v, e), *o = px + 3 * pw * v, *lu = luma ? luma + pw * v : NULL;
         const uint32_t *ent = entry + pw * v;
+        const uint32_t *aw = area ? f->map->area_w + pw * v : NULL;
         uint8_t *fo = flags ? flags + pw * v : NULL;
-        for (d = 0; d <= dmax; d++) rowrecip[d] = (uint32_t)(((uint64_t)recip[d] * mr + (1u << 23)) >> 24); /* the row's gain over Σw */
+        for (d = 0; d <= dmax; d++) rowrecip[d] = (uint32_t)(((uint64_t)recip[d] * mr + (1u << 23)) >> 24); /* the row's gain over Σw, or over a count */
         for (u = 0; u < pw; u++, o += 3) {
-            uint32_t sp = ent[u], x = sp & 0xFFFF, out[3], r0, r1, r2;
-            size_t off = (size_t)(sp >> 16) * stride;
+            uint32_t sp = ent[u], r[3];
             uint8_t fl = 0;
-            if (sp == EP_REMAP_UNSEEN) { r0 = r1 = r2 = 0; }
-            else if (motion) {
-                fl = nearest_motion(&L, fmt, n, fr, off, x, out);
-                r0 = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
-                r1 = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
-                r2 = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
-            } else {
-                uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
-                EP_UNROLL
-                for (k = 0; k < n; k++) {
-                    uint32_t z[3];
-                    fuse_fetch(fmt, zmax, fr[k] + off, x, z);
-                    s0 += nearest_wg(tab[k], z[0]); s1 += nearest_wg(tab[k], z[1]); s2 += nearest_wg(tab[k], z[2]);
+            if (area && aw[u]) { /* the weighted mean of the sensor pixels splatted here */
+                unsigned c;
+                for (c = 0; c < 3; c++) {
+                    uint64_t mean = ((uint64_t)o[c] << 8) / aw[u]; /* below 2^32 / 31 */
+                    r[c] = (uint32_t)((mean * mr) >> 24);
                 }
-                r0 = (uint32_t)(((s0 >> 8) * rowrecip[s0 & 0xFF]) >> 32);
-                r1 = (uint32_t)(((s1 >> 8) * rowrecip[s1 & 0xFF]) >> 32);
-                r2 = (uint32_t)(((s2 >> 8) * rowrecip[s2 & 0xFF]) >> 32);
-                if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
-                    fl = nearest_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
-                    if (!(s0 & 0xFF)) r0 = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
-                    if (!(s1 & 0xFF)) r1 = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
-                    if (!(s2 & 0xFF)) r2 = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
-                }
-            }
-            o[0] = r0; o[1] = r1; o[2] = r2;
-            if (lu) *lu++ = (uint32_t)((luma3_q24(r0, r1, r2) + 0x800000u) >> 24); /* ep_luminance, from registers */
+                if (fo) fl = *fo; /* what area_rows or'ed in */
+            } else if (sp == EP_REMAP_UNSEEN) r[0] = r[1] = r[2] = 0;
+            else fl = fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r);
+            o[0] = r[0]; o[1] = r[1]; o[2] = r[2];
+            if (lu) *lu++ = (uint32_t)((luma3_q24(r[0], r[1], r[2]) + 0x800000u) >> 24); /* ep_luminance, from registers */
             if (fo) *fo++ = fl;
         }
     }
@@ -2993,11 +3142,23 @@ static void fuse_nearest(ep_fuse *f, const uint8_t *const *frames, size_t stride
     recip[0] = 0;
     for (z = 1; z < 256; z++) recip[z] = (uint32_t)((0xFFFFFFFFull + z / 2) / z); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
     f->burst = 2; /* the probe holds the output already */
-    if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
-        nearest_rows(f, f->format, f->nframes, f->motion, frames, stride, gm, wg, recip, rowrecip);
+    if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
+        if (f->motion || f->nframes != 3) area_rows(f, f->format, f->nframes, f->motion, frames, stride, gm, wg, recip);
+        else switch (f->format) {
+        case EP_PIX_RGB888: area_rows(f, EP_PIX_RGB888, 3, 0, frames, stride, gm, wg, recip); break;
+        case EP_PIX_YUYV: area_rows(f, EP_PIX_YUYV, 3, 0, frames, stride, gm, wg, recip); break;
+        case EP_PIX_UYVY: area_rows(f, EP_PIX_UYVY, 3, 0, frames, stride, gm, wg, recip); break;
+        case EP_PIX_RGB565: area_rows(f, EP_PIX_RGB565, 3, 0, frames, stride, gm, wg, recip); break;
+        default: area_rows(f, EP_PIX_RGB16, 3, 0, frames, stride, gm, wg, recip); break;
+        }
+        nearest_rows(f, f->format, f->nframes, f->motion, 1, frames, stride, gm, wg, recip, rowrecip);
         return;
     }
-#define NEAREST(fmt) nearest_rows(f, fmt, 3, 0, frames, stride, gm, wg, recip, rowrecip)
+    if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
+        nearest_rows(f, f->format, f->nframes, f->motion, 0, frames, stride, gm, wg, recip, rowrecip);
+        return;
+    }
+#define NEAREST(fmt) nearest_rows(f, fmt, 3, 0, 0, frames, stride, gm, wg, recip, rowrecip)
     switch (f->format) { /* the default burst of three without motion: one loop per format, so the fetches inline */
     case EP_PIX_RGB888: NEAREST(EP_PIX_RGB888); break;
     case EP_PIX_YUYV: NEAREST(EP_PIX_YUYV); break;
@@ -3024,7 +3185,7 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
     for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
         for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)(((uint64_t)f->g[z] * f->m_q8[k]) >> f->shift);
-    if (r->taps == EP_TAPS_NEAREST) { fuse_nearest(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
+    if (r->taps == EP_TAPS_NEAREST || r->taps == EP_TAPS_AREA) { fuse_nearest(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
     rc.gm = gm;
     rc.val[0] = work + (size_t)f->nframes * nz;
     rc.val[1] = rc.val[0] + 3u * r->sw;

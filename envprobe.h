@@ -504,7 +504,11 @@ void ep_calib_default(ep_calib *c);
  * bilinear fractions in frac_bits bits (what the index and x leave of the word, at most 8).
  * taps = EP_TAPS_NEAREST instead stores, in probe order, the one sensor pixel nearest each probe
  * pixel's centre (y << 16 | x): the fast path of ep_fuse_burst, a point sample that aliases
- * fine texture and small suns more than the taps do. */
+ * fine texture and small suns more than the taps do. taps = EP_TAPS_AREA adds, for every sensor
+ * pixel below the horizon, where its centre falls among the probe pixels: ep_fuse_burst splats
+ * each fused sensor pixel onto the 2 x 2 probe pixels around it with bilinear weights and divides
+ * by the weights' sum (the nearest pixel where none fell), which keeps texture's mean and a small
+ * sun's energy. The probe must have fewer than 65536 pixels. */
 typedef struct {
     uint32_t *entry;      /* count entries, sorted by tap row */
     uint32_t *row_start;  /* sensor h + 1: the entries of tap row y are [row_start[y], row_start[y+1]) */
@@ -515,13 +519,22 @@ typedef struct {
     uint8_t taps;         /* 1, 4 or 16 a probe pixel, or EP_TAPS_NEAREST */
     uint32_t count;       /* entries: taps on the sensor */
     uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
+    uint32_t *area_idx;   /* EP_TAPS_AREA: per sensor row y, from x = row_x0[y], the probe pixel each sensor
+                             pixel falls in (EP_REMAP_UNSEEN: none); row y's are [row_start[y], row_start[y+1]) */
+    uint32_t *row_x0;     /* EP_TAPS_AREA: sh words */
+    uint32_t *area_w;     /* EP_TAPS_AREA: per probe pixel, its splat weights' sum, Q8 (0: entry[p], the nearest) */
 } ep_remap;
 
 #define EP_TAPS_NEAREST 0        /* taps: the nearest sensor pixel of each probe pixel's centre, the fast path */
-#define EP_REMAP_UNSEEN 0xFFFFFFFFu /* a nearest entry off the sensor */
+#define EP_TAPS_AREA 2           /* taps: every sensor pixel into the probe pixel it falls in (a box filter) */
+#define EP_AREA_MAX 30           /* sensor pixels' worth of weight one probe pixel takes at most (its sums stay in 40 bits) */
+#define EP_REMAP_UNSEEN 0xFFFFFFFFu /* a nearest entry off the sensor, or a sensor pixel no probe pixel takes */
 
 /* 32-bit words of work memory for a pw x ph probe from a sensor sh rows high. */
 size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sh, uint8_t taps);
+
+/* The same for an EP_TAPS_AREA table, which holds a word for each sensor pixel below the horizon. */
+size_t ep_remap_area_words(uint16_t pw, uint16_t ph, uint16_t sw, uint16_t sh);
 
 /* Builds the table once per calibration, in O(taps·pw·ph + sh). */
 ep_err ep_remap_build(ep_remap *r, const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words);

@@ -1,10 +1,11 @@
 /* The capture step under callgrind (instructions repeat exactly) and on the clock:
- *   bench_capture --stage nearest|fuse|burst1|burst4|burst16|paper [--format F] [--probe WxH]   one measured run
+ *   bench_capture --stage nearest|area|fuse|burst1|burst4|burst16|paper [--format F] [--probe WxH]   one measured run
  *   bench_capture                                                  wall-clock medians
  * fuse: the frame step as the device runs it (a 3 x 640 x 480 burst fused at remap into the
  * polar probe, with luminance), frame by frame with one tap; burst1, burst4: the whole burst at
  * once, each tap pixel fused on its own, with 1 or 4 taps a probe pixel; nearest: the whole burst,
- * each probe pixel fused from its nearest sensor pixel (the fast path). paper: the paper's order, every sensor pixel fused into an
+ * each probe pixel fused from its nearest sensor pixel (the fast path); area: every sensor pixel
+ * below the horizon fused and averaged into its probe pixel. paper: the paper's order, every sensor pixel fused into an
  * HDR frame and that frame remapped (the same lookup tables and the same bilinear taps, in
  * integers), to measure what fusing at remap saves. */
 #include <stdio.h>
@@ -65,6 +66,7 @@ static void setup(ctx *c, int format, unsigned pw, unsigned ph)
     ep_calib_parse(&c->cal, text, i, 0, NULL, NULL);
     c->pw = pw; c->ph = ph;
     words = ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.h, 16);
+    if (ep_remap_area_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.w, c->cal.lens.h) > words) words = ep_remap_area_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.w, c->cal.lens.h);
     c->work = malloc(words * 4);
     c->px = malloc((size_t)pw * ph * 12);
     c->luma = malloc((size_t)pw * ph * 4);
@@ -139,29 +141,29 @@ int main(int argc, char **argv)
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) { if (sscanf(argv[++i], "%ux%u", &pw, &ph) != 2 || pw > PW_MAX || ph > PH_MAX) return 2; }
     }
     setup(&c, format, pw, ph);
-    if (stage && (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest"))) /* the table for this stage, not measured */
-        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, stage[0] == 'n' ? EP_TAPS_NEAREST : (uint8_t)atoi(stage + 5), c.work, c.words);
+    if (stage && (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest") || !strcmp(stage, "area"))) /* the table for this stage, not measured */
+        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, stage[0] == 'n' ? EP_TAPS_NEAREST : stage[0] == 'a' ? EP_TAPS_AREA : (uint8_t)atoi(stage + 5), c.work, c.words);
     if (stage) {
         CALLGRIND_START_INSTRUMENTATION;
         CALLGRIND_TOGGLE_COLLECT;
         if (!strcmp(stage, "paper")) stage_paper(&c);
-        else if (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest")) stage_burst(&c);
+        else if (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest") || !strcmp(stage, "area")) stage_burst(&c);
         else stage_fuse(&c);
         CALLGRIND_TOGGLE_COLLECT;
         printf("%s: %u probe pixels, luminance of pixel 0: %u\n", stage, (unsigned)c.map.count, (unsigned)c.luma[0]);
         return 0;
     }
     {
-        static const char *const names[5] = {"fuse", "burst1", "burst4", "nearest", "paper"};
-        static const uint8_t taps[5] = {1, 1, 4, EP_TAPS_NEAREST, 1};
+        static const char *const names[6] = {"fuse", "burst1", "burst4", "nearest", "area", "paper"};
+        static const uint8_t taps[6] = {1, 1, 4, EP_TAPS_NEAREST, EP_TAPS_AREA, 1};
         int s, r, j;
         printf("stage,probe,median_ms\n");
-        for (s = 0; s < 5; s++) {
+        for (s = 0; s < 6; s++) {
             double t[9];
             ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, taps[s], c.work, c.words);
             for (r = 0; r < 9; r++) {
                 double t0 = now_ms();
-                if (s == 4) stage_paper(&c); else if (s) stage_burst(&c); else stage_fuse(&c);
+                if (s == 5) stage_paper(&c); else if (s) stage_burst(&c); else stage_fuse(&c);
                 t[r] = now_ms() - t0;
             }
             for (r = 0; r < 9; r++) for (j = r + 1; j < 9; j++) if (t[j] < t[r]) { double x = t[r]; t[r] = t[j]; t[j] = x; }

@@ -14,12 +14,18 @@ csv="$out/capture.csv"
 echo "stage,format,probe,instructions,goal" > "$csv"
 echo "bench: the frame step (3 x 640x480 burst to the polar probe with luminance), instructions under callgrind"
 printf '%-8s %-8s %-8s %14s %12s %s\n' stage format probe instructions goal note
-for fmt in 0 1 3; do
-  name=$(echo "rgb888 yuyv uyvy rgb565 rgb16" | cut -d' ' -f$((fmt + 1)))
-  i=$(count nearest $fmt 360x90)
-  v=$([ "$i" -le 3000000 ] && echo met || echo "NOT met")
-  printf '%-8s %-8s %-8s %14s %12s %s\n' nearest "$name" 360x90 "$i" 3000000 "$v (the fast path: the whole burst, one sensor pixel a probe pixel)"
-  echo "nearest,$name,360x90,$i,3000000" >> "$csv"
+for st in nearest area; do
+  for fmt in 0 1 3; do
+    name=$(echo "rgb888 yuyv uyvy rgb565 rgb16" | cut -d' ' -f$((fmt + 1)))
+    i=$(count $st $fmt 360x90)
+    if [ $st = nearest ]; then
+      goal=3000000 note="$([ "$i" -le 3000000 ] && echo met || echo "NOT met") (the fast path: the whole burst, one sensor pixel a probe pixel)"
+    else
+      goal=- note="(the whole burst, each sensor pixel shared by overlap: the Linux default)"
+    fi
+    printf '%-8s %-8s %-8s %14s %12s %s\n' $st "$name" 360x90 "$i" $goal "$note"
+    echo "$st,$name,360x90,$i,$([ $goal = - ] || echo $goal)" >> "$csv"
+  done
 done
 for fmt in 0 1 3; do
   name=$(echo "rgb888 yuyv uyvy rgb565 rgb16" | cut -d' ' -f$((fmt + 1)))
@@ -34,7 +40,7 @@ for p in 180x45 480x120; do
 done
 for st in burst1 burst4 burst16; do
   i=$(count $st 0 360x90)
-  printf '%-8s %-8s %-8s %14s %12s %s\n' $st rgb888 360x90 "$i" - "(the whole burst at once, each tap pixel fused on its own: the Linux default is burst4)"
+  printf '%-8s %-8s %-8s %14s %12s %s\n' $st rgb888 360x90 "$i" - "(the whole burst at once, each tap pixel fused on its own, 1, 4 or 16 bilinear taps)"
   echo "$st,rgb888,360x90,$i," >> "$csv"
 done
 f=$(count fuse 0 360x90) p=$(count paper 0 360x90)
@@ -49,6 +55,6 @@ rm -rf "$burst"; mkdir -p "$burst"
 "$envprobe" sim ${map:+--hdr "$map"} --times auto -o "$burst" 2>/dev/null
 "$envprobe" fuse --lens "$burst/lens.txt" --response "$burst/response.txt" --times "$burst/times.txt" \
   "$burst"/frame*.png -o "$burst/probe.hdr" 2>/dev/null
-ms=$(awk -F, '$1 == "burst4" {print $3}' "$out/capture-times.csv") # what envprobe fuse ran
+ms=$(awk -F, '$1 == "area" {print $3}' "$out/capture-times.csv") # what envprobe fuse ran
 /usr/bin/python3 tests/opencv_fuse.py "$burst" "$burst/probe.hdr" "$ms" | tee "$out/fusion-opencv.csv" | column -t -s,
 echo "bench: wrote $csv, capture-times.csv and fusion-opencv.csv in $out"

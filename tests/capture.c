@@ -35,11 +35,12 @@ typedef struct {
     uint8_t wsum[NPX * 3], flags[NPX];
     uint32_t best[NPX * 4];
     ep_remap map;
-    uint32_t work[16 * NPX + 2048 + PH];
+    uint32_t work[16 * NPX + 2048 + PH + 640 * 480]; /* 16 taps, or an area table */
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
     uint8_t taps;   /* for the burst: 1, 4 or 16 */
     int nearest;    /* for the burst: the nearest sensor pixel instead (the fast path) */
+    int area;       /* for the burst: every sensor pixel averaged into its probe pixel instead */
 } capture;
 
 static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); }
@@ -60,7 +61,8 @@ static ep_err cap_fuse(capture *c, int motion)
     ep_err e;
     for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
-    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->nearest ? EP_TAPS_NEAREST : c->burst && c->taps ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
+    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->area ? EP_TAPS_AREA : c->burst && c->nearest ? EP_TAPS_NEAREST : c->burst && c->taps ? c->taps : 1,
+                            c->work, sizeof c->work / 4)) != EP_OK) return e;
     if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
     if (c->burst) {
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
@@ -258,6 +260,54 @@ static void twin_burst(const capture *c, int taps, double *out)
         }
 }
 
+/* The area path in floating point: each sensor pixel's footprint (a pixel wide around its centre,
+ * through the float lens, θ by bisection) shared among the probe pixels it overlaps, its value
+ * fused on its own, each probe pixel divided by its weights' sum; the nearest pixel where none fell. */
+static void twin_area(const capture *c, double *out)
+{
+    static double sum[NPX * 3], wsum[NPX];
+    static int bad[NPX];
+    int x, y, p, ch, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32;
+    double rho90 = twin_rho(&c->cam, M_PI / 2);
+    while (c->cal.response[lo] < 256) lo++;
+    memset(sum, 0, sizeof sum); memset(wsum, 0, sizeof wsum); memset(bad, 0, sizeof bad);
+    for (y = 0; y < c->cam.h; y++)
+        for (x = 0; x < c->cam.w; x++) {
+            double dx = x - c->cam.cx, dy = y - c->cam.cy, rho = hypot(dx, dy), a = 0, b = M_PI / 2, ph, uc, vc, fu, fv, e[3], w[4];
+            int i, u0, v0, q[4], k, isbad = 0;
+            if (rho >= rho90) continue;
+            for (i = 0; i < 60; i++) { double m = 0.5 * (a + b); if (twin_rho(&c->cam, m) <= rho) a = m; else b = m; }
+            ph = atan2(dy, dx) + c->cam.rot_deg * M_PI / 180;
+            ph -= 2 * M_PI * floor(ph / (2 * M_PI));
+            { /* the footprint: a pixel wide around the centre, in probe units, at most one probe pixel */
+                double hu = rho > 0 ? PW / (4 * M_PI * rho) : 0.5, dr = (twin_rho(&c->cam, a + 1e-6) - twin_rho(&c->cam, a - 1e-6)) / 2e-6;
+                double hv = 0.5 / (dr * (M_PI / 2) / PH), u1, v1;
+                if (hu > 0.5) hu = 0.5;
+                if (hv > 0.5) hv = 0.5;
+                uc = ph / (2 * M_PI) * PW - hu; vc = a / (M_PI / 2) * PH - hv;
+                if (uc < 0) uc += PW;
+                if (vc < 0) vc = 0;
+                u0 = (int)floor(uc); v0 = (int)floor(vc);
+                u1 = uc + 2 * hu - (u0 + 1); v1 = vc + 2 * hv - (v0 + 1);
+                fu = u1 > 0 ? u1 / (2 * hu) : 0; fv = v1 > 0 ? v1 / (2 * hv) : 0;
+                if (u0 >= PW) u0 -= PW;
+                if (v0 >= PH - 1) { v0 = PH - 1; fv = 0; }
+            }
+            q[0] = v0 * PW + u0; q[1] = v0 * PW + (u0 + 1) % PW; q[2] = q[0] + PW; q[3] = q[1] + PW;
+            w[0] = (1 - fu) * (1 - fv); w[1] = fu * (1 - fv); w[2] = (1 - fu) * fv; w[3] = fu * fv;
+            for (ch = 0; ch < 3; ch++) { e[ch] = twin_pixel(c, x, y, ch, lo, hi); if (e[ch] < 0) isbad = 1; }
+            for (k = 0; k < 4; k++) {
+                if (w[k] <= 0) continue;
+                wsum[q[k]] += w[k];
+                if (isbad) bad[q[k]] = 1;
+                else for (ch = 0; ch < 3; ch++) sum[3 * q[k] + ch] += w[k] * e[ch];
+            }
+        }
+    twin_burst(c, 0, out); /* where no sensor pixel fell */
+    for (p = 0; p < NPX; p++)
+        if (wsum[p] > 0) for (ch = 0; ch < 3; ch++) out[3 * p + ch] = bad[p] ? -1 : sum[3 * p + ch] / wsum[p] / c->cam.gain;
+}
+
 /* ---- the tests */
 
 static const char *const lens_names[4] = {"equidistant", "equisolid", "kannala-brandt", "ocam"};
@@ -307,14 +357,15 @@ static void test_lens_twin(void)
 
 static void test_fuse_twin(const float *map, int mw, int mh)
 {
-    static const char *const names[5] = {
+    static const char *const names[6] = {
         "fusion frame by frame: the integer probe within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 1 tap: within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 4 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 16 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
-        "fusion of the whole burst, nearest pixel (the fast path): within 0.3% (median) and 2% (99th percentile) of the float twin"};
+        "fusion of the whole burst, nearest pixel (the fast path): within 0.3% (median) and 2% (99th percentile) of the float twin",
+        "fusion of the whole burst, area (each sensor pixel shared by overlap): within 0.3% (median) and 2% (99th percentile) of the float twin"};
     int mode;
-    for (mode = 0; mode < 5; mode++)
+    for (mode = 0; mode < 6; mode++)
         TEST(names[mode]) {
             capture *c = calloc(1, sizeof *c);
             double *tw = malloc(sizeof *tw * NPX * 3), *r = malloc(sizeof *r * NPX * 3), med, p99;
@@ -322,9 +373,9 @@ static void test_fuse_twin(const float *map, int mw, int mh)
             sim_default(&c->cam);
             c->cam.rot_deg = 33;
             CHECK(cap_run(c, map, mw, mh, 0) == 0);
-            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1; c->nearest = mode == 4;
+            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1; c->nearest = mode == 4; c->area = mode == 5;
             CHECK(cap_fuse(c, 0) == EP_OK);
-            if (mode == 0) twin_fuse(c, tw); else twin_burst(c, c->nearest ? 0 : c->taps, tw);
+            if (mode == 0) twin_fuse(c, tw); else if (c->area) twin_area(c, tw); else twin_burst(c, c->nearest ? 0 : c->taps, tw);
             for (i = 0; i < NPX * 3; i++) {
                 double f = ldexp(c->px[i], c->probe.scale_log2);
                 if (tw[i] <= 0 || c->flags[i / 3]) continue;
@@ -690,7 +741,7 @@ int main(int argc, char **argv)
         c = calloc(1, sizeof *c);
         sim_default(&c->cam);
         sim_auto_bracket(&c->cam, map, w, h);
-        c->burst = 1; c->taps = 4; /* what the Linux port runs: the burst is in memory */
+        c->burst = 1; c->area = 1; /* what the Linux port runs: the burst is in memory */
         if (cap_run(c, map, w, h, 0)) { printf("  %s: capture failed\n", label); check_failed++; free(c); continue; }
         merr[nmaps] = probe_error(c, &share); /* against what the sensor resolves */
         perr[nmaps] = probe_error_vs(c, &share, 1); /* against the map's own probe: the target */
@@ -704,7 +755,7 @@ int main(int argc, char **argv)
             printf(" %7.3f%% / %7.3f%% = %5.2f |", 100 * ec, 100 * et, ec / et);
             if (j == 1) et63 = et;
         }
-        c->nearest = 1; /* the same burst through the fast path */
+        c->area = 0; c->nearest = 1; /* the same burst through the fast path */
         if (cap_fuse(c, 0) != EP_OK) { printf(" nearest failed\n"); check_failed++; nerr[nmaps] = nratio[nmaps] = 1e9; }
         else {
             double sh;

@@ -1,8 +1,8 @@
 /* The RAM of the static contexts a firmware would declare; `make size` compiles this once per
  * configuration (EP_SIZE_CONFIG) and reports its bss:
  *   1  sampling: the paper's 360x90 polar probe, its Pharr CDFs and 256 lights
- *   2  N900 capture: 640x480 UYVY bursts fused whole into the 360x90 probe with four taps a
- *      pixel, flags and motion rejection (the frames themselves live in the V4L2 mmap buffers)
+ *   2  N900 capture: 640x480 UYVY bursts fused whole into the 360x90 probe by area (the Linux
+ *      default), flags and motion rejection (the frames themselves live in the V4L2 mmap buffers)
  *   3  microcontroller capture: 320x240 RGB565 frames streamed two lines at a time into a
  *      180x45 probe, without flags or motion rejection */
 #include "../envprobe.h"
@@ -40,7 +40,8 @@ int ep_default_context(void)
 #define PH 90
 #define FORMAT EP_PIX_UYVY
 #define EXTRAS 1
-#define TAPS 4
+#define TAPS EP_TAPS_AREA
+#define TABLE_WORDS (2 * PW * PH + 2 * SH + 2 * PH + 2 + SW * SH) /* ep_remap_area_words */
 #else
 #define SW 320
 #define SH 240
@@ -49,9 +50,10 @@ int ep_default_context(void)
 #define FORMAT EP_PIX_RGB565
 #define EXTRAS 0
 #define TAPS 1
+#define TABLE_WORDS (TAPS * PW * PH + SH + 1 + PH) /* ep_remap_words */
 #endif
 static uint32_t probe_px[PW * PH * 3];
-static uint32_t table[TAPS * PW * PH + SH + 1 + PH];
+static uint32_t table[TABLE_WORDS];
 static uint8_t wsum[PW * PH * 3];
 #if EXTRAS
 static uint8_t flags[PW * PH];

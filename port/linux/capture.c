@@ -103,7 +103,8 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
     ep_fuse fu;
     int stream = taps < 0;
     uint8_t t = (uint8_t)(stream ? 1 : taps);
-    size_t words = ep_remap_words((uint16_t)pw, (uint16_t)ph, cal->lens.h, t), npx = (size_t)pw * ph;
+    size_t words = t == EP_TAPS_AREA ? ep_remap_area_words((uint16_t)pw, (uint16_t)ph, cal->lens.w, cal->lens.h)
+                                     : ep_remap_words((uint16_t)pw, (uint16_t)ph, cal->lens.h, t), npx = (size_t)pw * ph;
     uint32_t *work = malloc(words * sizeof *work), *best = motion && stream ? malloc(npx * 4 * sizeof *best) : NULL;
     uint32_t times_us[EP_MAX_FRAMES];
     uint8_t *wsum = malloc(npx * 3);
@@ -111,6 +112,7 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
     unsigned k;
     ep_err e;
     static const char *const how[17] = {[0] = "the whole burst, the nearest sensor pixel (the fast path)", [1] = "the whole burst, 1 tap",
+                                        [2] = "the whole burst, each sensor pixel shared among the probe pixels it overlaps",
                                         [4] = "the whole burst, 4 taps a pixel", [16] = "the whole burst, 16 taps a pixel"};
     probe->px = malloc(npx * 3 * sizeof *probe->px);
     if (!work || !wsum || !probe->px || (motion && stream && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
@@ -169,7 +171,7 @@ int burst_probe(const char *dir, unsigned pw, unsigned ph, ep_image *probe)
     n = burst_frames(dir, frames);
     if (n != nt) return fail("%s: %u frames but %u exposure times", dir, n, nt);
     for (k = 0; k < n && !r; k++) if (!(buf[k] = load_frame(frames[k], &cal.lens, &format))) r = 1;
-    if (!r) r = fuse_frames(&cal, format, buf, n, times, pw, ph, 1, 4, probe);
+    if (!r) r = fuse_frames(&cal, format, buf, n, times, pw, ph, 1, EP_TAPS_AREA, probe);
     for (k = 0; k < n; k++) free(buf[k]);
     return r;
 }
@@ -343,7 +345,7 @@ int cmd_fuse(int argc, char **argv)
     double times[EP_MAX_FRAMES];
     unsigned nt = 0, n = 0, k;
     long pw = 360, ph = 90;
-    int i, format = -1, r = 0, motion = 1, taps = 4;
+    int i, format = -1, r = 0, motion = 1, taps = EP_TAPS_AREA;
     ep_calib cal;
     uint8_t *buf[EP_MAX_FRAMES] = {0};
     ep_image probe;
@@ -358,7 +360,8 @@ int cmd_fuse(int argc, char **argv)
             i++;
             if (!strcmp(argv[i], "1")) taps = 1; else if (!strcmp(argv[i], "4")) taps = 4; else if (!strcmp(argv[i], "16")) taps = 16;
             else if (!strcmp(argv[i], "nearest")) taps = EP_TAPS_NEAREST;
-            else return fail("--taps is 1, 4, 16 or nearest, not '%s'", argv[i]);
+            else if (!strcmp(argv[i], "area")) taps = EP_TAPS_AREA;
+            else return fail("--taps is 1, 4, 16, nearest or area, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--stream")) taps = -1;
         else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] == '-') return fail("fuse: unknown option '%s' (see --help)", argv[i]);

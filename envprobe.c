@@ -2709,6 +2709,15 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 #define EP_ALWAYS_INLINE static inline
 #endif
 
+/* One call per pixel format with the format a constant, so each loop's fetches inline to a few
+ * loads: CALL(fmt) is a macro of the caller. */
+#define FUSE_BY_FORMAT(format, CALL) switch (format) { \
+    case EP_PIX_RGB888: CALL(EP_PIX_RGB888); break; \
+    case EP_PIX_YUYV: CALL(EP_PIX_YUYV); break; \
+    case EP_PIX_UYVY: CALL(EP_PIX_UYVY); break; \
+    case EP_PIX_RGB565: CALL(EP_PIX_RGB565); break; \
+    default: CALL(EP_PIX_RGB16); break; }
+
 /* Unrolls the loop over the three channels, so per-channel arrays stay in registers. */
 #if defined(__GNUC__) && (__GNUC__ >= 8 || defined(__clang__))
 #define EP_UNROLL _Pragma("GCC unroll 4")
@@ -2823,13 +2832,9 @@ ep_err ep_fuse_rows(ep_fuse *f, unsigned k, uint16_t y, const uint8_t *row0, con
     if (y + 1u >= f->map->sh || f->map->taps != 1) return EP_E_ARG; /* 4 taps: ep_fuse_burst */
     i = f->map->row_start[y];
     end = f->map->row_start[y + 1];
-    switch (f->format) { /* one loop per format, so each fetch inlines to a few loads */
-    case EP_PIX_RGB888: fuse_span(f, EP_PIX_RGB888, k, i, end, row0, row1); break;
-    case EP_PIX_YUYV: fuse_span(f, EP_PIX_YUYV, k, i, end, row0, row1); break;
-    case EP_PIX_UYVY: fuse_span(f, EP_PIX_UYVY, k, i, end, row0, row1); break;
-    case EP_PIX_RGB565: fuse_span(f, EP_PIX_RGB565, k, i, end, row0, row1); break;
-    default: fuse_span(f, EP_PIX_RGB16, k, i, end, row0, row1); break;
-    }
+#define SPAN(fmt) fuse_span(f, fmt, k, i, end, row0, row1)
+    FUSE_BY_FORMAT(f->format, SPAN)
+#undef SPAN
     return EP_OK;
 }
 
@@ -2941,18 +2946,13 @@ static void fuse_cache_row(ep_fuse *f, fuse_rows_cache *rc, const uint8_t *const
     uint32_t *out = rc->val[s];
     uint8_t *fl = rc->fl[s];
     if (rc->row[s] != (int32_t)y) { rc->row[s] = (int32_t)y; rc->lo[s] = rc->hi[s] = x0; }
-#define FUSE_SPAN(a, b) switch (f->format) { /* one loop per format, so the fetches inline */ \
-    case EP_PIX_RGB888: fuse_span_burst(f, EP_PIX_RGB888, frames, off, a, b, rc->gm, out, fl); break; \
-    case EP_PIX_YUYV: fuse_span_burst(f, EP_PIX_YUYV, frames, off, a, b, rc->gm, out, fl); break; \
-    case EP_PIX_UYVY: fuse_span_burst(f, EP_PIX_UYVY, frames, off, a, b, rc->gm, out, fl); break; \
-    case EP_PIX_RGB565: fuse_span_burst(f, EP_PIX_RGB565, frames, off, a, b, rc->gm, out, fl); break; \
-    default: fuse_span_burst(f, EP_PIX_RGB16, frames, off, a, b, rc->gm, out, fl); break; }
-    if (x0 < rc->lo[s]) { FUSE_SPAN(x0, rc->lo[s]); rc->lo[s] = x0; }
-    if (x1 > rc->hi[s]) { FUSE_SPAN(rc->hi[s], x1); rc->hi[s] = x1; }
-#undef FUSE_SPAN
+#define SPAN(fmt) fuse_span_burst(f, fmt, frames, off, a, b, rc->gm, out, fl)
+    if (x0 < rc->lo[s]) { uint32_t a = x0, b = rc->lo[s]; FUSE_BY_FORMAT(f->format, SPAN) rc->lo[s] = x0; }
+    if (x1 > rc->hi[s]) { uint32_t a = rc->hi[s], b = x1; FUSE_BY_FORMAT(f->format, SPAN) rc->hi[s] = x1; }
+#undef SPAN
 }
 
-/* ---- Fusion of a whole burst at the nearest sensor pixel: the fast path */
+/* ---- Fusion of a whole burst pixel by pixel: the nearest path (fast) and the area path */
 
 /* The exponent that brings every row's gain times 1/t_longest below 2^24 (see fuse_row_gain). */
 static int fuse_gain_exp(const ep_fuse *f)
@@ -2976,11 +2976,11 @@ static uint32_t fuse_row_gain(const ep_fuse *f, uint16_t v, int e)
 /* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift) << 8 | w(z), so a single 64-bit
  * add sums a frame's numerator and its weight (their sum stays below 256, fuse_markers_fit).
  * memcpy reads it from the word array without breaking C's aliasing rules; it compiles to loads. */
-EP_ALWAYS_INLINE uint64_t nearest_wg(const uint8_t *wg, uint32_t z) { uint64_t v; memcpy(&v, wg + 8 * (size_t)z, sizeof v); return v; }
+EP_ALWAYS_INLINE uint64_t packed_wg(const uint8_t *wg, uint32_t z) { uint64_t v; memcpy(&v, wg + 8 * (size_t)z, sizeof v); return v; }
 
 /* The general merge of one sensor pixel, which rejects frames that moved: out of line, so the
  * fast loop keeps its registers. */
-static uint8_t nearest_motion(burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x, uint32_t out[3])
+static uint8_t pixel_motion(burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x, uint32_t out[3])
 {
     uint32_t k;
     for (k = 0; k < n; k++) L->rows[k] = fr[k] + off;
@@ -2989,7 +2989,7 @@ static uint8_t nearest_motion(burst_loop *L, uint8_t fmt, uint32_t n, const uint
 
 /* The rare pixel where no frame exposed the channels in mask well: the shortest frame's value
  * where it saturated, the longest one's where it was dark. */
-static uint8_t nearest_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off, uint32_t x, const uint32_t *gm, unsigned mask, uint32_t out[3])
+static uint8_t pixel_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off, uint32_t x, const uint32_t *gm, unsigned mask, uint32_t out[3])
 {
     uint32_t zs[3], zl[3], c, zmax = (1u << f->bits) - 1;
     uint8_t fl = 0;
@@ -3003,6 +3003,9 @@ static uint8_t nearest_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off
     return fl;
 }
 
+/* A fused value times a row's gain mr / 2^24. */
+static uint32_t fuse_scale(uint32_t v, uint32_t mr) { return (uint32_t)(((uint64_t)v * mr) >> 24); }
+
 /* One sensor pixel (x of the row at off) fused on its own codes into r[3], times the gain mr/2^24:
  * rtab[Σw] is mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself). */
 EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
@@ -3012,33 +3015,31 @@ EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32
     uint32_t out[3], k, zmax = (1u << f->bits) - 1;
     uint8_t fl = 0;
     if (motion) {
-        fl = nearest_motion(L, fmt, n, fr, off, x, out);
-        r[0] = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
-        r[1] = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
-        r[2] = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+        fl = pixel_motion(L, fmt, n, fr, off, x, out);
+        for (k = 0; k < 3; k++) r[k] = fuse_scale(out[k], mr);
     } else {
         uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
         EP_UNROLL
         for (k = 0; k < n; k++) {
             uint32_t z[3];
             fuse_fetch(fmt, zmax, fr[k] + off, x, z);
-            s0 += nearest_wg(tab[k], z[0]); s1 += nearest_wg(tab[k], z[1]); s2 += nearest_wg(tab[k], z[2]);
+            s0 += packed_wg(tab[k], z[0]); s1 += packed_wg(tab[k], z[1]); s2 += packed_wg(tab[k], z[2]);
         }
         r[0] = (uint32_t)(((s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
         r[1] = (uint32_t)(((s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
         r[2] = (uint32_t)(((s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
         if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
-            fl = nearest_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
-            if (!(s0 & 0xFF)) r[0] = (uint32_t)(((uint64_t)out[0] * mr) >> 24);
-            if (!(s1 & 0xFF)) r[1] = (uint32_t)(((uint64_t)out[1] * mr) >> 24);
-            if (!(s2 & 0xFF)) r[2] = (uint32_t)(((uint64_t)out[2] * mr) >> 24);
+            fl = pixel_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
+            if (!(s0 & 0xFF)) r[0] = fuse_scale(out[0], mr);
+            if (!(s1 & 0xFF)) r[1] = fuse_scale(out[1], mr);
+            if (!(s2 & 0xFF)) r[2] = fuse_scale(out[2], mr);
         }
     }
     return fl;
 }
 
 /* The frames and each frame's packed table, in locals of the caller. */
-static void nearest_setup(const ep_fuse *f, const uint8_t *const *frames, const uint32_t *wg, const uint8_t **fr, const uint8_t **tab)
+static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const uint32_t *wg, const uint8_t **fr, const uint8_t **tab)
 {
     uint32_t k;
     for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
@@ -3066,7 +3067,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
     uint8_t *flags = f->flags;
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    nearest_setup(f, frames, wg, fr, tab);
+    pixel_setup(f, frames, wg, fr, tab);
     for (y = 0; y < m->sh; y++) {
         size_t off = (size_t)y * stride;
         uint32_t x = m->row_x0[y], end = m->row_start[y + 1];
@@ -3090,7 +3091,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
  * ep_fuse_end has nothing left (luminance goes to f->luma as it is written). n is a constant
  * where it is inlined; what the loop reads sits in locals, since a store through flags (bytes)
  * could alias any field. */
-EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, int area, const uint8_t *const *frames, size_t stride,
+EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, int area, const uint8_t *const *frames, size_t stride,
                                    const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *rowrecip)
 {
     const uint32_t *entry = f->map->entry;
@@ -3101,7 +3102,7 @@ EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int moti
     int e = fuse_gain_exp(f);
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    nearest_setup(f, frames, wg, fr, tab);
+    pixel_setup(f, frames, wg, fr, tab);
     for (v = 0; v < ph; v++) {
         uint32_t mr = fuse_row_gain(f, (uint16_t)v, e), *o = px + 3 * pw * v, *lu = luma ? luma + pw * v : NULL;
         const uint32_t *ent = entry + pw * v;
@@ -3114,8 +3115,7 @@ EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int moti
             if (area && aw[u]) { /* the weighted mean of the sensor pixels splatted here */
                 unsigned c;
                 for (c = 0; c < 3; c++) {
-                    uint64_t mean = ((uint64_t)o[c] << 8) / aw[u]; /* below 2^32 / 31 */
-                    r[c] = (uint32_t)((mean * mr) >> 24);
+                    r[c] = fuse_scale((uint32_t)(((uint64_t)o[c] << 8) / aw[u]), mr); /* the mean is below 2^32 / 31 */
                 }
                 if (fo) fl = *fo; /* what area_rows or'ed in */
             } else if (sp == EP_REMAP_UNSEEN) r[0] = r[1] = r[2] = 0;
@@ -3131,7 +3131,7 @@ EP_ALWAYS_INLINE void nearest_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int moti
 
 /* work: gm (frames · 2^bits words), the packed tables (twice that), 1/Σw and the row's gain over
  * Σw (256 words each). */
-static void fuse_nearest(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
+static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
 {
     uint32_t k, z, nz = 1u << f->bits, *recip = wg + 2 * (size_t)f->nframes * nz, *rowrecip = recip + 256;
     for (k = 0; k < f->nframes; k++)
@@ -3144,29 +3144,19 @@ static void fuse_nearest(ep_fuse *f, const uint8_t *const *frames, size_t stride
     f->burst = 2; /* the probe holds the output already */
     if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
         if (f->motion || f->nframes != 3) area_rows(f, f->format, f->nframes, f->motion, frames, stride, gm, wg, recip);
-        else switch (f->format) {
-        case EP_PIX_RGB888: area_rows(f, EP_PIX_RGB888, 3, 0, frames, stride, gm, wg, recip); break;
-        case EP_PIX_YUYV: area_rows(f, EP_PIX_YUYV, 3, 0, frames, stride, gm, wg, recip); break;
-        case EP_PIX_UYVY: area_rows(f, EP_PIX_UYVY, 3, 0, frames, stride, gm, wg, recip); break;
-        case EP_PIX_RGB565: area_rows(f, EP_PIX_RGB565, 3, 0, frames, stride, gm, wg, recip); break;
-        default: area_rows(f, EP_PIX_RGB16, 3, 0, frames, stride, gm, wg, recip); break;
+        else {
+#define AREA(fmt) area_rows(f, fmt, 3, 0, frames, stride, gm, wg, recip)
+            FUSE_BY_FORMAT(f->format, AREA)
+#undef AREA
         }
-        nearest_rows(f, f->format, f->nframes, f->motion, 1, frames, stride, gm, wg, recip, rowrecip);
-        return;
-    }
-    if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
-        nearest_rows(f, f->format, f->nframes, f->motion, 0, frames, stride, gm, wg, recip, rowrecip);
-        return;
-    }
-#define NEAREST(fmt) nearest_rows(f, fmt, 3, 0, 0, frames, stride, gm, wg, recip, rowrecip)
-    switch (f->format) { /* the default burst of three without motion: one loop per format, so the fetches inline */
-    case EP_PIX_RGB888: NEAREST(EP_PIX_RGB888); break;
-    case EP_PIX_YUYV: NEAREST(EP_PIX_YUYV); break;
-    case EP_PIX_UYVY: NEAREST(EP_PIX_UYVY); break;
-    case EP_PIX_RGB565: NEAREST(EP_PIX_RGB565); break;
-    default: NEAREST(EP_PIX_RGB16); break;
-    }
+        probe_rows(f, f->format, f->nframes, f->motion, 1, frames, stride, gm, wg, recip, rowrecip);
+    } else if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
+        probe_rows(f, f->format, f->nframes, f->motion, 0, frames, stride, gm, wg, recip, rowrecip);
+    } else { /* the default burst of three without motion: one loop per format */
+#define NEAREST(fmt) probe_rows(f, fmt, 3, 0, 0, frames, stride, gm, wg, recip, rowrecip)
+        FUSE_BY_FORMAT(f->format, NEAREST)
 #undef NEAREST
+    }
 }
 
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words)
@@ -3185,7 +3175,7 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
     for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
         for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)(((uint64_t)f->g[z] * f->m_q8[k]) >> f->shift);
-    if (r->taps == EP_TAPS_NEAREST || r->taps == EP_TAPS_AREA) { fuse_nearest(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
+    if (r->taps == EP_TAPS_NEAREST || r->taps == EP_TAPS_AREA) { fuse_pixels(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
     rc.gm = gm;
     rc.val[0] = work + (size_t)f->nframes * nz;
     rc.val[1] = rc.val[0] + 3u * r->sw;
@@ -3259,7 +3249,7 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
                         if ((uint64_t)diff > (((uint64_t)bv * f->motion_q8) >> 8) + floor2) { val = bv; f->moved++; fl |= EP_FUSE_MOTION; }
                     }
                 }
-                px[c] = (uint32_t)(((uint64_t)val * mr) >> 24);
+                px[c] = fuse_scale(val, mr);
             }
             if (f->flags && !f->burst) f->flags[p] = fl;
             if (luma) luma[p] = ep_luminance(px);

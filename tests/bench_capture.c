@@ -129,6 +129,13 @@ static void stage_paper(ctx *c)
     }
 }
 
+/* The table a whole-burst stage runs on (burst1, burst4, burst16, nearest, area), or -1. */
+static int burst_taps(const char *stage)
+{
+    if (!strncmp(stage, "burst", 5)) return atoi(stage + 5);
+    return !strcmp(stage, "nearest") ? EP_TAPS_NEAREST : !strcmp(stage, "area") ? EP_TAPS_AREA : -1;
+}
+
 int main(int argc, char **argv)
 {
     const char *stage = NULL;
@@ -141,13 +148,13 @@ int main(int argc, char **argv)
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) { if (sscanf(argv[++i], "%ux%u", &pw, &ph) != 2 || pw > PW_MAX || ph > PH_MAX) return 2; }
     }
     setup(&c, format, pw, ph);
-    if (stage && (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest") || !strcmp(stage, "area"))) /* the table for this stage, not measured */
-        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, stage[0] == 'n' ? EP_TAPS_NEAREST : stage[0] == 'a' ? EP_TAPS_AREA : (uint8_t)atoi(stage + 5), c.work, c.words);
+    if (stage && burst_taps(stage) >= 0) /* the table for this stage, not measured */
+        ep_remap_build(&c.map, &c.cal.lens, (uint16_t)pw, (uint16_t)ph, (uint8_t)burst_taps(stage), c.work, c.words);
     if (stage) {
         CALLGRIND_START_INSTRUMENTATION;
         CALLGRIND_TOGGLE_COLLECT;
         if (!strcmp(stage, "paper")) stage_paper(&c);
-        else if (!strncmp(stage, "burst", 5) || !strcmp(stage, "nearest") || !strcmp(stage, "area")) stage_burst(&c);
+        else if (burst_taps(stage) >= 0) stage_burst(&c);
         else stage_fuse(&c);
         CALLGRIND_TOGGLE_COLLECT;
         printf("%s: %u probe pixels, luminance of pixel 0: %u\n", stage, (unsigned)c.map.count, (unsigned)c.luma[0]);

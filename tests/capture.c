@@ -38,9 +38,7 @@ typedef struct {
     uint32_t work[16 * NPX + 2048 + PH + 640 * 480]; /* 16 taps, or an area table */
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
-    uint8_t taps;   /* for the burst: 1, 4 or 16 */
-    int nearest;    /* for the burst: the nearest sensor pixel instead (the fast path) */
-    int area;       /* for the burst: every sensor pixel averaged into its probe pixel instead */
+    uint8_t taps;   /* for the burst: 1, 4, 16, EP_TAPS_NEAREST (the fast path) or EP_TAPS_AREA */
 } capture;
 
 static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); }
@@ -61,8 +59,7 @@ static ep_err cap_fuse(capture *c, int motion)
     ep_err e;
     for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
-    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst && c->area ? EP_TAPS_AREA : c->burst && c->nearest ? EP_TAPS_NEAREST : c->burst && c->taps ? c->taps : 1,
-                            c->work, sizeof c->work / 4)) != EP_OK) return e;
+    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
     if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
     if (c->burst) {
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
@@ -373,9 +370,10 @@ static void test_fuse_twin(const float *map, int mw, int mh)
             sim_default(&c->cam);
             c->cam.rot_deg = 33;
             CHECK(cap_run(c, map, mw, mh, 0) == 0);
-            c->burst = mode > 0; c->taps = mode == 3 ? 16 : mode == 2 ? 4 : 1; c->nearest = mode == 4; c->area = mode == 5;
+            static const uint8_t taps[6] = {1, 1, 4, 16, EP_TAPS_NEAREST, EP_TAPS_AREA};
+            c->burst = mode > 0; c->taps = taps[mode];
             CHECK(cap_fuse(c, 0) == EP_OK);
-            if (mode == 0) twin_fuse(c, tw); else if (c->area) twin_area(c, tw); else twin_burst(c, c->nearest ? 0 : c->taps, tw);
+            if (mode == 0) twin_fuse(c, tw); else if (c->taps == EP_TAPS_AREA) twin_area(c, tw); else twin_burst(c, c->taps, tw);
             for (i = 0; i < NPX * 3; i++) {
                 double f = ldexp(c->px[i], c->probe.scale_log2);
                 if (tw[i] <= 0 || c->flags[i / 3]) continue;
@@ -741,7 +739,7 @@ int main(int argc, char **argv)
         c = calloc(1, sizeof *c);
         sim_default(&c->cam);
         sim_auto_bracket(&c->cam, map, w, h);
-        c->burst = 1; c->area = 1; /* what the Linux port runs: the burst is in memory */
+        c->burst = 1; c->taps = EP_TAPS_AREA; /* what the Linux port runs: the burst is in memory */
         if (cap_run(c, map, w, h, 0)) { printf("  %s: capture failed\n", label); check_failed++; free(c); continue; }
         merr[nmaps] = probe_error(c, &share); /* against what the sensor resolves */
         perr[nmaps] = probe_error_vs(c, &share, 1); /* against the map's own probe: the target */
@@ -755,7 +753,7 @@ int main(int argc, char **argv)
             printf(" %7.3f%% / %7.3f%% = %5.2f |", 100 * ec, 100 * et, ec / et);
             if (j == 1) et63 = et;
         }
-        c->area = 0; c->nearest = 1; /* the same burst through the fast path */
+        c->taps = EP_TAPS_NEAREST; /* the same burst through the fast path */
         if (cap_fuse(c, 0) != EP_OK) { printf(" nearest failed\n"); check_failed++; nerr[nmaps] = nratio[nmaps] = 1e9; }
         else {
             double sh;

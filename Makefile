@@ -12,7 +12,7 @@ ARM_CC     := arm-linux-gnueabihf-gcc
 ARM_FLAGS  := -mcpu=cortex-a8 -mfpu=neon -mfloat-abi=hard -O2
 QEMU_ARM   := qemu-arm -L /usr/arm-linux-gnueabihf
 MCU_CC     := arm-none-eabi-gcc
-MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128  # a smaller estimate for 256 KiB of RAM
+MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128  # smaller estimate and filters for 256 KiB of RAM
 MCU_LINK   := --specs=nano.specs --specs=rdimon.specs -nostartfiles -T port/mcu/mps2-an385.ld
 QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 
@@ -22,12 +22,13 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/sim/scene.c port/sim/camera.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/sim/scene.h port/sim/camera.h
+HOST_SRC   := port/linux/main.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+              port/sim/scene.c port/sim/camera.c port/sim/scenario.c envprobe.c
+HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-fuzz check-arm check-mcu \
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -82,6 +83,11 @@ CAPTURE_SRC := tests/capture.c port/linux/capture.c port/linux/cli.c port/linux/
 $(BUILD)/host/capture: $(CAPTURE_SRC) tests/check.h port/linux/cli.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(CAPTURE_SRC) -lstb -lm -o $@
+STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/linux/capture.c port/linux/cli.c port/linux/eval.c \
+            port/sim/scenario.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all $(STAB_SRC) -lstb -lm -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -120,6 +126,10 @@ check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: Pharr, the Q2-Tree, its twin, live and automatic counts on the maps in $(HDRI) (about 10 s a map)"
 	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
+check-stability: $(BUILD)/host/stability | deps-check
+	@mkdir -p $(LOGS)
+	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
+	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 FUZZERS := hdr q2 calib
 check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
@@ -142,10 +152,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf | deps-check
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
+	    $(LOGS)/stability.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

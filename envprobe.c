@@ -233,6 +233,27 @@ uint32_t ep_isqrt64(uint64_t x)
     return (uint32_t)r;
 }
 
+/* v scaled to unit length in Q2.30; 0 (d untouched) when v is zero. */
+static int vec_normalize(const int64_t v[3], int32_t d[3])
+{
+    uint64_t big = 0;
+    unsigned c, bl;
+    int64_t a[3];
+    uint32_t n;
+    for (c = 0; c < 3; c++) { /* magnitudes in unsigned arithmetic: −INT64_MIN does not exist */
+        uint64_t m = v[c] < 0 ? 0 - (uint64_t)v[c] : (uint64_t)v[c];
+        if (m > big) big = m;
+    }
+    if (!big) return 0;
+    /* scale to 30 bits, then divide by the length; small vectors are scaled up, or the length keeps few bits */
+    bl = bitlen64(big);
+    for (c = 0; c < 3; c++) a[c] = bl > 30 ? v[c] / ((int64_t)1 << (bl - 30)) : v[c] * ((int64_t)1 << (30 - bl));
+    n = ep_isqrt64((uint64_t)(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]));
+    if (!n) return 0;
+    for (c = 0; c < 3; c++) d[c] = (int32_t)(a[c] * Q30_ONE / n);
+    return 1;
+}
+
 uint32_t ep_halton_q32(uint32_t i, unsigned base)
 {
     if (base == 2) { /* the radical inverse in base 2 is a bit reversal */
@@ -976,7 +997,11 @@ static ep_err text_end(ep_text *t, size_t *len)
     return EP_OK;
 }
 
-static const char *method_name(uint8_t m) { return m == EP_METHOD_PHARR ? "pharr" : m == EP_METHOD_Q2TREE ? "q2tree" : "unknown"; }
+static const char *method_name(uint8_t m)
+{
+    static const char *const name[] = {"pharr", "q2tree", "hemigon", "live"};
+    return m < sizeof name / sizeof name[0] ? name[m] : "unknown";
+}
 
 /* The six numbers of one light, separated by sep3 within a triple and mid between them. */
 static void text_light(ep_text *t, const ep_lightset *ls, const ep_light *l, const char *sep, const char *mid)
@@ -1039,48 +1064,57 @@ ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
 
 size_t ep_pharr_work_words(uint16_t w, uint16_t h) { return (size_t)w * h + 2u * h; }
 
+/* One value of a 2-D PDF: a pixel's luminance (Q8), or a Hemigon cell's luminance power. */
+static uint64_t pdf_value(const void *src, int cells, size_t i)
+{
+    return cells ? ((const uint64_t *)src)[i * 4 + 3] : luma_q8((const uint32_t *)src + i * 3);
+}
+
+/* The CDFs of a w x h PDF (pixels of an image, or equal cells): each row's inclusive running
+ * sums in 32 bits, the row shifted right just enough for its sum to fit; and the marginal over
+ * rows of each row's sum times its weight (an image row's share of the sphere, Q31; none for
+ * cells), all rows shifted alike. Returns the weighted total (below 2^63). */
+static uint64_t cdf_build(uint32_t *cond, uint32_t *marg, uint32_t *row_shift, const void *src, int cells,
+                          uint32_t w, uint32_t h, uint8_t layout)
+{
+    uint64_t total = 0;
+    uint32_t v, u, acc = 0;
+    unsigned mshift;
+    for (v = 0; v < h; v++) {
+        uint32_t *c = cond + (size_t)v * w, racc = 0;
+        uint64_t s = 0;
+        unsigned len, sh;
+        for (u = 0; u < w; u++) s += pdf_value(src, cells, (size_t)v * w + u);
+        len = bitlen64(s);
+        sh = len > 32 ? len - 32 : 0;
+        for (u = 0; u < w; u++) { racc += (uint32_t)(pdf_value(src, cells, (size_t)v * w + u) >> sh); c[u] = racc; }
+        row_shift[v] = sh;
+        total += cells ? s : mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, layout), 31);
+    }
+    if (total == 0) return 0;
+    /* each row's sum is its conditional total shifted back, which misses at most w·2^sh of a
+       sum ≥ 2^(31+sh), a relative 2e-6, and agrees with what the row samples */
+    mshift = bitlen64(total) > 32 ? bitlen64(total) - 32 : 0;
+    for (v = 0; v < h; v++) {
+        uint64_t s = (uint64_t)cond[(size_t)v * w + w - 1] << row_shift[v];
+        acc += (uint32_t)((cells ? s : mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, layout), 31)) >> mshift);
+        marg[v] = acc;
+    }
+    return total;
+}
+
 ep_err ep_pharr_build(ep_pharr *p, const ep_image *im, uint32_t *work, size_t words)
 {
-    uint32_t w, h, v, u;
-    uint64_t total = 0;
-    unsigned mshift;
     if (!p || !im || !im->px || !work || im->layout > EP_HEMISPHERE) return EP_E_ARG;
-    w = im->w; h = im->h;
-    if (!w || !h) return EP_E_SIZE;
-    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if (!im->w || !im->h) return EP_E_SIZE;
+    if (im->w > EP_MAX_WIDTH || im->h > EP_MAX_HEIGHT) return EP_E_RANGE;
     if (words < ep_pharr_work_words(im->w, im->h)) return EP_E_SPACE;
     p->im = im;
     p->cond = work;
-    p->marg = work + (size_t)w * h;
-    p->row_shift = p->marg + h;
-    /* the conditional CDFs, and the power from the exact 64-bit row sums */
-    for (v = 0; v < h; v++) {
-        const uint32_t *row = im->px + (size_t)v * w * 3;
-        uint32_t *c = p->cond + (size_t)v * w;
-        uint64_t s = 0;
-        uint32_t acc = 0;
-        unsigned sh, len;
-        for (u = 0; u < w; u++) s += luma_q8(row + u * 3); /* < 2^40 · 2^12 */
-        len = bitlen64(s);
-        sh = len > 32 ? len - 32 : 0;
-        for (u = 0; u < w; u++) { acc += (uint32_t)(luma_q8(row + u * 3) >> sh); c[u] = acc; }
-        p->row_shift[v] = sh;
-        total += mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout), 31); /* Σ shares ≤ 1: total < 2^52 */
-    }
-    p->power = total;
-    if (total == 0) return EP_E_EMPTY;
-    /* the marginal: each row's sum is its conditional total shifted back, which misses at
-       most w·2^sh of a sum ≥ 2^(31+sh), a relative 2e-6, and agrees with what the row samples */
-    mshift = bitlen64(total) > 32 ? bitlen64(total) - 32 : 0;
-    {
-        uint32_t acc = 0;
-        for (v = 0; v < h; v++) {
-            uint64_t s = (uint64_t)p->cond[(size_t)v * w + w - 1] << p->row_shift[v];
-            acc += (uint32_t)(mulshr_u64(s, ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout), 31) >> mshift);
-            p->marg[v] = acc;
-        }
-    }
-    return EP_OK;
+    p->marg = work + (size_t)im->w * im->h;
+    p->row_shift = p->marg + im->h;
+    p->power = cdf_build(p->cond, p->marg, p->row_shift, im->px, 0, im->w, im->h, im->layout); /* Σ shares ≤ 1: < 2^52 */
+    return p->power ? EP_OK : EP_E_EMPTY;
 }
 
 /* The first index in c[0..n) with c[i] > t (c inclusive running sums, t < c[n-1]). */
@@ -1111,17 +1145,39 @@ static uint32_t cdf_invert(const uint32_t *c, uint32_t n, uint32_t xi, uint32_t 
     return i;
 }
 
+/* A light's colour at luminance y_light: y_light · c / y per channel, via c/y in Q20, where c
+ * and y are in the same units except for y_frac more fraction bits in y. Black gives grey. */
+static void light_colour(uint32_t y_light, const uint64_t c[3], uint64_t y, unsigned y_frac, uint32_t rgb[3])
+{
+    unsigned ch;
+    for (ch = 0; ch < 3; ch++) {
+        uint64_t cc = c[ch], yd = y;
+        unsigned len = bitlen64(cc), sh = len > 19 + 24 - y_frac ? len - (19 + 24 - y_frac) : 0;
+        if (!yd) { rgb[ch] = y_light; continue; }
+        cc >>= sh; yd >>= sh;
+        /* c ≤ 13.9 y (the smallest luminance weight is 0.0722), so the ratio fits 24 bits */
+        rgb[ch] = sat_u32(shr_round((uint64_t)y_light * (yd ? (cc << (20 + y_frac)) / yd : 0), 20));
+    }
+}
+
+/* The checks every sampler makes before drawing n lights into out from a map of this power. */
+static ep_err sample_args(const ep_lightset *out, uint32_t n, uint64_t power)
+{
+    if (!out || !out->light || n == 0) return EP_E_ARG;
+    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
+    if (n > out->cap) return EP_E_SPACE;
+    return power ? EP_OK : EP_E_EMPTY;
+}
+
 ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out)
 {
     const ep_image *im;
     uint32_t i, w, h, y_light;
     int e_light;
     uint32_t span;
-    if (!p || !p->im || !out || !out->light) return EP_E_ARG;
-    if (n == 0) return EP_E_ARG;
-    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
-    if (n > out->cap) return EP_E_SPACE;
-    if (p->power == 0) return EP_E_EMPTY;
+    ep_err e;
+    if (!p || !p->im) return EP_E_ARG;
+    if ((e = sample_args(out, n, p->power)) != EP_OK) return e;
     im = p->im; w = im->w; h = im->h;
     span = im->layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
     /* each light's luminance power: power · 4π / w / n · 2^scale, kept to 27 bits so
@@ -1132,32 +1188,167 @@ ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out)
     out->count = n;
     for (i = 0; i < n; i++) {
         ep_light *l = &out->light[i];
-        uint32_t dv, du, v, u, theta, phi, ch;
+        uint32_t dv, du, v, u, theta, phi;
         const uint32_t *px;
-        uint64_t yq24;
+        uint64_t c[3];
         v = cdf_invert(p->marg, h, ep_halton_q32(i, 2), &dv);
         u = cdf_invert(p->cond + (size_t)v * w, w, ep_halton_q32(i, 3), &du);
         theta = (uint32_t)((((uint64_t)v << 16) + dv) * span / ((uint64_t)h << 16));
         phi = (uint32_t)(((((uint64_t)u << 16) + du) << 32) / ((uint64_t)w << 16));
         ep_dir_q30(theta, phi, l->dir_q30);
         px = im->px + ((size_t)v * w + u) * 3;
-        yq24 = luma_q24(px);
-        for (ch = 0; ch < 3; ch++) {
-            /* the pixel's colour at the light's luminance: y_light · c / Y, via c/Y in Q20 */
-            uint64_t c = px[ch], ratio;
-            uint64_t yd = yq24;
-            unsigned sh = bitlen64(c) > 19 ? bitlen64(c) - 19 : 0;
-            if (!yd) { l->rgb[ch] = y_light; continue; }
-            c >>= sh; yd >>= sh;
-            ratio = yd ? (c << 44) / yd : 0; /* c·2^24/Y·2^20 ≤ 13.9 · 2^20; c < 2^19 */
-            l->rgb[ch] = sat_u32(shr_round((uint64_t)y_light * ratio, 20));
-        }
+        c[0] = px[0]; c[1] = px[1]; c[2] = px[2];
+        light_colour(y_light, c, luma_q24(px), 24, l->rgb);
     }
     return EP_OK;
 }
 
 /* ===================================================================== */
-/* 10. HEALPix                                                            */
+/* 10. The Hemigon sampler                                                */
+/* ===================================================================== */
+/* Havran et al. (2005) sample the hemisphere through a square: a map of the hemisphere
+ * onto [−1, 1]² that is continuous both ways, at the pole and across φ = 0 too (Havran,
+ * Dmitriev and Seidel 2003), and keeps area. So the PDF needs no solid-angle weights, and a
+ * small change of the distribution moves a sample only a little: nowhere does a sample
+ * jump from one edge of the parameter domain to the other, as pbrt's (θ, φ) does at φ = 0.
+ * Here the map is the concentric square-to-disc map of Shirley and Chiu, each square ring
+ * to a circle, then the disc to the hemisphere by Lambert's equal-area projection
+ * (z = 1 − r², sin θ = r √(2 − r²)); both keep area, so equal cells are equal solid angles.
+ * A sphere takes two squares, the lower hemisphere mirrored in z, one above the other.
+ * The map's pixels are splatted into the cells by their centres, each with its power
+ * L·dω, so no sun falls between cells; the cells then carry Pharr's CDFs, inverted
+ * continuously inside a cell. */
+
+/* The point (a, b) of the square, Q2.30 in [−1, 1], as a direction (Q2.30), z ≥ 0;
+ * negate z for the lower square. */
+void ep_hemigon_dir(int32_t a_q30, int32_t b_q30, int32_t d_q30[3])
+{
+    int64_t a = a_q30, b = b_q30, r, r2, s;
+    uint32_t phi;
+    /* the ring |a| or |b| is the disc's radius; the position along it is the angle, an
+       eighth of a turn (2^29) for each unit of b/a or a/b */
+    if (a == 0 && b == 0) { d_q30[0] = d_q30[1] = 0; d_q30[2] = Q30_ONE; return; }
+    if ((a < 0 ? -a : a) > (b < 0 ? -b : b)) {
+        r = a < 0 ? -a : a;
+        phi = (uint32_t)(int32_t)(b * (1 << 29) / a) + (a < 0 ? 0x80000000u : 0u);
+    } else {
+        r = b < 0 ? -b : b;
+        phi = 0x40000000u - (uint32_t)(int32_t)(a * (1 << 29) / b) + (b < 0 ? 0x80000000u : 0u);
+    }
+    r2 = (r * r + (1 << 29)) >> 30;
+    s = (r * (int64_t)ep_isqrt64((uint64_t)((2LL << 30) - r2) << 30) + (1 << 29)) >> 30; /* sin θ = r √(2 − r²) */
+    d_q30[0] = (int32_t)((s * ep_cos_q30(phi) + (1 << 29)) >> 30);
+    d_q30[1] = (int32_t)((s * ep_sin_q30(phi) + (1 << 29)) >> 30);
+    d_q30[2] = (int32_t)(Q30_ONE - r2);
+}
+
+/* The inverse for a direction at |cos θ| = z (Q2.30) and azimuth phi: the square's point. */
+static void hemigon_square(int32_t z_q30, uint32_t phi, int32_t *a_q30, int32_t *b_q30)
+{
+    int64_t r = ep_isqrt64((uint64_t)(Q30_ONE - (z_q30 < 0 ? -z_q30 : z_q30)) << 30); /* r = √(1 − |z|) */
+    uint32_t q = (phi + 0x20000000u) >> 30;                             /* the quadrant around +x, +y, −x, −y */
+    int64_t t = (int64_t)((phi + 0x20000000u) & 0x3FFFFFFFu) - 0x20000000; /* the angle from its axis, ±2^29 */
+    int64_t along = r * t / (1 << 29);                                  /* r · t / (π/4) */
+    int64_t a, b;
+    switch (q) {
+    case 0: a = r; b = along; break;
+    case 1: a = -along; b = r; break;
+    case 2: a = -r; b = -along; break;
+    default: a = along; b = -r; break;
+    }
+    *a_q30 = (int32_t)a; *b_q30 = (int32_t)b;
+}
+
+static uint32_t hemigon_cell_of(int32_t c_q30, uint32_t side)
+{
+    uint32_t k = (uint32_t)(((int64_t)c_q30 + Q30_ONE) * side >> 31);
+    return k >= side ? side - 1 : k;
+}
+
+size_t ep_hemigon_work_words(uint16_t side, uint8_t layout)
+{
+    size_t rows = (size_t)side * (layout == EP_SPHERE ? 2 : 1), cells = rows * side;
+    return cells * 8 + cells + 2 * rows; /* 4 sums of 64 bits a cell, the CDFs */
+}
+
+ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32_t *work, size_t words)
+{
+    uint32_t w, h, v, u, rows, i, wsh;
+    uint64_t total = 0;
+    if (!g || !im || !im->px || !work || im->layout > EP_HEMISPHERE) return EP_E_ARG;
+    if (side < 2 || side > EP_HEMIGON_MAX_SIDE) return EP_E_RANGE;
+    w = im->w; h = im->h;
+    if (!w || !h) return EP_E_SIZE;
+    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    if (words < ep_hemigon_work_words(side, im->layout)) return EP_E_SPACE;
+    rows = (uint32_t)side * (im->layout == EP_SPHERE ? 2 : 1);
+    g->side = side; g->rows = (uint16_t)rows;
+    g->cell = (uint64_t *)(void *)work;
+    g->cond = work + (size_t)rows * side * 8;
+    g->marg = g->cond + (size_t)rows * side;
+    g->row_shift = g->marg + rows;
+    memset(g->cell, 0, (size_t)rows * side * 4 * sizeof *g->cell);
+    /* a pixel's power is its value times its row's share of the sphere over w; dividing by
+       2^wsh ≥ w instead keeps every sum below 2^63 (the shares add up to at most 2^31) */
+    wsh = bitlen64(w - 1u);
+    for (v = 0; v < h; v++) {
+        uint32_t theta = (uint32_t)(((2ull * v + 1) << (im->layout == EP_SPHERE ? 30 : 29)) / h);
+        uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout);
+        int32_t z = ep_cos_q30(theta);
+        uint32_t lower = z < 0 ? side : 0;
+        for (u = 0; u < w; u++) {
+            const uint32_t *px = im->px + ((size_t)v * w + u) * 3;
+            uint32_t phi = (uint32_t)(((2ull * u + 1) << 31) / w);
+            int32_t a, b;
+            uint64_t *c;
+            hemigon_square(z, phi, &a, &b);
+            c = g->cell + ((size_t)(lower + hemigon_cell_of(b, side)) * side + hemigon_cell_of(a, side)) * 4;
+            c[0] += ((uint64_t)px[0] * share) >> wsh;
+            c[1] += ((uint64_t)px[1] * share) >> wsh;
+            c[2] += ((uint64_t)px[2] * share) >> wsh;
+            c[3] += mulshr_u64(luma_q8(px), share, wsh + 8); /* Q8 luminance: rounding to whole units would tint dim cells */
+        }
+    }
+    for (i = 0; i < rows * side; i++) total += g->cell[i * 4 + 3];
+    g->power = total;
+    /* ∫ Y dω = power · 2^wsh · 4π / (2^31 · w) · 2^scale_log2 */
+    g->power_den = w; g->power_log2 = (int16_t)(im->scale_log2 + (int)wsh - 31);
+    if (total == 0) return EP_E_EMPTY;
+    cdf_build(g->cond, g->marg, g->row_shift, g->cell, 1, side, rows, EP_SPHERE);
+    return EP_OK;
+}
+
+ep_err ep_hemigon_sample(const ep_hemigon *g, uint32_t n, ep_lightset *out)
+{
+    uint32_t i, side, y_light;
+    int e_light;
+    ep_err e;
+    if (!g || !g->cell) return EP_E_ARG;
+    if ((e = sample_args(out, n, g->power)) != EP_OK) return e;
+    side = g->side;
+    y_light = muldiv_norm(g->power, PI_Q30, (uint64_t)g->power_den * n, 27, &e_light);
+    out->rgb_log2 = (int16_t)(e_light + 2 - 30 + g->power_log2); /* 4π = π·2^2, π in Q30 */
+    out->method = EP_METHOD_HEMIGON;
+    out->count = n;
+    for (i = 0; i < n; i++) {
+        ep_light *l = &out->light[i];
+        uint32_t dv, du, v, u;
+        const uint64_t *c;
+        int32_t a, b;
+        v = cdf_invert(g->marg, g->rows, ep_halton_q32(i, 2), &dv);
+        u = cdf_invert(g->cond + (size_t)v * side, side, ep_halton_q32(i, 3), &du);
+        a = (int32_t)(((((int64_t)u << 16) + du) << 15) / side) - Q30_ONE;
+        b = (int32_t)(((((int64_t)(v % side) << 16) + dv) << 15) / side) - Q30_ONE;
+        ep_hemigon_dir(a, b, l->dir_q30);
+        if (v >= side) l->dir_q30[2] = -l->dir_q30[2];
+        c = g->cell + ((size_t)v * side + u) * 4;
+        light_colour(y_light, c, c[3], 0, l->rgb);
+    }
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 11. HEALPix                                                            */
 /* ===================================================================== */
 /* The nested scheme of Górski et al., after the formulas of the HEALPix library
  * (loc2pix and xyf2loc), in fixed point. The faces: 0..3 around the north pole, 4..7
@@ -1303,7 +1494,7 @@ void ep_hpx_pix2vec(unsigned order, uint32_t pix, int32_t d[3], uint32_t *theta,
 }
 
 /* ===================================================================== */
-/* 11. Maps of light on the HEALPix grid                                  */
+/* 12. Maps of light on the HEALPix grid                                  */
 /* ===================================================================== */
 
 /* log2 x in Q16 (x ≥ 1), by repeated squaring of the normalised mantissa: each square
@@ -1435,7 +1626,7 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
 }
 
 /* ===================================================================== */
-/* 12. The Q2-Tree, and an automatic light count                         */
+/* 13. The Q2-Tree, and an automatic light count                         */
 /* ===================================================================== */
 /* Algorithm 1: leaves in a max-heap by importance p = L^a · dω^b, compared as logarithms:
  * log2 p = a·log2 L + b·log2 dω, and dω of a level-j quad is (π/3)·4^-j, so with the common
@@ -1526,32 +1717,7 @@ static int32_t q2_jitter(uint32_t idx, unsigned level, unsigned axis, uint32_t s
  * the quad holds no light, or by request, its centre (jittered for EP_PLACE_CENTRE). */
 static void q2_dir(const int64_t mv[3], uint32_t idx, unsigned level, uint8_t placement, int32_t d[3])
 {
-    uint64_t big = 0;
-    unsigned c;
-    for (c = 0; c < 3; c++) { /* magnitudes in unsigned arithmetic: −INT64_MIN does not exist */
-        uint64_t a = mv[c] < 0 ? 0 - (uint64_t)mv[c] : (uint64_t)mv[c];
-        if (a > big) big = a;
-    }
-    if (placement == EP_PLACE_CENTROID && big) {
-        /* scale the moment to 30 bits, then divide by its length */
-        unsigned bl = bitlen64(big);
-        int64_t a, b, z;
-        uint32_t n;
-        if (bl > 30) {
-            int64_t div = (int64_t)1 << (bl - 30);
-            a = mv[0] / div; b = mv[1] / div; z = mv[2] / div;
-        } else { /* dim quads have small moments: scale up, or the length keeps few bits */
-            int64_t mul = (int64_t)1 << (30 - bl);
-            a = mv[0] * mul; b = mv[1] * mul; z = mv[2] * mul;
-        }
-        n = ep_isqrt64((uint64_t)(a * a + b * b + z * z));
-        if (n) {
-            d[0] = (int32_t)(a * Q30_ONE / n);
-            d[1] = (int32_t)(b * Q30_ONE / n);
-            d[2] = (int32_t)(z * Q30_ONE / n);
-            return;
-        }
-    }
+    if (placement == EP_PLACE_CENTROID && vec_normalize(mv, d)) return;
     {
         unsigned face = idx >> (2 * level);
         uint32_t local = idx & ((1u << (2 * level)) - 1u), side = (1u << 30) >> level;
@@ -1760,7 +1926,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
 }
 
 /* ===================================================================== */
-/* 13. The compact tree                                                   */
+/* 14. The compact tree                                                   */
 /* ===================================================================== */
 /* Values are the map's sums shifted right so the brightest leaf fits 32 bits (2^-32 of it
  * is the resolution), then written as varints: a dim leaf costs a byte or two. */
@@ -1942,7 +2108,7 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
 }
 
 /* ===================================================================== */
-/* 14. The Q2-Tree for live sequences                                     */
+/* 15. The Q2-Tree for live sequences                                     */
 /* ===================================================================== */
 /* Two heaps with lazy deletion: splittable leaves, best first, and mergeable interior
  * nodes (all four children leaves), worst first. An entry carries its own key, so a stale
@@ -2063,6 +2229,13 @@ static uint32_t dyn_top(ep_q2dyn *d, int merge)
     return *n ? h[0].pool : Q2_NONE;
 }
 
+/* Has an interior node's importance fallen by more than the hysteresis since it was split? With
+ * slack, only such nodes (where the light went away) give up their splits while the slack lasts. */
+static int dyn_fell(const ep_q2dyn *d, uint32_t p)
+{
+    return d->slack && d->pool[p].split_prio - (d->pool[p].prio + d->unit_prio) > d->hysteresis;
+}
+
 static int64_t dyn_prio(const ep_q2dyn *d, uint32_t idx, unsigned level) { return q2_importance(d->map, d->a_q16, d->b_q16, idx, level); }
 
 static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
@@ -2081,6 +2254,7 @@ static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
         n->prio = dyn_prio(d, n->idx, n->level);
     }
     d->pool[p].state = Q2_INTERIOR;
+    d->pool[p].split_prio = d->pool[p].prio + d->unit_prio; /* in absolute units: each map has its own */
     d->pool[p].child = c;
     d->nleaf += 3;
     d->nlit += dyn_lit_children(d, p) - dyn_lit(d, p);
@@ -2117,6 +2291,8 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
     if (!d->a_q16 && !d->b_q16) { d->a_q16 = 65536; d->b_q16 = 16384; }
     d->map = m;
     d->splits = d->merges = 0;
+    /* what the map's unit adds to every importance, a·log2(unit_mant · 2^unit_log2) */
+    d->unit_prio = d->a_q16 * (log2_q16(m->unit_mant) + (int64_t)m->unit_log2 * 65536) / 65536;
     want = ep_q2_count(n);
     if (!d->used) { /* the 12 base quads */
         for (i = 0; i < 12; i++) {
@@ -2146,13 +2322,16 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
         if (d->hysteresis ? a.key.prio <= b.key.prio + d->hysteresis : !hent_before(&a, &b)) break;
         if (d->pool[leaf].parent == in) break; /* only with negative exponents, where importance can grow downwards */
         if ((e = dyn_split(d, leaf)) != EP_OK) return e;
-        dyn_merge(d, in);
+        /* within the slack, a split takes no light from a quad whose light did not fall */
+        if (d->nlit > want + d->slack || dyn_fell(d, in)) dyn_merge(d, in);
     }
     /* then to the fewest splits that give the asked count of lit leaves: splitting the best
        leaf or merging the worst interior node keeps the tree the most important for its size */
     while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE)
         if ((e = dyn_split(d, p)) != EP_OK) return e;
-    while ((p = dyn_top(d, 1)) != Q2_NONE && d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want) dyn_merge(d, p);
+    while ((p = dyn_top(d, 1)) != Q2_NONE && (d->nlit > want + d->slack || dyn_fell(d, p)) &&
+           d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want)
+        dyn_merge(d, p); /* and lights of the slack go back where light fell */
     return EP_OK;
 }
 
@@ -2181,7 +2360,308 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
 }
 
 /* ===================================================================== */
-/* 15. Capture: lenses, the remap table, and HDR fusion at remap          */
+/* 16. Temporal filters                                                   */
+/* ===================================================================== */
+/* Two ways of keeping lights steady from frame to frame.
+ * Hemigon's (Havran et al. 2005): sample i of one frame is sample i of the next, drawn from
+ * the same quasi-random point, so each sample's trajectory can be low-passed (filter 2), and
+ * so can the lights' total energy (filter 1). Both are weighted means over a short history,
+ * the newest frame weighted 1 and each older one by a decay; they suppress flicker and
+ * jitter, and lag behind abrupt changes by about the history's mean age, as the paper finds.
+ * A live Q2-Tree's: a light is its leaf, which lives as long as the tree keeps that split, so
+ * a light is smoothed against its own last output unless it moved or changed by more than a
+ * reset threshold; then it is taken as it is, with no lag. */
+
+#define DEG_ANGLE 11930465u /* one degree as a binary angle, 2^32 / 360 */
+
+void ep_filter_defaults(ep_filter_cfg *c)
+{
+    c->history = 4;
+    c->energy_decay_q16 = 49152; /* 0.75 */
+    c->motion_decay_q16 = 49152;
+    c->horizon_z_q30 = -Q30_ONE; /* keep every light */
+    c->cluster_angle = DEG_ANGLE;
+}
+
+ep_err ep_filter_init(ep_filter *f, const ep_filter_cfg *c)
+{
+    if (!f || !c) return EP_E_ARG;
+    if (c->history < 1 || c->history > EP_FILTER_MAX_HISTORY || c->energy_decay_q16 > 65536 || c->motion_decay_q16 > 65536 ||
+        c->horizon_z_q30 < -Q30_ONE || c->horizon_z_q30 > Q30_ONE || c->cluster_angle > 90 * DEG_ANGLE)
+        return EP_E_ARG;
+    memset(f, 0, sizeof *f);
+    f->cfg = *c;
+    return EP_OK;
+}
+
+static uint32_t light_luma(const ep_light *l) { return ep_luminance(l->rgb); }
+
+/* The history's weights, newest first: 1, d, d², ... in Q16. */
+static void filter_weights(uint32_t decay_q16, unsigned frames, uint32_t w[EP_FILTER_MAX_HISTORY])
+{
+    unsigned k;
+    w[0] = 65536;
+    for (k = 1; k < frames; k++) w[k] = (uint32_t)(((uint64_t)w[k - 1] * decay_q16) >> 16);
+}
+
+/* Merges lights closer than angle into the first light of their group (leader clustering, in
+ * order, O(n · groups)), at their luminance-weighted mean direction; returns the new count. */
+static uint32_t cluster_lights(ep_light *l, uint32_t n, uint32_t angle, int64_t (*acc)[3])
+{
+    int32_t cos_max = ep_cos_q30(angle);
+    uint32_t i, j, m = 0;
+    unsigned c;
+    for (i = 0; i < n; i++) {
+        int64_t wy = (light_luma(&l[i]) >> 12) + 1; /* 20 bits: 1024 lights' weighted sums stay in 61 */
+        for (j = 0; j < m; j++) {
+            int64_t dot = (int64_t)l[i].dir_q30[0] * l[j].dir_q30[0] + (int64_t)l[i].dir_q30[1] * l[j].dir_q30[1] +
+                          (int64_t)l[i].dir_q30[2] * l[j].dir_q30[2];
+            if (dot >> 30 >= cos_max) break;
+        }
+        if (j == m) { /* a new group, led by this light */
+            l[m] = l[i];
+            for (c = 0; c < 3; c++) acc[m][c] = wy * l[i].dir_q30[c];
+            m++;
+            continue;
+        }
+        for (c = 0; c < 3; c++) {
+            uint64_t s = (uint64_t)l[j].rgb[c] + l[i].rgb[c];
+            l[j].rgb[c] = sat_u32(s);
+            acc[j][c] += wy * l[i].dir_q30[c];
+        }
+    }
+    for (j = 0; j < m; j++) vec_normalize(acc[j], l[j].dir_q30); /* the leader's direction stays if the sum is zero */
+    return m;
+}
+
+ep_err ep_filter_apply(ep_filter *f, ep_lightset *ls)
+{
+    uint32_t w[EP_FILTER_MAX_HISTORY], i, n, keep;
+    unsigned k, c, h;
+    uint64_t ysum = 0;
+    if (!f || !ls || !ls->light) return EP_E_ARG;
+    n = ls->count;
+    if (n > EP_FILTER_MAX_LIGHTS) return EP_E_RANGE;
+    h = f->cfg.history;
+    if (n != f->n) { f->n = n; f->frames = 0; } /* another sample count: sample i is no longer sample i */
+    f->head = f->frames ? (uint8_t)((f->head + 1) % h) : 0;
+    if (f->frames < h) f->frames++;
+    /* the newest frame into the history: directions, and the energy as a 32-bit mantissa */
+    for (i = 0; i < n; i++) {
+        for (c = 0; c < 3; c++) f->dir[f->head][i][c] = ls->light[i].dir_q30[c];
+        ysum += light_luma(&ls->light[i]);
+    }
+    {
+        unsigned len = bitlen64(ysum), sh = len > 32 ? len - 32 : 0;
+        f->energy_mant[f->head] = (uint32_t)(ysum >> sh);
+        f->energy_log2[f->head] = (int16_t)(ls->rgb_log2 + (int)sh);
+    }
+    /* filter 2: each sample's direction, the weighted mean of its last positions */
+    if (f->cfg.motion_decay_q16 && f->frames > 1) {
+        filter_weights(f->cfg.motion_decay_q16, f->frames, w);
+        for (i = 0; i < n; i++) {
+            int64_t acc[3] = {0, 0, 0};
+            for (k = 0; k < f->frames; k++) {
+                const int32_t *d = f->dir[(f->head + h - k) % h][i];
+                for (c = 0; c < 3; c++) acc[c] += (int64_t)w[k] * d[c];
+            }
+            vec_normalize(acc, ls->light[i].dir_q30); /* opposite positions that cancel keep the newest */
+        }
+    }
+    /* filter 1: the energy, the weighted mean of the last totals; the lights are scaled to it */
+    if (f->cfg.energy_decay_q16 && f->frames > 1 && f->energy_mant[f->head]) {
+        int top = -32768, e_r;
+        uint64_t num = 0, wsum = 0;
+        uint32_t r;
+        filter_weights(f->cfg.energy_decay_q16, f->frames, w);
+        for (k = 0; k < f->frames; k++) {
+            unsigned s = (f->head + h - k) % h;
+            if (f->energy_mant[s] && f->energy_log2[s] > top) top = f->energy_log2[s];
+        }
+        for (k = 0; k < f->frames; k++) {
+            unsigned s = (f->head + h - k) % h, d = (unsigned)(top - f->energy_log2[s]);
+            if (f->energy_mant[s]) num += (uint64_t)w[k] * (d >= 32 ? 0 : f->energy_mant[s] >> d); /* < 2^51 */
+            wsum += w[k];
+        }
+        /* ratio = num · 2^top / (wsum · mant_now · 2^log2_now), as r · 2^e_r · 2^(top − log2_now) */
+        r = muldiv_norm(num, 1, wsum * f->energy_mant[f->head], 31, &e_r);
+        for (i = 0; i < n; i++)
+            for (c = 0; c < 3; c++) ls->light[i].rgb[c] = sat_u32(((uint64_t)ls->light[i].rgb[c] * r) >> 31);
+        ls->rgb_log2 = (int16_t)(ls->rgb_log2 + 31 + e_r + top - f->energy_log2[f->head]);
+    }
+    /* elimination of lights below the horizon or ground plane */
+    for (i = keep = 0; i < n; i++)
+        if (ls->light[i].dir_q30[2] >= f->cfg.horizon_z_q30) ls->light[keep++] = ls->light[i];
+    ls->count = keep;
+    if (f->cfg.cluster_angle) ls->count = cluster_lights(ls->light, ls->count, f->cfg.cluster_angle, f->acc);
+    return EP_OK;
+}
+
+void ep_smooth_defaults(ep_smooth_cfg *c)
+{
+    c->keep_q16 = 61440; /* 15/16: noise falls to a quarter in frame-to-frame change */
+    c->noise_q16 = 655;  /* 1%: a fused pixel's best exposure holds 1/8 to 1 of the full well */
+    c->calm_q8 = 512;    /* 2 σ */
+    c->real_q8 = 1024;   /* 4 σ */
+}
+
+ep_err ep_smooth_init(ep_smooth *s, const ep_smooth_cfg *c)
+{
+    if (!s || !c || c->keep_q16 > 65535 || c->noise_q16 > 65536 || c->calm_q8 >= c->real_q8 || c->real_q8 > 65536) return EP_E_ARG;
+    memset(s, 0, sizeof *s);
+    s->cfg = *c;
+    return EP_OK;
+}
+
+/* rgb at exponent from, as a value at exponent to, saturated. */
+static uint32_t rescale_u32(uint32_t v, int from, int to)
+{
+    int d = from - to;
+    if (d >= 0) return d >= 32 ? (v ? 0xFFFFFFFFu : 0) : sat_u32((uint64_t)v << d);
+    return -d >= 32 ? 0 : (uint32_t)shr_round(v, (unsigned)-d);
+}
+
+/* How far noise moves a leaf's light: its relative noise, Q16, when every pixel carries the
+ * relative noise n (independent): n · √(Σ p²) / Σ p over the leaf's pixels p. */
+static uint32_t leaf_noise_q16(const ep_hpx_map *m, uint32_t lo, uint32_t hi, uint32_t n_q16)
+{
+    uint64_t total = q2_sum(m, 3, lo, hi), sq = 0, s2;
+    unsigned len = bitlen64(total), sh = len > 31 ? len - 31 : 0; /* (Σ p >> sh)² < 2^62, and so is Σ (p >> sh)² */
+    uint32_t i, r2_q30;
+    for (i = lo; i < hi; i++) {
+        uint64_t p = (m->sum[3][i + 1] - m->sum[3][i]) >> sh;
+        sq += p * p;
+    }
+    s2 = ((total >> sh) * (total >> sh)) >> 30;
+    r2_q30 = s2 ? sat_u32(sq / s2) : (1u << 30);
+    return (uint32_t)(((uint64_t)n_q16 * ep_isqrt64((uint64_t)r2_q30 << 2)) >> 16); /* √r2 in Q16 */
+}
+
+/* A leaf's angular spread, the RMS angle of its light about its centroid, in radians Q30: from
+ * the mean resultant length R = |Σ Y d| / Σ Y of its moments, spread² ≈ 1 − R² (2 (1 − R) near
+ * R = 1, where concentrated light gives a small spread). Noise moves the centroid by about the
+ * leaf's relative noise times this. */
+static uint32_t leaf_spread_q30(const ep_hpx_map *m, uint32_t lo, uint32_t hi)
+{
+    uint64_t y = q2_sum(m, 3, lo, hi) >> m->mom_shift, r2 = 0;
+    unsigned c, sh = bitlen64(y) > 32 ? bitlen64(y) - 32 : 0;
+    if (!y) return 0;
+    for (c = 0; c < 3; c++) { /* the centroid vector Σ (Y >> mom_shift) d / Σ (Y >> mom_shift), of length R, Q30 */
+        int64_t mv = m->mom[c][hi] - m->mom[c][lo];
+        uint64_t a = (mv < 0 ? 0 - (uint64_t)mv : (uint64_t)mv) >> sh, u = (a << 30) / (y >> sh); /* a ≤ y: no overflow */
+        r2 += u * u;
+    }
+    return r2 >= (1ull << 60) ? 0 : ep_isqrt64((1ull << 60) - r2);
+}
+
+ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls)
+{
+    uint32_t i, j = 0, k = 0, lo, hi, pn;
+    unsigned c;
+    if (!s || !t || !t->map || !t->node || !ls || !ls->light) return EP_E_ARG;
+    if (ls->count > EP_FILTER_MAX_LIGHTS || t->lit != ls->count) return EP_E_ARG;
+    pn = s->n;
+    s->kept = s->reset = 0;
+    /* a leaf's key is its first pixel at the finest order, with its level: the leaves are in
+       nested order, so last frame's and this frame's come sorted by it and meet in one walk */
+    for (i = 0; i < t->count; i++) {
+        const ep_q2node *q = &t->node[i];
+        uint32_t key = q->idx << (2 * (t->map->order - q->level));
+        ep_light *l;
+        q2_range(t->map, q, &lo, &hi);
+        if (!q2_sum(t->map, 3, lo, hi)) continue; /* dark: no light, as in ep_q2_lights */
+        l = &ls->light[k];
+        while (j < pn && s->key[j] < key) j++;
+        if (j < pn && s->key[j] == key && s->level[j] == q->level && s->cfg.keep_q16) {
+            const int32_t *pd = s->dir[j];
+            uint32_t prgb[3], yp, yn, sigma_q16 = leaf_noise_q16(t->map, lo, hi, s->cfg.noise_q16), z_q8, take;
+            uint64_t move_q30 = ((uint64_t)sigma_q16 * leaf_spread_q30(t->map, lo, hi)) >> 16, chord2 = 0, dy;
+            uint64_t keep = s->cfg.keep_q16;
+            int64_t acc[3];
+            for (c = 0; c < 3; c++) {
+                int64_t dd = (int64_t)pd[c] - l->dir_q30[c];
+                chord2 += (uint64_t)(dd * dd);
+                prgb[c] = rescale_u32(s->rgb[j][c], s->rgb_log2, ls->rgb_log2);
+            }
+            yp = ep_luminance(prgb); yn = ep_luminance(l->rgb);
+            dy = yn > yp ? yn - yp : yp - yn;
+            /* the change in σ, the larger of power and direction, Q8 */
+            z_q8 = sat_u32(yp && sigma_q16 ? (dy << 24) / ((uint64_t)yp * sigma_q16) : 0xFFFFFFFFu);
+            if (move_q30) { uint32_t zd = sat_u32(((uint64_t)ep_isqrt64(chord2) << 8) / move_q30); if (zd > z_q8) z_q8 = zd; }
+            else if (chord2) z_q8 = 0xFFFFFFFFu;
+            /* the weight of the new value: 1 − keep while the change is calm, rising to 1 where it is real */
+            if (z_q8 >= s->cfg.real_q8) take = 65536;
+            else if (z_q8 <= s->cfg.calm_q8) take = (uint32_t)(65536 - keep);
+            else take = (uint32_t)(65536 - keep + keep * (z_q8 - s->cfg.calm_q8) / (s->cfg.real_q8 - s->cfg.calm_q8));
+            if (take < 65536) {
+                for (c = 0; c < 3; c++) {
+                    acc[c] = (int64_t)(65536 - take) * pd[c] + (int64_t)take * l->dir_q30[c];
+                    l->rgb[c] = (uint32_t)(((uint64_t)(65536 - take) * prgb[c] + (uint64_t)take * l->rgb[c] + 32768) >> 16);
+                }
+                vec_normalize(acc, l->dir_q30);
+                s->kept++;
+            } else s->reset++;
+        }
+        k++;
+    }
+    /* this frame's output is the next frame's reference */
+    for (i = k = 0; i < t->count; i++) {
+        const ep_q2node *q = &t->node[i];
+        q2_range(t->map, q, &lo, &hi);
+        if (!q2_sum(t->map, 3, lo, hi)) continue;
+        s->key[k] = q->idx << (2 * (t->map->order - q->level));
+        s->level[k] = q->level;
+        for (c = 0; c < 3; c++) { s->dir[k][c] = ls->light[k].dir_q30[c]; s->rgb[k][c] = ls->light[k].rgb[c]; }
+        k++;
+    }
+    s->n = k;
+    s->rgb_log2 = ls->rgb_log2;
+    return EP_OK;
+}
+
+void ep_live_defaults(ep_live_cfg *c)
+{
+    c->hysteresis = 65536; /* a factor of 2 in importance */
+    c->slack_q16 = 32768;  /* half as many lights again */
+    ep_smooth_defaults(&c->smooth);
+}
+
+uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c)
+{
+    return ep_q2_count(n) + (uint32_t)(((uint64_t)n * c->slack_q16) >> 16) + 2; /* a split past the slack adds up to 3 */
+}
+
+uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(ep_live_lights(n, c)); }
+
+ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
+                    const ep_live_cfg *cfg)
+{
+    ep_err e;
+    if (!lv || !nodes || !cfg || cfg->hysteresis < 0 || cfg->slack_q16 > 65536) return EP_E_ARG;
+    if ((e = ep_q2dyn_init(&lv->tree, pool, leafheap, mergeheap, cap)) != EP_OK) return e;
+    if ((e = ep_smooth_init(&lv->smooth, &cfg->smooth)) != EP_OK) return e;
+    lv->cfg = *cfg;
+    lv->tree.hysteresis = cfg->hysteresis;
+    lv->nodes = nodes;
+    lv->cap = cap;
+    return EP_OK;
+}
+
+ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset *out)
+{
+    ep_err e;
+    if (!lv || !out) return EP_E_ARG;
+    lv->tree.slack = (uint32_t)(((uint64_t)n * lv->cfg.slack_q16) >> 16);
+    if ((e = ep_q2dyn_update(&lv->tree, m, n)) != EP_OK) return e;
+    if ((e = ep_q2dyn_tree(&lv->tree, &lv->view, lv->nodes, lv->cap)) != EP_OK) return e;
+    if ((e = ep_q2_lights(&lv->view, EP_PLACE_CENTROID, out)) != EP_OK) return e;
+    if ((e = ep_smooth_apply(&lv->smooth, &lv->view, out)) != EP_OK) return e;
+    out->method = EP_METHOD_LIVE;
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 17. Capture: lenses, the remap table, and HDR fusion at remap          */
 /* ===================================================================== */
 /* The paper fuses whole frames and then remaps them. Here the remap table comes first:
  * it lists, for each probe pixel, one or four bilinear taps of four sensor pixels each, and

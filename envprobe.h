@@ -197,7 +197,7 @@ typedef struct {
     uint32_t rgb[3];    /* power of the region, q * 2^rgb_log2 radiance·sr */
 } ep_light;
 
-enum { EP_METHOD_PHARR = 0, EP_METHOD_Q2TREE = 1 };
+enum { EP_METHOD_PHARR = 0, EP_METHOD_Q2TREE = 1, EP_METHOD_HEMIGON = 2, EP_METHOD_LIVE = 3 };
 
 typedef struct {
     ep_light *light;    /* cap entries, owned by the caller */
@@ -245,6 +245,45 @@ ep_err ep_pharr_build(ep_pharr *p, const ep_image *im, uint32_t *work, size_t wo
  * carries an equal share of the luminance power and the colour of its pixel;
  * out->rgb_log2 is set so the largest channel fits. */
 ep_err ep_pharr_sample(const ep_pharr *p, uint32_t n, ep_lightset *out);
+
+/* ---- Hemigon sampler (Havran et al. 2005): the hemisphere through a square
+ * A bicontinuous, equal-area map of the hemisphere onto the square [−1, 1]² (the concentric
+ * square-to-disc map of Shirley and Chiu, then Lambert's disc-to-hemisphere projection, as
+ * Havran, Dmitriev and Seidel 2003 propose): continuous at the pole and across φ = 0, so a
+ * small change of the distribution moves a sample only a little. The map's power is
+ * splatted into side x side equal cells (two squares, one above the other, for a sphere: the
+ * lower hemisphere mirrored in z), and the cells carry Pharr's CDFs. Temporal filtering is
+ * separate (ep_filter), as the paper's two low-pass filters. */
+#ifndef EP_HEMIGON_MAX_SIDE
+#define EP_HEMIGON_MAX_SIDE 256 /* cells a side of each square */
+#endif
+
+typedef struct {
+    uint16_t side, rows;  /* cells a side; rows: side for a hemisphere, 2·side for a sphere */
+    uint64_t *cell;       /* rows·side cells of 4 sums (R, G, B, Y) of pixel power, in caller work */
+    uint32_t *cond, *marg, *row_shift; /* the CDFs, as ep_pharr's, over the cells */
+    uint64_t power;       /* Σ Y: ∫ Y dω = power · 4π / power_den · 2^power_log2 radiance·sr */
+    uint32_t power_den;
+    int16_t power_log2;
+} ep_hemigon;
+
+/* The direction (Q2.30, z ≥ 0) of point (a, b) of the square, each in [−1, 1] (Q2.30);
+ * error below 4e-9 rad (tested against a float twin). The lower square negates z. */
+void ep_hemigon_dir(int32_t a_q30, int32_t b_q30, int32_t d_q30[3]);
+
+/* 32-bit words of work memory for a build with side x side cells a square:
+ * 9 a cell and 2 a row of cells (side 64: 37 K words for a hemisphere, 74 K for a sphere). */
+size_t ep_hemigon_work_words(uint16_t side, uint8_t layout);
+
+/* Splats every pixel of im (its power L·dω, by its centre) into the cells, then builds the
+ * CDFs, in O(w·h + side²). side 2..EP_HEMIGON_MAX_SIDE; work (words long) must outlive
+ * sampling. EP_E_EMPTY when the map holds no light. */
+ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32_t *work, size_t words);
+
+/* Draws n lights from Halton (2, 3) points 0..n-1, the same every frame (base 2 for the row
+ * of cells, base 3 for the column), inverted continuously inside a cell: each light carries an
+ * equal share of the luminance power and its cell's colour. O(n (log side)). */
+ep_err ep_hemigon_sample(const ep_hemigon *g, uint32_t n, ep_lightset *out);
 
 /* ---- HEALPix maps of light */
 /* A map of light on the HEALPix grid, as nested-order prefix sums: the power of any quad at
@@ -359,7 +398,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
  * only when the leaf beats the interior node by more than h, so small changes leave the
  * structure alone. */
 typedef struct {
-    int64_t prio;
+    int64_t prio, split_prio;    /* importance on this map, and when it was split (absolute: + unit_prio) */
     uint32_t idx, parent, child; /* pool indices; a split node's four children are child..child+3 */
     uint8_t level, state;        /* state: 0 free, 1 leaf, 2 interior */
 } ep_q2dnode;
@@ -376,7 +415,11 @@ typedef struct {
     uint32_t cap, used, free_block, nleaf, nlit, nheap_leaf, nheap_merge;
     int32_t a_q16, b_q16; /* importance exponents (0, 0: a = 1, b = 1/4) */
     int64_t hysteresis;   /* Q16 log2 units; 0 reproduces a rebuild */
+    uint32_t slack;       /* lit leaves beyond ep_q2_count(n) the tree may keep (0: exactly the count, as a
+                             rebuild): within it, splits take lights only from quads whose importance fell
+                             by more than the hysteresis, so a local change moves no light elsewhere */
     uint32_t splits, merges; /* done by the last update */
+    int64_t unit_prio;    /* what the map's unit adds to an importance: maps differ in scale */
 } ep_q2dyn;
 
 /* Node pool entries a tree of up to n lights needs: every leaf (dark ones too, as
@@ -393,6 +436,110 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n);
 
 /* The leaves in nested order, as an ep_q2tree for ep_q2_lights and ep_q2_write. */
 ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t cap);
+
+/* ---- Temporal filters
+ * Hemigon's two low-pass filters (Havran et al. 2005), over a history of a few frames kept in
+ * the filter itself: sample i of a frame is sample i of the last (the same quasi-random point),
+ * so filter 2 replaces each sample's direction by the weighted mean of its last positions, and
+ * filter 1 scales all lights so their total luminance is the weighted mean of the last totals
+ * (it suppresses flicker such as fluorescent tubes). Weights: the newest frame 1, each older one
+ * the decay times the next newer's. Then lights below a horizon are dropped, and lights closer
+ * than an angle are merged. These filters lag behind abrupt changes (the paper's finding; the
+ * tests show it). */
+#ifndef EP_FILTER_MAX_LIGHTS
+#define EP_FILTER_MAX_LIGHTS 1024 /* lights a filter or a smoother follows */
+#endif
+#ifndef EP_FILTER_MAX_HISTORY
+#define EP_FILTER_MAX_HISTORY 8   /* frames a filter remembers */
+#endif
+
+typedef struct {
+    uint8_t history;           /* frames the filters span, 1..EP_FILTER_MAX_HISTORY (default 4) */
+    uint32_t energy_decay_q16; /* filter 1: an older frame's weight against the next newer's, Q16, 0..65536 (0.75); 0 off */
+    uint32_t motion_decay_q16; /* filter 2: the same for sample directions (0.75); 0 off */
+    int32_t horizon_z_q30;     /* lights whose z is below this (the sine of an elevation) are dropped; −2^30 keeps all (default) */
+    uint32_t cluster_angle;    /* lights closer than this binary angle merge, power added, at their luminance-weighted
+                                  mean direction; at most 90°, 0 off (default 1°) */
+} ep_filter_cfg;
+
+typedef struct {
+    ep_filter_cfg cfg;
+    uint32_t n;                /* samples a frame; another count starts the history afresh */
+    uint8_t frames, head;      /* frames held, and the newest one's slot */
+    int32_t dir[EP_FILTER_MAX_HISTORY][EP_FILTER_MAX_LIGHTS][3]; /* each frame's raw directions, Q2.30 */
+    uint32_t energy_mant[EP_FILTER_MAX_HISTORY];  /* each frame's total luminance, mant · 2^log2 radiance·sr */
+    int16_t energy_log2[EP_FILTER_MAX_HISTORY];
+    int64_t acc[EP_FILTER_MAX_LIGHTS][3]; /* clustering work */
+} ep_filter;
+
+void ep_filter_defaults(ep_filter_cfg *c);
+/* EP_E_ARG for a value outside its range. */
+ep_err ep_filter_init(ep_filter *f, const ep_filter_cfg *c);
+/* Filters this frame's samples in place (in sample order, as ep_pharr_sample and
+ * ep_hemigon_sample give them); ls->count may fall (elimination, clustering). O(n · history),
+ * plus O(n · groups) for clustering. EP_E_RANGE beyond EP_FILTER_MAX_LIGHTS samples. */
+ep_err ep_filter_apply(ep_filter *f, ep_lightset *ls);
+
+/* Smoothing a live Q2-Tree's lights: a light is its leaf, which lasts while the tree keeps that
+ * split. Each pixel is taken to carry an independent relative noise (HDR fusion takes each
+ * pixel from its best exposure, so the relative noise is about the same everywhere), so a leaf's
+ * power has the relative noise σ = noise · √(Σ p²) / Σ p over its pixels, and its centroid moves
+ * by about σ times the angular spread of its light (from its moments). A light whose leaf was there last frame, and whose power
+ * and direction moved by at most reset_sigmas times those, becomes keep · last output +
+ * (1 − keep) · new: noise is damped. Any other is taken as it is, so real changes pass at once. */
+typedef struct {
+    uint32_t keep_q16;     /* weight of the last output, Q16, below 65536 (default 0.875); 0 off */
+    uint32_t noise_q16;    /* relative noise of one probe pixel, Q16 (default 0.02) */
+    uint32_t calm_q8;      /* changes up to this many σ (Q8) are noise: smoothed with keep (default 1) */
+    uint32_t real_q8;      /* changes from this many σ (Q8) are real: taken as they are (default 3); the
+                              weight of the new value rises linearly in between, so nothing jumps */
+} ep_smooth_cfg;
+
+typedef struct {
+    ep_smooth_cfg cfg;
+    uint32_t n;                          /* lights of the last output */
+    uint32_t key[EP_FILTER_MAX_LIGHTS];  /* each one's leaf: its first pixel at the map's order */
+    uint8_t level[EP_FILTER_MAX_LIGHTS];
+    int32_t dir[EP_FILTER_MAX_LIGHTS][3];
+    uint32_t rgb[EP_FILTER_MAX_LIGHTS][3];
+    int16_t rgb_log2;
+    uint32_t kept, reset;                /* the last frame's smoothed and reset lights */
+} ep_smooth;
+
+void ep_smooth_defaults(ep_smooth_cfg *c);
+ep_err ep_smooth_init(ep_smooth *s, const ep_smooth_cfg *c);
+/* Smooths ls, the lights ep_q2_lights gave for t, in place. O(n). */
+ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
+
+/* ---- The live method (EP_METHOD_LIVE), the default for sequences: a Q2-Tree updated in
+ * place (ep_q2dyn) with split/merge hysteresis and a slack of lights, so that a local change
+ * splits where it happens without merging elsewhere, a light at each leaf's energy centroid, and
+ * per-light smoothing that resets on large changes (ep_smooth). It passes every stability
+ * scenario of tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
+typedef struct {
+    int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 0.25) */
+    uint32_t slack_q16;    /* lights beyond n the tree may hold, as a fraction of n, Q16 (default 0.25) */
+    ep_smooth_cfg smooth;
+} ep_live_cfg;
+
+typedef struct {
+    ep_live_cfg cfg;
+    ep_q2dyn tree;
+    ep_smooth smooth;
+    ep_q2node *nodes;  /* cap entries for the leaves, owned by the caller */
+    uint32_t cap;
+    ep_q2tree view;    /* the last update's leaves */
+} ep_live;
+
+void ep_live_defaults(ep_live_cfg *c);
+/* The most lights an update for n gives (the light set's capacity), and the pool entries it needs. */
+uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c);
+uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c);
+/* pool, both heaps and nodes: cap entries each, at least ep_live_nodes(n). */
+ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
+                    const ep_live_cfg *cfg);
+/* This frame's lights on map m: from ep_q2_count(n) up to ep_live_lights(n) of them. */
+ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset *out);
 
 /* ---- The compact tree, to send over the network
  * Little-endian, version 1:

@@ -124,4 +124,68 @@ static inline void twin_pharr(const ep_image *im, unsigned n, twin_light *out)
     free(cond);
     free(marg);
 }
+/* Hemigon's square in double, from its definition: Shirley and Chiu's concentric map of the
+ * square [−1, 1]² to the unit disc, then Lambert's equal-area map of the disc to the hemisphere. */
+static inline void twin_hemigon_dir(double a, double b, double d[3])
+{
+    double r, phi, s;
+    if (a == 0 && b == 0) { d[0] = d[1] = 0; d[2] = 1; return; }
+    if (fabs(a) > fabs(b)) { r = a; phi = TWIN_PI / 4 * (b / a); }
+    else { r = b; phi = TWIN_PI / 2 - TWIN_PI / 4 * (a / b); }
+    s = r * sqrt(2 - r * r);
+    d[0] = s * cos(phi); d[1] = s * sin(phi); d[2] = 1 - r * r;
+}
+
+/* The inverse, for z ≥ 0 (the lower square mirrors z). */
+static inline void twin_hemigon_square(const double d[3], double *a, double *b)
+{
+    double r = sqrt(1 - fabs(d[2])), phi = atan2(d[1], d[0]);
+    if (phi < -TWIN_PI / 4) phi += 2 * TWIN_PI; /* into [−π/4, 7π/4) */
+    if (phi < TWIN_PI / 4) { *a = r; *b = r * phi / (TWIN_PI / 4); }
+    else if (phi < 3 * TWIN_PI / 4) { *a = -r * (phi - TWIN_PI / 2) / (TWIN_PI / 4); *b = r; }
+    else if (phi < 5 * TWIN_PI / 4) { *a = -r; *b = -r * (phi - TWIN_PI) / (TWIN_PI / 4); }
+    else { *a = r * (phi - 3 * TWIN_PI / 2) / (TWIN_PI / 4); *b = -r; }
+}
+
+/* The Hemigon sampler in double: each pixel's L dω splatted into the side x side cells of its
+ * square by its centre, the cells' CDFs inverted continuously at Halton points (2, 3). */
+static inline void twin_hemigon(const ep_image *im, unsigned side, unsigned n, twin_light *out)
+{
+    unsigned rows = side * (im->layout == EP_SPHERE ? 2 : 1), w = im->w, h = im->h, u, v, i;
+    double *cell = calloc((size_t)rows * side, sizeof(double)), *cond = malloc(sizeof(double) * rows * side), *marg = malloc(sizeof(double) * rows);
+    double tm = twin_theta_max(im->layout), acc = 0;
+    for (v = 0; v < h; v++)
+        for (u = 0; u < w; u++) {
+            double th = tm * (v + 0.5) / h, ph = 2 * TWIN_PI * (u + 0.5) / w, d[3] = {sin(th) * cos(ph), sin(th) * sin(ph), cos(th)}, a, b;
+            int ca, cb;
+            twin_hemigon_square(d, &a, &b);
+            ca = (int)floor((a + 1) / 2 * side); cb = (int)floor((b + 1) / 2 * side);
+            if (ca >= (int)side) ca = side - 1;
+            if (cb >= (int)side) cb = side - 1;
+            if (ca < 0) ca = 0;
+            if (cb < 0) cb = 0;
+            cell[(size_t)(cb + (d[2] < 0 ? side : 0)) * side + ca] +=
+                twin_luminance(twin_px(im, u, v, 0), twin_px(im, u, v, 1), twin_px(im, u, v, 2)) * twin_row_share(v, h, im->layout) * 4 * TWIN_PI / w;
+        }
+    for (v = 0; v < rows; v++) {
+        double s = 0;
+        for (u = 0; u < side; u++) { s += cell[v * side + u]; cond[v * side + u] = s; }
+        acc += s;
+        marg[v] = acc;
+    }
+    for (i = 0; i < n; i++) {
+        double t = twin_radinv(i, 2) * acc, prev, dv, du, t2;
+        int vv = twin_find(marg, rows, t), uu;
+        prev = vv ? marg[vv - 1] : 0;
+        dv = (t - prev) / (marg[vv] - prev);
+        t2 = twin_radinv(i, 3) * cond[vv * side + side - 1];
+        uu = twin_find(cond + vv * side, side, t2);
+        prev = uu ? cond[vv * side + uu - 1] : 0;
+        du = (t2 - prev) / (cond[vv * side + uu] - prev);
+        twin_hemigon_dir(2 * (uu + du) / side - 1, 2 * ((vv % side) + dv) / side - 1, out[i].dir);
+        if (vv >= (int)side) out[i].dir[2] = -out[i].dir[2];
+        out[i].y = acc / n;
+    }
+    free(cell); free(cond); free(marg);
+}
 #endif

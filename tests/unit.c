@@ -88,6 +88,8 @@ static union {
     uint32_t px[MAXW * MAXH * 3];
     ep_q2leaf q2[200];
     struct { ep_q2dnode pool[280]; ep_q2hent a[280], b[280]; ep_q2node tree[200]; } dyn;
+    uint32_t hemigon[16 * 32 * 9 + 2 * 32]; /* ep_hemigon_work_words(16, EP_SPHERE) */
+    ep_filter filter;
 } scratch;
 #define px_b scratch.px
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
@@ -966,6 +968,25 @@ static void test_embedded_probe(void)
     }
 }
 
+#ifdef EP_TEST_FLOAT
+/* A light set against its float twin's: the worst relative luminance, the mean and worst angle, the sum. */
+static void twin_compare(const ep_lightset *ls, const twin_light *ref, unsigned n, double *worst_p, double *mean_a, double *worst_a, double *sum)
+{
+    unsigned i;
+    *worst_p = *mean_a = *worst_a = *sum = 0;
+    for (i = 0; i < n; i++) {
+        const ep_light *l = &ls->light[i];
+        double y = twin_luminance(ldexp(l->rgb[0], ls->rgb_log2), ldexp(l->rgb[1], ls->rgb_log2), ldexp(l->rgb[2], ls->rgb_log2));
+        double d = ldexp(l->dir_q30[0], -30) * ref[i].dir[0] + ldexp(l->dir_q30[1], -30) * ref[i].dir[1] + ldexp(l->dir_q30[2], -30) * ref[i].dir[2];
+        double a = acos(d > 1 ? 1 : d), pe = fabs(y / ref[i].y - 1);
+        *sum += y;
+        if (pe > *worst_p) *worst_p = pe;
+        if (a > *worst_a) *worst_a = a;
+        *mean_a += a / n;
+    }
+}
+#endif
+
 static void test_pharr(void)
 {
     ep_image im;
@@ -1046,21 +1067,12 @@ static void test_pharr(void)
 #ifdef EP_TEST_FLOAT
     TEST("twin: Pharr lights match the double-precision sampler: power 1e-6, directions 1e-4 rad") {
         twin_light *ref = malloc(sizeof(twin_light) * 1000);
-        double worst_p = 0, mean_a = 0, worst_a = 0, sum = 0, total = twin_power(&im, 3);
-        unsigned i, n = 1000;
+        double worst_p, mean_a, worst_a, sum, total = twin_power(&im, 3);
+        unsigned n = 1000;
         ls.light = malloc(sizeof(ep_light) * n); ls.cap = n;
         CHECK_EQ(ep_pharr_sample(&ph, n, &ls), EP_OK);
         twin_pharr(&im, n, ref);
-        for (i = 0; i < n; i++) {
-            const ep_light *l = &ls.light[i];
-            double y = twin_luminance(ldexp(l->rgb[0], ls.rgb_log2), ldexp(l->rgb[1], ls.rgb_log2), ldexp(l->rgb[2], ls.rgb_log2));
-            double d = ldexp(l->dir_q30[0], -30) * ref[i].dir[0] + ldexp(l->dir_q30[1], -30) * ref[i].dir[1] + ldexp(l->dir_q30[2], -30) * ref[i].dir[2];
-            double a = acos(d > 1 ? 1 : d), pe = fabs(y / ref[i].y - 1);
-            sum += y;
-            if (pe > worst_p) worst_p = pe;
-            if (a > worst_a) worst_a = a;
-            mean_a += a / n;
-        }
+        twin_compare(&ls, ref, n, &worst_p, &mean_a, &worst_a, &sum);
         printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n",
                worst_p, fabs(sum / total - 1), mean_a, worst_a);
         CHECK(worst_p < 1e-5);
@@ -1072,6 +1084,334 @@ static void test_pharr(void)
         ls.light = lights; ls.cap = 512;
     }
 #endif
+}
+
+/* ---- Hemigon */
+#define hemigon_work scratch.hemigon
+
+/* The squared chord between two Q2.30 directions, Q60. */
+static uint64_t chord2_q60(const int32_t a[3], const int32_t b[3])
+{
+    uint64_t s = 0;
+    unsigned c;
+    for (c = 0; c < 3; c++) { int64_t d = (int64_t)a[c] - b[c]; s += (uint64_t)(d * d); }
+    return s;
+}
+
+static void test_hemigon(void)
+{
+    ep_image im;
+    ep_hemigon g;
+    ep_lightset ls;
+    ls.light = lights; ls.cap = 512; ls.frame = 0;
+    TEST("Hemigon's square: unit directions, continuous at the pole, across phi = 0 and the diagonals") {
+        const int32_t step = 1 << 14; /* 1.5e-5 of the square */
+        int32_t a, b, d0[3], d1[3];
+        uint64_t worst = 0, bad_norm = 0;
+        for (a = -(1 << 30); a <= (1 << 30) - step; a += (1 << 30) / 37)
+            for (b = -(1 << 30); b <= (1 << 30) - step; b += (1 << 30) / 41) {
+                int64_t n2;
+                ep_hemigon_dir(a, b, d0);
+                n2 = (int64_t)d0[0] * d0[0] + (int64_t)d0[1] * d0[1] + (int64_t)d0[2] * d0[2];
+                if ((n2 > (1ll << 60) ? n2 - (1ll << 60) : (1ll << 60) - n2) > (1ll << 34) || d0[2] < 0) bad_norm++;
+                ep_hemigon_dir(a + step, b, d1); if (chord2_q60(d0, d1) > worst) worst = chord2_q60(d0, d1);
+                ep_hemigon_dir(a, b + step, d1); if (chord2_q60(d0, d1) > worst) worst = chord2_q60(d0, d1);
+            }
+        {   /* the places a polar (θ, φ) parametrisation tears: the pole, and φ = 0 (b = 0, a > 0); and the diagonals */
+            static const int32_t at[][2] = {{0, 0}, {-(1 << 13), -(1 << 13)}, {1 << 29, -(1 << 13)}, {1 << 29, 1 << 29}, {-(1 << 29), 1 << 29}, {(1 << 30) - (1 << 14), -(1 << 13)}};
+            unsigned k;
+            for (k = 0; k < sizeof at / sizeof at[0]; k++) {
+                ep_hemigon_dir(at[k][0], at[k][1], d0);
+                ep_hemigon_dir(at[k][0] + step, at[k][1] + step, d1);
+                if (chord2_q60(d0, d1) > worst) worst = chord2_q60(d0, d1);
+            }
+        }
+        CHECK_EQ(bad_norm, 0);
+        /* the map's stretch is at most π/2 · √2 per unit of the square (the Lambert part at the rim) */
+        CHECK_LE(worst, (uint64_t)(3 * step) * (3 * step));
+    }
+    TEST("Hemigon builds and samples: equal powers, and a one-pixel map puts every sample near that pixel") {
+        uint32_t i, y0;
+        small_scene(&im, 64, 32);
+        CHECK_EQ(ep_hemigon_work_words(16, EP_SPHERE), sizeof hemigon_work / sizeof hemigon_work[0]);
+        CHECK_EQ(ep_hemigon_build(&g, &im, 16, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_OK);
+        CHECK_EQ(ep_hemigon_sample(&g, 256, &ls), EP_OK);
+        CHECK_EQ(ls.count, 256);
+        CHECK_EQ(ls.method, EP_METHOD_HEMIGON);
+        y0 = ep_luminance(ls.light[0].rgb);
+        for (i = 1; i < ls.count; i++) {
+            uint32_t yi = ep_luminance(ls.light[i].rgb);
+            CHECK_LE((uint64_t)(y0 > yi ? y0 - yi : yi - y0) * 1000u, y0); /* each light's colour is its cell's, the luminance the same */
+        }
+        memset(px_a, 0, 64 * 32 * 3 * sizeof px_a[0]);
+        px_a[(20 * 64 + 9) * 3 + 1] = 1000000u; /* one pixel below the horizon: the lower square */
+        CHECK_EQ(ep_hemigon_build(&g, &im, 16, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_OK);
+        CHECK_EQ(ep_hemigon_sample(&g, 64, &ls), EP_OK);
+        {
+            int32_t c[3];
+            ep_dir_q30((uint32_t)(((2ull * 20 + 1) << 30) / 32), (uint32_t)(((2ull * 9 + 1) << 31) / 64), c);
+            for (i = 0; i < 64; i++) CHECK_LE(chord2_q60(ls.light[i].dir_q30, c), (uint64_t)(0.3 * (1 << 30)) * (uint64_t)(0.3 * (1 << 30))); /* a cell of 16² is 0.16 rad */
+        }
+        small_scene(&im, 64, 32);
+    }
+    TEST("Hemigon refuses bad arguments and dark maps") {
+        ep_image dark;
+        ep_hemigon gd;
+        CHECK_EQ(ep_hemigon_build(&g, &im, 1, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_E_RANGE);
+        CHECK_EQ(ep_hemigon_build(&g, &im, EP_HEMIGON_MAX_SIDE + 1, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_E_RANGE);
+        CHECK_EQ(ep_hemigon_build(&g, &im, 16, hemigon_work, 100), EP_E_SPACE);
+        static uint32_t dark_px[8 * 4 * 3];
+        ep_image_init(&dark, dark_px, 8 * 4, 8, 4, EP_HEMISPHERE);
+        CHECK_EQ(ep_hemigon_build(&gd, &dark, 16, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_E_EMPTY);
+        CHECK_EQ(ep_hemigon_build(&g, &im, 16, hemigon_work, sizeof hemigon_work / sizeof hemigon_work[0]), EP_OK);
+        ls.cap = 10;
+        CHECK_EQ(ep_hemigon_sample(&g, 11, &ls), EP_E_SPACE);
+        ls.cap = 512;
+        CHECK_EQ(ep_hemigon_sample(&g, 0, &ls), EP_E_ARG);
+    }
+#ifdef EP_TEST_FLOAT
+    TEST("twin: Hemigon's square matches the double-precision map within 4e-9 rad") {
+        double worst = 0;
+        int i, j;
+        for (i = 0; i <= 64; i++)
+            for (j = 0; j <= 64; j++) {
+                int32_t a = (int32_t)(((int64_t)i << 31) / 64 - (1 << 30)), b = (int32_t)(((int64_t)j << 31) / 64 - (1 << 30)), d[3];
+                double t[3], e = 0;
+                unsigned c;
+                if (i == 64) a = (1 << 30) - 1;
+                if (j == 64) b = (1 << 30) - 1;
+                ep_hemigon_dir(a, b, d);
+                twin_hemigon_dir(ldexp(a, -30), ldexp(b, -30), t);
+                for (c = 0; c < 3; c++) e += (ldexp(d[c], -30) - t[c]) * (ldexp(d[c], -30) - t[c]);
+                if (sqrt(e) > worst) worst = sqrt(e); /* the chord: acos near 1 cannot resolve 1e-8 in double */
+            }
+        printf("  worst angle %.2e rad\n", worst);
+        CHECK(worst < 4e-9);
+    }
+    TEST("twin: Hemigon lights match the double-precision sampler: power 1e-5, directions 1e-4 rad") {
+        twin_light *ref = malloc(sizeof(twin_light) * 1000);
+        double worst_p, mean_a, worst_a, sum, total = twin_power(&im, 3);
+        unsigned n = 1000;
+        ls.light = malloc(sizeof(ep_light) * n); ls.cap = n;
+        CHECK_EQ(ep_hemigon_sample(&g, n, &ls), EP_OK);
+        twin_hemigon(&im, 16, n, ref);
+        twin_compare(&ls, ref, n, &worst_p, &mean_a, &worst_a, &sum);
+        printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n", worst_p, fabs(sum / total - 1), mean_a, worst_a);
+        CHECK(worst_p < 1e-5);
+        CHECK(fabs(sum / total - 1) < 1e-5);
+        CHECK(mean_a < 1e-4);
+        CHECK(worst_a < 1e-3);
+        free(ls.light);
+        free(ref);
+        ls.light = lights; ls.cap = 512;
+    }
+#endif
+}
+
+/* ---- Temporal filters and the live method */
+#define filt scratch.filter
+
+/* A light set of n lights towards (θ, φ) = (40° + 10° i, 30° i), luminance y each (grey). */
+static void filter_lights(ep_lightset *ls, uint32_t n, uint32_t y)
+{
+    uint32_t i;
+    ls->count = n; ls->rgb_log2 = -10;
+    for (i = 0; i < n; i++) {
+        ep_dir_q30((40u + 10u * i) * 11930465u, 30u * i * 11930465u, ls->light[i].dir_q30);
+        ls->light[i].rgb[0] = ls->light[i].rgb[1] = ls->light[i].rgb[2] = y;
+    }
+}
+
+static uint64_t set_luma(const ep_lightset *ls)
+{
+    uint64_t s = 0;
+    uint32_t i;
+    for (i = 0; i < ls->count; i++) s += ep_luminance(ls->light[i].rgb);
+    return s;
+}
+
+static void test_filters(void)
+{
+    ep_filter_cfg cfg;
+    ep_lightset ls;
+    ls.light = lights; ls.cap = 512; ls.frame = 0;
+    ep_filter_defaults(&cfg);
+    TEST("filter 1: after a step in energy the lights' total is the weighted mean of the history") {
+        unsigned f;
+        uint64_t got;
+        /* weights 1, 0.75, 0.5625, 0.421875: (2 + 0.75 + 0.5625 + 0.421875) / 2.734375 of the old total */
+        const uint64_t want_q16 = (uint64_t)(2 * 65536 + 49152 + 36864 + 27648) * 65536 / (65536 + 49152 + 36864 + 27648);
+        cfg.cluster_angle = 0;
+        CHECK_EQ(ep_filter_init(&filt, &cfg), EP_OK);
+        for (f = 0; f < 4; f++) {
+            filter_lights(&ls, 4, f < 3 ? 100000u : 200000u);
+            CHECK_EQ(ep_filter_apply(&filt, &ls), EP_OK);
+        }
+        got = set_luma(&ls);
+        if (ls.rgb_log2 > -10) got <<= ls.rgb_log2 + 10; else got >>= -10 - ls.rgb_log2;
+        CHECK_EQ(ls.count, 4);
+        /* against 400000 · want: within 0.01% */
+        CHECK_LE((got * 65536 > 400000ull * want_q16 ? got * 65536 - 400000ull * want_q16 : 400000ull * want_q16 - got * 65536) * 10000, 400000ull * want_q16);
+        filter_lights(&ls, 5, 100000u); /* another count: a new history, nothing to filter */
+        CHECK_EQ(ep_filter_apply(&filt, &ls), EP_OK);
+        CHECK_EQ(filt.frames, 1);
+        CHECK_EQ(set_luma(&ls), 500000u);
+    }
+    TEST("filter 2: a sample jumping between two places settles between them; off, it is left alone") {
+        unsigned f, k;
+        int32_t a[3], b[3];
+        ep_dir_q30(30u * 11930465u, 0, a);
+        ep_dir_q30(34u * 11930465u, 0, b); /* 4° apart */
+        for (k = 0; k < 2; k++) {
+            cfg.motion_decay_q16 = k ? 0 : 49152;
+            CHECK_EQ(ep_filter_init(&filt, &cfg), EP_OK);
+            for (f = 0; f < 8; f++) {
+                filter_lights(&ls, 1, 100000u);
+                memcpy(ls.light[0].dir_q30, f % 2 ? b : a, sizeof a);
+                CHECK_EQ(ep_filter_apply(&filt, &ls), EP_OK);
+            }
+            if (k) CHECK(memcmp(ls.light[0].dir_q30, b, sizeof b) == 0);
+            else { /* 1° or more from both: within (4° / 2)², and beyond 1° */
+                CHECK(chord2_q60(ls.light[0].dir_q30, a) < chord2_q60(a, b));
+                CHECK(chord2_q60(ls.light[0].dir_q30, b) > chord2_q60(a, b) / 16);
+            }
+        }
+        ep_filter_defaults(&cfg);
+    }
+    TEST("filters: lights below the horizon are dropped, and lights closer than the angle merge") {
+        int32_t d[3];
+        cfg.history = 1;
+        cfg.horizon_z_q30 = 186453294; /* sin 10° */
+        CHECK_EQ(ep_filter_init(&filt, &cfg), EP_OK);
+        filter_lights(&ls, 3, 100000u); /* at 40°, 50° and 60° from the zenith */
+        ep_dir_q30(85u * 11930465u, 0, ls.light[2].dir_q30); /* 5° above the horizon: dropped */
+        ep_dir_q30(40u * 11930465u + 11930465u / 2, 0, ls.light[1].dir_q30); /* 0.5° from the first: merged */
+        CHECK_EQ(ep_filter_apply(&filt, &ls), EP_OK);
+        CHECK_EQ(ls.count, 1);
+        CHECK_EQ(ls.light[0].rgb[1], 200000u);
+        ep_dir_q30(40u * 11930465u + 11930465u / 4, 0, d); /* the mean of the two */
+        CHECK_LE(chord2_q60(ls.light[0].dir_q30, d), 1ull << 30);
+        filter_lights(&ls, 2, 100000u); /* 10° apart: both stay */
+        CHECK_EQ(ep_filter_apply(&filt, &ls), EP_OK);
+        CHECK_EQ(ls.count, 2);
+        cfg.history = 0;
+        CHECK_EQ(ep_filter_init(&filt, &cfg), EP_E_ARG);
+        cfg.history = EP_FILTER_MAX_HISTORY + 1;
+        CHECK_EQ(ep_filter_init(&filt, &cfg), EP_E_ARG);
+        ep_filter_defaults(&cfg);
+        cfg.cluster_angle = 91u * 11930465u;
+        CHECK_EQ(ep_filter_init(&filt, &cfg), EP_E_ARG);
+    }
+}
+
+static ep_live live;
+
+/* A noisy copy of the small scene: every channel times 1 + 1% noise (uniform, deterministic). */
+static void noisy_scene(ep_image *im, unsigned f)
+{
+    uint32_t i;
+    small_scene(im, 64, 32);
+    rng_state = 12345u + 977u * f;
+    for (i = 0; i < 64 * 32 * 3; i++) {
+        int64_t n = (int64_t)(rng() % 2001) - 1000; /* ±1000: ±1.7% uniform, 1% RMS */
+        px_a[i] = (uint32_t)((int64_t)px_a[i] + (int64_t)px_a[i] * n * 17 / 1000000);
+    }
+}
+
+/* One frame of the live method on im (30 lights), and the centroid lights of a rebuild beside it. */
+static void live_and_rebuild(const ep_image *im, ep_hpx_map *m, ep_lightset *ls, ep_lightset *raw)
+{
+    ep_q2tree r;
+    ep_hpx_map_build(m, im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+    CHECK_EQ(ep_live_update(&live, m, 30, ls), EP_OK);
+    r.a_q16 = r.b_q16 = 0;
+    CHECK_EQ(ep_q2_build(&r, m, 30, q2nodes, 256), EP_OK);
+    CHECK_EQ(ep_q2_lights(&r, EP_PLACE_CENTROID, raw), EP_OK);
+}
+
+static void test_live(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_live_cfg cfg;
+    ep_lightset ls, raw;
+    unsigned f;
+    uint32_t k, cap;
+    ls.light = lights; ls.cap = 512;
+    raw.light = lights2; raw.cap = 512;
+    ep_live_defaults(&cfg);
+    cap = ep_live_nodes(30, &cfg);
+    TEST("live, without hysteresis, slack or smoothing: every frame's lights are a rebuild's") {
+        cfg.hysteresis = 0; cfg.slack_q16 = 0; cfg.smooth.keep_q16 = 0;
+        CHECK_LE(cap, 280);
+        CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
+        for (f = 0; f < 20; f++) {
+            sequence_frame(&im, f);
+            live_and_rebuild(&im, &m, &ls, &raw);
+            CHECK_EQ(ls.count, raw.count);
+            CHECK_EQ(ls.method, EP_METHOD_LIVE);
+            CHECK(memcmp(ls.light, raw.light, raw.count * sizeof raw.light[0]) == 0);
+        }
+    }
+    TEST("live: noise in a still scene is damped to under a third of the rebuild's frame-to-frame change") {
+        uint64_t dl = 0, dr = 0;
+        static ep_light prev_l[64], prev_r[64];
+        ep_live_defaults(&cfg);
+        CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
+        for (f = 0; f < 16; f++) {
+            noisy_scene(&im, f);
+            live_and_rebuild(&im, &m, &ls, &raw);
+            CHECK_EQ(live.tree.splits + live.tree.merges, f ? 0 : live.tree.splits); /* the structure holds still */
+            if (f > 4 && ls.count == raw.count && ls.rgb_log2 == raw.rgb_log2)
+                for (k = 0; k < ls.count && k < 64; k++) {
+                    uint32_t a = ep_luminance(ls.light[k].rgb), b = ep_luminance(prev_l[k].rgb);
+                    uint32_t c = ep_luminance(raw.light[k].rgb), d = ep_luminance(prev_r[k].rgb);
+                    dl += a > b ? a - b : b - a;
+                    dr += c > d ? c - d : d - c;
+                }
+            memcpy(prev_l, ls.light, (ls.count < 64 ? ls.count : 64) * sizeof prev_l[0]);
+            memcpy(prev_r, raw.light, (raw.count < 64 ? raw.count : 64) * sizeof prev_r[0]);
+        }
+        printf("  frame-to-frame luminance change, summed: live %lu, rebuilt %lu\n", (unsigned long)dl, (unsigned long)dr);
+        CHECK(dr > 0);
+        CHECK_LE(dl * 3, dr);
+    }
+    TEST("live: a lamp switching on is taken at once, and within the slack no leaf elsewhere changes") {
+        ep_q2node before[200];
+        uint32_t nb, i, j, lamp_leaf = 0, found = 0;
+        ep_live_defaults(&cfg);
+        CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
+        small_scene(&im, 64, 32);
+        ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+        CHECK_EQ(ep_live_update(&live, &m, 30, &ls), EP_OK);
+        nb = live.view.count;
+        memcpy(before, live.view.node, nb * sizeof before[0]);
+        px_a[(26 * 64 + 50) * 3 + 0] += 40000000u; /* a lamp below the horizon */
+        px_a[(26 * 64 + 50) * 3 + 1] += 40000000u;
+        ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+        CHECK_EQ(ep_live_update(&live, &m, 30, &ls), EP_OK);
+        CHECK(live.tree.splits > 0);
+        CHECK_EQ(live.tree.merges, 0);
+        /* every leaf of before is still a leaf, unless it held the lamp (it was split) */
+        {
+            int32_t d[3];
+            uint32_t pix;
+            ep_dir_q30((uint32_t)(((2ull * 26 + 1) << 30) / 32), (uint32_t)(((2ull * 50 + 1) << 31) / 64), d);
+            pix = ep_hpx_vec2pix(2, d);
+            for (i = 0; i < nb; i++) {
+                int kept = 0;
+                for (j = 0; j < live.view.count; j++) kept |= live.view.node[j].idx == before[i].idx && live.view.node[j].level == before[i].level;
+                if (!kept) { found++; CHECK_EQ(pix >> (2 * (2 - before[i].level)), before[i].idx); }
+            }
+        }
+        CHECK(found >= 1);
+        /* and the lamp's light is exactly the centroid light of its leaf: no smoothing lag */
+        CHECK_EQ(ep_q2_lights(&live.view, EP_PLACE_CENTROID, &raw), EP_OK);
+        for (i = 0; i < raw.count; i++)
+            if (ep_luminance(raw.light[i].rgb) > ep_luminance(raw.light[lamp_leaf].rgb)) lamp_leaf = i;
+        CHECK(memcmp(&raw.light[lamp_leaf], &ls.light[lamp_leaf], sizeof raw.light[0]) == 0);
+        small_scene(&im, 64, 32);
+    }
 }
 
 #ifndef EP_NO_CAPTURE
@@ -1094,6 +1434,9 @@ int main(int argc, char **argv)
     test_q2dyn();
     test_q2auto();
     test_q2_random();
+    test_hemigon();
+    test_filters();
+    test_live();
 #ifndef EP_NO_CAPTURE
     test_capture_stream(&hashes[4]);
 #endif

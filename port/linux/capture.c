@@ -96,8 +96,8 @@ static uint8_t *load_frame(const char *path, const ep_lens *l, int *format)
 /* Fuses frames into a freshly allocated pw x ph probe; prints the flags. taps 16, 4 or 1 fuses the
  * whole burst at once (ep_fuse_burst), and so do EP_TAPS_NEAREST (0), the fast path, and EP_TAPS_AREA; taps -1
  * feeds it frame by frame, one tap (ep_fuse_frame). */
-static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
-                       unsigned pw, unsigned ph, int motion, int taps, ep_image *probe)
+int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
+                unsigned pw, unsigned ph, int motion, int taps, int verbose, ep_image *probe)
 {
     ep_remap map;
     ep_fuse fu;
@@ -131,7 +131,8 @@ static int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsign
     if (e == EP_OK) e = ep_fuse_end(&fu, NULL);
     free(work); free(wsum); free(best);
     if (e != EP_OK) { free(probe->px); return fail("fusion: %s", ep_strerror(e)); }
-    fprintf(stderr, "envprobe: fused %u frames into %ux%u (%s); %u probe pixels unseen; %s: %u saturated in every frame, %u dark in every frame, %u moved\n",
+    if (verbose)
+        fprintf(stderr, "envprobe: fused %u frames into %ux%u (%s); %u probe pixels unseen; %s: %u saturated in every frame, %u dark in every frame, %u moved\n",
             n, pw, ph, stream ? "frame by frame, 1 tap" : how[t], map.unseen, stream ? "probe channels" : "sensor samples", fu.saturated, fu.dark, fu.moved);
     return 0;
 }
@@ -170,7 +171,7 @@ int burst_probe(const char *dir, unsigned pw, unsigned ph, ep_image *probe)
     n = burst_frames(dir, frames);
     if (n != nt) return fail("%s: %u frames but %u exposure times", dir, n, nt);
     for (k = 0; k < n && !r; k++) if (!(buf[k] = load_frame(frames[k], &cal.lens, &format))) r = 1;
-    if (!r) r = fuse_frames(&cal, format, buf, n, times, pw, ph, 1, EP_TAPS_AREA, probe);
+    if (!r) r = fuse_frames(&cal, format, buf, n, times, pw, ph, 1, EP_TAPS_AREA, 1, probe);
     for (k = 0; k < n; k++) free(buf[k]);
     return r;
 }
@@ -372,7 +373,7 @@ int cmd_fuse(int argc, char **argv)
     if (load_text_calib(lens, &cal, 0)) return 1;
     if (resp && load_text_calib(resp, &cal, 1)) return 1;
     for (k = 0; k < n && !r; k++) if (!(buf[k] = load_frame(imgs[k], &cal.lens, &format))) r = 1;
-    if (!r) r = fuse_frames(&cal, format, buf, n, times, (unsigned)pw, (unsigned)ph, motion, taps, &probe);
+    if (!r) r = fuse_frames(&cal, format, buf, n, times, (unsigned)pw, (unsigned)ph, motion, taps, 1, &probe);
     for (k = 0; k < n; k++) free(buf[k]);
     if (r) return 1;
     r = write_hdr(out, &probe);

@@ -21,6 +21,9 @@ float *load_map(const char *path, int scene_w, int *w, int *h);
 /* A whole number in [lo, hi]. */
 int parse_count(const char *s, long lo, long hi, long *out);
 
+/* The sequence commands (stability.c). */
+int cmd_track(int argc, char **argv);
+int cmd_stability(int argc, char **argv);
 /* The capture commands (capture.c). */
 int cmd_sim(int argc, char **argv);
 int cmd_fuse(int argc, char **argv);
@@ -31,6 +34,10 @@ int cmd_calibrate(int argc, char **argv);
 int calibrate_response(uint8_t *const *frames, int w, int h, const double *times, unsigned n, double lambda, double *g_out);
 /* The response table from g: linear exposure, 1 at code 255, 0 at code 0, non-decreasing. */
 void response_linear(const double *g, double *lin);
+/* Fuses a burst held in memory into a freshly allocated pw x ph probe (taps as ep_remap's, or -1:
+ * frame by frame, 1 tap); verbose prints the flag counts. Prints why and returns 1 on failure. */
+int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
+                unsigned pw, unsigned ph, int motion, int taps, int verbose, ep_image *probe);
 /* Runs the chain burst, fuse, remap on directory dir (as `sim` writes it) into a freshly
  * allocated pw x ph probe. */
 int burst_probe(const char *dir, unsigned pw, unsigned ph, ep_image *probe);

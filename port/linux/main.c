@@ -21,7 +21,7 @@ static const char usage[] =
     "commands:\n"
     "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
     "  lights [options] FILE.hdr     directional lights to stdout\n"
-    "      --method pharr|q2tree     the sampler (default pharr)\n"
+    "      --method pharr|hemigon|q2tree  the sampler (default pharr)\n"
     "      -n N|auto                 number of lights, 1..65536 (default 64); auto (q2tree):\n"
     "                                the fewest whose estimated diffuse error is within\n"
     "      --tolerance T             T, a fraction or a percentage (default 0.5%)\n"
@@ -30,6 +30,7 @@ static const char usage[] =
     "                                (default) or at its jittered centre, as in the paper\n"
     "      --nside K                 q2tree: HEALPix resolution, a power of two to 128 (default 64)\n"
     "      --importance A,B          q2tree: split by L^A · dω^B (default 1,0.25, as in the paper)\n"
+    "      --side S                  hemigon: cells a side of its square, 2..256 (default 64)\n"
     "      --hemisphere              sample the upper hemisphere only, as the paper's\n"
     "                                360x90 polar probe (--probe WxH to change its size)\n"
     "  eval [--hemisphere] FILE.hdr LIGHTS.csv\n"
@@ -38,6 +39,17 @@ static const char usage[] =
     "                                the compact Q2-Tree (versioned binary, see envprobe.h)\n"
     "      --burst DIR               sample a captured burst: fuse DIR's frames (as sim\n"
     "                                writes them) into the polar probe first\n"
+    "  track [--method M] [-n N] FILE.hdr...   (or --burst DIR...)\n"
+    "                                lights frame after frame, keeping the method's temporal state:\n"
+    "                                one JSON light set a line, with its frame number. Methods:\n"
+    "                                live (the default: a Q2-Tree updated in place with hysteresis,\n"
+    "                                energy centroids, smoothing that resets on large changes),\n"
+    "                                pharr, hemigon (with its two low-pass filters), q2tree-centre\n"
+    "                                (the paper's), q2tree-centroid (or q2tree); -n up to 1024\n"
+    "  stability [--method M]... [--scenario S]... [--hdr FILE] [--no-camera] [--frames N] [-n N] [-o DIR]\n"
+    "                                the temporal scenarios (flashlight, swing, onoff, local, flicker,\n"
+    "                                noise), each method's error, flicker, lag, movement and tracking,\n"
+    "                                and a chart per scenario in DIR (default build/stability)\n"
     "  sim [--hdr FILE] [--lens L] [--times T1,T2,..] [--seed S] [--format F] [--bits 8|10]\n"
     "      [--time SEC] [--source th,ph,rad,r,g,b[,kind,rate,amp]] [--curve P,C] [--noise FW,READ]\n"
     "      [--no-noise] [--probe WxH] -o DIR\n"
@@ -87,6 +99,7 @@ typedef struct {
     unsigned order;      /* HEALPix order: nside = 2^order */
     long tolerance_ppm;  /* for -n auto: the diffuse error to meet; < 0 for a fixed count */
     int32_t a_q16, b_q16;/* q2tree importance L^a · dω^b; 0, 0 for the defaults (1, 1/4) */
+    uint16_t side;       /* hemigon: cells a side of the square */
 } sample_opts;
 
 /* "--importance A,B": the exponents of L^a · dω^b, each 0..4. */
@@ -116,6 +129,14 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         e = ep_pharr_build(&ph, im, work, words);
         if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
         free(work);
+    } else if (!strcmp(o->method, "hemigon")) {
+        ep_hemigon g;
+        size_t words = ep_hemigon_work_words(o->side, im->layout);
+        uint32_t *work = malloc(words * sizeof *work);
+        if (!work) return fail("out of memory");
+        e = ep_hemigon_build(&g, im, o->side, work, words);
+        if (e == EP_OK) e = ep_hemigon_sample(&g, (uint32_t)n, ls);
+        free(work);
     } else if (!strcmp(o->method, "q2tree")) {
         ep_hpx_map map;
         ep_q2tree t = {0};
@@ -141,7 +162,7 @@ static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset 
         free(work);
         free(nodes);
     } else {
-        return fail("unknown method '%s' (available: pharr, q2tree)", o->method);
+        return fail("unknown method '%s' (available: pharr, hemigon, q2tree)", o->method);
     }
     if (e != EP_OK) return fail("sampling: %s", ep_strerror(e));
     return 0;
@@ -157,7 +178,7 @@ static int cmd_tree(int argc, char **argv)
     ep_image im;
     ep_hpx_map map;
     ep_q2tree t = {0};
-    sample_opts imp = {"q2tree", EP_PLACE_CENTROID, 6, -1, 0, 0};
+    sample_opts imp = {"q2tree", EP_PLACE_CENTROID, 6, -1, 0, 0, 64};
     ep_buf sink;
     ep_err e;
     uint64_t *work;
@@ -237,7 +258,7 @@ static int cmd_info(int argc, char **argv)
 static int cmd_lights(int argc, char **argv)
 {
     const char *path = NULL, *burst = NULL;
-    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0};
+    sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0, 64};
     long n = 64, pw = 360, ph = 90;
     int n_auto = 0;
     int json = 0, hemi = 0, i, r;
@@ -259,7 +280,11 @@ static int cmd_lights(int argc, char **argv)
                 return fail("--nside is a power of two from 1 to " EP_STR(EP_HPX_MAX_ORDER_NSIDE) ", not '%s'", argv[i]);
             for (o.order = 0; (1L << o.order) < ns; o.order++) {}
         }
-        else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
+        else if (!strcmp(argv[i], "--side") && i + 1 < argc) {
+            long s;
+            if (!parse_count(argv[++i], 2, EP_HEMIGON_MAX_SIDE, &s)) return fail("--side wants a whole number from 2 to %d, not '%s'", EP_HEMIGON_MAX_SIDE, argv[i]);
+            o.side = (uint16_t)s;
+        } else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
             if (!strcmp(argv[++i], "auto")) n_auto = 1;
             else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
@@ -391,7 +416,7 @@ static int cmd_demo(int argc, char **argv)
     ep_image_init(&im, im.px, 256 * 128, 256, 128, EP_SPHERE);
     scene_render(&im, 0);
     {
-        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0};
+        sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0, 64};
         if (sample(&im, &o, n, &ls)) { free(im.px); return 1; }
     }
     fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);
@@ -418,6 +443,8 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "scene")) return cmd_scene(argc - 2, argv + 2);
     if (!strcmp(cmd, "tree")) return cmd_tree(argc - 2, argv + 2);
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
+    if (!strcmp(cmd, "track")) return cmd_track(argc - 2, argv + 2);
+    if (!strcmp(cmd, "stability")) return cmd_stability(argc - 2, argv + 2);
     if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);
     if (!strcmp(cmd, "fuse")) return cmd_fuse(argc - 2, argv + 2);
     if (!strcmp(cmd, "calibrate-response")) return cmd_calibrate(argc - 2, argv + 2);

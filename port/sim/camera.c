@@ -47,26 +47,33 @@ static void map_at(const float *map, int mw, int mh, const double d[3], double r
     for (c = 0; c < 3; c++) rgb[c] = map[((size_t)v * mw + u) * 3 + c];
 }
 
+void sim_source_at(const sim_source *s, double t, double d[3], double *gain)
+{
+    double th = s->theta_deg, ph = s->phi_deg, st;
+    *gain = 1;
+    t -= s->t0;
+    switch (s->kind) {
+    case SIM_MOVE: ph += 360 * s->rate_hz * t; break;
+    case SIM_SWITCH: if ((long)floor(2 * s->rate_hz * t) & 1) *gain = 0; break;
+    case SIM_SWING: th += s->amp * sin(2 * SIM_PI * s->rate_hz * t); break;
+    case SIM_FLICKER: *gain = 1 + s->amp * sin(2 * SIM_PI * s->rate_hz * t); break;
+    default: break;
+    }
+    th *= SIM_PI / 180; ph *= SIM_PI / 180;
+    st = sin(th);
+    d[0] = st * cos(ph); d[1] = st * sin(ph); d[2] = cos(th);
+}
+
 void sim_radiance(const sim_camera *cam, const float *map, int mw, int mh, const double d[3], double t, double rgb[3])
 {
     unsigned i;
     map_at(map, mw, mh, d, rgb);
     for (i = 0; i < cam->nsrc; i++) {
         const sim_source *s = &cam->src[i];
-        double th = s->theta_deg, ph = s->phi_deg, gain = 1, st, sd[3], cr;
+        double sd[3], gain;
         int c;
-        switch (s->kind) {
-        case SIM_MOVE: ph += 360 * s->rate_hz * t; break;
-        case SIM_SWITCH: if ((long)floor(2 * s->rate_hz * t) & 1) gain = 0; break;
-        case SIM_SWING: th += s->amp * sin(2 * SIM_PI * s->rate_hz * t); break;
-        case SIM_FLICKER: gain = 1 + s->amp * sin(2 * SIM_PI * s->rate_hz * t); break;
-        default: break;
-        }
-        th *= SIM_PI / 180; ph *= SIM_PI / 180;
-        st = sin(th);
-        sd[0] = st * cos(ph); sd[1] = st * sin(ph); sd[2] = cos(th);
-        cr = cos(s->radius_deg * SIM_PI / 180);
-        if (d[0] * sd[0] + d[1] * sd[1] + d[2] * sd[2] >= cr)
+        sim_source_at(s, t, sd, &gain);
+        if (d[0] * sd[0] + d[1] * sd[1] + d[2] * sd[2] >= cos(s->radius_deg * SIM_PI / 180))
             for (c = 0; c < 3; c++) rgb[c] += gain * s->rgb[c];
     }
 }

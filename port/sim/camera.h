@@ -14,6 +14,7 @@ typedef struct {
     int kind;                   /* SIM_* */
     double rate_hz;             /* MOVE: turns per second in azimuth; SWITCH: on/off cycles; SWING, FLICKER: frequency */
     double amp;                 /* SWING: degrees of polar swing; FLICKER: relative energy swing */
+    double t0;                  /* seconds: the source's clock starts here (a SWITCH is off just before t0) */
 } sim_source;
 
 #define SIM_MAX_SOURCES 8
@@ -55,6 +56,9 @@ void sim_auto_gain(sim_camera *cam, const float *map, int mw, int mh, double qua
  * follow until the darkest 2% of the sensor reach 1/16 of full well, 3 to EP_MAX_FRAMES
  * exposures. Sets times (longest first), nexp and gain. */
 void sim_auto_bracket(sim_camera *cam, const float *map, int mw, int mh);
+
+/* Where source s is at time t (its centre, a unit vector) and its gain (0 when switched off). */
+void sim_source_at(const sim_source *s, double t, double d[3], double *gain);
 
 /* Radiance along unit direction d at time t (seconds): the map plus the sources. */
 void sim_radiance(const sim_camera *cam, const float *map, int mw, int mh, const double d[3], double t, double rgb[3]);

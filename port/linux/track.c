@@ -1,0 +1,107 @@
+/* Every sampler as a method over a sequence of frames. */
+#include "track.h"
+#include "cli.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+const char *const trk_name[TRK_COUNT] = {"pharr", "hemigon", "q2tree-centre", "q2tree-centroid", "live"};
+
+void trk_defaults(trk_opts *o)
+{
+    o->order = 6;
+    o->side = 64;
+    ep_filter_defaults(&o->filter);
+    ep_live_defaults(&o->live);
+}
+
+int trk_find(const char *name)
+{
+    int i;
+    if (!strcmp(name, "q2tree")) return TRK_Q2CENTROID;
+    for (i = 0; i < TRK_COUNT; i++) if (!strcmp(name, trk_name[i])) return i;
+    return -1;
+}
+
+/* Work memory slot k of at least size bytes. */
+static void *grow(trk *t, unsigned k, size_t size)
+{
+    if (t->mem_size[k] < size) {
+        void *p = realloc(t->mem[k], size);
+        if (!p) return NULL;
+        t->mem[k] = p;
+        t->mem_size[k] = size;
+    }
+    return t->mem[k];
+}
+
+int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
+{
+    ep_err e;
+    memset(t, 0, sizeof *t);
+    if (method < 0 || method >= TRK_COUNT) return fail("unknown method");
+    t->method = method; t->n = n; t->o = *o;
+    t->ls.cap = ep_live_lights(n, &o->live); /* the most any method gives: a Q2-Tree has 12 at least, live a slack more */
+    t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);
+    if (!t->ls.light) return fail("out of memory");
+    if (method == TRK_HEMIGON) {
+        if (!(t->filter = malloc(sizeof *t->filter))) return fail("out of memory");
+        if ((e = ep_filter_init(t->filter, &o->filter)) != EP_OK) return fail("hemigon filters: %s", ep_strerror(e));
+    } else if (method == TRK_LIVE) {
+        uint32_t cap = ep_live_nodes(n, &o->live);
+        ep_q2dnode *pool = grow(t, 2, cap * sizeof *pool);
+        ep_q2hent *lh = grow(t, 3, cap * sizeof *lh), *mh = grow(t, 4, cap * sizeof *mh);
+        ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
+        if (!(t->live = malloc(sizeof *t->live)) || !pool || !lh || !mh || !nodes) return fail("out of memory");
+        if ((e = ep_live_init(t->live, pool, lh, mh, nodes, cap, &o->live)) != EP_OK) return fail("live: %s", ep_strerror(e));
+    }
+    return 0;
+}
+
+int trk_frame(trk *t, const ep_image *im)
+{
+    ep_err e = EP_OK;
+    if (t->method == TRK_PHARR) {
+        ep_pharr p;
+        size_t words = ep_pharr_work_words(im->w, im->h);
+        uint32_t *work = grow(t, 0, words * 4);
+        if (!work) return fail("out of memory");
+        e = ep_pharr_build(&p, im, work, words);
+        if (e == EP_OK) e = ep_pharr_sample(&p, t->n, &t->ls);
+    } else if (t->method == TRK_HEMIGON) {
+        ep_hemigon g;
+        size_t words = ep_hemigon_work_words(t->o.side, im->layout);
+        uint32_t *work = grow(t, 0, words * 4);
+        if (!work) return fail("out of memory");
+        e = ep_hemigon_build(&g, im, t->o.side, work, words);
+        if (e == EP_OK) e = ep_hemigon_sample(&g, t->n, &t->ls);
+        if (e == EP_OK) e = ep_filter_apply(t->filter, &t->ls);
+    } else {
+        ep_hpx_map *map = &t->map; /* the live tree refers to it from frame to frame */
+        size_t words = ep_hpx_map_words(t->o.order, im->w);
+        uint64_t *work = grow(t, 1, words * 8);
+        if (!work) return fail("out of memory");
+        e = ep_hpx_map_build(map, im, t->o.order, work, words);
+        if (e == EP_OK && t->method == TRK_LIVE) e = ep_live_update(t->live, map, t->n, &t->ls);
+        else if (e == EP_OK) {
+            ep_q2tree q = {0};
+            uint32_t cap = ep_q2_nodes(t->n);
+            ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
+            if (!nodes) return fail("out of memory");
+            e = ep_q2_build(&q, map, t->n, nodes, cap);
+            if (e == EP_OK) e = ep_q2_lights(&q, t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID, &t->ls);
+        }
+    }
+    if (e != EP_OK) return fail("%s: %s", trk_name[t->method], ep_strerror(e));
+    return 0;
+}
+
+void trk_free(trk *t)
+{
+    unsigned k;
+    free(t->ls.light);
+    free(t->filter);
+    free(t->live);
+    for (k = 0; k < 6; k++) free(t->mem[k]);
+    memset(t, 0, sizeof *t);
+}

@@ -1,0 +1,38 @@
+/* The samplers as frame-by-frame methods with their temporal state (host side). */
+#ifndef EP_TRACK_H
+#define EP_TRACK_H
+#include "../../envprobe.h"
+
+enum { TRK_PHARR = 0, TRK_HEMIGON, TRK_Q2CENTRE, TRK_Q2CENTROID, TRK_LIVE, TRK_COUNT };
+/* pharr, hemigon (with its filters), q2tree-centre (the paper's: rebuilt each frame, a light at
+ * each quad's jittered centre), q2tree-centroid (rebuilt, energy centroids), live (the default). */
+extern const char *const trk_name[TRK_COUNT];
+
+typedef struct {
+    unsigned order;         /* HEALPix order for the Q2-Tree methods (6: nside 64) */
+    uint16_t side;          /* Hemigon's square (64) */
+    ep_filter_cfg filter;   /* Hemigon's filters */
+    ep_live_cfg live;       /* live: hysteresis, slack and smoothing */
+} trk_opts;
+
+typedef struct {
+    int method;
+    uint32_t n;
+    trk_opts o;
+    ep_lightset ls;         /* the last frame's lights */
+    ep_filter *filter;
+    ep_live *live;
+    ep_hpx_map map;         /* the Q2-Tree methods' map of this frame */
+    void *mem[6];           /* work memory, grown as maps need */
+    size_t mem_size[6];
+} trk;
+
+void trk_defaults(trk_opts *o);
+/* The method called name ("q2tree" is q2tree-centroid); -1 if none. */
+int trk_find(const char *name);
+/* Returns 0, or prints why and returns 1. */
+int trk_init(trk *t, int method, uint32_t n, const trk_opts *o);
+/* This frame's lights into t->ls; the state carries over to the next frame. */
+int trk_frame(trk *t, const ep_image *probe);
+void trk_free(trk *t);
+#endif

@@ -1,0 +1,134 @@
+/* The stability scenarios as tests (host): each published method fails where the paper says it
+ * does, and the live method, the default for sequences, passes every scenario within the bounds
+ * stated here. Deterministic simulated sequences, so the bounds are on measured values, never on
+ * time. On the built-in scene and on every map in the directory given. */
+#include <dirent.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "../port/linux/stability.h"
+#include "../port/linux/cli.h"
+#include "check.h"
+
+/* The bounds, in the units the measurements print. */
+#define LAG_MAX 1            /* frames, after each step (on/off, the local lamp) */
+#define FLICKER_RATIO 0.25   /* of Pharr's flicker, in every scenario ... */
+#define FLICKER_FLOOR 0.0005 /* ... or 0.05% of the mean irradiance a frame, a twentieth of what a viewer sees */
+#define TRACK_MAX 1.0        /* degrees, mean over the frames (flashlight, swing) */
+#define MOVE_NOISE 0.01      /* degrees beyond the still scene's movement, for lights far from the lamp */
+
+static const int all[TRK_COUNT] = {TRK_PHARR, TRK_HEMIGON, TRK_Q2CENTRE, TRK_Q2CENTROID, TRK_LIVE};
+
+static void print_row(const char *map, const scn *s, int m, const stab_result *r)
+{
+    printf("  %-10s %-10s %-16s err %7.3f%%  flicker %8.4f%%  lag %2d  move %7.3f°  track %7.3f°\n", map, s->name, trk_name[m],
+           100 * r->err_mean, 100 * r->flicker, r->lag, r->move_max, r->track_mean);
+}
+
+/* All scenarios and methods on one map, probes without the camera; real: a captured map (the
+ * paper's Q2-Tree finding needs a bulb that the tree does not resolve to single pixels). */
+static void run_map(const char *name, const float *map, int mw, int mh, int real)
+{
+    static stab_result res[SCN_COUNT][TRK_COUNT];
+    stab_opts o;
+    scn s[SCN_COUNT];
+    int k, m;
+    static char title[256]; /* check_name keeps pointing at it */
+    stab_defaults(&o);
+    o.camera = 0;
+    for (k = 0; k < SCN_COUNT; k++) {
+        scn_setup(&s[k], k, map, mw, mh);
+        if (stab_run(&s[k], map, mw, mh, all, TRK_COUNT, &o, res[k])) { printf("FAIL %s: the run failed\n", name); check_failed++; return; }
+        for (m = 0; m < TRK_COUNT; m++) print_row(name, &s[k], m, &res[k][m]);
+    }
+#define R(sc, me) res[sc][me]
+    snprintf(title, sizeof title, "%s: Pharr moves distant lights when a lamp switches on (the paper's finding)", name);
+    TEST(title) {
+        CHECK(R(SCN_LOCAL, TRK_PHARR).move_max > 3 * R(SCN_NOISE, TRK_PHARR).move_max);
+        CHECK(R(SCN_LOCAL, TRK_PHARR).move_max > 0.1);
+    }
+    snprintf(title, sizeof title, "%s: Hemigon's filters lag behind the main light going off and on (the paper's finding)", name);
+    TEST(title) CHECK(R(SCN_ONOFF, TRK_HEMIGON).lag >= 2);
+    if (real) {
+        snprintf(title, sizeof title, "%s: the Q2-Tree with lights at quad centres does not follow the swinging bulb (the paper's finding)", name);
+        TEST(title) CHECK(R(SCN_SWING, TRK_Q2CENTRE).track_mean > TRACK_MAX);
+    }
+    snprintf(title, sizeof title, "%s: live: within %d frame of each step, the error is back within 1.5x of its steady state", name, LAG_MAX);
+    TEST(title) {
+        CHECK_LE(R(SCN_ONOFF, TRK_LIVE).lag, LAG_MAX);
+        CHECK_LE(R(SCN_LOCAL, TRK_LIVE).lag, LAG_MAX);
+    }
+    snprintf(title, sizeof title, "%s: live: flicker at most a quarter of Pharr's, or under 0.05%%, in every scenario", name);
+    TEST(title)
+        for (k = 0; k < SCN_COUNT; k++)
+            CHECK(R(k, TRK_LIVE).flicker <= FLICKER_RATIO * R(k, TRK_PHARR).flicker || R(k, TRK_LIVE).flicker < FLICKER_FLOOR);
+    snprintf(title, sizeof title, "%s: live: the flashlight and the swinging bulb tracked within 1 degree", name);
+    TEST(title) {
+        CHECK(R(SCN_FLASHLIGHT, TRK_LIVE).track_mean < TRACK_MAX);
+        CHECK(R(SCN_SWING, TRK_LIVE).track_mean < TRACK_MAX);
+    }
+    snprintf(title, sizeof title, "%s: live: when the lamp switches on, lights far from it move no more than in the still, noisy scene", name);
+    TEST(title) CHECK(R(SCN_LOCAL, TRK_LIVE).move_max <= R(SCN_NOISE, TRK_LIVE).move_max + MOVE_NOISE);
+#undef R
+    for (k = 0; k < SCN_COUNT; k++)
+        for (m = 0; m < TRK_COUNT; m++) stab_free(&res[k][m]);
+}
+
+/* The step scenario once through the simulated camera and fusion: sensor noise, fusion and
+ * the remap are in the loop, and the live method still follows at once while Hemigon lags. */
+static void run_camera(const float *map, int mw, int mh)
+{
+    static const int two[2] = {TRK_HEMIGON, TRK_LIVE};
+    stab_result res[2];
+    stab_opts o;
+    scn s;
+    stab_defaults(&o);
+    scn_setup(&s, SCN_ONOFF, map, mw, mh);
+    TEST("built-in scene through the camera: live follows the main light within 1 frame, Hemigon lags 2 or more") {
+        int r = stab_run(&s, map, mw, mh, two, 2, &o, res);
+        CHECK_EQ(r, 0);
+        if (!r) {
+            print_row("camera", &s, TRK_HEMIGON, &res[0]);
+            print_row("camera", &s, TRK_LIVE, &res[1]);
+            CHECK(res[0].lag >= 2);
+            CHECK_LE(res[1].lag, LAG_MAX);
+            stab_free(&res[0]); stab_free(&res[1]);
+        }
+    }
+}
+
+int main(int argc, char **argv)
+{
+    int mw, mh;
+    float *map = load_map(NULL, 512, &mw, &mh);
+    if (!map) return 1;
+    printf("stability: six scenarios, 60 frames each, 64 lights on a 360x90 probe\n");
+    run_map("built-in", map, mw, mh, 0);
+    run_camera(map, mw, mh);
+    free(map);
+    if (argc > 1) {
+        DIR *d = opendir(argv[1]);
+        struct dirent *e;
+        char path[1024];
+        char *names[64];
+        int n = 0, i, j;
+        while (d && (e = readdir(d)) && n < 64) {
+            size_t l = strlen(e->d_name);
+            if (l > 4 && !strcmp(e->d_name + l - 4, ".hdr")) names[n++] = strdup(e->d_name);
+        }
+        if (d) closedir(d);
+        for (i = 1; i < n; i++) for (j = i; j > 0 && strcmp(names[j - 1], names[j]) > 0; j--) { char *t = names[j]; names[j] = names[j - 1]; names[j - 1] = t; }
+        for (i = 0; i < n; i++) {
+            snprintf(path, sizeof path, "%s/%s", argv[1], names[i]);
+            if ((map = load_map(path, 512, &mw, &mh))) {
+                run_map(names[i], map, mw, mh, 1);
+                free(map);
+            } else check_failed++;
+            free(names[i]);
+        }
+        if (!d) printf("  (no directory %s: the built-in scene only)\n", argv[1]);
+    }
+    return check_summary("stability");
+}

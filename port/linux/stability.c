@@ -300,35 +300,40 @@ void stab_free(stab_result *r)
 
 static const char *const colour[TRK_COUNT] = {"#d62728", "#ff7f0e", "#7f7f7f", "#1f77b4", "#2ca02c"};
 
-/* One panel: series v[k][f] (skipping negatives) against the frame, on a linear y from 0. */
+/* The series a panel draws: 0 error, 1 flicker, 2 tracking, 3 movement. */
+static const double *series(const stab_result *r, int which)
+{
+    return which == 0 ? r->err_t : which == 1 ? r->flick_t : which == 2 ? r->track_t : r->move_t;
+}
+
+/* One panel: every method's series against the frame, on a log y axis of four decades below the
+ * largest value, so a failing method's spike and the others' small values both show. */
 static void panel(FILE *fp, int x0, int y0, int w, int h, const char *title, const char *unit, const int *methods, int nm,
                   const stab_result *res, int which, double scale)
 {
-    double top = 0;
+    double top = 0, lo;
     unsigned f, frames = res[0].frames;
     int k, i;
     for (k = 0; k < nm; k++)
-        for (f = 0; f < frames; f++) {
-            const double *v = which == 0 ? res[k].err_t : which == 1 ? res[k].flick_t : which == 2 ? res[k].track_t : res[k].move_t;
-            if (v[f] * scale > top) top = v[f] * scale;
-        }
-    if (top <= 0) top = 1;
-    { double p = pow(10, floor(log10(top))), m = top / p; top = (m <= 1 ? 1 : m <= 2 ? 2 : m <= 5 ? 5 : 10) * p; }
+        for (f = 0; f < frames; f++) if (series(&res[k], which)[f] * scale > top) top = series(&res[k], which)[f] * scale;
+    top = top > 0 ? pow(10, ceil(log10(top))) : 1;
+    lo = top / 1e4;
     fprintf(fp, "<text x='%d' y='%d' font-size='13' font-weight='bold'>%s</text>\n", x0, y0 - 8, title);
     fprintf(fp, "<rect x='%d' y='%d' width='%d' height='%d' fill='none' stroke='#999'/>\n", x0, y0, w, h);
     for (i = 0; i <= 4; i++) {
         int y = y0 + h - h * i / 4;
         fprintf(fp, "<line x1='%d' y1='%d' x2='%d' y2='%d' stroke='#eee'/><text x='%d' y='%d' font-size='10' text-anchor='end'>%g%s</text>\n",
-                x0, y, x0 + w, y, x0 - 4, y + 3, top * i / 4, unit);
+                x0, y, x0 + w, y, x0 - 4, y + 3, lo * pow(10, i), unit);
     }
     for (f = 0; f < frames; f += 10)
         fprintf(fp, "<text x='%d' y='%d' font-size='10' text-anchor='middle'>%u</text>\n", x0 + (int)((double)w * f / (frames - 1)), y0 + h + 12, f);
     for (k = 0; k < nm; k++) {
-        const double *v = which == 0 ? res[k].err_t : which == 1 ? res[k].flick_t : which == 2 ? res[k].track_t : res[k].move_t;
+        const double *v = series(&res[k], which);
         int open = 0;
         for (f = 0; f < frames; f++) {
-            double x = x0 + (double)w * f / (frames - 1), y = y0 + h - h * (v[f] * scale > top ? 1 : v[f] * scale / top);
+            double x = x0 + (double)w * f / (frames - 1), val = v[f] * scale, y;
             if (v[f] < 0 || (which == 1 && f == 0)) { if (open) fprintf(fp, "'/>\n"); open = 0; continue; }
+            y = y0 + h - h * (val <= lo ? 0 : log10(val / lo) / 4);
             if (!open) fprintf(fp, "<polyline fill='none' stroke='%s' stroke-width='1.6' points='", colour[methods[k]]);
             fprintf(fp, "%.1f,%.1f ", x, y);
             open = 1;
@@ -340,15 +345,16 @@ static void panel(FILE *fp, int x0, int y0, int w, int h, const char *title, con
 int stab_chart(const char *path, const scn *s, const int *methods, int nm, const stab_result *res)
 {
     FILE *fp = fopen(path, "w");
-    int k, third = s->tracked >= 0 ? 2 : (s->region >= 0 || s->id == SCN_NOISE) ? 3 : -1, panels = third >= 0 ? 3 : 2;
-    int pw = 300, gap = 70, W = 60 + panels * (pw + gap), H = 300;
+    int k, third = s->tracked >= 0 ? 2 : (s->region >= 0 || s->id == SCN_NOISE) ? 3 : -1;
+    int pw = 300, gap = 70, W = 60 + 3 * (pw + gap), H = 310;
     if (!fp) return fail("%s: cannot write", path);
     fprintf(fp, "<svg xmlns='http://www.w3.org/2000/svg' width='%d' height='%d' font-family='sans-serif'>\n<rect width='100%%' height='100%%' fill='white'/>\n", W, H);
-    fprintf(fp, "<text x='10' y='20' font-size='14'>%s: %s (%u frames; x: frame)</text>\n", s->name, s->what, res[0].frames);
-    panel(fp, 60, 60, pw, 180, "diffuse error", "%", methods, nm, res, 0, 100);
-    panel(fp, 60 + pw + gap, 60, pw, 180, "flicker (per frame)", "%", methods, nm, res, 1, 100);
-    if (third == 2) panel(fp, 60 + 2 * (pw + gap), 60, pw, 180, "tracking error", "°", methods, nm, res, 2, 1);
-    if (third == 3) panel(fp, 60 + 2 * (pw + gap), 60, pw, 180, "movement of lights elsewhere", "°", methods, nm, res, 3, 1);
+    fprintf(fp, "<text x='10' y='20' font-size='14' font-weight='bold'>%s</text><text x='10' y='38' font-size='12'>%s; %u frames, x: the frame</text>\n",
+            s->name, s->what, res[0].frames);
+    panel(fp, 60, 70, pw, 180, "diffuse error", "%", methods, nm, res, 0, 100);
+    panel(fp, 60 + pw + gap, 70, pw, 180, "flicker (per frame)", "%", methods, nm, res, 1, 100);
+    if (third == 2) panel(fp, 60 + 2 * (pw + gap), 70, pw, 180, "tracking error", "°", methods, nm, res, 2, 1);
+    if (third == 3) panel(fp, 60 + 2 * (pw + gap), 70, pw, 180, "movement of lights elsewhere", "°", methods, nm, res, 3, 1);
     for (k = 0; k < nm; k++)
         fprintf(fp, "<rect x='%d' y='%d' width='12' height='4' fill='%s'/><text x='%d' y='%d' font-size='11'>%s</text>\n", 60 + k * 140, H - 22,
                 colour[methods[k]], 76 + k * 140, H - 17, trk_name[methods[k]]);

@@ -364,12 +364,48 @@ int stab_chart(const char *path, const scn *s, const int *methods, int nm, const
 
 /* ---- the commands */
 
+/* The methods' constants from the command line: returns 1 when argv[*i] was one (and consumed
+ * its value), 0 when it is not, -1 (with the reason printed) when its value is bad. */
+static int method_option(int argc, char **argv, int *i, trk_opts *o)
+{
+    static const char *const names[] = {"--history", "--decay", "--horizon", "--cluster", "--side", "--hysteresis", "--slack", "--keep", "--noise"};
+    unsigned k;
+    double v;
+    char *end;
+    for (k = 0; k < sizeof names / sizeof names[0]; k++) if (!strcmp(argv[*i], names[k])) break;
+    if (k == sizeof names / sizeof names[0]) return 0;
+    if (*i + 1 >= argc) return fail("%s needs a value", names[k]), -1;
+    v = strtod(argv[++*i], &end);
+    if (end == argv[*i] || *end) return fail("%s wants a number, not '%s'", names[k], argv[*i]), -1;
+    switch (k) {
+    case 0: if (v < 1 || v > EP_FILTER_MAX_HISTORY || v != floor(v)) return fail("--history is 1 to %d frames", EP_FILTER_MAX_HISTORY), -1;
+            o->filter.history = (uint8_t)v; break;
+    case 1: if (v < 0 || v > 1) return fail("--decay is 0 (off) to 1"), -1;
+            o->filter.energy_decay_q16 = o->filter.motion_decay_q16 = (uint32_t)(v * 65536 + 0.5); break;
+    case 2: if (v < -90 || v > 90) return fail("--horizon is an elevation from -90 to 90 degrees"), -1;
+            o->filter.horizon_z_q30 = (int32_t)(sin(v * ST_PI / 180) * 1073741824.0); break;
+    case 3: if (v < 0 || v > 90) return fail("--cluster is 0 (off) to 90 degrees"), -1;
+            o->filter.cluster_angle = (uint32_t)(v / 360 * 4294967296.0); break;
+    case 4: if (v < 2 || v > EP_HEMIGON_MAX_SIDE || v != floor(v)) return fail("--side is 2 to %d cells", EP_HEMIGON_MAX_SIDE), -1;
+            o->side = (uint16_t)v; break;
+    case 5: if (v < 0 || v > 16) return fail("--hysteresis is 0 to 16 (log2 units of importance)"), -1;
+            o->live.hysteresis = (int64_t)(v * 65536 + 0.5); break;
+    case 6: if (v < 0 || v > 1) return fail("--slack is 0 to 1 (a fraction of -n)"), -1;
+            o->live.slack_q16 = (uint32_t)(v * 65536 + 0.5); break;
+    case 7: if (v < 0 || v >= 1) return fail("--keep is 0 (off) to below 1"), -1;
+            o->live.smooth.keep_q16 = (uint32_t)(v * 65536 + 0.5); break;
+    default: if (v < 0 || v > 1) return fail("--noise is a pixel's relative noise, 0 to 1"), -1;
+            o->live.smooth.noise_q16 = (uint32_t)(v * 65536 + 0.5); break;
+    }
+    return 1;
+}
+
 int cmd_track(int argc, char **argv)
 {
     trk_opts o;
     trk t;
     long n = 64;
-    int method = TRK_LIVE, burst = 0, i, nfiles = 0, r = 0;
+    int method = TRK_LIVE, burst = 0, i, k, nfiles = 0, r = 0;
     char *text = NULL;
     size_t cap = 0;
     trk_defaults(&o);
@@ -380,6 +416,7 @@ int cmd_track(int argc, char **argv)
         } else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
             if (!parse_count(argv[++i], 1, EP_FILTER_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to %d, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
         } else if (!strcmp(argv[i], "--burst")) burst = 1;
+        else if ((k = method_option(argc, argv, &i, &o)) != 0) { if (k < 0) return 1; }
         else if (argv[i][0] == '-' && argv[i][1]) return fail("track: unknown option '%s' (see --help)", argv[i]);
         else argv[nfiles++] = argv[i];
     }
@@ -432,6 +469,7 @@ int cmd_stability(int argc, char **argv)
             if (!parse_count(argv[++i], 12, EP_FILTER_MAX_LIGHTS, &v)) return fail("-n wants 12 to %d, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
             o.n = (uint32_t)v;
         } else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
+        else if ((k = method_option(argc, argv, &i, &o.trk)) != 0) { if (k < 0) return 1; }
         else return fail("stability: unknown argument '%s' (see --help)", argv[i]);
     }
     if (!nm) for (k = 0; k < TRK_COUNT; k++) methods[nm++] = k;

@@ -2369,8 +2369,8 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
  * the newest frame weighted 1 and each older one by a decay; they suppress flicker and
  * jitter, and lag behind abrupt changes by about the history's mean age, as the paper finds.
  * A live Q2-Tree's: a light is its leaf, which lives as long as the tree keeps that split, so
- * a light is smoothed against its own last output unless it moved or changed by more than a
- * reset threshold; then it is taken as it is, with no lag. */
+ * a light is smoothed against its own last output while its change is within what the sensor's
+ * noise explains for that leaf, and taken as it is when the change is beyond it, with no lag. */
 
 #define DEG_ANGLE 11930465u /* one degree as a binary angle, 2^32 / 360 */
 

@@ -484,15 +484,15 @@ ep_err ep_filter_apply(ep_filter *f, ep_lightset *ls);
  * split. Each pixel is taken to carry an independent relative noise (HDR fusion takes each
  * pixel from its best exposure, so the relative noise is about the same everywhere), so a leaf's
  * power has the relative noise σ = noise · √(Σ p²) / Σ p over its pixels, and its centroid moves
- * by about σ times the angular spread of its light (from its moments). A light whose leaf was there last frame, and whose power
- * and direction moved by at most reset_sigmas times those, becomes keep · last output +
- * (1 − keep) · new: noise is damped. Any other is taken as it is, so real changes pass at once. */
+ * by about σ times the angular spread of its light (from its moments). A light whose leaf was
+ * there last frame and whose power and direction changed by at most calm σ becomes keep · last
+ * output + (1 − keep) · new: noise is damped. One that changed by real σ or more is taken as it
+ * is, so real changes pass at once; in between, the new value's weight rises linearly. */
 typedef struct {
-    uint32_t keep_q16;     /* weight of the last output, Q16, below 65536 (default 0.875); 0 off */
-    uint32_t noise_q16;    /* relative noise of one probe pixel, Q16 (default 0.02) */
-    uint32_t calm_q8;      /* changes up to this many σ (Q8) are noise: smoothed with keep (default 1) */
-    uint32_t real_q8;      /* changes from this many σ (Q8) are real: taken as they are (default 3); the
-                              weight of the new value rises linearly in between, so nothing jumps */
+    uint32_t keep_q16;     /* weight of the last output, Q16, below 65536 (default 15/16); 0 off */
+    uint32_t noise_q16;    /* relative noise of one probe pixel, Q16 (default 0.01) */
+    uint32_t calm_q8;      /* changes up to this many σ (Q8) are noise: smoothed with keep (default 2) */
+    uint32_t real_q8;      /* changes from this many σ (Q8) are real: taken as they are (default 4), above calm */
 } ep_smooth_cfg;
 
 typedef struct {
@@ -503,7 +503,7 @@ typedef struct {
     int32_t dir[EP_FILTER_MAX_LIGHTS][3];
     uint32_t rgb[EP_FILTER_MAX_LIGHTS][3];
     int16_t rgb_log2;
-    uint32_t kept, reset;                /* the last frame's smoothed and reset lights */
+    uint32_t kept, reset;                /* the last frame's smoothed lights, and those taken as they were */
 } ep_smooth;
 
 void ep_smooth_defaults(ep_smooth_cfg *c);
@@ -514,11 +514,11 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
 /* ---- The live method (EP_METHOD_LIVE), the default for sequences: a Q2-Tree updated in
  * place (ep_q2dyn) with split/merge hysteresis and a slack of lights, so that a local change
  * splits where it happens without merging elsewhere, a light at each leaf's energy centroid, and
- * per-light smoothing that resets on large changes (ep_smooth). It passes every stability
+ * per-light smoothing that takes real changes at once (ep_smooth). It passes every stability
  * scenario of tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
 typedef struct {
-    int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 0.25) */
-    uint32_t slack_q16;    /* lights beyond n the tree may hold, as a fraction of n, Q16 (default 0.25) */
+    int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 1: a factor of 2 in importance) */
+    uint32_t slack_q16;    /* lights beyond n the tree may hold, as a fraction of n, Q16 (default 0.5) */
     ep_smooth_cfg smooth;
 } ep_live_cfg;
 

@@ -1065,7 +1065,7 @@ ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
 size_t ep_pharr_work_words(uint16_t w, uint16_t h) { return (size_t)w * h + 2u * h; }
 
 /* One value of a 2-D PDF: a pixel's luminance (Q8), or a Hemigon cell's luminance power. */
-static uint64_t pdf_value(const void *src, int cells, size_t i)
+static inline uint64_t pdf_value(const void *src, int cells, size_t i)
 {
     return cells ? ((const uint64_t *)src)[i * 4 + 3] : luma_q8((const uint32_t *)src + i * 3);
 }
@@ -1074,7 +1074,7 @@ static uint64_t pdf_value(const void *src, int cells, size_t i)
  * sums in 32 bits, the row shifted right just enough for its sum to fit; and the marginal over
  * rows of each row's sum times its weight (an image row's share of the sphere, Q31; none for
  * cells), all rows shifted alike. Returns the weighted total (below 2^63). */
-static uint64_t cdf_build(uint32_t *cond, uint32_t *marg, uint32_t *row_shift, const void *src, int cells,
+static inline uint64_t cdf_build(uint32_t *cond, uint32_t *marg, uint32_t *row_shift, const void *src, int cells,
                           uint32_t w, uint32_t h, uint8_t layout)
 {
     uint64_t total = 0;

@@ -1242,10 +1242,10 @@ void ep_hemigon_dir(int32_t a_q30, int32_t b_q30, int32_t d_q30[3])
     d_q30[2] = (int32_t)(Q30_ONE - r2);
 }
 
-/* The inverse for a direction at |cos θ| = z (Q2.30) and azimuth phi: the square's point. */
-static void hemigon_square(int32_t z_q30, uint32_t phi, int32_t *a_q30, int32_t *b_q30)
+/* The inverse for a direction at azimuth phi whose disc radius is r = √(1 − |cos θ|) (Q2.30,
+ * the same for a whole row): the square's point. */
+static void hemigon_square(int64_t r, uint32_t phi, int32_t *a_q30, int32_t *b_q30)
 {
-    int64_t r = ep_isqrt64((uint64_t)(Q30_ONE - (z_q30 < 0 ? -z_q30 : z_q30)) << 30); /* r = √(1 − |z|) */
     uint32_t q = (phi + 0x20000000u) >> 30;                             /* the quadrant around +x, +y, −x, −y */
     int64_t t = (int64_t)((phi + 0x20000000u) & 0x3FFFFFFFu) - 0x20000000; /* the angle from its axis, ±2^29 */
     int64_t along = r * t / (1 << 29);                                  /* r · t / (π/4) */
@@ -1294,19 +1294,22 @@ ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32
     for (v = 0; v < h; v++) {
         uint32_t theta = (uint32_t)(((2ull * v + 1) << (im->layout == EP_SPHERE ? 30 : 29)) / h);
         uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout);
+        unsigned ssh = bitlen64(share) > 23 ? bitlen64(share) - 23 : 0; /* the share to 23 bits: Y (Q8, 40 bits) times it fits 64 */
+        uint32_t share23 = share >> ssh;
         int32_t z = ep_cos_q30(theta);
+        int64_t r = ep_isqrt64((uint64_t)(Q30_ONE - (z < 0 ? -z : z)) << 30);
         uint32_t lower = z < 0 ? side : 0;
         for (u = 0; u < w; u++) {
             const uint32_t *px = im->px + ((size_t)v * w + u) * 3;
             uint32_t phi = (uint32_t)(((2ull * u + 1) << 31) / w);
             int32_t a, b;
             uint64_t *c;
-            hemigon_square(z, phi, &a, &b);
+            hemigon_square(r, phi, &a, &b);
             c = g->cell + ((size_t)(lower + hemigon_cell_of(b, side)) * side + hemigon_cell_of(a, side)) * 4;
             c[0] += ((uint64_t)px[0] * share) >> wsh;
             c[1] += ((uint64_t)px[1] * share) >> wsh;
             c[2] += ((uint64_t)px[2] * share) >> wsh;
-            c[3] += mulshr_u64(luma_q8(px), share, wsh + 8); /* Q8 luminance: rounding to whole units would tint dim cells */
+            c[3] += (luma_q8(px) * share23) >> (wsh + 8 - ssh); /* Q8 luminance: whole units would tint dim cells */
         }
     }
     for (i = 0; i < rows * side; i++) total += g->cell[i * 4 + 3];

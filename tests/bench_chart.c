@@ -4,6 +4,7 @@
  * (medians over maps, log-log, the Pareto front dashed) in OUTDIR.
  *   bench_chart OUTDIR MAP.hdr...
  * A frame here is what a device does once a probe is ready: Pharr builds its CDFs and draws;
+ * Hemigon splats the map into its 64² cells a square, builds their CDFs and draws (no filters);
  * the Q2-Tree resamples onto HEALPix (nside 64), builds its tree and places its lights. */
 #define _POSIX_C_SOURCE 200809L
 #include <math.h>
@@ -15,12 +16,12 @@
 #include "../port/linux/eval.h"
 
 #define MAXMAPS 32
-#define NMETHODS 3
+#define NMETHODS 4
 #define NCOUNTS 7
 #define AUTO 0 /* the count that -n auto --tolerance 1% picks */
 
-static const char *const method_names[NMETHODS] = {"pharr", "q2tree-centre", "q2tree-centroid"};
-static const char *const colours[NMETHODS] = {"#d62728", "#1f77b4", "#2ca02c"};
+static const char *const method_names[NMETHODS] = {"pharr", "hemigon", "q2tree-centre", "q2tree-centroid"};
+static const char *const colours[NMETHODS] = {"#d62728", "#ff7f0e", "#1f77b4", "#2ca02c"};
 static const unsigned counts[NCOUNTS] = {16, 64, 200, 256, 1000, 10000, AUTO};
 
 typedef struct { double ms, diffuse, occluded, lights; int ok; } point;
@@ -43,10 +44,14 @@ static ep_err frame(const ep_image *im, int m, unsigned n, ep_lightset *ls, uint
         ep_pharr ph;
         e = ep_pharr_build(&ph, im, pw, ep_pharr_work_words(im->w, im->h));
         return e == EP_OK ? ep_pharr_sample(&ph, n, ls) : e;
+    } else if (m == 1) { /* one frame: Hemigon's filters need a sequence, so they are not here */
+        ep_hemigon g;
+        e = ep_hemigon_build(&g, im, 64, pw, ep_hemigon_work_words(64, im->layout));
+        return e == EP_OK ? ep_hemigon_sample(&g, n, ls) : e;
     } else {
         ep_hpx_map map;
         ep_q2tree t = {0};
-        uint8_t place = m == 1 ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
+        uint8_t place = m == 2 ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
         e = ep_hpx_map_build(&map, im, 6, hw, ep_hpx_map_words(6, im->w));
         if (e == EP_OK) e = n == AUTO ? ep_q2_build_auto(&t, &map, 10000, place, nodes, ncap, au) : ep_q2_build(&t, &map, n, nodes, ncap);
         return e == EP_OK ? ep_q2_lights(&t, place, ls) : e;
@@ -161,7 +166,8 @@ int main(int argc, char **argv)
         uint64_t *hw;
         if (!load(argv[a], &im)) { fprintf(stderr, "bench-chart: %s: not a readable map, skipped\n", argv[a]); continue; }
         snprintf(names[nmaps], sizeof names[0], "%.63s", name);
-        pw = malloc(ep_pharr_work_words(im.w, im.h) * sizeof *pw);
+        pw = malloc((ep_pharr_work_words(im.w, im.h) > ep_hemigon_work_words(64, im.layout) ? ep_pharr_work_words(im.w, im.h)
+                                                                                            : ep_hemigon_work_words(64, im.layout)) * sizeof *pw);
         hw = malloc(ep_hpx_map_words(6, im.w) * sizeof *hw);
         fprintf(stderr, "bench-chart: map %d of %d, %s (%ux%u):", nmaps + 1, argc - 2, name, im.w, im.h);
         for (m = 0; m < NMETHODS; m++)
@@ -171,7 +177,7 @@ int main(int argc, char **argv)
                 int runs = counts[k] >= 1000 || counts[k] == AUTO ? 3 : 7, r;
                 ev_result er;
                 p->ok = 0;
-                if (m == 0 && counts[k] == AUTO) continue; /* the automatic count is the Q2-Tree's */
+                if (m <= 1 && counts[k] == AUTO) continue; /* the automatic count is the Q2-Tree's */
                 for (r = 0; r < runs; r++) {
                     double t0 = now_ms();
                     if (frame(&im, m, counts[k], &ls, pw, hw, nodes, ncap, au) != EP_OK) break;
@@ -209,7 +215,7 @@ int main(int argc, char **argv)
     panel(svg, 70, 70, "diffuse error", med, 0);
     panel(svg, 560, 70, "occluded error", med, 1);
     for (m = 0; m < NMETHODS; m++)
-        fprintf(svg, "<text x='%d' y='460' font-size='12' fill='%s'>&#9679; %s</text>\n", 300 + 150 * m, colours[m], method_names[m]);
+        fprintf(svg, "<text x='%d' y='460' font-size='12' fill='%s'>&#9679; %s</text>\n", 220 + 150 * m, colours[m], method_names[m]);
     fprintf(svg, "</svg>\n");
     fclose(svg);
     fflush(stdout);

@@ -1273,8 +1273,7 @@ size_t ep_hemigon_work_words(uint16_t side, uint8_t layout)
 
 ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32_t *work, size_t words)
 {
-    uint32_t w, h, v, u, rows, i, wsh;
-    uint64_t total = 0;
+    uint32_t w, h, v, u, rows, wsh;
     if (!g || !im || !im->px || !work || im->layout > EP_HEMISPHERE) return EP_E_ARG;
     if (side < 2 || side > EP_HEMIGON_MAX_SIDE) return EP_E_RANGE;
     w = im->w; h = im->h;
@@ -1312,13 +1311,10 @@ ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32
             c[3] += (luma_q8(px) * share23) >> (wsh + 8 - ssh); /* Q8 luminance: whole units would tint dim cells */
         }
     }
-    for (i = 0; i < rows * side; i++) total += g->cell[i * 4 + 3];
-    g->power = total;
     /* ∫ Y dω = power · 2^wsh · 4π / (2^31 · w) · 2^scale_log2 */
     g->power_den = w; g->power_log2 = (int16_t)(im->scale_log2 + (int)wsh - 31);
-    if (total == 0) return EP_E_EMPTY;
-    cdf_build(g->cond, g->marg, g->row_shift, g->cell, 1, side, rows, EP_SPHERE);
-    return EP_OK;
+    g->power = cdf_build(g->cond, g->marg, g->row_shift, g->cell, 1, side, rows, EP_SPHERE);
+    return g->power ? EP_OK : EP_E_EMPTY;
 }
 
 ep_err ep_hemigon_sample(const ep_hemigon *g, uint32_t n, ep_lightset *out)
@@ -2399,6 +2395,9 @@ ep_err ep_filter_init(ep_filter *f, const ep_filter_cfg *c)
 
 static uint32_t light_luma(const ep_light *l) { return ep_luminance(l->rgb); }
 
+/* The history slot of the frame k frames older than the newest. */
+static unsigned filter_slot(const ep_filter *f, unsigned k) { return (f->head + f->cfg.history - k) % f->cfg.history; }
+
 /* The history's weights, newest first: 1, d, d², ... in Q16. */
 static void filter_weights(uint32_t decay_q16, unsigned frames, uint32_t w[EP_FILTER_MAX_HISTORY])
 {
@@ -2465,7 +2464,7 @@ ep_err ep_filter_apply(ep_filter *f, ep_lightset *ls)
         for (i = 0; i < n; i++) {
             int64_t acc[3] = {0, 0, 0};
             for (k = 0; k < f->frames; k++) {
-                const int32_t *d = f->dir[(f->head + h - k) % h][i];
+                const int32_t *d = f->dir[filter_slot(f, k)][i];
                 for (c = 0; c < 3; c++) acc[c] += (int64_t)w[k] * d[c];
             }
             vec_normalize(acc, ls->light[i].dir_q30); /* opposite positions that cancel keep the newest */
@@ -2478,11 +2477,11 @@ ep_err ep_filter_apply(ep_filter *f, ep_lightset *ls)
         uint32_t r;
         filter_weights(f->cfg.energy_decay_q16, f->frames, w);
         for (k = 0; k < f->frames; k++) {
-            unsigned s = (f->head + h - k) % h;
+            unsigned s = filter_slot(f, k);
             if (f->energy_mant[s] && f->energy_log2[s] > top) top = f->energy_log2[s];
         }
         for (k = 0; k < f->frames; k++) {
-            unsigned s = (f->head + h - k) % h, d = (unsigned)(top - f->energy_log2[s]);
+            unsigned s = filter_slot(f, k), d = (unsigned)(top - f->energy_log2[s]);
             if (f->energy_mant[s]) num += (uint64_t)w[k] * (d >= 32 ? 0 : f->energy_mant[s] >> d); /* < 2^51 */
             wsum += w[k];
         }
@@ -2557,6 +2556,9 @@ static uint32_t leaf_spread_q30(const ep_hpx_map *m, uint32_t lo, uint32_t hi)
     return r2 >= (1ull << 60) ? 0 : ep_isqrt64((1ull << 60) - r2);
 }
 
+/* A leaf's key: its first pixel at the map's order. Leaves in nested order have rising keys. */
+static uint32_t leaf_key(const ep_q2tree *t, const ep_q2node *q) { return q->idx << (2 * (t->map->order - q->level)); }
+
 ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls)
 {
     uint32_t i, j = 0, k = 0, lo, hi, pn;
@@ -2569,7 +2571,7 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls)
        nested order, so last frame's and this frame's come sorted by it and meet in one walk */
     for (i = 0; i < t->count; i++) {
         const ep_q2node *q = &t->node[i];
-        uint32_t key = q->idx << (2 * (t->map->order - q->level));
+        uint32_t key = leaf_key(t, q);
         ep_light *l;
         q2_range(t->map, q, &lo, &hi);
         if (!q2_sum(t->map, 3, lo, hi)) continue; /* dark: no light, as in ep_q2_lights */
@@ -2612,7 +2614,7 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls)
         const ep_q2node *q = &t->node[i];
         q2_range(t->map, q, &lo, &hi);
         if (!q2_sum(t->map, 3, lo, hi)) continue;
-        s->key[k] = q->idx << (2 * (t->map->order - q->level));
+        s->key[k] = leaf_key(t, q);
         s->level[k] = q->level;
         for (c = 0; c < 3; c++) { s->dir[k][c] = ls->light[k].dir_q30[c]; s->rgb[k][c] = ls->light[k].rgb[c]; }
         k++;

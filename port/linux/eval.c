@@ -12,10 +12,11 @@
 
 double ev_px(const ep_image *im, size_t i, unsigned c) { return ldexp((double)im->px[i * 3 + c], im->scale_log2); }
 
-static double lum(double r, double g, double b) { return 0.2126 * r + 0.7152 * g + 0.0722 * b; }
+double ev_luminance(const double rgb[3]) { return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]; }
+static double lum(double r, double g, double b) { const double c[3] = {r, g, b}; return ev_luminance(c); }
 
 /* The Fibonacci sphere: z = 1 − 2(i+0.5)/n, φ = π(1+√5)(i+0.5). */
-static void fibonacci(unsigned i, unsigned n, double d[3])
+void ev_fibonacci(unsigned i, unsigned n, double d[3])
 {
     double z = 1 - 2 * (i + 0.5) / n, r = sqrt(1 - z * z), phi = EV_PI * (1 + sqrt(5.0)) * (i + 0.5);
     d[0] = r * cos(phi); d[1] = r * sin(phi); d[2] = z;
@@ -37,8 +38,8 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
         free(dir); free(y); free(nrm); free(cap); free(e_true); free(e_cap);
         return -1;
     }
-    for (j = 0; j < EV_NORMALS; j++) fibonacci(j, EV_NORMALS, nrm[j]);
-    for (j = 0; j < EV_CAPS; j++) fibonacci(j, EV_CAPS, cap[j]);
+    for (j = 0; j < EV_NORMALS; j++) ev_fibonacci(j, EV_NORMALS, nrm[j]);
+    for (j = 0; j < EV_CAPS; j++) ev_fibonacci(j, EV_CAPS, cap[j]);
     /* pixel directions at centres, weights L dω with the exact row solid angle */
     for (i = 0; i < h; i++) {
         double t0 = tm * i / h, t1 = tm * (i + 1) / h, th = tm * (i + 0.5) / h;

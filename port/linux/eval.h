@@ -13,6 +13,12 @@ typedef struct {
     double power_rgb[3]; /* the same per channel */
 } ev_result;
 
+/* Rec. 709 luminance of an rgb triple. */
+double ev_luminance(const double rgb[3]);
+
+/* Normal i of n on DESIGN.md's Fibonacci sphere: z = 1 − 2(i+0.5)/n, φ = π(1+√5)(i+0.5). */
+void ev_fibonacci(unsigned i, unsigned n, double d[3]);
+
 /* Radiance of pixel i, channel c, as a double. */
 double ev_px(const ep_image *im, size_t i, unsigned c);
 

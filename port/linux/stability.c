@@ -21,7 +21,6 @@ void stab_defaults(stab_opts *o)
     trk_defaults(&o->trk);
 }
 
-static double lum(const double *c) { return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }
 static double dot3(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 static double angle_deg(const double *a, const double *b)
 {
@@ -49,16 +48,14 @@ static int geom_init(geom *g, int pw, int ph)
             d[0] = sin(th) * cos(ph_); d[1] = sin(th) * sin(ph_); d[2] = cos(th);
         }
     }
-    for (j = 0; j < ST_NORMALS; j++) { /* DESIGN.md's Fibonacci normals */
-        double z = 1 - 2 * (j + 0.5) / ST_NORMALS, r = sqrt(1 - z * z), phi = ST_PI * (1 + sqrt(5.0)) * (j + 0.5);
-        g->nrm[j][0] = r * cos(phi); g->nrm[j][1] = r * sin(phi); g->nrm[j][2] = z;
-    }
+    for (j = 0; j < ST_NORMALS; j++) ev_fibonacci((unsigned)j, ST_NORMALS, g->nrm[j]);
     return 0;
 }
 
 static void geom_free(geom *g) { free(g->dir); free(g->dw); free(g->nrm); }
 
-/* e[j] += irradiance of the probe pixels where mask says (all if mask is NULL), scaled by sign. */
+/* e[j] += the irradiance at normal j of the probe's pixels, or, with minus, of what the probe adds
+ * to minus (the sources on top of the bare map: only the pixels that differ are visited). */
 static void irradiance_px(const geom *g, const float *probe, const float *minus, double *e)
 {
     size_t i, n = (size_t)g->pw * g->ph;
@@ -71,7 +68,7 @@ static void irradiance_px(const geom *g, const float *probe, const float *minus,
             if (p[0] == m[0] && p[1] == m[1] && p[2] == m[2]) continue; /* only where the sources are */
             c[0] -= m[0]; c[1] -= m[1]; c[2] -= m[2];
         }
-        y = lum(c) * g->dw[i / g->pw];
+        y = ev_luminance(c) * g->dw[i / g->pw];
         if (y == 0) continue;
         for (j = 0; j < ST_NORMALS; j++) {
             double d = dot3(g->nrm[j], g->dir[i]);
@@ -86,7 +83,7 @@ static void irradiance_lights(const geom *g, const ev_light *l, size_t n, double
     int j;
     for (j = 0; j < ST_NORMALS; j++) e[j] = 0;
     for (k = 0; k < n; k++) {
-        double y = lum(l[k].rgb);
+        double y = ev_luminance(l[k].rgb);
         for (j = 0; j < ST_NORMALS; j++) {
             double d = dot3(g->nrm[j], l[k].dir);
             if (d > 0) e[j] += d * y;
@@ -105,11 +102,11 @@ static double tracking(const geom *g, const float *truth, const ev_light *l, siz
         const float *p = truth + i * 3;
         double pc[3] = {p[0], p[1], p[2]}, y;
         if (dot3(g->dir[i], src) < ct) continue;
-        y = lum(pc) * g->dw[i / g->pw];
+        y = ev_luminance(pc) * g->dw[i / g->pw];
         for (c = 0; c < 3; c++) a[c] += y * g->dir[i][c];
     }
     for (k = 0; k < n; k++) {
-        double d = dot3(l[k].dir, src), y = lum(l[k].rgb);
+        double d = dot3(l[k].dir, src), y = ev_luminance(l[k].rgb);
         if (d > best) { best = d; nearest = k; }
         if (d < ct) continue;
         for (c = 0; c < 3; c++) b[c] += y * l[k].dir[c];
@@ -156,6 +153,17 @@ static int lag_frames(const scn *s, const double *err, unsigned frames)
     return worst;
 }
 
+/* The mean and the largest of a series' measured frames (those ≥ 0); both -1 when there are none. */
+static void series_stats(const double *v, unsigned n, double *mean, double *max)
+{
+    double sum = 0;
+    unsigned f, m = 0;
+    *mean = *max = -1;
+    for (f = 0; f < n; f++)
+        if (v[f] >= 0) { sum += v[f]; m++; if (v[f] > *max) *max = v[f]; }
+    if (m) *mean = sum / m;
+}
+
 /* The probe of frame f as the method sees it: through the camera and fusion, or the truth with noise. */
 static int observe(const scn *s, const float *map, int mw, int mh, const float *truth, unsigned f, const stab_opts *o,
                    ep_calib *cal, float *tmp, ep_image *probe)
@@ -190,7 +198,8 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     double *e_base = calloc(ST_NORMALS, sizeof *e_base), *e_true = malloc(sizeof *e_true * ST_NORMALS);
     double *e_prev_true = malloc(sizeof *e_true * ST_NORMALS), *e_l = malloc(sizeof *e_l * ST_NORMALS);
     double *e_prev = calloc((size_t)nm * ST_NORMALS, sizeof *e_prev), *fsum = calloc(nm, sizeof *fsum), esum = 0;
-    ev_light **prev = calloc(nm, sizeof *prev), *cur = malloc(sizeof *cur * (2 * o->n + 16));
+    size_t lcap = ep_live_lights(o->n, &o->trk.live); /* the most lights any method gives */
+    ev_light **prev = calloc(nm, sizeof *prev), *cur = malloc(sizeof *cur * lcap);
     size_t *nprev = calloc(nm, sizeof *nprev);
     trk *t = calloc(nm, sizeof *t);
     ep_image probe = {0};
@@ -205,7 +214,7 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         res[k].frames = frames;
         res[k].err_t = calloc(frames, sizeof(double)); res[k].flick_t = calloc(frames, sizeof(double));
         res[k].move_t = calloc(frames, sizeof(double)); res[k].track_t = calloc(frames, sizeof(double));
-        if (!(prev[k] = malloc(sizeof **prev * (2 * o->n + 16))) || !res[k].err_t || !res[k].flick_t || !res[k].move_t || !res[k].track_t) {
+        if (!(prev[k] = malloc(sizeof **prev * lcap)) || !res[k].err_t || !res[k].flick_t || !res[k].move_t || !res[k].track_t) {
             fail("out of memory"); goto done;
         }
         if (trk_init(&t[k], methods[k], o->n, &o->trk)) goto done;
@@ -266,17 +275,9 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     if (o->progress) fprintf(stderr, "\n");
     for (k = 0; k < nm; k++) {
         stab_result *q = &res[k];
-        double tm = 0, mm = 0;
-        unsigned nt = 0, nmv = 0;
-        q->move_max = q->move_mean = q->track_max = q->track_mean = -1;
-        for (f = 0; f < frames; f++) {
-            q->err_mean += q->err_t[f] / frames;
-            if (q->err_t[f] > q->err_max) q->err_max = q->err_t[f];
-            if (q->track_t[f] >= 0) { tm += q->track_t[f]; nt++; if (q->track_t[f] > q->track_max) q->track_max = q->track_t[f]; }
-            if (q->move_t[f] >= 0) { mm += q->move_t[f]; nmv++; if (q->move_t[f] > q->move_max) q->move_max = q->move_t[f]; }
-        }
-        if (nt) q->track_mean = tm / nt;
-        if (nmv) q->move_mean = mm / nmv;
+        series_stats(q->err_t, frames, &q->err_mean, &q->err_max);
+        series_stats(q->track_t, frames, &q->track_mean, &q->track_max);
+        series_stats(q->move_t, frames, &q->move_mean, &q->move_max);
         q->flicker = frames > 1 ? sqrt(fsum[k] / (frames - 1)) / (esum / frames) : 0;
         q->lag = s->nsteps ? lag_frames(s, q->err_t, frames) : -1;
     }

@@ -508,7 +508,8 @@ typedef struct {
 
 void ep_smooth_defaults(ep_smooth_cfg *c);
 ep_err ep_smooth_init(ep_smooth *s, const ep_smooth_cfg *c);
-/* Smooths ls, the lights ep_q2_lights gave for t, in place. O(n). */
+/* Smooths ls, the lights ep_q2_lights gave for t, in place: O(n), plus one pass over the pixels
+ * of the leaves that were there last frame (their noise). */
 ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
 
 /* ---- The live method (EP_METHOD_LIVE), the default for sequences: a Q2-Tree updated in

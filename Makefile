@@ -19,16 +19,16 @@ QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 PKGS_RUN   := gcc libc6-dev libstb-dev
 PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
               qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev \
-              valgrind bsdextrautils
+              valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
               port/sim/scene.c port/sim/camera.c port/sim/scenario.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-fuzz check-arm check-mcu \
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-serve check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -42,11 +42,12 @@ deps-bench:
 
 $(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR) | deps-run
 	@mkdir -p $(BUILD)
-	$(CC) $(HOSTFLAGS) -O2 -o $@ $(HOST_SRC) -lstb -lm
+	$(CC) $(HOSTFLAGS) -O2 -pthread -o $@ $(HOST_SRC) -lstb -lm
 
-# Until the device server exists, the main job prints the lights of the built-in scene.
+# The main job: the device, with the simulated camera in the built-in room, on LISTEN.
+LISTEN ?= 127.0.0.1:8080
 run: $(BUILD)/envprobe
-	$(BUILD)/envprobe demo -n 64
+	$(BUILD)/envprobe serve --listen $(LISTEN)
 
 # ---- generated test inputs: the embedded probe, and the hashes the ARM builds must match
 $(BUILD)/gen/probe.hdr: $(BUILD)/envprobe
@@ -88,6 +89,12 @@ STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/lin
 $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all $(STAB_SRC) -lstb -lm -o $@
+$(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
+$(BUILD)/host/serve_clients: tests/serve_clients.c tests/check.h
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_clients.c -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -131,13 +138,17 @@ check-stability: $(BUILD)/host/stability | deps-check
 	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
 	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
-FUZZERS := hdr q2 calib
+FUZZERS := hdr q2 calib http
+FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
+check-serve: $(BUILD)/envprobe $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/serve.sh $(BUILD)/envprobe $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
 check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	@mkdir -p $(LOGS)
 	@rm -f $(LOGS)/fuzz.log; fails=0; for t in $(FUZZERS); do \
 	  mkdir -p $(BUILD)/fuzz/corpus-$$t; \
 	  echo "fuzz: $(FUZZ_SECONDS) s of libFuzzer on the $$t parser"; \
-	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t > $(LOGS)/fuzz-$$t.log 2>&1 \
+	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -print_final_stats=0 $(FUZZ_DICT) $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t > $(LOGS)/fuzz-$$t.log 2>&1 \
 	    && echo "  fuzz $$t: $$(grep -c '' $(LOGS)/fuzz-$$t.log) log lines, no crash" \
 	    || { fails=$$((fails + 1)); tail -n 20 $(LOGS)/fuzz-$$t.log; echo "  fuzz $$t: CRASH (input saved in the working directory)"; }; \
 	done; echo "fuzz: $$(($(words $(FUZZERS)) - fails)) passed, $$fails failed" | tee $(LOGS)/fuzz.log; [ $$fails -eq 0 ]
@@ -152,10 +163,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf | deps-check
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-serve check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
+	    $(LOGS)/stability.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)
@@ -188,7 +199,7 @@ bench: $(BUILD)/tools/bench $(BUILD)/tools/bench_capture $(BUILD)/tools/bench_ch
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
 fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%)
 	@for t in $(FUZZERS); do mkdir -p $(BUILD)/fuzz/corpus-$$t; \
-	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t || exit 1; done
+	  $(BUILD)/fuzz/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) $(FUZZ_DICT) $(BUILD)/fuzz/corpus-$$t tests/corpus/$$t || exit 1; done
 
 # text/data/bss of the core for Cortex-M3 and Cortex-A8, and the RAM of the static contexts
 size: | deps-check

@@ -856,7 +856,9 @@ static void write_rle_channel(ep_out *o, const ep_image *im, uint32_t v, unsigne
 #undef CHAN
 }
 
-ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx)
+/* The writer; tagged adds the frame id and capture time as header variables (readers skip
+ * variables they do not know). */
+static ep_err hdr_write(const ep_image *im, int tagged, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
 {
     ep_out o;
     char line[48];
@@ -868,6 +870,14 @@ ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx)
     o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
     out_str(&o, "#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nSOFTWARE=envprobe\n");
     if (im->layout == EP_HEMISPHERE) out_str(&o, "ENVPROBE=hemisphere\n");
+    if (tagged) {
+        memcpy(line, "FRAME=", 6); n = 6;
+        n += utoa10(line + n, frame);
+        memcpy(line + n, "\nTIME_US=", 9); n += 9;
+        n += utoa10(line + n, time_us);
+        line[n++] = '\n';
+        out_bytes(&o, (const uint8_t *)line, n);
+    }
     memcpy(line, "\n-Y ", 4); n = 4;
     n += utoa10(line + n, im->h);
     memcpy(line + n, " +X ", 4); n += 4;
@@ -894,6 +904,13 @@ ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx)
     }
     out_flush(&o);
     return o.err;
+}
+
+ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx) { return hdr_write(im, 0, 0, 0, fn, ctx); }
+
+ep_err ep_hdr_write_frame(const ep_image *im, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+{
+    return hdr_write(im, 1, frame, time_us, fn, ctx);
 }
 
 ep_err ep_buf_write(void *ctx, const uint8_t *data, size_t len)
@@ -1035,6 +1052,8 @@ ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
     t.buf = buf; t.cap = cap; t.len = 0; t.full = 0;
     text_str(&t, "{\"frame\":");
     text_put(&t, s, utoa10(s, ls->frame));
+    text_str(&t, ",\"time_us\":");
+    text_put(&t, s, utoa10(s, ls->time_us));
     text_str(&t, ",\"method\":\"");
     text_str(&t, method_name(ls->method));
     text_str(&t, "\",\"count\":");
@@ -3762,4 +3781,385 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
     }
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
     return EP_OK;
+}
+
+/* ===================================================================== */
+/* 18. The HTTP/1.1 responder                                            */
+/* ===================================================================== */
+/* A request is parsed from the bytes received so far, each call from the start (the head is
+ * at most EP_MAX_HEADER_BYTES, so a rescan costs little), and nothing is copied: the fields
+ * point into buf. A fault is reported as soon as the byte that makes it arrives, so a prefix
+ * of a bad request is already bad, and a prefix of a good one is only incomplete. */
+
+static int http_tchar(uint8_t c) /* RFC 9110's token characters */
+{
+    return (c >= '0' && c <= '9') || (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') ||
+           (c && strchr("!#$%&'*+-.^_`|~", c) != NULL);
+}
+
+static uint8_t http_lower(uint8_t c) { return c >= 'A' && c <= 'Z' ? (uint8_t)(c + 32) : c; }
+
+static int http_same(const uint8_t *a, size_t n, const char *b) /* case-insensitive, b lower case */
+{
+    size_t i;
+    for (i = 0; i < n; i++) if (!b[i] || http_lower(a[i]) != (uint8_t)b[i]) return 0;
+    return b[n] == 0;
+}
+
+static ep_err http_bad(ep_http_req *r, uint16_t status, const char *why)
+{
+    r->status = status;
+    r->why = why;
+    return EP_E_FORMAT;
+}
+
+/* The next line from pos: its length without CRLF in *n, EP_E_AGAIN while it has no end yet.
+ * Bytes below 0x20 (but HT) and DEL are faults, and so is a CR not followed by LF. */
+static ep_err http_line(ep_http_req *r, const uint8_t *buf, size_t len, size_t pos, size_t limit, size_t *n)
+{
+    size_t i;
+    for (i = pos; i < len && i - pos <= limit; i++) {
+        uint8_t c = buf[i];
+        if (c == '\r') {
+            if (i + 1 == len) return EP_E_AGAIN;
+            if (buf[i + 1] != '\n') return http_bad(r, 400, "a CR that is not followed by LF");
+            *n = i - pos;
+            return EP_OK;
+        }
+        if (c == '\n') return http_bad(r, 400, "a line that ends in LF without CR");
+        if ((c < 0x20 && c != '\t') || c == 0x7F) return http_bad(r, 400, "a control byte");
+    }
+    return i - pos > limit ? EP_E_RANGE : EP_E_AGAIN;
+}
+
+/* The request line: METHOD SP /target SP HTTP/d.d, one space each. */
+static ep_err http_request_line(ep_http_req *r, const uint8_t *p, size_t n)
+{
+    size_t i = 0, m, t0, t1;
+    while (i < n && http_tchar(p[i])) i++;
+    m = i;
+    if (!m || i == n || p[i] != ' ') return http_bad(r, 400, "no method token and single space at the start");
+    t0 = ++i;
+    while (i < n && p[i] > 0x20 && p[i] < 0x7F) i++;
+    t1 = i;
+    if (t1 == t0 || i == n || p[i] != ' ') return http_bad(r, 400, "no target and single space after the method");
+    if (p[t0] != '/') return http_bad(r, 400, "the target does not start with /");
+    i++;
+    if (n - i != 8 || memcmp(p + i, "HTTP/", 5) || p[i + 5] < '0' || p[i + 5] > '9' || p[i + 6] != '.' || p[i + 7] < '0' || p[i + 7] > '9')
+        return http_bad(r, 400, "the version is not HTTP/d.d");
+    if (p[i + 5] != '1') return http_bad(r, 505, "only HTTP/1.x is spoken");
+    r->version = (uint8_t)(10 + (p[i + 7] - '0'));
+    if (m == 3 && !memcmp(p, "GET", 3)) r->method = EP_HTTP_GET;
+    else if (m == 4 && !memcmp(p, "HEAD", 4)) r->method = EP_HTTP_HEAD;
+    else if (m == 4 && !memcmp(p, "POST", 4)) r->method = EP_HTTP_POST;
+    else return http_bad(r, 405, "the method is not GET, HEAD or POST");
+    r->path = p + t0;
+    for (i = t0; i < t1 && p[i] != '?'; i++) {}
+    r->path_len = i - t0;
+    r->query = i < t1 ? p + i + 1 : p + t1;
+    r->query_len = i < t1 ? t1 - i - 1 : 0;
+    return EP_OK;
+}
+
+/* Content-Length's digits, saturated (it is compared with EP_MAX_BODY, never used raw). */
+static int http_length(const uint8_t *v, size_t n, size_t *out)
+{
+    size_t i, x = 0;
+    if (!n) return 0;
+    for (i = 0; i < n; i++) {
+        if (v[i] < '0' || v[i] > '9') return 0;
+        x = x > ((size_t)-1 - 9) / 10 ? (size_t)-1 : x * 10 + (size_t)(v[i] - '0');
+    }
+    *out = x;
+    return 1;
+}
+
+/* Connection: a comma-separated list; close and keep-alive are the options that matter. */
+static void http_connection(ep_http_req *r, const uint8_t *v, size_t n)
+{
+    size_t i = 0;
+    while (i < n) {
+        size_t a, b;
+        while (i < n && (v[i] == ' ' || v[i] == '\t' || v[i] == ',')) i++;
+        a = i;
+        while (i < n && v[i] != ',') i++;
+        b = i;
+        while (b > a && (v[b - 1] == ' ' || v[b - 1] == '\t')) b--;
+        if (http_same(v + a, b - a, "close")) r->keep_alive = 0;
+        else if (http_same(v + a, b - a, "keep-alive")) r->keep_alive = 1;
+    }
+}
+
+ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
+{
+    size_t pos = 0, n, cl = 0;
+    int have_cl = 0, have_te = 0, have_host = 0;
+    ep_err e;
+    if (!r || (!buf && len)) return EP_E_ARG;
+    memset(r, 0, sizeof *r);
+    e = http_line(r, buf, len, 0, EP_MAX_REQUEST_LINE, &n);
+    if (e == EP_E_RANGE) return http_bad(r, 414, "the request line is longer than EP_MAX_REQUEST_LINE");
+    if (e != EP_OK) return e;
+    if ((e = http_request_line(r, buf, n)) != EP_OK) return e;
+    r->keep_alive = r->version >= 11;
+    pos = n + 2;
+    for (;;) {
+        const uint8_t *p = buf + pos, *v;
+        size_t i = 0, vn;
+        if (pos >= EP_MAX_HEADER_BYTES) return http_bad(r, 431, "the header is longer than EP_MAX_HEADER_BYTES");
+        e = http_line(r, buf, len, pos, EP_MAX_HEADER_BYTES - pos, &n);
+        if (e == EP_E_RANGE || (e == EP_OK && pos + n + 2 > EP_MAX_HEADER_BYTES))
+            return http_bad(r, 431, "the header is longer than EP_MAX_HEADER_BYTES");
+        if (e == EP_E_AGAIN && pos < len && (buf[pos] == ' ' || buf[pos] == '\t'))
+            return http_bad(r, 400, "a folded header line (obsolete)");
+        if (e != EP_OK) return e;
+        if (n == 0) { pos += 2; break; } /* the blank line: the head ends */
+        if (p[0] == ' ' || p[0] == '\t') return http_bad(r, 400, "a folded header line (obsolete)");
+        while (i < n && http_tchar(p[i])) i++;
+        if (!i || i == n || p[i] != ':') return http_bad(r, 400, "a header line without a name and a colon");
+        if (r->nfields == EP_MAX_HEADERS) return http_bad(r, 431, "more header fields than EP_MAX_HEADERS");
+        v = p + i + 1; vn = n - i - 1;
+        while (vn && (v[0] == ' ' || v[0] == '\t')) { v++; vn--; }
+        while (vn && (v[vn - 1] == ' ' || v[vn - 1] == '\t')) vn--;
+        r->field[r->nfields].name = p; r->field[r->nfields].name_len = (uint16_t)i;
+        r->field[r->nfields].value = v; r->field[r->nfields].value_len = (uint16_t)vn;
+        r->nfields++;
+        if (http_same(p, i, "content-length")) {
+            if (have_cl) return http_bad(r, 400, "a second Content-Length");
+            if (!http_length(v, vn, &cl)) return http_bad(r, 400, "a Content-Length that is not digits");
+            have_cl = 1;
+        } else if (http_same(p, i, "transfer-encoding")) have_te = 1;
+        else if (http_same(p, i, "connection")) http_connection(r, v, vn);
+        else if (http_same(p, i, "host")) have_host = 1;
+        if (have_cl && have_te) return http_bad(r, 400, "Content-Length together with Transfer-Encoding");
+        pos += n + 2;
+    }
+    if (have_te) return http_bad(r, 400, "Transfer-Encoding is not accepted: send Content-Length");
+    if (r->version >= 11 && !have_host) return http_bad(r, 400, "an HTTP/1.1 request without Host");
+    if (cl > EP_MAX_BODY) return http_bad(r, 413, "the body is longer than EP_MAX_BODY");
+    r->head_len = pos;
+    if (len - pos < cl) return EP_E_AGAIN;
+    r->body = buf + pos;
+    r->body_len = cl;
+    r->total_len = pos + cl;
+    return EP_OK;
+}
+
+const uint8_t *ep_http_field_value(const ep_http_req *r, const char *name_lower, size_t *len)
+{
+    uint32_t i;
+    if (!r || !name_lower) return NULL;
+    for (i = 0; i < r->nfields; i++)
+        if (http_same(r->field[i].name, r->field[i].name_len, name_lower)) {
+            if (len) *len = r->field[i].value_len;
+            return r->field[i].value;
+        }
+    return NULL;
+}
+
+static int http_hex(uint8_t c) { return c >= '0' && c <= '9' ? c - '0' : (c | 32) >= 'a' && (c | 32) <= 'f' ? (c | 32) - 'a' + 10 : -1; }
+
+ep_err ep_http_param(const uint8_t *q, size_t qlen, const char *name, char *out, size_t cap, size_t *outlen)
+{
+    size_t i = 0, nl;
+    if ((!q && qlen) || !name || !out || !cap) return EP_E_ARG;
+    nl = strlen(name);
+    while (i < qlen) {
+        size_t a = i, eq, o = 0;
+        while (i < qlen && q[i] != '&') i++;
+        for (eq = a; eq < i && q[eq] != '='; eq++) {}
+        if (eq - a == nl && !memcmp(q + a, name, nl)) {
+            size_t k = eq < i ? eq + 1 : i;
+            for (; k < i; k++) {
+                int c = q[k];
+                if (c == '+') c = ' ';
+                else if (c == '%') {
+                    int h = k + 2 < i ? http_hex(q[k + 1]) : -1, l = h >= 0 ? http_hex(q[k + 2]) : -1;
+                    if (l < 0) return EP_E_FORMAT;
+                    c = h * 16 + l;
+                    k += 2;
+                }
+                if (c < 0x20 || c == 0x7F) return EP_E_FORMAT; /* no control bytes in a value */
+                if (o + 1 >= cap) return EP_E_SPACE;
+                out[o++] = (char)c;
+            }
+            out[o] = 0;
+            if (outlen) *outlen = o;
+            return EP_OK;
+        }
+        if (i < qlen) i++;
+    }
+    return EP_E_EMPTY;
+}
+
+const char *ep_http_reason(uint16_t status)
+{
+    switch (status) {
+    case 200: return "OK";
+    case 204: return "No Content";
+    case 400: return "Bad Request";
+    case 401: return "Unauthorized";
+    case 404: return "Not Found";
+    case 405: return "Method Not Allowed";
+    case 408: return "Request Timeout";
+    case 413: return "Content Too Large";
+    case 414: return "URI Too Long";
+    case 431: return "Request Header Fields Too Large";
+    case 500: return "Internal Server Error";
+    case 503: return "Service Unavailable";
+    case 505: return "HTTP Version Not Supported";
+    default: return "Unknown";
+    }
+}
+
+static void out_num(ep_out *o, uint64_t v)
+{
+    char s[20];
+    out_bytes(o, (const uint8_t *)s, utoa10(s, v));
+}
+
+static void http_head(ep_out *o, const ep_http_resp *h)
+{
+    out_str(o, "HTTP/1.1 ");
+    out_num(o, h->status);
+    out_str(o, " ");
+    out_str(o, ep_http_reason(h->status));
+    out_str(o, "\r\nServer: envprobe\r\nCache-Control: no-store\r\nAccess-Control-Allow-Origin: *\r\nContent-Type: ");
+    out_str(o, h->content_type ? h->content_type : "text/plain; charset=utf-8");
+    out_str(o, "\r\nContent-Length: ");
+    out_num(o, h->content_length);
+    out_str(o, h->keep_alive ? "\r\nConnection: keep-alive\r\n" : "\r\nConnection: close\r\n");
+    if (h->has_frame) {
+        out_str(o, "X-Frame-Id: "); out_num(o, h->frame);
+        out_str(o, "\r\nX-Capture-Time-Us: "); out_num(o, h->time_us);
+        out_str(o, "\r\n");
+    }
+    if (h->status == 405) out_str(o, "Allow: GET, HEAD, POST\r\n");
+    if (h->status == 401) out_str(o, "WWW-Authenticate: Bearer\r\n");
+    if (h->extra) out_str(o, h->extra);
+    out_str(o, "\r\n");
+}
+
+ep_err ep_http_head_write(const ep_http_resp *h, ep_write_fn fn, void *ctx)
+{
+    ep_out o;
+    if (!h || !fn) return EP_E_ARG;
+    o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
+    http_head(&o, h);
+    out_flush(&o);
+    return o.err;
+}
+
+ep_err ep_http_error(uint16_t status, const char *why, int keep_alive, ep_write_fn fn, void *ctx)
+{
+    ep_http_resp h;
+    ep_out o;
+    const char *reason = ep_http_reason(status);
+    if (!fn) return EP_E_ARG;
+    memset(&h, 0, sizeof h);
+    h.status = status;
+    h.keep_alive = (uint8_t)keep_alive;
+    h.content_length = 3 + 1 + strlen(reason) + (why ? 2 + strlen(why) : 0) + 1;
+    o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
+    http_head(&o, &h);
+    out_num(&o, status); /* "404 Not Found: why\n" */
+    out_str(&o, " ");
+    out_str(&o, reason);
+    if (why) { out_str(&o, ": "); out_str(&o, why); }
+    out_str(&o, "\n");
+    out_flush(&o);
+    return o.err;
+}
+
+/* ---- The data endpoints */
+
+static void out_u64le(ep_out *o, uint64_t v) { out_u32le(o, (uint32_t)v); out_u32le(o, (uint32_t)(v >> 32)); }
+
+ep_err ep_lights_bin_write(const ep_lightset *ls, ep_write_fn fn, void *ctx)
+{
+    ep_out o;
+    uint8_t b[4];
+    uint32_t i;
+    unsigned c;
+    if (!ls || !fn || (!ls->light && ls->count) || ls->count > ls->cap) return EP_E_ARG;
+    o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
+    out_bytes(&o, (const uint8_t *)"EPL1", 4);
+    out_u32le(&o, ls->frame);
+    out_u64le(&o, ls->time_us);
+    out_u32le(&o, ls->count);
+    b[0] = (uint8_t)((uint16_t)ls->rgb_log2 & 0xFF); b[1] = (uint8_t)((uint16_t)ls->rgb_log2 >> 8);
+    b[2] = ls->method; b[3] = 0;
+    out_bytes(&o, b, 4);
+    for (i = 0; i < ls->count; i++) {
+        for (c = 0; c < 3; c++) out_u32le(&o, (uint32_t)ls->light[i].dir_q30[c]);
+        for (c = 0; c < 3; c++) out_u32le(&o, ls->light[i].rgb[c]);
+    }
+    out_flush(&o);
+    return o.err;
+}
+
+static ep_err http_count(void *ctx, const uint8_t *data, size_t len)
+{
+    (void)data;
+    *(size_t *)ctx += len;
+    return EP_OK;
+}
+
+enum { BODY_JSON, BODY_CSV, BODY_BIN, BODY_HDR, BODY_TREE };
+
+/* One body through fn: the endpoints' writers in one place, so the length and the bytes come
+ * from the same code. */
+static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls, size_t text_len, ep_write_fn fn, void *ctx)
+{
+    switch (kind) {
+    case BODY_JSON:
+    case BODY_CSV: return fn(ctx, f->text, text_len);
+    case BODY_BIN: return ep_lights_bin_write(ls, fn, ctx);
+    case BODY_HDR: return ep_hdr_write_frame(f->probe, f->frame, f->time_us, fn, ctx);
+    default: return f->tree ? ep_q2_write(f->tree, fn, ctx) : fn(ctx, f->tree_bin, f->tree_len);
+    }
+}
+
+ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive, ep_write_fn fn, void *ctx)
+{
+    static const struct { const char *path, *type; int kind; } ep[] = {
+        {"/lights.json", "application/json", BODY_JSON}, {"/lights.csv", "text/csv", BODY_CSV},
+        {"/lights.bin", "application/octet-stream", BODY_BIN}, {"/probe.hdr", "image/vnd.radiance", BODY_HDR},
+        {"/q2tree.bin", "application/octet-stream", BODY_TREE}};
+    ep_http_resp h;
+    ep_lightset ls;
+    size_t k, text_len = 0, len = 0;
+    ep_err e = EP_OK;
+    if (!r || !f || !fn) return EP_E_ARG;
+    for (k = 0; k < sizeof ep / sizeof ep[0]; k++)
+        if (r->path_len == strlen(ep[k].path) && !memcmp(r->path, ep[k].path, r->path_len)) break;
+    if (k == sizeof ep / sizeof ep[0]) return EP_E_EMPTY;
+    if (r->method == EP_HTTP_POST) return ep_http_error(405, "the data endpoints are read with GET or HEAD", keep_alive, fn, ctx);
+    if (!f->lights || (ep[k].kind == BODY_HDR && !f->probe))
+        return ep_http_error(503, "no frame yet: the camera has not delivered one", keep_alive, fn, ctx);
+    if (ep[k].kind == BODY_TREE && !f->tree && !f->tree_bin) return ep_http_error(404, "the method in force builds no Q2-Tree", keep_alive, fn, ctx);
+    ls = *f->lights; /* the frame's id and time, whatever the set carried */
+    ls.frame = f->frame;
+    ls.time_us = f->time_us;
+    if (ep[k].kind == BODY_JSON || ep[k].kind == BODY_CSV) {
+        char *t = (char *)f->text;
+        size_t n = 0;
+        if (!t || f->text_cap < 64) return ep_http_error(500, "no text buffer", keep_alive, fn, ctx);
+        if (ep[k].kind == BODY_CSV) { /* the frame and time as a comment line above the header */
+            memcpy(t, "# frame ", 8); n = 8;
+            n += utoa10(t + n, f->frame);
+            memcpy(t + n, " time_us ", 9); n += 9;
+            n += utoa10(t + n, f->time_us);
+            t[n++] = '\n';
+            e = ep_lights_csv(&ls, t + n, f->text_cap - n, &text_len);
+        } else e = ep_lights_json(&ls, t, f->text_cap, &text_len);
+        if (e != EP_OK) return ep_http_error(500, "the light set does not fit the text buffer", keep_alive, fn, ctx);
+        text_len += n;
+    }
+    if ((e = http_body(ep[k].kind, f, &ls, text_len, http_count, &len)) != EP_OK) return e; /* the length first */
+    memset(&h, 0, sizeof h);
+    h.status = 200; h.content_type = ep[k].type; h.content_length = len; h.keep_alive = (uint8_t)keep_alive;
+    h.has_frame = 1; h.frame = f->frame; h.time_us = f->time_us;
+    if ((e = ep_http_head_write(&h, fn, ctx)) != EP_OK || r->method == EP_HTTP_HEAD) return e;
+    return http_body(ep[k].kind, f, &ls, text_len, fn, ctx);
 }

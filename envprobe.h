@@ -183,6 +183,8 @@ typedef ep_err (*ep_write_fn)(void *ctx, const uint8_t *data, size_t len);
  * is outside 8..32767, as the format requires), through fn. Pieces are at most
  * 160 bytes, so no row needs to be held in memory. */
 ep_err ep_hdr_write(const ep_image *im, ep_write_fn fn, void *ctx);
+/* The same, with the header variables FRAME= and TIME_US= (µs) that the device serves. */
+ep_err ep_hdr_write_frame(const ep_image *im, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx);
 
 /* A sink into a caller buffer; use ep_buf_write as the ep_write_fn. */
 typedef struct {
@@ -206,6 +208,7 @@ typedef struct {
     int16_t rgb_log2;   /* rgb scale of every light in this set */
     uint8_t method;     /* EP_METHOD_* that produced the set */
     uint32_t frame;     /* frame id, copied into the text forms */
+    uint64_t time_us;   /* capture time, µs on the device's clock (JSON "time_us") */
 } ep_lightset;
 
 /* The light set as CSV (header "x,y,z,r,g,b", one light a line, '\n' endings)
@@ -761,6 +764,96 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
  * row gains and sets probe->scale_log2 so radiance is in units of (full-scale code) / second
  * times the photometric scale. luma (NULL or one word a probe pixel) receives luminance. */
 ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
+
+/* ---- The HTTP/1.1 responder: a request parsed in place, responses through an ep_write_fn
+ * Zero-copy: a parsed request points into the caller's buffer. ep_http_parse takes all the
+ * bytes received so far and returns EP_OK (complete: the request took total_len bytes, and
+ * any after it belong to the next one), EP_E_AGAIN (incomplete: feed more) or EP_E_FORMAT
+ * (malformed: answer status with why, then close). Hardened as mongoose is: a bare CR or LF,
+ * a control byte, a folded line, a second Content-Length, Content-Length with
+ * Transfer-Encoding, and any version that is not HTTP/d.d are all rejected. */
+#ifndef EP_MAX_REQUEST_LINE
+#define EP_MAX_REQUEST_LINE 1024  /* bytes of the request line, CRLF excluded (414 beyond) */
+#endif
+#ifndef EP_MAX_HEADERS
+#define EP_MAX_HEADERS 32         /* header fields (431 beyond) */
+#endif
+#ifndef EP_MAX_HEADER_BYTES
+#define EP_MAX_HEADER_BYTES 4096  /* the whole head: request line, fields, blank line (431 beyond) */
+#endif
+#ifndef EP_MAX_BODY
+#define EP_MAX_BODY 4096          /* a request body, e.g. a configuration form (413 beyond) */
+#endif
+
+enum { EP_HTTP_GET = 0, EP_HTTP_HEAD, EP_HTTP_POST };
+
+typedef struct {
+    const uint8_t *name, *value; /* into the request buffer; the value without surrounding blanks */
+    uint16_t name_len, value_len;
+} ep_http_field;
+
+typedef struct {
+    uint8_t method;         /* EP_HTTP_* */
+    uint8_t version;        /* 10 or 11 (HTTP/1.0, HTTP/1.1; other 1.x count as 11 and up) */
+    uint8_t keep_alive;     /* the version's default, changed by Connection: close / keep-alive */
+    const uint8_t *path;    /* the target up to '?' (not decoded) */
+    size_t path_len;
+    const uint8_t *query;   /* after '?' (ep_http_param reads it) */
+    size_t query_len;
+    ep_http_field field[EP_MAX_HEADERS];
+    uint32_t nfields;
+    const uint8_t *body;    /* Content-Length bytes after the head */
+    size_t body_len, head_len, total_len;
+    uint16_t status;        /* on EP_E_FORMAT: 400, 405, 413, 414, 431 or 505 */
+    const char *why;        /* on EP_E_FORMAT: the reason, a static string */
+} ep_http_req;
+
+ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len);
+/* The value of the first field named name_lower (compared without case), or NULL. */
+const uint8_t *ep_http_field_value(const ep_http_req *r, const char *name_lower, size_t *len);
+/* Parameter name of a query or form body (a=1&b=2), %XX and + decoded into out[0..cap) with a
+ * NUL. EP_E_EMPTY when absent, EP_E_FORMAT for a bad escape or a control byte, EP_E_SPACE. */
+ep_err ep_http_param(const uint8_t *q, size_t qlen, const char *name, char *out, size_t cap, size_t *outlen);
+const char *ep_http_reason(uint16_t status);
+
+typedef struct {
+    uint16_t status;
+    const char *content_type;   /* NULL: text/plain */
+    uint64_t content_length;
+    uint8_t keep_alive;
+    uint8_t has_frame;          /* adds X-Frame-Id and X-Capture-Time-Us */
+    uint32_t frame;
+    uint64_t time_us;
+    const char *extra;          /* more header lines, each ending in CRLF, or NULL */
+} ep_http_resp;
+
+/* The status line and headers (Content-Length always; Allow on 405; WWW-Authenticate on 401). */
+ep_err ep_http_head_write(const ep_http_resp *h, ep_write_fn fn, void *ctx);
+/* A whole error response: the head and the body "STATUS Reason: why\n". */
+ep_err ep_http_error(uint16_t status, const char *why, int keep_alive, ep_write_fn fn, void *ctx);
+
+/* The compact light set served as /lights.bin, little-endian: "EPL1", u32 frame, u64 time_us,
+ * u32 count, i16 rgb_log2, u8 method, u8 0, then per light 3 x i32 dir_q30 and 3 x u32 rgb. */
+ep_err ep_lights_bin_write(const ep_lightset *ls, ep_write_fn fn, void *ctx);
+
+/* What the data endpoints serve: one frame's results, read-only while a response is written. */
+typedef struct {
+    const ep_lightset *lights;  /* NULL until the first frame: 503 */
+    const ep_image *probe;      /* /probe.hdr */
+    const ep_q2tree *tree;      /* /q2tree.bin from a tree and its map (ep_q2_write), or */
+    const uint8_t *tree_bin;    /* from its compact form, written before; both NULL when the method builds none: 404 */
+    size_t tree_len;
+    uint32_t frame;
+    uint64_t time_us;
+    uint8_t *text;              /* scratch for the JSON and CSV forms, owned by the caller */
+    size_t text_cap;
+} ep_http_frame;
+
+/* Answers GET or HEAD of /lights.json, /lights.csv, /lights.bin, /probe.hdr and /q2tree.bin
+ * (POST: 405), with the frame id and capture time in the headers and the body; bodies are
+ * streamed from the frame (each written twice: once to count its length). EP_E_EMPTY, with
+ * nothing written, for any other path: the port answers those. */
+ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive, ep_write_fn fn, void *ctx);
 
 #ifdef __cplusplus
 }

@@ -992,7 +992,7 @@ static void test_pharr(void)
     ep_image im;
     ep_pharr ph;
     ep_lightset ls;
-    ls.light = lights; ls.cap = 512; ls.frame = 7;
+    ls.light = lights; ls.cap = 512; ls.frame = 7; ls.time_us = 0;
     small_scene(&im, 64, 32);
     TEST("Pharr builds and samples; every light carries 1/n of the luminance power") {
         uint32_t i;
@@ -1045,7 +1045,7 @@ static void test_pharr(void)
         for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_csv(&ls, text, k, &len2), EP_E_SPACE);
         CHECK_EQ(text[0], 0);
         CHECK_EQ(ep_lights_json(&ls, text, sizeof text, &len), EP_OK);
-        CHECK(strncmp(text, "{\"frame\":7,\"method\":\"pharr\",\"count\":3,\"lights\":[{\"dir\":[", 55) == 0);
+        CHECK(strncmp(text, "{\"frame\":7,\"time_us\":0,\"method\":\"pharr\",\"count\":3,\"lights\":[{\"dir\":[", 67) == 0);
         CHECK(strcmp(text + len - 3, "]}]") == 0 || strcmp(text + len - 4, "]}]}") == 0);
         for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_json(&ls, text, k, &len2), EP_E_SPACE);
         {
@@ -1418,6 +1418,205 @@ static void test_live(void)
 #include "capture_stream.h"
 #endif
 
+
+/* Every prefix of a good request is incomplete, and the whole is complete; every prefix of a
+ * bad one from the byte that spoils it gives the same status. */
+static int http_prefixes(const char *req, ep_err want, uint16_t status)
+{
+    size_t len = strlen(req), k, first_bad = len;
+    ep_http_req r;
+    int bad = 0;
+    for (k = 0; k < len; k++) {
+        ep_err e = ep_http_parse(&r, (const uint8_t *)req, k);
+        if (e == EP_E_FORMAT && first_bad == len) first_bad = k;
+        if (e == EP_E_AGAIN) { if (first_bad != len) bad++; }
+        else if (e != EP_E_FORMAT || want != EP_E_FORMAT || r.status != status) bad++;
+    }
+    if (ep_http_parse(&r, (const uint8_t *)req, len) != want) bad++;
+    if (want == EP_E_FORMAT && (r.status != status || !r.why)) bad++;
+    return bad;
+}
+
+static void test_http(void)
+{
+    static uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64];
+    TEST("HTTP: a GET with a query, keep-alive by default in 1.1, fields in place, every prefix incomplete") {
+        const char *q = "GET /config?method=live&n=32 HTTP/1.1\r\nHost: dev\r\nUser-Agent: t\r\nAuthorization: Bearer  abc \r\n\r\n";
+        ep_http_req r;
+        size_t n;
+        const uint8_t *v;
+        CHECK_EQ(http_prefixes(q, EP_OK, 0), 0);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)q, strlen(q)), EP_OK);
+        CHECK_EQ(r.method, EP_HTTP_GET);
+        CHECK_EQ(r.version, 11);
+        CHECK_EQ(r.keep_alive, 1);
+        CHECK(r.path_len == 7 && !memcmp(r.path, "/config", 7));
+        CHECK(r.query_len == 16 && !memcmp(r.query, "method=live&n=32", 16));
+        CHECK_EQ(r.nfields, 3);
+        CHECK_EQ(r.total_len, strlen(q));
+        v = ep_http_field_value(&r, "authorization", &n);
+        CHECK(v && n == 11 && !memcmp(v, "Bearer  abc", 11)); /* surrounding blanks trimmed, inner kept */
+        CHECK(ep_http_field_value(&r, "cookie", &n) == NULL);
+    }
+    TEST("HTTP: POST with a body, HTTP/1.0 closes unless asked, Connection lists, pipelined requests") {
+        const char *q = "POST /config HTTP/1.0\r\nContent-Length: 6\r\nConnection: foo, Keep-Alive\r\n\r\nn=auto";
+        const char *two = "GET /a HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\nGET /b HTTP/1.1\r\nHost: x\r\n\r\n";
+        ep_http_req r;
+        CHECK_EQ(http_prefixes(q, EP_OK, 0), 0);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)q, strlen(q)), EP_OK);
+        CHECK_EQ(r.method, EP_HTTP_POST);
+        CHECK_EQ(r.keep_alive, 1);
+        CHECK(r.body_len == 6 && !memcmp(r.body, "n=auto", 6));
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"HEAD / HTTP/1.0\r\n\r\n", 19), EP_OK);
+        CHECK_EQ(r.keep_alive, 0);
+        CHECK_EQ(r.method, EP_HTTP_HEAD);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)two, strlen(two)), EP_OK);
+        CHECK_EQ(r.keep_alive, 0);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)two + r.total_len, strlen(two) - r.total_len), EP_OK);
+        CHECK(r.path_len == 2 && r.path[1] == 'b');
+    }
+    TEST("HTTP: malformed requests get their status as soon as the faulty byte arrives, and keep it") {
+        static const struct { const char *req; uint16_t status; } bad[] = {
+            {"GET / HTTP/1.1\rHost: x\r\n\r\n", 400},              /* bare CR */
+            {"GET / HTTP/1.1\nHost: x\r\n\r\n", 400},              /* bare LF */
+            {"GET / HTTP/1.1\r\nHost: x\x01y\r\n\r\n", 400},       /* control byte */
+            {"GET /\x7f HTTP/1.1\r\nHost: x\r\n\r\n", 400},        /* DEL in the target */
+            {"GET / HTTP/1.1\r\nHost: x\r\n folded\r\n\r\n", 400}, /* obs-fold */
+            {"POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 1\r\nContent-Length: 1\r\n\r\nx", 400},
+            {"POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 1\r\nTransfer-Encoding: chunked\r\n\r\nx", 400},
+            {"POST / HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\n", 400},
+            {"POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 1x\r\n\r\n", 400},
+            {"GET / HTTP/1\r\nHost: x\r\n\r\n", 400},
+            {"GET / HTTP/1.10\r\nHost: x\r\n\r\n", 400},
+            {"GET / HTTPS/1.1\r\nHost: x\r\n\r\n", 400},
+            {"GET / HTTP/2.0\r\nHost: x\r\n\r\n", 505},
+            {"GET  / HTTP/1.1\r\nHost: x\r\n\r\n", 400},
+            {"GET x HTTP/1.1\r\nHost: x\r\n\r\n", 400},
+            {"GET / HTTP/1.1\r\nHost : x\r\n\r\n", 400},
+            {"GET / HTTP/1.1\r\n\r\n", 400},                       /* 1.1 without Host */
+            {"PUT / HTTP/1.1\r\nHost: x\r\n\r\n", 405},
+            {"get / HTTP/1.1\r\nHost: x\r\n\r\n", 405},
+            {"POST / HTTP/1.1\r\nHost: x\r\nContent-Length: 99999999999999999999999\r\n\r\n", 413},
+        };
+        size_t k;
+        for (k = 0; k < sizeof bad / sizeof bad[0]; k++) {
+            int n = http_prefixes(bad[k].req, EP_E_FORMAT, bad[k].status);
+            if (n) printf("  case %u: %d prefixes wrong\n", (unsigned)k, n);
+            CHECK_EQ(n, 0);
+        }
+    }
+    TEST("HTTP: limits: 414 for a long request line, 431 for many or long fields, 413 past EP_MAX_BODY") {
+        ep_http_req r;
+        size_t n, k;
+        memcpy(big, "GET /", 5);
+        memset(big + 5, 'a', EP_MAX_REQUEST_LINE);
+        CHECK_EQ(ep_http_parse(&r, big, EP_MAX_REQUEST_LINE + 5), EP_E_FORMAT);
+        CHECK_EQ(r.status, 414);
+        n = (size_t)sprintf((char *)big, "GET / HTTP/1.1\r\nHost: x\r\n");
+        for (k = 0; k < EP_MAX_HEADERS; k++) n += (size_t)sprintf((char *)big + n, "X-%u: y\r\n", (unsigned)k);
+        memcpy(big + n, "\r\n", 2);
+        CHECK_EQ(ep_http_parse(&r, big, n + 2), EP_E_FORMAT);
+        CHECK_EQ(r.status, 431);
+        n = (size_t)sprintf((char *)big, "GET / HTTP/1.1\r\nHost: x\r\nX: ");
+        memset(big + n, 'v', EP_MAX_HEADER_BYTES);
+        CHECK_EQ(ep_http_parse(&r, big, EP_MAX_HEADER_BYTES + n), EP_E_FORMAT);
+        CHECK_EQ(r.status, 431);
+        n = (size_t)sprintf((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: %u\r\n\r\n", EP_MAX_BODY + 1);
+        CHECK_EQ(ep_http_parse(&r, big, n), EP_E_FORMAT);
+        CHECK_EQ(r.status, 413);
+        n = (size_t)sprintf((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: %u\r\n\r\n", EP_MAX_BODY);
+        memset(big + n, 'b', EP_MAX_BODY);
+        CHECK_EQ(ep_http_parse(&r, big, n + EP_MAX_BODY - 1), EP_E_AGAIN);
+        CHECK_EQ(ep_http_parse(&r, big, n + EP_MAX_BODY), EP_OK);
+    }
+    TEST("HTTP: parameters are found and %XX / + decoded; bad escapes and small buffers are errors") {
+        const char *q = "a=1&exposures=0.5%2C0.0625&b=x+y&c&d=%4";
+        char v[16];
+        size_t n;
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "exposures", v, sizeof v, &n), EP_OK);
+        CHECK(n == 10 && !strcmp(v, "0.5,0.0625"));
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "b", v, sizeof v, &n), EP_OK);
+        CHECK(!strcmp(v, "x y"));
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "c", v, sizeof v, &n), EP_OK);
+        CHECK_EQ(n, 0);
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "d", v, sizeof v, &n), EP_E_FORMAT);
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "e", v, sizeof v, &n), EP_E_EMPTY);
+        CHECK_EQ(ep_http_param((const uint8_t *)q, strlen(q), "exposures", v, 10, &n), EP_E_SPACE);
+        CHECK_EQ(ep_http_param((const uint8_t *)"x=%0a", 5, "x", v, sizeof v, &n), EP_E_FORMAT);
+    }
+    TEST("HTTP: the data endpoints: Content-Length equals the body, frame id in the headers and the body, HEAD, 404, 405, 503") {
+        static uint8_t out[60000], text[8192];
+        static uint32_t px[16 * 4 * 3];
+        ep_light l[2] = {{{0, 0, 1 << 30}, {100, 200, 300}}, {{1 << 30, 0, 0}, {5, 5, 5}}};
+        ep_lightset ls;
+        ep_image im;
+        ep_http_frame f;
+        ep_http_req r;
+        ep_buf b;
+        static const char *const paths[] = {"/lights.json", "/lights.csv", "/lights.bin", "/probe.hdr"};
+        unsigned k, i;
+        memset(&ls, 0, sizeof ls);
+        ls.light = l; ls.cap = 2; ls.count = 2; ls.rgb_log2 = -4;
+        for (i = 0; i < 16 * 4 * 3; i++) px[i] = 1000 + i;
+        ep_image_init(&im, px, 64, 16, 4, EP_HEMISPHERE);
+        memset(&f, 0, sizeof f);
+        f.lights = &ls; f.probe = &im; f.frame = 42; f.time_us = 1234567; f.text = text; f.text_cap = sizeof text;
+        for (k = 0; k < 4; k++) {
+            char req[64], *body;
+            size_t hl;
+            unsigned long cl = 0;
+            sprintf(req, "GET %s HTTP/1.1\r\nHost: x\r\n\r\n", paths[k]);
+            CHECK_EQ(ep_http_parse(&r, (const uint8_t *)req, strlen(req)), EP_OK);
+            b.buf = out; b.cap = sizeof out - 1; b.len = 0;
+            CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);
+            out[b.len] = 0;
+            body = strstr((char *)out, "\r\n\r\n");
+            CHECK(body != NULL);
+            if (!body) continue;
+            hl = (size_t)(body + 4 - (char *)out);
+            CHECK(strncmp((char *)out, "HTTP/1.1 200 OK\r\n", 17) == 0);
+            CHECK(strstr((char *)out, "X-Frame-Id: 42\r\n") != NULL && strstr((char *)out, "X-Capture-Time-Us: 1234567\r\n") != NULL);
+            { const char *p = strstr((char *)out, "Content-Length: "); CHECK(p != NULL); if (p) cl = strtoul(p + 16, NULL, 10); }
+            CHECK_EQ(cl, b.len - hl);
+            if (k == 0) CHECK(strstr(body, "\"frame\":42,\"time_us\":1234567,") != NULL);
+            if (k == 1) CHECK(strncmp(body + 4, "# frame 42 time_us 1234567\nx,y,z,r,g,b\n", 39) == 0);
+            if (k == 2) { CHECK(!memcmp(body + 4, "EPL1\x2a\0\0\0", 8)); CHECK_EQ(b.len - hl, 24 + 2 * 24); }
+            if (k == 3) {
+                ep_image back;
+                static uint32_t bpx[16 * 4 * 3];
+                ep_image_init(&back, bpx, 64, 1, 1, EP_SPHERE);
+                CHECK(strstr(body, "FRAME=42\nTIME_US=1234567\n") != NULL);
+                CHECK_EQ(ep_hdr_read((const uint8_t *)body + 4, b.len - hl, &back, NULL), EP_OK);
+                CHECK(back.w == 16 && back.h == 4 && back.layout == EP_HEMISPHERE);
+            }
+            sprintf(req, "HEAD %s HTTP/1.1\r\nHost: x\r\n\r\n", paths[k]);
+            CHECK_EQ(ep_http_parse(&r, (const uint8_t *)req, strlen(req)), EP_OK);
+            b.len = 0;
+            CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);
+            CHECK_EQ(b.len, hl); /* the same head, no body */
+        }
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"GET /q2tree.bin HTTP/1.0\r\n\r\n", 28), EP_OK);
+        b.len = 0;
+        CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_OK);
+        CHECK(strncmp((char *)out, "HTTP/1.1 404 Not Found\r\n", 24) == 0);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"GET /other HTTP/1.0\r\n\r\n", 23), EP_OK);
+        b.len = 0;
+        CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_E_EMPTY);
+        CHECK_EQ(b.len, 0);
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"POST /lights.json HTTP/1.0\r\n\r\n", 30), EP_OK);
+        CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_OK);
+        CHECK(strncmp((char *)out, "HTTP/1.1 405 Method Not Allowed\r\n", 33) == 0 && strstr((char *)out, "Allow: GET, HEAD, POST\r\n"));
+        f.lights = NULL;
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"GET /lights.csv HTTP/1.0\r\n\r\n", 28), EP_OK);
+        b.len = 0;
+        CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_OK);
+        CHECK(strncmp((char *)out, "HTTP/1.1 503 Service Unavailable\r\n", 34) == 0);
+        b.cap = 40; b.len = 0; /* a sink that fills up: its error comes back, not a partial success */
+        f.lights = &ls;
+        CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_E_SPACE);
+    }
+}
+
 int main(int argc, char **argv)
 {
     int golden = argc > 1 && strcmp(argv[1], "--golden") == 0;
@@ -1437,6 +1636,7 @@ int main(int argc, char **argv)
     test_hemigon();
     test_filters();
     test_live();
+    test_http();
 #ifndef EP_NO_CAPTURE
     test_capture_stream(&hashes[4]);
 #endif

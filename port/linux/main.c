@@ -10,6 +10,7 @@
 #include "../sim/scene.h"
 #include "eval.h"
 #include "cli.h"
+#include "serve.h"
 
 #define EP_STR2(x) #x
 #define EP_STR(x) EP_STR2(x)
@@ -39,6 +40,15 @@ static const char usage[] =
     "                                the compact Q2-Tree (versioned binary, see envprobe.h)\n"
     "      --burst DIR               sample a captured burst: fuse DIR's frames (as sim\n"
     "                                writes them) into the polar probe first\n"
+    "  serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T]\n"
+    "        [--method M] [-n N|auto] [--tolerance T] [--fps F] [--probe WxH]\n"
+    "                                the device: a camera loop (default: the simulated camera in a\n"
+    "                                built-in room with a moving flashlight) and an HTTP server on\n"
+    "                                127.0.0.1:8080 (port 0: any free one): / (live page),\n"
+    "                                /lights.json .csv .bin, /probe.hdr, /q2tree.bin, /status.json,\n"
+    "                                /config (GET; POST or GET?k=v sets method, n, tolerance,\n"
+    "                                exposures, keep, decay, history, fps; with --token they need\n"
+    "                                Authorization: Bearer T). Method live by default, 64 lights\n"
     "  track [--method M] [-n N] FILE.hdr...   (or --burst DIR...)\n"
     "                                lights frame after frame, keeping the method's temporal state:\n"
     "                                one JSON light set a line, with its frame number. Methods:\n"
@@ -272,7 +282,7 @@ static int cmd_lights(int argc, char **argv)
     int n_auto = 0;
     int json = 0, hemi = 0, i, r;
     ep_image im;
-    ep_lightset ls;
+    ep_lightset ls = {0};
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--method") && i + 1 < argc) o.method = argv[++i];
         else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
@@ -415,7 +425,7 @@ static int cmd_demo(int argc, char **argv)
 {
     long n = 64;
     ep_image im;
-    ep_lightset ls;
+    ep_lightset ls = {0};
     ev_light *el;
     ev_result res;
     if (argc == 2 && !strcmp(argv[0], "-n")) { if (!parse_count(argv[1], 1, EP_MAX_LIGHTS, &n)) return fail("-n: bad count '%s'", argv[1]); }
@@ -453,6 +463,7 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "tree")) return cmd_tree(argc - 2, argv + 2);
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
     if (!strcmp(cmd, "track")) return cmd_track(argc - 2, argv + 2);
+    if (!strcmp(cmd, "serve")) return cmd_serve(argc - 2, argv + 2);
     if (!strcmp(cmd, "stability")) return cmd_stability(argc - 2, argv + 2);
     if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);
     if (!strcmp(cmd, "fuse")) return cmd_fuse(argc - 2, argv + 2);

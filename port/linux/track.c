@@ -13,6 +13,7 @@ void trk_defaults(trk_opts *o)
     o->side = 64;
     ep_filter_defaults(&o->filter);
     ep_live_defaults(&o->live);
+    o->tolerance_ppm = 5000;
 }
 
 int trk_find(const char *name)
@@ -41,7 +42,9 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     memset(t, 0, sizeof *t);
     if (method < 0 || method >= TRK_COUNT) return fail("unknown method");
     t->method = method; t->n = n; t->o = *o;
-    t->ls.cap = ep_live_lights(n, &o->live); /* the most any method gives: a Q2-Tree has 12 at least, live a slack more */
+    if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID) return fail("%s: -n auto is for the q2tree methods", trk_name[method]);
+    if (!n && !(t->autow = malloc(sizeof *t->autow))) return fail("out of memory");
+    t->ls.cap = n ? ep_live_lights(n, &o->live) : TRK_AUTO_MAX + 3; /* the most any method gives: a Q2-Tree has 12 at least, live a slack more */
     t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);
     if (!t->ls.light) return fail("out of memory");
     if (method == TRK_HEMIGON) {
@@ -82,15 +85,20 @@ int trk_frame(trk *t, const ep_image *im)
         uint64_t *work = grow(t, 1, words * 8);
         if (!work) return fail("out of memory");
         e = ep_hpx_map_build(map, im, t->o.order, work, words);
-        if (e == EP_OK && t->method == TRK_LIVE) e = ep_live_update(t->live, map, t->n, &t->ls);
-        else if (e == EP_OK) {
-            ep_q2tree q = {0};
-            uint32_t cap = ep_q2_nodes(t->n);
+        t->has_tree = 0;
+        if (e == EP_OK && t->method == TRK_LIVE) {
+            e = ep_live_update(t->live, map, t->n, &t->ls);
+            t->tree = t->live->view;
+        } else if (e == EP_OK) {
+            uint8_t place = t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
+            uint32_t cap = ep_q2_nodes(t->n ? t->n : TRK_AUTO_MAX);
             ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
             if (!nodes) return fail("out of memory");
-            e = ep_q2_build(&q, map, t->n, nodes, cap);
-            if (e == EP_OK) e = ep_q2_lights(&q, t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID, &t->ls);
+            e = t->n ? ep_q2_build(&t->tree, map, t->n, nodes, cap)
+                     : ep_q2_build_auto(&t->tree, map, t->o.tolerance_ppm, place, nodes, cap, t->autow);
+            if (e == EP_OK) e = ep_q2_lights(&t->tree, place, &t->ls);
         }
+        t->has_tree = e == EP_OK;
     }
     if (e != EP_OK) return fail("%s: %s", trk_name[t->method], ep_strerror(e));
     return 0;
@@ -102,6 +110,7 @@ void trk_free(trk *t)
     free(t->ls.light);
     free(t->filter);
     free(t->live);
+    free(t->autow);
     for (k = 0; k < 6; k++) free(t->mem[k]);
     memset(t, 0, sizeof *t);
 }

@@ -13,7 +13,10 @@ typedef struct {
     uint16_t side;          /* Hemigon's square (64) */
     ep_filter_cfg filter;   /* Hemigon's filters */
     ep_live_cfg live;       /* live: hysteresis, slack and smoothing */
+    uint32_t tolerance_ppm; /* the Q2-Tree methods with n = 0 (auto): the diffuse error asked for (5000: 0.5%) */
 } trk_opts;
+
+#define TRK_AUTO_MAX 1024   /* the most lights an automatic count gives */
 
 typedef struct {
     int method;
@@ -23,6 +26,9 @@ typedef struct {
     ep_filter *filter;
     ep_live *live;
     ep_hpx_map map;         /* the Q2-Tree methods' map of this frame */
+    ep_q2tree tree;         /* their last tree (live: its leaves), for the compact form */
+    int has_tree;
+    ep_q2auto *autow;       /* the automatic count's work */
     void *mem[6];           /* work memory, grown as maps need */
     size_t mem_size[6];
 } trk;
@@ -31,6 +37,7 @@ void trk_defaults(trk_opts *o);
 /* The method called name ("q2tree" is q2tree-centroid); -1 if none. */
 int trk_find(const char *name);
 /* Returns 0, or prints why and returns 1. */
+/* n = 0 asks the Q2-Tree methods for the automatic count. */
 int trk_init(trk *t, int method, uint32_t n, const trk_opts *o);
 /* This frame's lights into t->ls; the state carries over to the next frame. */
 int trk_frame(trk *t, const ep_image *probe);

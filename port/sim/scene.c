@@ -58,3 +58,31 @@ void scene_render(ep_image *im, unsigned variant)
     scene_store(im, rgb);
     free(rgb);
 }
+
+/* The room the server's simulated camera sees: painted walls, a floor and a white ceiling
+ * lit from a window with sky and sun-lit buildings in it, and two ceiling lamps. */
+float *scene_room(int w, int h)
+{
+    float *rgb = malloc(sizeof(float) * (size_t)w * h * 3);
+    int u, v;
+    if (!rgb) return NULL;
+    for (v = 0; v < h; v++) {
+        double th = SC_PI * (v + 0.5) / h, st = sin(th), ct = cos(th);
+        for (u = 0; u < w; u++) {
+            double ph = 2 * SC_PI * (u + 0.5) / w, r, g, b, dw = fabs(fmod(ph + 3 * SC_PI - 1.2, 2 * SC_PI) - SC_PI);
+            float *p = rgb + ((size_t)v * w + u) * 3;
+            if (ct > 0.75) { r = 0.55; g = 0.55; b = 0.52; }      /* ceiling */
+            else if (ct > -0.35) { r = 0.35; g = 0.30; b = 0.24; } /* walls */
+            else { r = 0.18; g = 0.12; b = 0.08; }                /* wooden floor */
+            if (dw < 0.45 && th > 1.05 && th < 1.5) {              /* the window: sky above, buildings below */
+                if (th < 1.35) { r = 40 + 20 * (th - 1.05); g = 55 + 15 * (th - 1.05); b = 80; }
+                else { r = 25; g = 22; b = 18; }
+            }
+            if (angle_to(st, ct, ph, 0.35, 0.4) < 0.04 || angle_to(st, ct, ph, 0.35, 0.4 + SC_PI) < 0.04) {
+                r = 3000; g = 2600; b = 1900; /* the ceiling lamps, warm */
+            }
+            p[0] = (float)r; p[1] = (float)g; p[2] = (float)b;
+        }
+    }
+    return rgb;
+}

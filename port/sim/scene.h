@@ -12,4 +12,8 @@ void scene_render(ep_image *im, unsigned variant);
 
 /* Stores linear float radiance (w*h*3) into im, choosing scale_log2 for its peak. */
 void scene_store(ep_image *im, const float *rgb);
+/* The server's built-in room, a full-sphere w x h float RGB map (malloc'ed; NULL without memory):
+ * walls, floor and ceiling, a window with sky, two ceiling lamps. Its moving flashlight is a
+ * sim_source the server adds. */
+float *scene_room(int w, int h);
 #endif

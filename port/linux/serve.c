@@ -1,0 +1,748 @@
+/* The device server: a camera loop in its own thread produces frames into a double buffer,
+ * and the main thread answers HTTP from the latest complete frame through the core's
+ * responder, over poll(). A response is written whole into its connection's own buffer while
+ * the frame is held for reading, so a slow client holds nothing but its own buffer. */
+#include "serve.h"
+#include "cli.h"
+#include "track.h"
+#include "../sim/camera.h"
+#include "../sim/scene.h"
+#include "../sim/scenario.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <pthread.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#define SRV_MAX_CLIENTS 256        /* connections at once; one more gets 503 and is closed */
+#define SRV_HEAD_MS 5000           /* a request must arrive whole within this of its first byte (slowloris) */
+#define SRV_IDLE_MS 30000          /* a kept-alive connection with nothing to do is closed after this */
+#define SRV_SEND_MS 30000          /* a client that takes nothing of its response for this long is dropped */
+#define SRV_OUT_MAX (16u << 20)    /* bytes a connection may have queued */
+#define SRV_IN (EP_MAX_HEADER_BYTES + EP_MAX_BODY)
+
+static volatile sig_atomic_t srv_stop;
+static void on_signal(int sig) { (void)sig; srv_stop = 1; }
+
+static double now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
+}
+
+static void sleep_ms(double ms)
+{
+    struct timespec ts;
+    ts.tv_sec = (time_t)(ms / 1000);
+    ts.tv_nsec = (long)((ms - ts.tv_sec * 1000.0) * 1e6);
+    while (nanosleep(&ts, &ts) && errno == EINTR && !srv_stop) {}
+}
+
+static uint64_t wall_us(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+/* ---- The configuration in force, and parsing a change to it */
+
+typedef struct {
+    int method;              /* TRK_* */
+    uint32_t n;              /* lights; 0: auto (the q2tree methods) */
+    uint32_t tolerance_ppm;  /* for auto */
+    unsigned nexp;           /* 0: auto-bracketing */
+    double times[EP_MAX_FRAMES];
+    double keep;             /* live: smoothing weight */
+    double decay;            /* hemigon: the filters' decay */
+    unsigned history;        /* hemigon: frames the filters span */
+    double fps;              /* the most frames a second the loop runs */
+} srv_cfg;
+
+static void cfg_defaults(srv_cfg *c)
+{
+    trk_opts o;
+    trk_defaults(&o);
+    memset(c, 0, sizeof *c);
+    c->method = TRK_LIVE;
+    c->n = 64;
+    c->tolerance_ppm = o.tolerance_ppm;
+    c->keep = o.live.smooth.keep_q16 / 65536.0;
+    c->decay = o.filter.energy_decay_q16 / 65536.0;
+    c->history = o.filter.history;
+    c->fps = 5; /* the simulated camera gives about 3 a second on a 2-core host */
+}
+
+static void cfg_trk(const srv_cfg *c, trk_opts *o)
+{
+    trk_defaults(o);
+    o->tolerance_ppm = c->tolerance_ppm;
+    o->live.smooth.keep_q16 = (uint32_t)(c->keep * 65536 + 0.5);
+    o->filter.energy_decay_q16 = o->filter.motion_decay_q16 = (uint32_t)(c->decay * 65536 + 0.5);
+    o->filter.history = (uint8_t)c->history;
+}
+
+static int num(const char *s, double lo, double hi, double *v)
+{
+    char *end;
+    *v = strtod(s, &end);
+    return end != s && !*end && *v >= lo && *v <= hi;
+}
+
+/* Applies one setting to c; returns NULL or the reason it is refused (into why). */
+static const char *cfg_set(srv_cfg *c, const char *name, const char *val, char *why, size_t cap)
+{
+    double v;
+    if (!strcmp(name, "method")) {
+        int m = trk_find(val);
+        if (m < 0) return snprintf(why, cap, "method is pharr, hemigon, q2tree, q2tree-centre, q2tree-centroid or live, not '%s'", val), why;
+        c->method = m;
+    } else if (!strcmp(name, "n")) {
+        if (!strcmp(val, "auto")) c->n = 0;
+        else if (!num(val, 1, 1024, &v) || v != floor(v)) return snprintf(why, cap, "n is a whole number from 1 to 1024, or auto, not '%s'", val), why;
+        else c->n = (uint32_t)v;
+    } else if (!strcmp(name, "tolerance")) {
+        char t[64];
+        size_t l = strlen(val);
+        int pct = l && val[l - 1] == '%';
+        snprintf(t, sizeof t, "%.*s", (int)(l - pct), val);
+        if (l >= sizeof t || !num(t, 1e-6, pct ? 99 : 0.99, &v)) return snprintf(why, cap, "tolerance is a fraction (0.005) or a percentage (0.5%%), not '%s'", val), why;
+        c->tolerance_ppm = (uint32_t)((pct ? v / 100 : v) * 1e6 + 0.5);
+    } else if (!strcmp(name, "exposures")) {
+        const char *p = val;
+        unsigned k = 0;
+        if (!strcmp(val, "auto")) { c->nexp = 0; return NULL; }
+        while (*p) {
+            char *end;
+            double t = strtod(p, &end);
+            if (end == p || !(t >= 1e-6 && t <= 10) || k == EP_MAX_FRAMES || (*end && *end != ','))
+                return snprintf(why, cap, "exposures is auto or 1 to %d times in seconds (1e-6 to 10), comma-separated, longest first, not '%s'", EP_MAX_FRAMES, val), why;
+            if (k && t >= c->times[k - 1]) return snprintf(why, cap, "exposures go from the longest to the shortest: '%s'", val), why;
+            c->times[k++] = t;
+            p = *end ? end + 1 : end;
+        }
+        if (!k) return snprintf(why, cap, "exposures is empty"), why;
+        c->nexp = k;
+    } else if (!strcmp(name, "keep")) {
+        if (!num(val, 0, 0.999, &v)) return snprintf(why, cap, "keep (live smoothing) is 0 to 0.999, not '%s'", val), why;
+        c->keep = v;
+    } else if (!strcmp(name, "decay")) {
+        if (!num(val, 0, 1, &v)) return snprintf(why, cap, "decay (hemigon filters) is 0 to 1, not '%s'", val), why;
+        c->decay = v;
+    } else if (!strcmp(name, "history")) {
+        if (!num(val, 1, EP_FILTER_MAX_HISTORY, &v) || v != floor(v)) return snprintf(why, cap, "history (hemigon filters) is 1 to %d frames, not '%s'", EP_FILTER_MAX_HISTORY, val), why;
+        c->history = (unsigned)v;
+    } else if (!strcmp(name, "fps")) {
+        if (!num(val, 0.1, 60, &v)) return snprintf(why, cap, "fps is 0.1 to 60, not '%s'", val), why;
+        c->fps = v;
+    } else return snprintf(why, cap, "unknown setting '%s' (method, n, tolerance, exposures, keep, decay, history, fps)", name), why;
+    if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID)
+        return snprintf(why, cap, "n auto is for the q2tree methods"), why;
+    return NULL;
+}
+
+/* Every name=value of a form or query onto a copy of c; all or nothing. */
+static const char *cfg_form(srv_cfg *c, const uint8_t *q, size_t len, char *why, size_t cap)
+{
+    srv_cfg t = *c;
+    size_t i = 0;
+    while (i < len) {
+        char name[32], val[256];
+        size_t a = i, eq;
+        ep_err e;
+        while (i < len && q[i] != '&') i++;
+        for (eq = a; eq < i && q[eq] != '='; eq++) {}
+        if (eq - a == 0 || eq - a >= sizeof name) return snprintf(why, cap, "a setting without a name, or with a name over 31 bytes"), why;
+        memcpy(name, q + a, eq - a);
+        name[eq - a] = 0;
+        e = ep_http_param(q + a, i - a, name, val, sizeof val, NULL);
+        if (e != EP_OK) return snprintf(why, cap, "%s: %s", name, e == EP_E_SPACE ? "value over 255 bytes" : "a bad %XX escape or a control byte"), why;
+        if (cfg_set(&t, name, val, why, cap)) return why;
+        if (i < len) i++;
+    }
+    *c = t;
+    return NULL;
+}
+
+static size_t cfg_json(const srv_cfg *c, char *s, size_t cap)
+{
+    size_t n = (size_t)snprintf(s, cap, "{\"method\":\"%s\",\"n\":", trk_name[c->method]);
+    unsigned k;
+    if (c->n) n += (size_t)snprintf(s + n, cap - n, "%u", c->n);
+    else n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
+    n += (size_t)snprintf(s + n, cap - n, ",\"tolerance\":%g,\"exposures\":", c->tolerance_ppm / 1e6);
+    if (!c->nexp) n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
+    else for (k = 0; k < c->nexp; k++) n += (size_t)snprintf(s + n, cap - n, "%s%g%s", k ? "," : "[", c->times[k], k + 1 == c->nexp ? "]" : "");
+    n += (size_t)snprintf(s + n, cap - n, ",\"keep\":%g,\"decay\":%g,\"history\":%u,\"fps\":%g}\n", c->keep, c->decay, c->history, c->fps);
+    return n < cap ? n : cap - 1;
+}
+
+/* ---- The camera loop */
+
+typedef struct {                /* one frame's results: a half of the double buffer */
+    ep_image probe;
+    ep_lightset ls;
+    uint8_t *tree;              /* the compact Q2-Tree, or tree_len 0 */
+    size_t tree_len, tree_cap;
+    uint32_t frame;
+    uint64_t time_us;
+    double ms_capture, ms_fuse, ms_sample, ms_frame;
+    unsigned nexp;
+    int valid;
+} srv_frame;
+
+typedef struct {
+    /* the camera */
+    int kind;                   /* 0 sim, 1 burst */
+    const char *what;           /* for the page and /status.json */
+    const char *burst_dir;
+    float *map;
+    int mw, mh;
+    sim_camera cam;
+    unsigned pw, ph;
+    /* the double buffer: the loop fills fr[1 - front], then swaps under the write lock */
+    pthread_rwlock_t lock;
+    srv_frame fr[2];
+    int front;
+    /* the configuration: the HTTP side changes it, the loop takes it at its next frame */
+    pthread_mutex_t cfg_lock;
+    srv_cfg cfg;
+    unsigned cfg_version;
+    /* counters, under cfg_lock */
+    double fps, start_ms;
+    uint32_t dropped, frames;
+    char state[160];
+    pthread_t thread;
+    int running;
+} srv;
+
+static void srv_state(srv *s, const char *fmt, const char *arg)
+{
+    pthread_mutex_lock(&s->cfg_lock);
+    snprintf(s->state, sizeof s->state, fmt, arg);
+    pthread_mutex_unlock(&s->cfg_lock);
+}
+
+static ep_err grow_write(void *ctx, const uint8_t *data, size_t len)
+{
+    srv_frame *f = ctx;
+    if (f->tree_len + len > f->tree_cap) {
+        size_t cap = (f->tree_len + len) * 2;
+        uint8_t *p = realloc(f->tree, cap);
+        if (!p) return EP_E_SPACE;
+        f->tree = p; f->tree_cap = cap;
+    }
+    memcpy(f->tree + f->tree_len, data, len);
+    f->tree_len += len;
+    return EP_OK;
+}
+
+/* One burst through fusion into probe (its px replaced); 0 or 1 with the reason in s->state. */
+static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_frame *f)
+{
+    double t0 = now_ms(), t1;
+    if (s->kind == 1) {
+        free(probe->px); probe->px = NULL;
+        if (burst_probe(s->burst_dir, s->pw, s->ph, probe)) { srv_state(s, "burst %s: unreadable (see the server's log)", s->burst_dir); return 1; }
+        f->ms_capture = 0;
+        f->ms_fuse = now_ms() - t0;
+        f->nexp = 0;
+        return 0;
+    } else {
+        sim_camera cam = s->cam;
+        uint8_t *frames[EP_MAX_FRAMES];
+        size_t stride = sim_stride(&cam);
+        char text[16384];
+        unsigned line, k;
+        const char *why;
+        ep_calib cal;
+        int r;
+        if (c->nexp) { cam.nexp = c->nexp; memcpy(cam.times, c->times, sizeof cam.times); }
+        for (k = 0; k < cam.nexp; k++)
+            if (!(frames[k] = malloc(stride * cam.h))) { while (k--) free(frames[k]); srv_state(s, "%s", "out of memory"); return 1; }
+        sim_burst(&cam, s->map, s->mw, s->mh, t_s, frames);
+        t1 = now_ms();
+        f->ms_capture = t1 - t0;
+        r = !sim_calib_text(&cam, text, sizeof text, 1) || ep_calib_parse(&cal, text, strlen(text), 0, &line, &why) != EP_OK;
+        free(probe->px); probe->px = NULL;
+        if (!r) r = fuse_frames(&cal, cam.format, frames, cam.nexp, cam.times, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
+        for (k = 0; k < cam.nexp; k++) free(frames[k]);
+        f->ms_fuse = now_ms() - t1;
+        f->nexp = cam.nexp;
+        if (r) { srv_state(s, "%s", "fusion failed (see the server's log)"); return 1; }
+        return 0;
+    }
+}
+
+/* Copies this frame's results into the back half. */
+static int publish(srv *s, const ep_image *probe, const trk *t, srv_frame *b)
+{
+    size_t npx = (size_t)probe->w * probe->h;
+    if (b->probe.cap_px < npx) {
+        uint32_t *p = realloc(b->probe.px, npx * 3 * sizeof *p);
+        if (!p) return 1;
+        b->probe.px = p;
+    }
+    ep_image_init(&b->probe, b->probe.px, npx, probe->w, probe->h, probe->layout);
+    memcpy(b->probe.px, probe->px, npx * 3 * sizeof *probe->px);
+    b->probe.scale_log2 = probe->scale_log2;
+    if (b->ls.cap < t->ls.count) {
+        ep_light *l = realloc(b->ls.light, t->ls.count * sizeof *l);
+        if (!l) return 1;
+        b->ls.light = l; b->ls.cap = t->ls.count;
+    }
+    {
+        ep_light *keep = b->ls.light;
+        uint32_t cap = b->ls.cap;
+        b->ls = t->ls;
+        b->ls.light = keep; b->ls.cap = cap;
+        memcpy(keep, t->ls.light, t->ls.count * sizeof *keep);
+    }
+    b->tree_len = 0;
+    if (t->has_tree && ep_q2_write(&t->tree, grow_write, b) != EP_OK) return 1;
+    (void)s;
+    return 0;
+}
+
+static void *camera_loop(void *arg)
+{
+    srv *s = arg;
+    srv_cfg c;
+    trk t;
+    unsigned version = ~0u;
+    ep_image probe = {0};
+    double next = now_ms(), last = 0;
+    int have_trk = 0;
+    uint32_t frame = 0;
+    while (!srv_stop) {
+        srv_frame *b = &s->fr[1 - s->front];
+        double t0 = now_ms(), t2, interval;
+        pthread_mutex_lock(&s->cfg_lock);
+        c = s->cfg;
+        if (s->cfg_version != version) {
+            trk_opts o;
+            version = s->cfg_version;
+            if (have_trk) trk_free(&t);
+            cfg_trk(&c, &o);
+            have_trk = !trk_init(&t, c.method, c.n, &o);
+            if (!have_trk) snprintf(s->state, sizeof s->state, "the method could not start (see the server's log)");
+        }
+        pthread_mutex_unlock(&s->cfg_lock);
+        interval = 1000 / c.fps;
+        if (!have_trk || capture(s, &c, (t0 - s->start_ms) / 1000, &probe, b)) { sleep_ms(200); continue; }
+        t2 = now_ms();
+        if (trk_frame(&t, &probe)) { srv_state(s, "%s", "the sampler failed (see the server's log)"); sleep_ms(200); continue; }
+        b->ms_sample = now_ms() - t2;
+        b->frame = frame;
+        b->time_us = wall_us();
+        t.ls.frame = frame;
+        t.ls.time_us = b->time_us;
+        if (publish(s, &probe, &t, b)) { srv_state(s, "%s", "out of memory"); sleep_ms(200); continue; }
+        b->ms_frame = now_ms() - t0;
+        b->valid = 1;
+        pthread_rwlock_wrlock(&s->lock);
+        s->front = 1 - s->front;
+        pthread_rwlock_unlock(&s->lock);
+        frame++;
+        pthread_mutex_lock(&s->cfg_lock);
+        s->frames = frame;
+        if (last > 0) s->fps = s->fps ? 0.8 * s->fps + 0.2 * (1000 / (t0 - last)) : 1000 / (t0 - last);
+        snprintf(s->state, sizeof s->state, "running");
+        pthread_mutex_unlock(&s->cfg_lock);
+        last = t0;
+        /* pace to the frame rate; frames the loop was too slow for are dropped, and counted */
+        next += interval;
+        {
+            double w = next - now_ms();
+            if (w > 0) sleep_ms(w);
+            else {
+                uint32_t missed = (uint32_t)(-w / interval);
+                pthread_mutex_lock(&s->cfg_lock);
+                s->dropped += missed;
+                pthread_mutex_unlock(&s->cfg_lock);
+                next += missed * interval;
+                if (next < now_ms() - interval) next = now_ms();
+            }
+        }
+    }
+    if (have_trk) trk_free(&t);
+    free(probe.px);
+    return NULL;
+}
+
+/* ---- Connections */
+
+typedef struct {
+    int fd;
+    uint8_t in[SRV_IN];
+    size_t in_len;
+    uint8_t *out;
+    size_t out_len, out_off, out_cap;
+    double first_byte_ms, active_ms;
+    int closing;                /* close once the output is sent */
+} conn;
+
+static ep_err conn_write(void *ctx, const uint8_t *data, size_t len)
+{
+    conn *c = ctx;
+    if (c->out_len + len > SRV_OUT_MAX) return EP_E_SPACE;
+    if (c->out_len + len > c->out_cap) {
+        size_t cap = (c->out_len + len) * 2;
+        uint8_t *p = realloc(c->out, cap);
+        if (!p) return EP_E_SPACE;
+        c->out = p; c->out_cap = cap;
+    }
+    memcpy(c->out + c->out_len, data, len);
+    c->out_len += len;
+    return EP_OK;
+}
+
+extern const char srv_page[];
+
+static void send_text(conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only)
+{
+    ep_http_resp h;
+    memset(&h, 0, sizeof h);
+    h.status = status; h.content_type = type; h.content_length = len; h.keep_alive = (uint8_t)keep;
+    if (ep_http_head_write(&h, conn_write, c) == EP_OK && !head_only) conn_write(c, (const uint8_t *)body, len);
+}
+
+static int token_ok(const ep_http_req *r, const char *token)
+{
+    size_t len, i, tl = strlen(token);
+    const uint8_t *v = ep_http_field_value(r, "authorization", &len);
+    unsigned diff = 0;
+    if (!v || len != 7 + tl || memcmp(v, "Bearer ", 7)) return 0;
+    for (i = 0; i < tl; i++) diff |= (unsigned)(v[7 + i] ^ (uint8_t)token[i]); /* the same time for any mismatch */
+    return diff == 0;
+}
+
+static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsigned clients)
+{
+    srv_cfg c;
+    double fps, up;
+    uint32_t dropped;
+    char state[160];
+    pthread_mutex_lock(&s->cfg_lock);
+    c = s->cfg; fps = s->fps; dropped = s->dropped;
+    memcpy(state, s->state, sizeof state);
+    up = (now_ms() - s->start_ms) / 1000;
+    pthread_mutex_unlock(&s->cfg_lock);
+    snprintf(out, cap,
+             "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
+             "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
+             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u]}\n",
+             f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
+             s->kind ? "burst" : "sim", s->what, state, f->nexp, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
+             s->pw, s->ph);
+}
+
+/* One complete request: its response appended to c->out. */
+static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, unsigned clients)
+{
+    int keep = r->keep_alive, head = r->method == EP_HTTP_HEAD;
+    char text[4096];
+    if (r->path_len == 1 && r->path[0] == '/') {
+        if (r->method == EP_HTTP_POST) { ep_http_error(405, "the page is read with GET", keep, conn_write, c); return; }
+        send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head);
+        return;
+    }
+    if (r->path_len == 12 && !memcmp(r->path, "/status.json", 12)) {
+        if (r->method == EP_HTTP_POST) { ep_http_error(405, "status is read with GET", keep, conn_write, c); return; }
+        pthread_rwlock_rdlock(&s->lock);
+        status_json(s, &s->fr[s->front], text, sizeof text, clients);
+        pthread_rwlock_unlock(&s->lock);
+        send_text(c, 200, "application/json", text, strlen(text), keep, head);
+        return;
+    }
+    if (r->path_len == 7 && !memcmp(r->path, "/config", 7)) {
+        const uint8_t *form = r->method == EP_HTTP_POST ? r->body : r->query;
+        size_t flen = r->method == EP_HTTP_POST ? r->body_len : r->query_len;
+        srv_cfg cfg;
+        if (flen) { /* a change */
+            char why[320];
+            if (token && !token_ok(r, token)) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, conn_write, c); return; }
+            pthread_mutex_lock(&s->cfg_lock);
+            cfg = s->cfg;
+            if (cfg_form(&cfg, form, flen, why, sizeof why)) {
+                pthread_mutex_unlock(&s->cfg_lock);
+                ep_http_error(400, why, keep, conn_write, c);
+                return;
+            }
+            s->cfg = cfg;
+            s->cfg_version++;
+            pthread_mutex_unlock(&s->cfg_lock);
+        } else {
+            pthread_mutex_lock(&s->cfg_lock);
+            cfg = s->cfg;
+            pthread_mutex_unlock(&s->cfg_lock);
+        }
+        send_text(c, 200, "application/json", text, cfg_json(&cfg, text, sizeof text), keep, head);
+        return;
+    }
+    {
+        ep_http_frame hf;
+        ep_err e;
+        size_t mark = c->out_len;
+        static uint8_t scratch[1024 * 160]; /* the text forms: up to 1024 lights; only the HTTP thread uses it */
+        pthread_rwlock_rdlock(&s->lock);
+        {
+            const srv_frame *f = &s->fr[s->front];
+            memset(&hf, 0, sizeof hf);
+            if (f->valid) {
+                hf.lights = &f->ls; hf.probe = &f->probe;
+                hf.tree_bin = f->tree_len ? f->tree : NULL; hf.tree_len = f->tree_len;
+                hf.frame = f->frame; hf.time_us = f->time_us;
+            }
+            hf.text = scratch; hf.text_cap = sizeof scratch;
+            e = ep_http_data(r, &hf, keep, conn_write, c);
+        }
+        pthread_rwlock_unlock(&s->lock);
+        if (e == EP_E_EMPTY) ep_http_error(404, "no such resource (/, /lights.json, /lights.csv, /lights.bin, /probe.hdr, /q2tree.bin, /status.json, /config)", keep, conn_write, c);
+        else if (e != EP_OK) { c->out_len = mark; ep_http_error(500, ep_strerror(e), 0, conn_write, c); c->closing = 1; }
+    }
+}
+
+static void conn_close(conn *c)
+{
+    close(c->fd);
+    free(c->out);
+    memset(c, 0, sizeof *c);
+    c->fd = -1;
+}
+
+/* Parses and answers what c has received; returns after the first incomplete request. */
+static void conn_process(srv *s, conn *c, const char *token, unsigned clients)
+{
+    while (c->in_len && !c->closing) {
+        ep_http_req r;
+        ep_err e = ep_http_parse(&r, c->in, c->in_len);
+        if (e == EP_E_AGAIN) return;
+        if (e != EP_OK) { ep_http_error(r.status ? r.status : 400, r.why, 0, conn_write, c); c->closing = 1; return; }
+        handle(s, c, &r, token, clients);
+        if (!r.keep_alive) c->closing = 1;
+        memmove(c->in, c->in + r.total_len, c->in_len - r.total_len);
+        c->in_len -= r.total_len;
+        c->first_byte_ms = c->in_len ? now_ms() : 0;
+    }
+}
+
+static int parse_listen(const char *s, struct sockaddr_in *a)
+{
+    char host[64];
+    const char *colon = strrchr(s, ':');
+    long port;
+    if (!colon || (size_t)(colon - s) >= sizeof host || !parse_count(colon + 1, 0, 65535, &port)) return 0;
+    memcpy(host, s, (size_t)(colon - s));
+    host[colon - s] = 0;
+    memset(a, 0, sizeof *a);
+    a->sin_family = AF_INET;
+    a->sin_port = htons((uint16_t)port);
+    return inet_pton(AF_INET, host, &a->sin_addr) == 1;
+}
+
+static const char serve_usage[] =
+    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--method M] [-n N|auto] [--fps F] [--probe WxH]";
+
+int cmd_serve(int argc, char **argv)
+{
+    static srv s;
+    static conn cs[SRV_MAX_CLIENTS];
+    struct pollfd pfd[SRV_MAX_CLIENTS + 1];
+    const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL;
+    struct sockaddr_in addr;
+    socklen_t alen = sizeof addr;
+    struct sigaction sa;
+    int i, lfd, one = 1, r = 0;
+    char what[600];
+    memset(&s, 0, sizeof s);
+    cfg_defaults(&s.cfg);
+    s.pw = 360; s.ph = 90;
+    for (i = 0; i < argc; i++) {
+        char why[320];
+        const char *bad = NULL;
+        if (!strcmp(argv[i], "--camera") && i + 1 < argc) camera = argv[++i];
+        else if (!strcmp(argv[i], "--listen") && i + 1 < argc) listen_at = argv[++i];
+        else if (!strcmp(argv[i], "--token") && i + 1 < argc) { token = argv[++i]; if (!*token) return fail("--token is empty"); }
+        else if (!strcmp(argv[i], "--method") && i + 1 < argc) bad = cfg_set(&s.cfg, "method", argv[++i], why, sizeof why);
+        else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
+        else if (!strcmp(argv[i], "--fps") && i + 1 < argc) bad = cfg_set(&s.cfg, "fps", argv[++i], why, sizeof why);
+        else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) bad = cfg_set(&s.cfg, "tolerance", argv[++i], why, sizeof why);
+        else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
+            unsigned w, h;
+            char extra;
+            if (sscanf(argv[++i], "%ux%u%c", &w, &h, &extra) != 2 || w < 8 || h < 2 || w > 720 || (size_t)w * h > EP_MAX_PROBE_PX)
+                return fail("--probe wants WxH, 8 to 720 wide and at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
+            s.pw = w; s.ph = h;
+        } else return fail("serve: unknown option '%s'\nusage: envprobe %s", argv[i], serve_usage);
+        if (bad) return fail("%s", bad);
+    }
+    if (s.cfg.n == 0 && s.cfg.method != TRK_Q2CENTRE && s.cfg.method != TRK_Q2CENTROID) return fail("-n auto is for the q2tree methods (--method q2tree)");
+    if (!parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
+    /* the camera */
+    if (!strncmp(camera, "burst:", 6)) {
+        s.kind = 1; s.burst_dir = camera + 6;
+        snprintf(what, sizeof what, "the burst in %s, fused again each frame", s.burst_dir);
+    } else if (!strncmp(camera, "sim", 3) && (!camera[3] || camera[3] == ':')) {
+        char file[512] = "";
+        const char *scen = NULL;
+        const char *spec = strchr(camera, ':');
+        if (spec) {
+            const char *c2 = strchr(++spec, ':');
+            size_t fl = c2 ? (size_t)(c2 - spec) : strlen(spec);
+            if (fl >= sizeof file) return fail("--camera: the file name is too long");
+            memcpy(file, spec, fl); file[fl] = 0;
+            scen = c2 ? c2 + 1 : NULL;
+        }
+        if (*file) { if (!(s.map = load_map(file, 0, &s.mw, &s.mh))) return 1; }
+        else { s.mw = 512; s.mh = 256; if (!(s.map = scene_room(s.mw, s.mh))) return fail("out of memory"); }
+        if (scen) {
+            static scn sc;
+            int id = scn_find(scen);
+            if (id < 0) { free(s.map); return fail("--camera sim:FILE:SCENARIO: the scenario is flashlight, swing, onoff, local, flicker or noise, not '%s'", scen); }
+            scn_setup(&sc, id, s.map, s.mw, s.mh);
+            s.cam = sc.cam;
+            snprintf(what, sizeof what, "the simulated camera on %s: %s", file, sc.what);
+        } else {
+            sim_default(&s.cam);
+            s.cam.fps = 10;
+            /* the built-in room's flashlight, carried round at 60° from the zenith, a turn in 12 s */
+            s.cam.nsrc = 1;
+            memset(&s.cam.src[0], 0, sizeof s.cam.src[0]);
+            s.cam.src[0].theta_deg = 60; s.cam.src[0].radius_deg = 4;
+            s.cam.src[0].rgb[0] = 900; s.cam.src[0].rgb[1] = 850; s.cam.src[0].rgb[2] = 700;
+            s.cam.src[0].kind = SIM_MOVE; s.cam.src[0].rate_hz = 1 / 12.0;
+            snprintf(what, sizeof what, "the simulated camera on %s, with a flashlight carried round it", *file ? file : "the built-in room (a window with sky, two ceiling lamps)");
+        }
+        /* a 320x240 sensor: the host's simulator renders it four times faster than 640x480, and
+           it still gives the 1° probe about 1.3 sensor pixels a degree */
+        s.cam.w /= 2; s.cam.h /= 2; s.cam.cx = (s.cam.cx + 0.5) / 2 - 0.5; s.cam.cy = (s.cam.cy + 0.5) / 2 - 0.5; s.cam.f /= 2;
+        sim_auto_bracket(&s.cam, s.map, s.mw, s.mh);
+    } else if (!strncmp(camera, "v4l2:", 5)) {
+        return fail("--camera v4l2: this build has no V4L2 capture yet (the V4L2 port is its own issue); use sim or burst:DIR");
+    } else return fail("--camera is sim[:FILE.hdr[:SCENARIO]], burst:DIR or v4l2:/dev/videoN, not '%s'", camera);
+    s.what = what;
+    /* the socket */
+    if ((lfd = socket(AF_INET, SOCK_STREAM, 0)) < 0) { free(s.map); return fail("socket: %s", strerror(errno)); }
+    setsockopt(lfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    if (bind(lfd, (struct sockaddr *)&addr, sizeof addr) || listen(lfd, 128) || getsockname(lfd, (struct sockaddr *)&addr, &alen)) {
+        int er = errno;
+        close(lfd); free(s.map);
+        return fail("cannot listen on %s: %s", listen_at, strerror(er));
+    }
+    fcntl(lfd, F_SETFL, O_NONBLOCK);
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);
+    srv_stop = 0;
+    pthread_rwlock_init(&s.lock, NULL);
+    pthread_mutex_init(&s.cfg_lock, NULL);
+    s.start_ms = now_ms();
+    snprintf(s.state, sizeof s.state, "starting");
+    if (pthread_create(&s.thread, NULL, camera_loop, &s)) { close(lfd); free(s.map); return fail("cannot start the camera thread"); }
+    {
+        char ip[32];
+        char n[16];
+        if (s.cfg.n) snprintf(n, sizeof n, "%u", s.cfg.n); else snprintf(n, sizeof n, "auto");
+        inet_ntop(AF_INET, &addr.sin_addr, ip, sizeof ip);
+        printf("envprobe serve: http://%s:%u/\n  camera: %s\n  method %s, %s lights, %ux%u probe%s; Ctrl-C stops\n", ip, ntohs(addr.sin_port), what,
+               trk_name[s.cfg.method], n, s.pw, s.ph, token ? "; a configuration change needs the token" : "");
+        fflush(stdout);
+    }
+    for (i = 0; i < SRV_MAX_CLIENTS; i++) cs[i].fd = -1;
+    while (!srv_stop) {
+        int np = 0, k, nclients = 0;
+        double t = now_ms();
+        pfd[np].fd = lfd; pfd[np].events = POLLIN; np++;
+        for (i = 0; i < SRV_MAX_CLIENTS; i++) {
+            conn *c = &cs[i];
+            if (c->fd < 0) continue;
+            nclients++;
+            /* timeouts: a head that dribbles in, an idle keep-alive, a client that reads nothing */
+            if ((c->first_byte_ms && t - c->first_byte_ms > SRV_HEAD_MS && c->out_off == c->out_len) ||
+                (!c->in_len && c->out_off == c->out_len && t - c->active_ms > SRV_IDLE_MS) ||
+                (c->out_off < c->out_len && t - c->active_ms > SRV_SEND_MS)) {
+                if (c->first_byte_ms && c->out_off == c->out_len) { /* tell a slow sender why, best effort */
+                    ssize_t w;
+                    c->out_len = c->out_off = 0;
+                    ep_http_error(408, "the request did not arrive in time", 0, conn_write, c);
+                    w = send(c->fd, c->out, c->out_len, MSG_DONTWAIT);
+                    (void)w;
+                }
+                conn_close(c);
+                continue;
+            }
+            pfd[np].fd = c->fd;
+            pfd[np].events = (short)(c->out_off < c->out_len ? POLLOUT : (c->closing ? 0 : POLLIN));
+            np++;
+        }
+        if (poll(pfd, (nfds_t)np, 100) < 0) { if (errno == EINTR) continue; r = fail("poll: %s", strerror(errno)); break; }
+        if (pfd[0].revents & POLLIN) {
+            for (;;) { /* accept all that wait */
+                int fd = accept(lfd, NULL, NULL);
+                if (fd < 0) break;
+                fcntl(fd, F_SETFL, O_NONBLOCK);
+                for (i = 0; i < SRV_MAX_CLIENTS && cs[i].fd >= 0; i++) {}
+                if (i == SRV_MAX_CLIENTS) { /* full: say so, and close */
+                    static const char busy[] = "HTTP/1.1 503 Service Unavailable\r\nContent-Length: 45\r\nConnection: close\r\n\r\n503 Service Unavailable: too many connections\n";
+                    ssize_t w = send(fd, busy, sizeof busy - 1, MSG_DONTWAIT);
+                    (void)w;
+                    close(fd);
+                    continue;
+                }
+                memset(&cs[i], 0, sizeof cs[i]);
+                cs[i].fd = fd;
+                cs[i].active_ms = now_ms();
+                nclients++;
+            }
+        }
+        for (k = 1; k < np; k++) {
+            conn *c = NULL;
+            for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd == pfd[k].fd) { c = &cs[i]; break; }
+            if (!c || !pfd[k].revents) continue;
+            if (pfd[k].revents & (POLLERR | POLLHUP | POLLNVAL) && !(pfd[k].revents & (POLLIN | POLLOUT))) { conn_close(c); continue; }
+            if (pfd[k].revents & POLLIN) {
+                ssize_t got = recv(c->fd, c->in + c->in_len, sizeof c->in - c->in_len, 0);
+                if (got <= 0) { if (got < 0 && (errno == EAGAIN || errno == EINTR)) continue; conn_close(c); continue; }
+                if (!c->in_len) c->first_byte_ms = now_ms();
+                c->in_len += (size_t)got;
+                c->active_ms = now_ms();
+                conn_process(&s, c, token, (unsigned)nclients);
+            }
+            if (c->fd >= 0 && c->out_off < c->out_len) {
+                ssize_t w = send(c->fd, c->out + c->out_off, c->out_len - c->out_off, MSG_DONTWAIT);
+                if (w < 0 && errno != EAGAIN && errno != EINTR) { conn_close(c); continue; }
+                if (w > 0) { c->out_off += (size_t)w; c->active_ms = now_ms(); }
+                if (c->out_off == c->out_len) {
+                    c->out_off = c->out_len = 0;
+                    if (c->closing) { conn_close(c); continue; }
+                    conn_process(&s, c, token, (unsigned)nclients); /* requests that came pipelined */
+                }
+            }
+        }
+    }
+    printf("envprobe serve: stopping\n");
+    fflush(stdout);
+    srv_stop = 1;
+    pthread_join(s.thread, NULL);
+    for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
+    close(lfd);
+    for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
+    free(s.map);
+    pthread_rwlock_destroy(&s.lock);
+    pthread_mutex_destroy(&s.cfg_lock);
+    return r;
+}

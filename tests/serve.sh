@@ -1,0 +1,73 @@
+#!/bin/sh
+# The device server with real clients: curl against every endpoint, the probe against the
+# lights of the same frame (serve_check, with stb_image), then many, slow and bad clients
+# (serve_clients), and a clean stop on SIGTERM. Usage: serve.sh ENVPROBE SERVE_CHECK SERVE_CLIENTS OUTDIR
+set -u
+BIN=$1; CHECK=$2; CLIENTS=$3; OUT=$4
+mkdir -p "$OUT"; rm -f "$OUT"/*
+pass=0; fail=0
+ok()   { pass=$((pass + 1)); echo "ok   $1"; }
+bad()  { fail=$((fail + 1)); echo "FAIL $1"; }
+t()    { if eval "$2"; then ok "$1"; else bad "$1"; fi; }
+hdr()  { grep -i "^$1:" "$2" | head -n 1 | cut -d' ' -f2- | tr -d '\r'; }
+
+"$BIN" serve --listen 127.0.0.1:0 --method q2tree -n 64 --token s3cret --fps 4 > "$OUT/server.log" 2>&1 &
+PID=$!
+i=0; URL=""
+while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server.log" | head -n 1); i=$((i + 1)); done
+[ -n "$URL" ] || { cat "$OUT/server.log"; echo "serve: 0 passed, 1 failed"; kill $PID 2>/dev/null; exit 1; }
+PORT=${URL##*:}
+echo "server: $URL (pid $PID)"
+c() { curl -s -m 20 "$@"; }
+i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.json")" != 200 ]; do sleep 0.2; i=$((i + 1)); done
+
+t "GET / is the HTML page with a canvas and the form" \
+  '[ "$(c -D $OUT/h0 -o $OUT/page.html -w "%{http_code}" $URL/)" = 200 ] && grep -q "<canvas" $OUT/page.html && grep -q "id=\"cfg\"" $OUT/page.html && hdr content-type $OUT/h0 | grep -q text/html'
+t "/lights.json: 200, JSON, the frame id in the header equal to the body's" \
+  '[ "$(c -D $OUT/h1 -o $OUT/lights.json -w "%{http_code}" $URL/lights.json)" = 200 ] && F=$(hdr x-frame-id $OUT/h1) && [ -n "$F" ] && grep -q "^{\"frame\":$F,\"time_us\":$(hdr x-capture-time-us $OUT/h1),\"method\":\"q2tree\",\"count\":6[0-9]," $OUT/lights.json'
+t "/lights.csv: the frame and time line, then the header and one line a light" \
+  '[ "$(c -D $OUT/h2 -o $OUT/lights.csv -w "%{http_code}" $URL/lights.csv)" = 200 ] && head -n 1 $OUT/lights.csv | grep -q "^# frame $(hdr x-frame-id $OUT/h2) time_us [0-9]*$" && sed -n 2p $OUT/lights.csv | grep -qx "x,y,z,r,g,b" && [ $(grep -c "" $OUT/lights.csv) -ge 62 ]'
+t "/lights.bin: EPL1, 24 bytes a light after 24 of header" \
+  '[ "$(c -o $OUT/lights.bin -w "%{http_code}" $URL/lights.bin)" = 200 ] && [ "$(head -c 4 $OUT/lights.bin)" = EPL1 ] && [ $(( ($(wc -c < $OUT/lights.bin) - 24) % 24 )) = 0 ] && [ $(wc -c < $OUT/lights.bin) -gt 1000 ]'
+t "/probe.hdr: a Radiance file with FRAME= and TIME_US=, as long as its Content-Length" \
+  '[ "$(c -D $OUT/h3 -o $OUT/probe1.hdr -w "%{http_code}" $URL/probe.hdr)" = 200 ] && head -c 200 $OUT/probe1.hdr | grep -q "^FRAME=$(hdr x-frame-id $OUT/h3)$" && [ "$(hdr content-length $OUT/h3)" = "$(wc -c < $OUT/probe1.hdr | tr -d " ")" ]'
+t "HEAD /probe.hdr: the same Content-Length and no body" \
+  '[ "$(c -I -o $OUT/h4 -w "%{size_download}" $URL/probe.hdr)" = 0 ] && [ -n "$(hdr content-length $OUT/h4)" ] && [ $(hdr content-length $OUT/h4) -gt 10000 ]'
+t "/q2tree.bin: the compact tree (EPQ2)" \
+  '[ "$(c -o $OUT/tree.bin -w "%{http_code}" $URL/q2tree.bin)" = 200 ] && [ "$(head -c 4 $OUT/tree.bin)" = EPQ2 ]'
+t "/status.json: frame, fps, stage times, camera state, dropped frames, uptime" \
+  '[ "$(c -o $OUT/status.json -w "%{http_code}" $URL/status.json)" = 200 ] && grep -q "\"fps\":[0-9.]*,\"stage_ms\":{\"capture\":[0-9.]*,\"fuse\":[0-9.]*,\"sample\":[0-9.]*,\"frame\":[0-9.]*}" $OUT/status.json && grep -q "\"state\":\"running\"" $OUT/status.json && grep -q "\"dropped\":[0-9]*,\"uptime_s\":" $OUT/status.json'
+t "GET /config: the configuration in force" \
+  '[ "$(c -o $OUT/cfg0 -w "%{http_code}" $URL/config)" = 200 ] && grep -q "^{\"method\":\"q2tree-centroid\",\"n\":64," $OUT/cfg0'
+t "a change without the token, or with a wrong one, is 401, and nothing changes" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -d n=32 $URL/config)" = 401 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer nope" "$URL/config?n=32")" = 401 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "an invalid value is 400 with the reason, and nothing changes (all or nothing)" \
+  '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0'
+t "a valid change with the token is taken, and the next frames follow it" \
+  '[ "$(c -o $OUT/cfg1 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=30&exposures=0.5%2C0.0625%2C0.0078125" $URL/config)" = 200 ] && grep -q "\"n\":30,.*\"exposures\":\[0.5,0.0625,0.0078125\]" $OUT/cfg1 && i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"count\":30,"; do sleep 0.2; i=$((i + 1)); done && c $URL/status.json | grep -q "\"exposures\":3"'
+t "404 for an unknown path, 405 for PUT, and HTTP/1.0 served" \
+  '[ "$(c -o /dev/null -w "%{http_code}" $URL/nothing)" = 404 ] && [ "$(c -o /dev/null -w "%{http_code}" -X PUT $URL/lights.json)" = 405 ] && [ "$(c -o /dev/null -w "%{http_code}" --http1.0 $URL/lights.csv)" = 200 ]'
+
+# the probe and the lights of one frame: fetch both until their frame ids agree
+i=0; same=0
+c -H "Authorization: Bearer s3cret" -d "n=64&fps=1" $URL/config > /dev/null
+while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"count\":6[0-9],"; do sleep 0.2; i=$((i + 1)); done; i=0
+while [ $i -lt 20 ] && [ $same = 0 ]; do
+  c -D $OUT/ha -o $OUT/same.csv $URL/lights.csv; c -D $OUT/hb -o $OUT/same.hdr $URL/probe.hdr
+  [ "$(hdr x-frame-id $OUT/ha)" = "$(hdr x-frame-id $OUT/hb)" ] && same=1
+  i=$((i + 1))
+done
+t "the lights and the probe of one frame fetched (frame $(hdr x-frame-id $OUT/ha))" '[ $same = 1 ]'
+"$CHECK" $OUT/same.hdr $OUT/same.csv 64 > $OUT/check.log 2>&1; s=$?; sed 's/^/  /' $OUT/check.log
+t "serve_check: stb_image loads /probe.hdr, and the lights come again from it" '[ $s = 0 ]'
+c -H "Authorization: Bearer s3cret" -d "fps=4" $URL/config > /dev/null
+"$CLIENTS" "$PORT" > $OUT/clients.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients.log
+t "serve_clients: many, slow, silent and bad clients" '[ $s = 0 ]'
+
+kill -TERM $PID
+i=0; while [ $i -lt 50 ] && kill -0 $PID 2>/dev/null; do sleep 0.1; i=$((i + 1)); done
+wait $PID 2>/dev/null; st=$?
+t "SIGTERM stops the server cleanly (exit 0, 'stopping' in its log)" '[ $st = 0 ] && grep -q stopping $OUT/server.log'
+kill -9 $PID 2>/dev/null
+echo "serve: $pass passed, $fail failed"
+[ $fail = 0 ]

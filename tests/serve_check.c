@@ -1,0 +1,96 @@
+/* The served probe against the served lights of the same frame: /probe.hdr must load in
+ * stb_image with the pixels the core reads from it, and the Q2-Tree the server ran (centroids,
+ * order 6) must give the served lights again from it, up to the RGBE rounding of the file.
+ * Usage: serve_check PROBE.hdr LIGHTS.csv N */
+#include <stb/stb_image.h>
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "../envprobe.h"
+#include "check.h"
+
+#define DIR_DEG_MAX 0.25  /* a light's direction, recomputed from the RGBE file (0.06° seen) */
+#define POWER_REL_MAX 0.01 /* its luminance, relative (0.09% seen): RGBE keeps 8 bits of mantissa, and a leaf sums many */
+
+static uint8_t *slurp(const char *path, size_t *len)
+{
+    FILE *f = fopen(path, "rb");
+    uint8_t *b;
+    long n;
+    if (!f || fseek(f, 0, SEEK_END) || (n = ftell(f)) < 0 || fseek(f, 0, SEEK_SET)) { if (f) fclose(f); return NULL; }
+    b = malloc((size_t)n + 1);
+    if (b && fread(b, 1, (size_t)n, f) != (size_t)n) { free(b); b = NULL; }
+    fclose(f);
+    *len = (size_t)n;
+    return b;
+}
+
+int main(int argc, char **argv)
+{
+    size_t len, clen;
+    uint8_t *hdr, *csv;
+    int w, h, comp, i;
+    float *sf;
+    ep_image im;
+    static uint32_t px[EP_MAX_PROBE_PX * 3];
+    if (argc != 4) { fprintf(stderr, "usage: serve_check PROBE.hdr LIGHTS.csv N\n"); return 2; }
+    hdr = slurp(argv[1], &len);
+    csv = slurp(argv[2], &clen);
+    if (!hdr || !csv) { fprintf(stderr, "serve_check: cannot read the inputs\n"); return 2; }
+    csv[clen] = 0;
+    ep_image_init(&im, px, EP_MAX_PROBE_PX, 1, 1, EP_SPHERE);
+    TEST("/probe.hdr loads in stb_image, with the pixels the core reads") {
+        double worst = 0;
+        sf = stbi_loadf_from_memory(hdr, (int)len, &w, &h, &comp, 3);
+        CHECK(sf != NULL);
+        CHECK_EQ(ep_hdr_read(hdr, len, &im, NULL), EP_OK);
+        CHECK(sf && w == im.w && h == im.h && im.layout == EP_HEMISPHERE);
+        for (i = 0; sf && i < w * h * 3; i++) {
+            double a = sf[i], b = ldexp(im.px[i], im.scale_log2), d = fabs(a - b) / (fabs(a) + 1e-30);
+            if (a != 0 && d > worst) worst = d;
+        }
+        printf("  %dx%d; largest relative difference stb/core %.2e\n", w, h, worst);
+        CHECK(worst < 1e-6);
+        stbi_image_free(sf);
+    }
+    TEST("the served lights come again from the served probe (the server's Q2-Tree)") {
+        static uint64_t work[8 * (12 * 4096 + 1) + 12 * 4096];
+        static ep_q2node nodes[4 * 1024 + 12];
+        static ep_light l[1100];
+        ep_hpx_map m;
+        ep_q2tree t;
+        ep_lightset ls;
+        const char *p = strstr((char *)csv, "x,y,z,r,g,b\n");
+        unsigned n = (unsigned)atoi(argv[3]), k = 0, bad = 0;
+        double worst_deg = 0, worst_pow = 0;
+        memset(&t, 0, sizeof t);
+        memset(&ls, 0, sizeof ls);
+        ls.light = l; ls.cap = 1100;
+        CHECK(p != NULL && !strncmp((char *)csv, "# frame ", 8));
+        CHECK_EQ(ep_hpx_map_build(&m, &im, 6, work, sizeof work / sizeof work[0]), EP_OK);
+        CHECK_EQ(ep_q2_build(&t, &m, n, nodes, sizeof nodes / sizeof nodes[0]), EP_OK);
+        CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+        for (p = p ? strchr(p, '\n') + 1 : NULL; p && *p; p = strchr(p, '\n') + 1, k++) {
+            double v[6], d[3], y0, y1, dot = 0;
+            int c;
+            if (sscanf(p, "%lf,%lf,%lf,%lf,%lf,%lf", v, v + 1, v + 2, v + 3, v + 4, v + 5) != 6 || k >= ls.count) { bad++; break; }
+            for (c = 0; c < 3; c++) { d[c] = ls.light[k].dir_q30[c] / 1073741824.0; dot += d[c] * v[c]; }
+            y0 = 0.2126 * v[3] + 0.7152 * v[4] + 0.0722 * v[5];
+            y1 = ldexp(0.2126 * ls.light[k].rgb[0] + 0.7152 * ls.light[k].rgb[1] + 0.0722 * ls.light[k].rgb[2], ls.rgb_log2);
+            dot = acos(dot > 1 ? 1 : dot) * 180 / 3.14159265358979;
+            if (dot > worst_deg) worst_deg = dot;
+            if (fabs(y1 - y0) / y0 > worst_pow) worst_pow = fabs(y1 - y0) / y0;
+            if (!strchr(p, '\n')) break;
+        }
+        printf("  %u lights served, %u recomputed; largest differences %.4f° and %.3f%% of power\n", k, ls.count, worst_deg, 100 * worst_pow);
+        CHECK_EQ(bad, 0);
+        CHECK_EQ(k, ls.count);
+        CHECK(worst_deg <= DIR_DEG_MAX);
+        CHECK(worst_pow <= POWER_REL_MAX);
+    }
+    free(hdr); free(csv);
+    return check_summary("serve-check");
+}

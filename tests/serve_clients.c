@@ -1,0 +1,185 @@
+/* Clients against a running `envprobe serve` (tests/serve.sh starts it): many at once, a
+ * slowloris, a client that never reads, a malformed request, more connections than the
+ * server takes. Usage: serve_clients PORT. Waits are functional limits with wide margins
+ * (what must happen eventually), never speed targets. */
+#include <arpa/inet.h>
+#include <errno.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "check.h"
+
+static int port;
+
+static double now_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec / 1e9;
+}
+
+static void nap_ms(int ms)
+{
+    struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
+    nanosleep(&ts, NULL);
+}
+
+static int dial(void)
+{
+    struct sockaddr_in a;
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    memset(&a, 0, sizeof a);
+    a.sin_family = AF_INET;
+    a.sin_port = htons((uint16_t)port);
+    a.sin_addr.s_addr = htonl(0x7F000001);
+    if (fd < 0 || connect(fd, (struct sockaddr *)&a, sizeof a)) { if (fd >= 0) close(fd); return -1; }
+    return fd;
+}
+
+static int send_all(int fd, const char *s, size_t n)
+{
+    while (n) {
+        ssize_t w = send(fd, s, n, MSG_NOSIGNAL);
+        if (w <= 0) return -1;
+        s += w; n -= (size_t)w;
+    }
+    return 0;
+}
+
+/* One response from fd into buf (head and Content-Length body); its status, or -1. */
+static int read_response(int fd, char *buf, size_t cap, double timeout_s, size_t *len_out)
+{
+    size_t len = 0, need = 0;
+    double end = now_s() + timeout_s;
+    for (;;) {
+        struct pollfd p = {fd, POLLIN, 0};
+        ssize_t got;
+        char *h = len ? strstr(buf, "\r\n\r\n") : NULL;
+        if (h && !need) {
+            const char *cl = strstr(buf, "Content-Length: ");
+            need = (size_t)(h + 4 - buf) + (cl ? strtoul(cl + 16, NULL, 10) : 0);
+        }
+        if (need && len >= need) break;
+        if (now_s() > end || poll(&p, 1, 100) < 0) return -1;
+        if (!(p.revents & POLLIN)) continue;
+        if (len + 1 >= cap) return -1;
+        got = recv(fd, buf + len, cap - 1 - len, 0);
+        if (got <= 0) return -1;
+        len += (size_t)got;
+        buf[len] = 0;
+    }
+    if (len_out) *len_out = need;
+    return atoi(buf + 9);
+}
+
+/* The frame id /status.json reports. */
+static long frame_now(void)
+{
+    static char buf[8192];
+    int fd = dial(), st;
+    const char *p;
+    if (fd < 0) return -1;
+    send_all(fd, "GET /status.json HTTP/1.1\r\nHost: t\r\n\r\n", 38);
+    st = read_response(fd, buf, sizeof buf, 10, NULL);
+    close(fd);
+    p = strstr(buf, "\"frame\":");
+    return st == 200 && p ? atol(p + 8) : -1;
+}
+
+/* Whether the server closes fd within timeout_s (reading and dropping what it sends). */
+static int closed_within(int fd, double timeout_s, char *seen, size_t cap)
+{
+    double end = now_s() + timeout_s;
+    size_t len = 0;
+    while (now_s() < end) {
+        struct pollfd p = {fd, POLLIN, 0};
+        if (poll(&p, 1, 100) > 0) {
+            ssize_t got = recv(fd, seen + len, cap - 1 - len, 0);
+            if (got <= 0) { seen[len] = 0; return 1; }
+            len += (size_t)got;
+            if (len + 1 >= cap) len = 0;
+        }
+    }
+    seen[len] = 0;
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    static char buf[1 << 20];
+    if (argc != 2) { fprintf(stderr, "usage: serve_clients PORT\n"); return 2; }
+    port = atoi(argv[1]);
+    TEST("64 clients connected at once, each served three keep-alive requests") {
+        int fd[64], k, round, ok = 0;
+        for (k = 0; k < 64; k++) fd[k] = dial();
+        for (round = 0; round < 3; round++)
+            for (k = 0; k < 64; k++) {
+                if (fd[k] < 0) continue;
+                send_all(fd[k], "GET /lights.json HTTP/1.1\r\nHost: t\r\n\r\n", 38);
+                if (read_response(fd[k], buf, sizeof buf, 20, NULL) == 200 && strstr(buf, "\"lights\":[")) ok++;
+            }
+        for (k = 0; k < 64; k++) if (fd[k] >= 0) close(fd[k]);
+        CHECK_EQ(ok, 3 * 64);
+    }
+    TEST("a slowloris (a byte every 300 ms) is cut off with 408, while others are served") {
+        int fd = dial(), k, cut = 0, others = 1;
+        static const char req[] = "GET /status.json HTTP/1.1\r\nHost: slow\r\nX-Slow: aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa\r\n\r\n";
+        double t0 = now_s();
+        CHECK(fd >= 0);
+        for (k = 0; fd >= 0 && k < (int)sizeof req - 1 && now_s() - t0 < 20; k++) {
+            struct pollfd p = {fd, POLLIN, 0};
+            if (send(fd, req + k, 1, MSG_NOSIGNAL) != 1) { cut = 1; break; }
+            if (poll(&p, 1, 300) > 0) { /* the server spoke: it must be the 408, then the close */
+                cut = closed_within(fd, 5, buf, sizeof buf) && strstr(buf, "408") != NULL;
+                break;
+            }
+            if (k % 5 == 0 && frame_now() < 0) others = 0;
+        }
+        CHECK(cut);
+        CHECK(others);
+        CHECK_LE(now_s() - t0, 15); /* the server allows 5 s for a head; far less than the 31 s this one would take */
+        if (fd >= 0) close(fd);
+    }
+    TEST("a client that never reads its 50 responses holds up neither the camera nor other clients") {
+        int fd = dial(), k;
+        long f0, f1 = -1;
+        double end;
+        for (k = 0; k < 50 && fd >= 0; k++) send_all(fd, "GET /probe.hdr HTTP/1.1\r\nHost: t\r\n\r\n", 36);
+        f0 = frame_now();
+        end = now_s() + 20;
+        while (now_s() < end && (f1 = frame_now()) < f0 + 3) nap_ms(200);
+        CHECK(f0 >= 0);
+        CHECK(f1 >= f0 + 3);
+        if (fd >= 0) close(fd);
+    }
+    TEST("a malformed request gets its status and reason, and the connection closes") {
+        int fd = dial();
+        const char *bad = "POST /config HTTP/1.1\r\nHost: t\r\nContent-Length: 1\r\nContent-Length: 2\r\n\r\nab";
+        send_all(fd, bad, strlen(bad));
+        CHECK(closed_within(fd, 10, buf, sizeof buf));
+        CHECK(strncmp(buf, "HTTP/1.1 400 Bad Request\r\n", 26) == 0);
+        CHECK(strstr(buf, "a second Content-Length") != NULL);
+        close(fd);
+    }
+    TEST("past 256 connections the server answers 503 and closes, and still serves afterwards") {
+        static int fd[300];
+        int k, busy = 0;
+        for (k = 0; k < 300; k++) fd[k] = dial();
+        nap_ms(500);
+        for (k = 0; k < 300; k++) {
+            struct pollfd p = {fd[k], POLLIN, 0};
+            if (fd[k] >= 0 && poll(&p, 1, 0) > 0 && recv(fd[k], buf, 200, MSG_DONTWAIT) > 0 && !strncmp(buf, "HTTP/1.1 503", 12)) busy++;
+        }
+        for (k = 0; k < 300; k++) if (fd[k] >= 0) close(fd[k]);
+        CHECK(busy >= 300 - 256 - 2); /* the other tests' connections may still be closing */
+        nap_ms(300);
+        CHECK(frame_now() >= 0);
+    }
+    return check_summary("serve-clients");
+}

@@ -86,7 +86,7 @@ static const char usage[] =
     "                                the response curve by Debevec-Malik least squares\n"
     "  scene [-w W] [-h H] [--variant K] -o FILE.hdr\n"
     "                                write the built-in procedural scene (default 512x256)\n"
-    "  demo [-n N]                   lights and errors of the built-in scene (make run)\n"
+    "  demo [-n N]                   lights and errors of the built-in scene\n"
     "\n"
     "Errors go to stderr with a nonzero exit status. Limits: maps up to "
     EP_STR(EP_MAX_WIDTH) " x " EP_STR(EP_MAX_HEIGHT) " pixels, " EP_STR(EP_MAX_LIGHTS) " lights.\n";

@@ -1975,7 +1975,8 @@ static void out_varint(ep_out *o, uint64_t v)
     out_bytes(o, b, n);
 }
 
-ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx)
+/* Version 1, or 2 with the frame id and capture time after the fixed header. */
+static ep_err q2_write(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
 {
     const ep_hpx_map *m;
     ep_out o;
@@ -1993,7 +1994,7 @@ ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx)
     vshift = bitlen64(peak) > 32 ? bitlen64(peak) - 32 : 0;
     o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
     memcpy(hdr, "EPQ2", 4);
-    hdr[4] = 1; hdr[5] = (uint8_t)m->order; hdr[6] = 0; hdr[7] = (uint8_t)m->mom_shift;
+    hdr[4] = tagged ? 2 : 1; hdr[5] = (uint8_t)m->order; hdr[6] = 0; hdr[7] = (uint8_t)m->mom_shift;
     out_bytes(&o, hdr, 8);
     out_u32le(&o, m->unit_mant);
     hdr[0] = (uint8_t)((uint16_t)m->unit_log2 & 0xFF); hdr[1] = (uint8_t)((uint16_t)m->unit_log2 >> 8);
@@ -2001,6 +2002,11 @@ ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx)
     out_bytes(&o, hdr, 4);
     out_u32le(&o, t->count);
     out_u32le(&o, 12 + 4 * ((t->count - 12) / 3)); /* every split adds four nodes and three leaves */
+    if (tagged) {
+        out_u32le(&o, frame);
+        out_u32le(&o, (uint32_t)time_us);
+        out_u32le(&o, (uint32_t)(time_us >> 32));
+    }
     /* the structure: walk the tree, the sorted leaves telling where it stops splitting */
     level = 0; idx = 0; p = 0;
     for (;;) {
@@ -2023,6 +2029,13 @@ ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx)
     }
     out_flush(&o);
     return o.err;
+}
+
+ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx) { return q2_write(t, 0, 0, 0, fn, ctx); }
+
+ep_err ep_q2_write_frame(const ep_q2tree *t, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+{
+    return q2_write(t, 1, frame, time_us, fn, ctx);
 }
 
 static uint32_t rd_u32le(const uint8_t *p) { return p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24; }
@@ -2048,21 +2061,24 @@ ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out)
     ep_cur c;
     uint32_t leaves, nodes, i, n = 0, bit = 0, idx = 0;
     unsigned level = 0, k;
+    size_t start;
     const uint8_t *bits;
     if (!out || !out->leaf || (!buf && len)) return EP_E_ARG;
     c.buf = buf; c.len = len; c.pos = 0; c.why = NULL;
     if (len < 24) return len >= 4 && memcmp(buf, "EPQ2", 4) ? EP_E_SIGNATURE : EP_E_TRUNCATED;
     if (memcmp(buf, "EPQ2", 4)) return EP_E_SIGNATURE;
-    if (buf[4] != 1 || buf[6] != 0) return EP_E_UNSUPPORTED;
+    if ((buf[4] != 1 && buf[4] != 2) || buf[6] != 0) return EP_E_UNSUPPORTED;
+    start = buf[4] == 2 ? 36 : 24; /* version 2 adds the frame id and capture time */
+    if (len < start) return EP_E_TRUNCATED;
     if (buf[5] > EP_HPX_MAX_ORDER || buf[14] > 63 || buf[15]) return buf[15] ? EP_E_FORMAT : EP_E_RANGE;
     leaves = rd_u32le(buf + 16);
     nodes = rd_u32le(buf + 20);
     if (leaves < 12 || (leaves - 12) % 3 || nodes != 12 + 4 * ((leaves - 12) / 3)) return EP_E_FORMAT;
     if (leaves > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (leaves > out->cap) return EP_E_SPACE;
-    c.pos = 24;
+    c.pos = start;
     if (!cur_avail(&c, (nodes + 7) / 8)) return EP_E_TRUNCATED;
-    bits = buf + 24;
+    bits = buf + start;
     c.pos += (nodes + 7) / 8;
     /* replay the walk from the structure bits */
     for (;;) {
@@ -2098,6 +2114,8 @@ ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out)
     out->unit_log2 = (int16_t)(uint16_t)(buf[12] | buf[13] << 8);
     out->value_shift = buf[14];
     out->count = leaves;
+    out->frame = start == 36 ? rd_u32le(buf + 24) : 0;
+    out->time_us = start == 36 ? rd_u32le(buf + 28) | (uint64_t)rd_u32le(buf + 32) << 32 : 0;
     return EP_OK;
 }
 
@@ -4116,7 +4134,7 @@ static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls,
     case BODY_CSV: return fn(ctx, f->text, text_len);
     case BODY_BIN: return ep_lights_bin_write(ls, fn, ctx);
     case BODY_HDR: return ep_hdr_write_frame(f->probe, f->frame, f->time_us, fn, ctx);
-    default: return f->tree ? ep_q2_write(f->tree, fn, ctx) : fn(ctx, f->tree_bin, f->tree_len);
+    default: return f->tree ? ep_q2_write_frame(f->tree, f->frame, f->time_us, fn, ctx) : fn(ctx, f->tree_bin, f->tree_len);
     }
 }
 

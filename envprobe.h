@@ -59,7 +59,7 @@ typedef enum {
     EP_E_ARG,         /* a NULL pointer or an argument outside its documented range */
     EP_E_SIGNATURE,   /* a bad signature: no #?RADIANCE or #?RGBE first line, or no EPQ2 magic */
     EP_E_FORMAT,      /* missing FORMAT= line, or a malformed header */
-    EP_E_UNSUPPORTED, /* well formed, but not handled: FORMAT=32-bit_rle_xyze, an orientation other than -Y H +X W, a compact-tree version other than 1 */
+    EP_E_UNSUPPORTED, /* well formed, but not handled: FORMAT=32-bit_rle_xyze, an orientation other than -Y H +X W, a compact-tree version other than 1 or 2 */
     EP_E_LINE,        /* a header line longer than EP_MAX_HDR_LINE */
     EP_E_SIZE,        /* a zero, negative or unreadable image size */
     EP_E_RANGE,       /* a size or count beyond its EP_MAX_* limit */
@@ -559,7 +559,8 @@ ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset 
  *  24  structure: one bit a node in pre-order (1: split into four, 0: a leaf), LSB first
  *      then for each leaf in pre-order: R, G, B, Y (>> value_shift) as unsigned LEB128
  *      varints, and the moments x, y, z (as the map holds them) as zigzag LEB128 varints.
- * An interior node's values are the sums of its children's. */
+ * An interior node's values are the sums of its children's. Version 2, which the device
+ * serves, is version 1 with 24 u32 frame and 28 u64 time_us (µs) before the structure at 36. */
 typedef struct {
     uint32_t idx;     /* nested index at its level */
     uint8_t level;
@@ -574,10 +575,14 @@ typedef struct {
     int16_t unit_log2;
     ep_q2leaf *leaf;     /* cap entries, owned by the caller */
     uint32_t cap, count; /* capacity and leaves in use (nested order) */
+    uint32_t frame;      /* version 2: the frame id and capture time; 0 in version 1 */
+    uint64_t time_us;
 } ep_q2compact;
 
 /* Writes the compact form of a built tree through fn (pieces of at most 160 bytes). */
 ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx);
+/* The same as version 2, with the frame id and capture time. */
+ep_err ep_q2_write_frame(const ep_q2tree *t, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx);
 
 /* Parses a compact tree from buf[0..len) into out (leaf and cap set by the caller); never
  * reads past len. EP_E_SIGNATURE (magic), EP_E_UNSUPPORTED (version or base), EP_E_RANGE

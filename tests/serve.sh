@@ -34,7 +34,7 @@ t "/probe.hdr: a Radiance file with FRAME= and TIME_US=, as long as its Content-
 t "HEAD /probe.hdr: the same Content-Length and no body" \
   '[ "$(c -I -o $OUT/h4 -w "%{size_download}" $URL/probe.hdr)" = 0 ] && [ -n "$(hdr content-length $OUT/h4)" ] && [ $(hdr content-length $OUT/h4) -gt 10000 ]'
 t "/q2tree.bin: the compact tree (EPQ2)" \
-  '[ "$(c -o $OUT/tree.bin -w "%{http_code}" $URL/q2tree.bin)" = 200 ] && [ "$(head -c 4 $OUT/tree.bin)" = EPQ2 ]'
+  '[ "$(c -D $OUT/h5 -o $OUT/tree.bin -w "%{http_code}" $URL/q2tree.bin)" = 200 ] && [ "$(head -c 4 $OUT/tree.bin)" = EPQ2 ]'
 t "/status.json: frame, fps, stage times, camera state, dropped frames, uptime" \
   '[ "$(c -o $OUT/status.json -w "%{http_code}" $URL/status.json)" = 200 ] && grep -q "\"fps\":[0-9.]*,\"stage_ms\":{\"capture\":[0-9.]*,\"fuse\":[0-9.]*,\"sample\":[0-9.]*,\"frame\":[0-9.]*}" $OUT/status.json && grep -q "\"state\":\"running\"" $OUT/status.json && grep -q "\"dropped\":[0-9]*,\"uptime_s\":" $OUT/status.json'
 t "GET /config: the configuration in force" \
@@ -58,8 +58,8 @@ while [ $i -lt 20 ] && [ $same = 0 ]; do
   i=$((i + 1))
 done
 t "the lights and the probe of one frame fetched (frame $(hdr x-frame-id $OUT/ha))" '[ $same = 1 ]'
-"$CHECK" $OUT/same.hdr $OUT/same.csv 64 > $OUT/check.log 2>&1; s=$?; sed 's/^/  /' $OUT/check.log
-t "serve_check: stb_image loads /probe.hdr, and the lights come again from it" '[ $s = 0 ]'
+"$CHECK" $OUT/same.hdr $OUT/same.csv 64 $OUT/tree.bin "$(hdr x-frame-id $OUT/h5)" > $OUT/check.log 2>&1; s=$?; sed 's/^/  /' $OUT/check.log
+t "serve_check: stb_image loads /probe.hdr, the lights come again from it, /q2tree.bin carries its frame" '[ $s = 0 ]'
 c -H "Authorization: Bearer s3cret" -d "fps=4" $URL/config > /dev/null
 "$CLIENTS" "$PORT" > $OUT/clients.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients.log
 t "serve_clients: many, slow, silent and bad clients" '[ $s = 0 ]'

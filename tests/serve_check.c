@@ -1,7 +1,7 @@
 /* The served probe against the served lights of the same frame: /probe.hdr must load in
  * stb_image with the pixels the core reads from it, and the Q2-Tree the server ran (centroids,
  * order 6) must give the served lights again from it, up to the RGBE rounding of the file.
- * Usage: serve_check PROBE.hdr LIGHTS.csv N */
+ * Usage: serve_check PROBE.hdr LIGHTS.csv N [TREE.bin FRAME] */
 #include <stb/stb_image.h>
 
 #include <math.h>
@@ -36,7 +36,7 @@ int main(int argc, char **argv)
     float *sf;
     ep_image im;
     static uint32_t px[EP_MAX_PROBE_PX * 3];
-    if (argc != 4) { fprintf(stderr, "usage: serve_check PROBE.hdr LIGHTS.csv N\n"); return 2; }
+    if (argc != 4 && argc != 6) { fprintf(stderr, "usage: serve_check PROBE.hdr LIGHTS.csv N [TREE.bin FRAME]\n"); return 2; }
     hdr = slurp(argv[1], &len);
     csv = slurp(argv[2], &clen);
     if (!hdr || !csv) { fprintf(stderr, "serve_check: cannot read the inputs\n"); return 2; }
@@ -90,6 +90,17 @@ int main(int argc, char **argv)
         CHECK_EQ(k, ls.count);
         CHECK(worst_deg <= DIR_DEG_MAX);
         CHECK(worst_pow <= POWER_REL_MAX);
+    }
+    if (argc == 6) TEST("/q2tree.bin parses (version 2), with the frame id of its X-Frame-Id header") {
+        static ep_q2leaf leaf[4096];
+        ep_q2compact c;
+        size_t tl;
+        uint8_t *tb = slurp(argv[4], &tl);
+        c.leaf = leaf; c.cap = 4096;
+        CHECK(tb != NULL);
+        CHECK_EQ(tb ? ep_q2_parse(tb, tl, &c) : EP_E_ARG, EP_OK);
+        CHECK(tb && tb[4] == 2 && c.frame == (uint32_t)strtoul(argv[5], NULL, 10) && c.time_us > 0);
+        free(tb);
     }
     free(hdr); free(csv);
     return check_summary("serve-check");

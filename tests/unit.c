@@ -734,6 +734,26 @@ static void test_q2compact(void)
     a.light = lights; a.cap = 512; b.light = lights2; b.cap = 512;
     small_scene(&im, 64, 32);
     ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+    TEST("compact tree version 2: the frame id and capture time, then the same leaves as version 1; every prefix refused") {
+        static uint8_t v1[4096];
+        size_t n1, j;
+        t.a_q16 = t.b_q16 = 0;
+        CHECK_EQ(ep_q2_build(&t, &m, 63, q2nodes, 256), EP_OK);
+        sink.buf = v1; sink.cap = sizeof v1; sink.len = 0;
+        CHECK_EQ(ep_q2_write(&t, ep_buf_write, &sink), EP_OK);
+        n1 = sink.len;
+        sink.buf = q2bytes; sink.cap = sizeof q2bytes; sink.len = 0;
+        CHECK_EQ(ep_q2_write_frame(&t, 77, 0x123456789ull, ep_buf_write, &sink), EP_OK);
+        CHECK_EQ(sink.len, n1 + 12);
+        CHECK_EQ(q2bytes[4], 2);
+        CHECK(memcmp(q2bytes + 36, v1 + 24, n1 - 24) == 0);
+        c.leaf = q2leaves; c.cap = 200;
+        CHECK_EQ(ep_q2_parse(q2bytes, sink.len, &c), EP_OK);
+        CHECK(c.frame == 77 && c.time_us == 0x123456789ull && c.count == t.count);
+        for (j = 0; j < sink.len; j++) CHECK(ep_q2_parse(q2bytes, j, &c) != EP_OK);
+        CHECK_EQ(ep_q2_parse(v1, n1, &c), EP_OK);
+        CHECK(c.frame == 0 && c.time_us == 0);
+    }
     TEST("compact tree: write, parse, and the same leaves and lights") {
         static const uint32_t asks[] = {12, 63, 120, 192};
         for (k = 0; k < 4; k++) {
@@ -775,7 +795,7 @@ static void test_q2compact(void)
         }
         CHECK(ok);
         save = q2bytes[0]; q2bytes[0] = 'X'; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_SIGNATURE); q2bytes[0] = save;
-        q2bytes[4] = 2; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_UNSUPPORTED); q2bytes[4] = 1;
+        q2bytes[4] = 3; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_UNSUPPORTED); q2bytes[4] = 1;
         q2bytes[5] = 9; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_RANGE); q2bytes[5] = 1; /* order 1: a split too deep */
         CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[5] = 2;
         q2bytes[16]++; CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_E_FORMAT); q2bytes[16]--;

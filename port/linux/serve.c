@@ -310,7 +310,7 @@ static int publish(srv *s, const ep_image *probe, const trk *t, srv_frame *b)
         memcpy(keep, t->ls.light, t->ls.count * sizeof *keep);
     }
     b->tree_len = 0;
-    if (t->has_tree && ep_q2_write(&t->tree, grow_write, b) != EP_OK) return 1;
+    if (t->has_tree && ep_q2_write_frame(&t->tree, b->frame, b->time_us, grow_write, b) != EP_OK) return 1;
     (void)s;
     return 0;
 }

@@ -89,6 +89,9 @@ STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/lin
 $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all $(STAB_SRC) -lstb -lm -o $@
+$(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) -pthread -o $@ $(HOST_SRC) -lstb -lm
 $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
@@ -140,9 +143,9 @@ check-stability: $(BUILD)/host/stability | deps-check
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 FUZZERS := hdr q2 calib http
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
-check-serve: $(BUILD)/envprobe $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
+check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
-	@sh tests/serve.sh $(BUILD)/envprobe $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
+	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
 check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	@mkdir -p $(LOGS)
 	@rm -f $(LOGS)/fuzz.log; fails=0; for t in $(FUZZERS); do \

@@ -1,5 +1,5 @@
 #!/bin/sh
-# The device server with real clients: curl against every endpoint, the probe against the
+# The device server (built with ASan and UBSan) with real clients: curl against every endpoint, the probe against the
 # lights of the same frame (serve_check, with stb_image), then many, slow and bad clients
 # (serve_clients), and a clean stop on SIGTERM. Usage: serve.sh ENVPROBE SERVE_CHECK SERVE_CLIENTS OUTDIR
 set -u

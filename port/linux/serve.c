@@ -41,13 +41,6 @@ static double now_ms(void)
     return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
 }
 
-static void sleep_ms(double ms)
-{
-    struct timespec ts;
-    ts.tv_sec = (time_t)(ms / 1000);
-    ts.tv_nsec = (long)((ms - ts.tv_sec * 1000.0) * 1e6);
-    while (nanosleep(&ts, &ts) && errno == EINTR && !srv_stop) {}
-}
 
 static uint64_t wall_us(void)
 {
@@ -221,11 +214,33 @@ typedef struct {
     unsigned cfg_version;
     /* counters, under cfg_lock */
     double fps, start_ms;
-    uint32_t dropped, frames;
+    uint32_t dropped;
     char state[160];
+    int quit;                   /* under cfg_lock: the main thread's word to the loop to stop */
     pthread_t thread;
-    int running;
 } srv;
+
+static int srv_quit(srv *s)
+{
+    int q;
+    pthread_mutex_lock(&s->cfg_lock);
+    q = s->quit;
+    pthread_mutex_unlock(&s->cfg_lock);
+    return q;
+}
+
+/* Sleeps ms in slices of at most 100 ms, and returns early when the loop is told to stop. */
+static void sleep_ms(srv *s, double ms)
+{
+    while (ms > 0 && !srv_quit(s)) {
+        double d = ms < 100 ? ms : 100;
+        struct timespec ts;
+        ts.tv_sec = 0;
+        ts.tv_nsec = (long)(d * 1e6);
+        nanosleep(&ts, NULL);
+        ms -= d;
+    }
+}
 
 static void srv_state(srv *s, const char *fmt, const char *arg)
 {
@@ -286,7 +301,7 @@ static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_fr
 }
 
 /* Copies this frame's results into the back half. */
-static int publish(srv *s, const ep_image *probe, const trk *t, srv_frame *b)
+static int publish(const ep_image *probe, const trk *t, srv_frame *b)
 {
     size_t npx = (size_t)probe->w * probe->h;
     if (b->probe.cap_px < npx) {
@@ -311,7 +326,6 @@ static int publish(srv *s, const ep_image *probe, const trk *t, srv_frame *b)
     }
     b->tree_len = 0;
     if (t->has_tree && ep_q2_write_frame(&t->tree, b->frame, b->time_us, grow_write, b) != EP_OK) return 1;
-    (void)s;
     return 0;
 }
 
@@ -325,9 +339,10 @@ static void *camera_loop(void *arg)
     double next = now_ms(), last = 0;
     int have_trk = 0;
     uint32_t frame = 0;
-    while (!srv_stop) {
+    while (!srv_quit(s)) {
         srv_frame *b = &s->fr[1 - s->front];
         double t0 = now_ms(), t2, interval;
+        uint64_t captured_us = wall_us(); /* the capture time the frame carries: when its burst began */
         pthread_mutex_lock(&s->cfg_lock);
         c = s->cfg;
         if (s->cfg_version != version) {
@@ -340,15 +355,15 @@ static void *camera_loop(void *arg)
         }
         pthread_mutex_unlock(&s->cfg_lock);
         interval = 1000 / c.fps;
-        if (!have_trk || capture(s, &c, (t0 - s->start_ms) / 1000, &probe, b)) { sleep_ms(200); continue; }
+        if (!have_trk || capture(s, &c, (t0 - s->start_ms) / 1000, &probe, b)) { sleep_ms(s, 200); continue; }
         t2 = now_ms();
-        if (trk_frame(&t, &probe)) { srv_state(s, "%s", "the sampler failed (see the server's log)"); sleep_ms(200); continue; }
+        if (trk_frame(&t, &probe)) { srv_state(s, "%s", "the sampler failed (see the server's log)"); sleep_ms(s, 200); continue; }
         b->ms_sample = now_ms() - t2;
         b->frame = frame;
-        b->time_us = wall_us();
+        b->time_us = captured_us;
         t.ls.frame = frame;
         t.ls.time_us = b->time_us;
-        if (publish(s, &probe, &t, b)) { srv_state(s, "%s", "out of memory"); sleep_ms(200); continue; }
+        if (publish(&probe, &t, b)) { srv_state(s, "%s", "out of memory"); sleep_ms(s, 200); continue; }
         b->ms_frame = now_ms() - t0;
         b->valid = 1;
         pthread_rwlock_wrlock(&s->lock);
@@ -356,7 +371,6 @@ static void *camera_loop(void *arg)
         pthread_rwlock_unlock(&s->lock);
         frame++;
         pthread_mutex_lock(&s->cfg_lock);
-        s->frames = frame;
         if (last > 0) s->fps = s->fps ? 0.8 * s->fps + 0.2 * (1000 / (t0 - last)) : 1000 / (t0 - last);
         snprintf(s->state, sizeof s->state, "running");
         pthread_mutex_unlock(&s->cfg_lock);
@@ -365,7 +379,7 @@ static void *camera_loop(void *arg)
         next += interval;
         {
             double w = next - now_ms();
-            if (w > 0) sleep_ms(w);
+            if (w > 0) sleep_ms(s, w);
             else {
                 uint32_t missed = (uint32_t)(-w / interval);
                 pthread_mutex_lock(&s->cfg_lock);
@@ -697,9 +711,12 @@ int cmd_serve(int argc, char **argv)
                 fcntl(fd, F_SETFL, O_NONBLOCK);
                 for (i = 0; i < SRV_MAX_CLIENTS && cs[i].fd >= 0; i++) {}
                 if (i == SRV_MAX_CLIENTS) { /* full: say so, and close */
-                    static const char busy[] = "HTTP/1.1 503 Service Unavailable\r\nContent-Length: 45\r\nConnection: close\r\n\r\n503 Service Unavailable: too many connections\n";
-                    ssize_t w = send(fd, busy, sizeof busy - 1, MSG_DONTWAIT);
-                    (void)w;
+                    uint8_t busy[512];
+                    ep_buf b = {busy, sizeof busy, 0};
+                    if (ep_http_error(503, "too many connections", 0, ep_buf_write, &b) == EP_OK) {
+                        ssize_t w = send(fd, busy, b.len, MSG_DONTWAIT);
+                        (void)w;
+                    }
                     close(fd);
                     continue;
                 }
@@ -736,7 +753,9 @@ int cmd_serve(int argc, char **argv)
     }
     printf("envprobe serve: stopping\n");
     fflush(stdout);
-    srv_stop = 1;
+    pthread_mutex_lock(&s.cfg_lock);
+    s.quit = 1;
+    pthread_mutex_unlock(&s.cfg_lock);
     pthread_join(s.thread, NULL);
     for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
     close(lfd);

@@ -90,6 +90,7 @@ static union {
     struct { ep_q2dnode pool[280]; ep_q2hent a[280], b[280]; ep_q2node tree[200]; } dyn;
     uint32_t hemigon[16 * 32 * 9 + 2 * 32]; /* ep_hemigon_work_words(16, EP_SPHERE) */
     ep_filter filter;
+    struct { uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64], out[2048], text[1024]; uint32_t px[16 * 4 * 3], back[16 * 4 * 3]; } http;
 } scratch;
 #define px_b scratch.px
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
@@ -1439,6 +1440,35 @@ static void test_live(void)
 #endif
 
 
+/* Strings joined into out (the MCU build keeps sprintf's and strtoul's state out of its RAM). */
+static size_t join(char *out, const char *a, const char *b, const char *c)
+{
+    size_t n = 0;
+    const char *parts[3];
+    unsigned k;
+    parts[0] = a; parts[1] = b; parts[2] = c;
+    for (k = 0; k < 3; k++) if (parts[k]) { size_t l = strlen(parts[k]); memcpy(out + n, parts[k], l); n += l; }
+    out[n] = 0;
+    return n;
+}
+
+static const char *dec(unsigned v, char *buf) /* v in decimal */
+{
+    char t[12];
+    int n = 0, i = 0;
+    do { t[n++] = (char)('0' + v % 10); v /= 10; } while (v);
+    while (n) buf[i++] = t[--n];
+    buf[i] = 0;
+    return buf;
+}
+
+static unsigned long undec(const char *p)
+{
+    unsigned long v = 0;
+    while (*p >= '0' && *p <= '9') v = v * 10 + (unsigned long)(*p++ - '0');
+    return v;
+}
+
 /* Every prefix of a good request is incomplete, and the whole is complete; every prefix of a
  * bad one from the byte that spoils it gives the same status. */
 static int http_prefixes(const char *req, ep_err want, uint16_t status)
@@ -1459,7 +1489,7 @@ static int http_prefixes(const char *req, ep_err want, uint16_t status)
 
 static void test_http(void)
 {
-    static uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64];
+    uint8_t *big = scratch.http.big; /* the HTTP tests need none of the others' scratch */
     TEST("HTTP: a GET with a query, keep-alive by default in 1.1, fields in place, every prefix incomplete") {
         const char *q = "GET /config?method=live&n=32 HTTP/1.1\r\nHost: dev\r\nUser-Agent: t\r\nAuthorization: Bearer  abc \r\n\r\n";
         ep_http_req r;
@@ -1532,19 +1562,19 @@ static void test_http(void)
         memset(big + 5, 'a', EP_MAX_REQUEST_LINE);
         CHECK_EQ(ep_http_parse(&r, big, EP_MAX_REQUEST_LINE + 5), EP_E_FORMAT);
         CHECK_EQ(r.status, 414);
-        n = (size_t)sprintf((char *)big, "GET / HTTP/1.1\r\nHost: x\r\n");
-        for (k = 0; k < EP_MAX_HEADERS; k++) n += (size_t)sprintf((char *)big + n, "X-%u: y\r\n", (unsigned)k);
+        n = join((char *)big, "GET / HTTP/1.1\r\nHost: x\r\n", NULL, NULL);
+        for (k = 0; k < EP_MAX_HEADERS; k++) { char d[12]; n += join((char *)big + n, "X-", dec((unsigned)k, d), ": y\r\n"); }
         memcpy(big + n, "\r\n", 2);
         CHECK_EQ(ep_http_parse(&r, big, n + 2), EP_E_FORMAT);
         CHECK_EQ(r.status, 431);
-        n = (size_t)sprintf((char *)big, "GET / HTTP/1.1\r\nHost: x\r\nX: ");
+        n = join((char *)big, "GET / HTTP/1.1\r\nHost: x\r\nX: ", NULL, NULL);
         memset(big + n, 'v', EP_MAX_HEADER_BYTES);
         CHECK_EQ(ep_http_parse(&r, big, EP_MAX_HEADER_BYTES + n), EP_E_FORMAT);
         CHECK_EQ(r.status, 431);
-        n = (size_t)sprintf((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: %u\r\n\r\n", EP_MAX_BODY + 1);
+        { char d[12]; n = join((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: ", dec(EP_MAX_BODY + 1, d), "\r\n\r\n"); }
         CHECK_EQ(ep_http_parse(&r, big, n), EP_E_FORMAT);
         CHECK_EQ(r.status, 413);
-        n = (size_t)sprintf((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: %u\r\n\r\n", EP_MAX_BODY);
+        { char d[12]; n = join((char *)big, "POST / HTTP/1.1\r\nHost: x\r\nContent-Length: ", dec(EP_MAX_BODY, d), "\r\n\r\n"); }
         memset(big + n, 'b', EP_MAX_BODY);
         CHECK_EQ(ep_http_parse(&r, big, n + EP_MAX_BODY - 1), EP_E_AGAIN);
         CHECK_EQ(ep_http_parse(&r, big, n + EP_MAX_BODY), EP_OK);
@@ -1565,8 +1595,8 @@ static void test_http(void)
         CHECK_EQ(ep_http_param((const uint8_t *)"x=%0a", 5, "x", v, sizeof v, &n), EP_E_FORMAT);
     }
     TEST("HTTP: the data endpoints: Content-Length equals the body, frame id in the headers and the body, HEAD, 404, 405, 503") {
-        static uint8_t out[60000], text[8192];
-        static uint32_t px[16 * 4 * 3];
+        uint8_t *out = scratch.http.out, *text = scratch.http.text;
+        uint32_t *px = scratch.http.px;
         ep_light l[2] = {{{0, 0, 1 << 30}, {100, 200, 300}}, {{1 << 30, 0, 0}, {5, 5, 5}}};
         ep_lightset ls;
         ep_image im;
@@ -1580,14 +1610,14 @@ static void test_http(void)
         for (i = 0; i < 16 * 4 * 3; i++) px[i] = 1000 + i;
         ep_image_init(&im, px, 64, 16, 4, EP_HEMISPHERE);
         memset(&f, 0, sizeof f);
-        f.lights = &ls; f.probe = &im; f.frame = 42; f.time_us = 1234567; f.text = text; f.text_cap = sizeof text;
+        f.lights = &ls; f.probe = &im; f.frame = 42; f.time_us = 1234567; f.text = text; f.text_cap = sizeof scratch.http.text;
         for (k = 0; k < 4; k++) {
             char req[64], *body;
             size_t hl;
             unsigned long cl = 0;
-            sprintf(req, "GET %s HTTP/1.1\r\nHost: x\r\n\r\n", paths[k]);
+            join(req, "GET ", paths[k], " HTTP/1.1\r\nHost: x\r\n\r\n");
             CHECK_EQ(ep_http_parse(&r, (const uint8_t *)req, strlen(req)), EP_OK);
-            b.buf = out; b.cap = sizeof out - 1; b.len = 0;
+            b.buf = out; b.cap = sizeof scratch.http.out - 1; b.len = 0;
             CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);
             out[b.len] = 0;
             body = strstr((char *)out, "\r\n\r\n");
@@ -1596,20 +1626,19 @@ static void test_http(void)
             hl = (size_t)(body + 4 - (char *)out);
             CHECK(strncmp((char *)out, "HTTP/1.1 200 OK\r\n", 17) == 0);
             CHECK(strstr((char *)out, "X-Frame-Id: 42\r\n") != NULL && strstr((char *)out, "X-Capture-Time-Us: 1234567\r\n") != NULL);
-            { const char *p = strstr((char *)out, "Content-Length: "); CHECK(p != NULL); if (p) cl = strtoul(p + 16, NULL, 10); }
+            { const char *p = strstr((char *)out, "Content-Length: "); CHECK(p != NULL); if (p) cl = undec(p + 16); }
             CHECK_EQ(cl, b.len - hl);
             if (k == 0) CHECK(strstr(body, "\"frame\":42,\"time_us\":1234567,") != NULL);
             if (k == 1) CHECK(strncmp(body + 4, "# frame 42 time_us 1234567\nx,y,z,r,g,b\n", 39) == 0);
             if (k == 2) { CHECK(!memcmp(body + 4, "EPL1\x2a\0\0\0", 8)); CHECK_EQ(b.len - hl, 24 + 2 * 24); }
             if (k == 3) {
                 ep_image back;
-                static uint32_t bpx[16 * 4 * 3];
-                ep_image_init(&back, bpx, 64, 1, 1, EP_SPHERE);
+                ep_image_init(&back, scratch.http.back, 64, 1, 1, EP_SPHERE);
                 CHECK(strstr(body, "FRAME=42\nTIME_US=1234567\n") != NULL);
                 CHECK_EQ(ep_hdr_read((const uint8_t *)body + 4, b.len - hl, &back, NULL), EP_OK);
                 CHECK(back.w == 16 && back.h == 4 && back.layout == EP_HEMISPHERE);
             }
-            sprintf(req, "HEAD %s HTTP/1.1\r\nHost: x\r\n\r\n", paths[k]);
+            join(req, "HEAD ", paths[k], " HTTP/1.1\r\nHost: x\r\n\r\n");
             CHECK_EQ(ep_http_parse(&r, (const uint8_t *)req, strlen(req)), EP_OK);
             b.len = 0;
             CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);

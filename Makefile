@@ -22,13 +22,13 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
-              port/sim/scene.c port/sim/camera.c port/sim/scenario.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/v4l2.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+              port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
+HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-serve check-fuzz check-arm check-mcu \
+.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -92,6 +92,10 @@ $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/l
 $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) -pthread -o $@ $(HOST_SRC) -lstb -lm
+V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/capture.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/camera.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) $(V4L2_SRC) -lstb -lm -o $@
 $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
@@ -143,6 +147,9 @@ check-stability: $(BUILD)/host/stability | deps-check
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 FUZZERS := hdr q2 calib http
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
+check-v4l2: $(BUILD)/host/v4l2 | deps-check
+	@mkdir -p $(LOGS)
+	@$(BUILD)/host/v4l2 > $(LOGS)/v4l2.log 2>&1; s=$$?; cat $(LOGS)/v4l2.log; exit $$s
 check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
 	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
@@ -166,10 +173,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf | deps-check
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-serve check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
+	    $(LOGS)/stability.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

@@ -69,5 +69,24 @@ i=0; while [ $i -lt 50 ] && kill -0 $PID 2>/dev/null; do sleep 0.1; i=$((i + 1))
 wait $PID 2>/dev/null; st=$?
 t "SIGTERM stops the server cleanly (exit 0, 'stopping' in its log)" '[ $st = 0 ] && grep -q stopping $OUT/server.log'
 kill -9 $PID 2>/dev/null
+
+# the server on the emulated V4L2 device: MJPEG frames, exposures that show two frames late,
+# EAGAIN now and then, and a device that vanishes after 45 frames and comes back
+"$BIN" serve --camera v4l2-emu:mjpeg:unplug=45 --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 > "$OUT/server-v4l2.log" 2>&1 &
+PID=$!
+i=0; URL=""
+while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server-v4l2.log" | head -n 1); i=$((i + 1)); done
+i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.json" 2>/dev/null)" != 200 ]; do sleep 0.2; i=$((i + 1)); done
+t "V4L2 (emulated, MJPEG): the server serves lights from the device" \
+  '[ -n "$URL" ] && c $URL/lights.json | grep -q "\"count\":6[0-9]," && c $URL/status.json | grep -q "\"kind\":\"v4l2\""'
+i=0; while [ $i -lt 240 ] && ! c $URL/status.json | tee -a $OUT/status-history | grep -q "\"reopens\":[1-9]"; do sleep 0.25; i=$((i + 1)); done
+c $URL/status.json > $OUT/status-v4l2.json
+t "V4L2: the device vanished ('device gone', then 'reopening ... next in' in /status.json) and was reopened" \
+  'grep -q "\"reopens\":[1-9]" $OUT/status-v4l2.json && grep -q "\"settle_skipped\":[1-9]" $OUT/status-v4l2.json && grep -q "device gone" $OUT/status-history && grep -q "reopening /dev/video-emu: attempt [0-9]* failed" $OUT/status-history'
+F0=$(grep -o '"frame":[0-9]*' $OUT/status-v4l2.json | head -n 1 | cut -d: -f2)
+i=0; F1=$F0; while [ $i -lt 60 ] && [ "$F1" = "$F0" ]; do sleep 0.5; F1=$(c $URL/status.json | grep -o '"frame":[0-9]*' | head -n 1 | cut -d: -f2); i=$((i + 1)); done
+t "V4L2: frames go on after the device came back (frame $F0 to $F1)" '[ -n "$F1" ] && [ "$F1" != "$F0" ]'
+kill -TERM $PID; wait $PID 2>/dev/null; st=$?
+t "V4L2: the server stops cleanly" '[ $st = 0 ]'
 echo "serve: $pass passed, $fail failed"
 [ $fail = 0 ]

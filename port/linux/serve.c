@@ -8,9 +8,12 @@
 #include "../sim/camera.h"
 #include "../sim/scene.h"
 #include "../sim/scenario.h"
+#include "../sim/v4l2_emu.h"
+#include "v4l2.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
+#include <linux/videodev2.h>
 #include <fcntl.h>
 #include <math.h>
 #include <netinet/in.h>
@@ -197,13 +200,22 @@ typedef struct {                /* one frame's results: a half of the double buf
 
 typedef struct {
     /* the camera */
-    int kind;                   /* 0 sim, 1 burst */
+    int kind;                   /* 0 sim, 1 burst, 2 V4L2 (a device, or the emulated one) */
     const char *what;           /* for the page and /status.json */
     const char *burst_dir;
     float *map;
     int mw, mh;
     sim_camera cam;
     unsigned pw, ph;
+    /* V4L2: the device, its calibration, and reopening it when it goes */
+    v4l2_cam v4l2;
+    const v4l2_sys *v4l2_sys;
+    char v4l2_path[128];
+    ep_calib cal;
+    int v4l2_up;
+    unsigned reopens, attempt;
+    double retry_at_ms;
+    unsigned st_skipped, st_retries, st_reopens; /* the V4L2 counters for /status.json, under cfg_lock */
     /* the double buffer: the loop fills fr[1 - front], then swaps under the write lock */
     pthread_rwlock_t lock;
     srv_frame fr[2];
@@ -215,7 +227,7 @@ typedef struct {
     /* counters, under cfg_lock */
     double fps, start_ms;
     uint32_t dropped;
-    char state[160];
+    char state[320];
     int quit;                   /* under cfg_lock: the main thread's word to the loop to stop */
     pthread_t thread;
 } srv;
@@ -274,6 +286,44 @@ static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_fr
         f->ms_fuse = now_ms() - t0;
         f->nexp = 0;
         return 0;
+    } else if (s->kind == 2) {
+        const double *times = c->nexp ? c->times : s->cam.times;
+        unsigned n = c->nexp ? c->nexp : s->cam.nexp, k;
+        uint8_t *frames[EP_MAX_FRAMES];
+        double got[EP_MAX_FRAMES];
+        int r = 0;
+        if (!s->v4l2_up) { /* gone: reopen, waiting 0.5, 1, 2 ... 8 s between attempts */
+            char msg[300];
+            if (now_ms() < s->retry_at_ms) { sleep_ms(s, 100); return 1; }
+            if (v4l2_open(&s->v4l2, s->v4l2_sys, s->v4l2_path, s->cam.w, s->cam.h)) {
+                double wait = 500.0 * (1u << (s->attempt < 4 ? s->attempt : 4));
+                s->attempt++;
+                s->retry_at_ms = now_ms() + wait;
+                snprintf(msg, sizeof msg, "reopening %.60s: attempt %u failed (%.150s), next in %.1f s", s->v4l2_path, s->attempt, s->v4l2.why, wait / 1000);
+                srv_state(s, "%s", msg);
+                return 1;
+            }
+            s->v4l2_up = 1; s->attempt = 0; s->reopens++;
+        }
+        for (k = 0; k < n; k++)
+            if (!(frames[k] = malloc(s->v4l2.stride * s->v4l2.h))) { while (k--) free(frames[k]); srv_state(s, "%s", "out of memory"); return 1; }
+        r = v4l2_burst(&s->v4l2, times, n, frames, got);
+        t1 = now_ms();
+        f->ms_capture = t1 - t0;
+        if (r == -2) { /* the device went away: say so, and reopen it from the next frame on */
+            char msg[300];
+            snprintf(msg, sizeof msg, "device gone (%.150s); reopening", s->v4l2.why);
+            v4l2_close(&s->v4l2);
+            s->v4l2_up = 0;
+            s->retry_at_ms = now_ms() + 500;
+            srv_state(s, "%s", msg);
+        } else if (r) srv_state(s, "%s", s->v4l2.why);
+        free(probe->px); probe->px = NULL;
+        if (!r) r = fuse_frames(&s->cal, s->v4l2.ep_format, frames, n, got, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
+        for (k = 0; k < n; k++) free(frames[k]);
+        f->ms_fuse = now_ms() - t1;
+        f->nexp = n;
+        return r != 0;
     } else {
         sim_camera cam = s->cam;
         uint8_t *frames[EP_MAX_FRAMES];
@@ -372,6 +422,8 @@ static void *camera_loop(void *arg)
         frame++;
         pthread_mutex_lock(&s->cfg_lock);
         if (last > 0) s->fps = s->fps ? 0.8 * s->fps + 0.2 * (1000 / (t0 - last)) : 1000 / (t0 - last);
+        s->st_skipped = s->v4l2.skipped; s->st_retries = s->v4l2.retries;
+        s->st_reopens = s->reopens > 0 ? s->reopens - 1 : 0; /* the first open is not a reopen */
         snprintf(s->state, sizeof s->state, "running");
         pthread_mutex_unlock(&s->cfg_lock);
         last = t0;
@@ -447,18 +499,20 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
     srv_cfg c;
     double fps, up;
     uint32_t dropped;
-    char state[160];
+    unsigned skipped, retries, reopens;
+    char state[320];
     pthread_mutex_lock(&s->cfg_lock);
     c = s->cfg; fps = s->fps; dropped = s->dropped;
+    skipped = s->st_skipped; retries = s->st_retries; reopens = s->st_reopens;
     memcpy(state, s->state, sizeof state);
     up = (now_ms() - s->start_ms) / 1000;
     pthread_mutex_unlock(&s->cfg_lock);
     snprintf(out, cap,
              "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
-             "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
+             "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
              "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u]}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
-             s->kind ? "burst" : "sim", s->what, state, f->nexp, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
+             s->kind == 2 ? "v4l2" : s->kind ? "burst" : "sim", s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
              s->pw, s->ph);
 }
 
@@ -566,6 +620,37 @@ static int parse_listen(const char *s, struct sockaddr_in *a)
     return inet_pton(AF_INET, host, &a->sin_addr) == 1;
 }
 
+/* The simulated camera's scene: a map (or the built-in room) and a scenario (or the room's
+ * flashlight), seen by a 320x240 sensor, auto-bracketed. 0, or 1 after saying why. */
+static int sim_scene(srv *sv, const char *file, const char *scen, char *what, size_t cap)
+{
+    if (*file) { if (!(sv->map = load_map(file, 0, &sv->mw, &sv->mh))) return 1; }
+    else { sv->mw = 512; sv->mh = 256; if (!(sv->map = scene_room(sv->mw, sv->mh))) return fail("out of memory"); }
+    if (scen) {
+        static scn sc;
+        int id = scn_find(scen);
+        if (id < 0) { free(sv->map); sv->map = NULL; return fail("--camera sim:FILE:SCENARIO: the scenario is flashlight, swing, onoff, local, flicker or noise, not '%s'", scen); }
+        scn_setup(&sc, id, sv->map, sv->mw, sv->mh);
+        sv->cam = sc.cam;
+        snprintf(what, cap, "the simulated camera on %s: %s", file, sc.what);
+    } else {
+        sim_default(&sv->cam);
+        sv->cam.fps = 10;
+        /* the built-in room's flashlight, carried round at 60° from the zenith, a turn in 12 s */
+        sv->cam.nsrc = 1;
+        memset(&sv->cam.src[0], 0, sizeof sv->cam.src[0]);
+        sv->cam.src[0].theta_deg = 60; sv->cam.src[0].radius_deg = 4;
+        sv->cam.src[0].rgb[0] = 900; sv->cam.src[0].rgb[1] = 850; sv->cam.src[0].rgb[2] = 700;
+        sv->cam.src[0].kind = SIM_MOVE; sv->cam.src[0].rate_hz = 1 / 12.0;
+        snprintf(what, cap, "the simulated camera on %s, with a flashlight carried round it", *file ? file : "the built-in room (a window with sky, two ceiling lamps)");
+    }
+    /* a 320x240 sensor: the host's simulator renders it four times faster than 640x480, and
+       it still gives the 1° probe about 1.3 sensor pixels a degree */
+    sv->cam.w /= 2; sv->cam.h /= 2; sv->cam.cx = (sv->cam.cx + 0.5) / 2 - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) / 2 - 0.5; sv->cam.f /= 2;
+    sim_auto_bracket(&sv->cam, sv->map, sv->mw, sv->mh);
+    return 0;
+}
+
 static const char serve_usage[] =
     "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--method M] [-n N|auto] [--fps F] [--probe WxH]";
 
@@ -574,7 +659,7 @@ int cmd_serve(int argc, char **argv)
     static srv s;
     static conn cs[SRV_MAX_CLIENTS];
     struct pollfd pfd[SRV_MAX_CLIENTS + 1];
-    const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL;
+    const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL, *calib = NULL;
     struct sockaddr_in addr;
     socklen_t alen = sizeof addr;
     struct sigaction sa;
@@ -588,6 +673,7 @@ int cmd_serve(int argc, char **argv)
         const char *bad = NULL;
         if (!strcmp(argv[i], "--camera") && i + 1 < argc) camera = argv[++i];
         else if (!strcmp(argv[i], "--listen") && i + 1 < argc) listen_at = argv[++i];
+        else if (!strcmp(argv[i], "--calib") && i + 1 < argc) calib = argv[++i];
         else if (!strcmp(argv[i], "--token") && i + 1 < argc) { token = argv[++i]; if (!*token) return fail("--token is empty"); }
         else if (!strcmp(argv[i], "--method") && i + 1 < argc) bad = cfg_set(&s.cfg, "method", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
@@ -619,33 +705,71 @@ int cmd_serve(int argc, char **argv)
             memcpy(file, spec, fl); file[fl] = 0;
             scen = c2 ? c2 + 1 : NULL;
         }
-        if (*file) { if (!(s.map = load_map(file, 0, &s.mw, &s.mh))) return 1; }
-        else { s.mw = 512; s.mh = 256; if (!(s.map = scene_room(s.mw, s.mh))) return fail("out of memory"); }
-        if (scen) {
-            static scn sc;
-            int id = scn_find(scen);
-            if (id < 0) { free(s.map); return fail("--camera sim:FILE:SCENARIO: the scenario is flashlight, swing, onoff, local, flicker or noise, not '%s'", scen); }
-            scn_setup(&sc, id, s.map, s.mw, s.mh);
-            s.cam = sc.cam;
-            snprintf(what, sizeof what, "the simulated camera on %s: %s", file, sc.what);
+        if (sim_scene(&s, file, scen, what, sizeof what)) return 1;
+    } else if (!strncmp(camera, "v4l2:", 5) || !strncmp(camera, "v4l2-emu", 8)) {
+        int emulated = camera[4] == '-';
+        s.kind = 2;
+        if (emulated) { /* the emulated device: the simulated camera behind the V4L2 protocol */
+            v4l2_emu_cfg ec;
+            const char *p = camera + 8;
+            char text[16384];
+            unsigned line;
+            const char *why;
+            memset(&ec, 0, sizeof ec);
+            ec.fourcc = V4L2_PIX_FMT_YUYV; ec.latency = 2; ec.eagain_every = 7;
+            while (*p == ':') {
+                p++;
+                if (!strncmp(p, "yuyv", 4)) { ec.fourcc = V4L2_PIX_FMT_YUYV; p += 4; }
+                else if (!strncmp(p, "uyvy", 4)) { ec.fourcc = V4L2_PIX_FMT_UYVY; p += 4; }
+                else if (!strncmp(p, "rgb24", 5)) { ec.fourcc = V4L2_PIX_FMT_RGB24; p += 5; }
+                else if (!strncmp(p, "mjpeg", 5)) { ec.fourcc = V4L2_PIX_FMT_MJPEG; p += 5; }
+                else if (!strncmp(p, "noexposure", 10)) { ec.no_exposure = 1; p += 10; }
+                else if (!strncmp(p, "unplug=", 7)) { ec.unplug_after = (unsigned)strtoul(p + 7, (char **)&p, 10); ec.unplug_opens = 3; }
+                else return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
+            }
+            if (*p) return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
+            if (sim_scene(&s, "", NULL, what, sizeof what)) return 1;
+            { /* the bracket in the device's range (100 µs steps, at most 1 s): the longest 0.5 s, the gain to match */
+                double k = 0.5 / s.cam.times[0];
+                unsigned j;
+                for (j = 0; j < s.cam.nexp; j++) s.cam.times[j] *= k;
+                s.cam.gain /= k;
+            }
+            ec.cam = s.cam; ec.map = s.map; ec.mw = s.mw; ec.mh = s.mh;
+            v4l2_emu_setup(&ec);
+            s.v4l2_sys = &v4l2_emu_sys;
+            snprintf(s.v4l2_path, sizeof s.v4l2_path, "%s", V4L2_EMU_PATH);
+            if (!sim_calib_text(&s.cam, text, sizeof text, 1) || ep_calib_parse(&s.cal, text, strlen(text), 0, &line, &why) != EP_OK)
+                return fail("the emulated camera's calibration does not parse");
+            snprintf(what, sizeof what, "an emulated V4L2 device (%s) rendering the built-in room with its flashlight", camera[8] ? camera + 9 : "yuyv");
         } else {
-            sim_default(&s.cam);
-            s.cam.fps = 10;
-            /* the built-in room's flashlight, carried round at 60° from the zenith, a turn in 12 s */
-            s.cam.nsrc = 1;
-            memset(&s.cam.src[0], 0, sizeof s.cam.src[0]);
-            s.cam.src[0].theta_deg = 60; s.cam.src[0].radius_deg = 4;
-            s.cam.src[0].rgb[0] = 900; s.cam.src[0].rgb[1] = 850; s.cam.src[0].rgb[2] = 700;
-            s.cam.src[0].kind = SIM_MOVE; s.cam.src[0].rate_hz = 1 / 12.0;
-            snprintf(what, sizeof what, "the simulated camera on %s, with a flashlight carried round it", *file ? file : "the built-in room (a window with sky, two ceiling lamps)");
+            s.v4l2_sys = &v4l2_kernel;
+            snprintf(s.v4l2_path, sizeof s.v4l2_path, "%s", camera + 5);
+            /* until configured: three exposures 8x apart, 11 stops with an 8-bit sensor's 8 */
+            s.cam.nexp = 3; s.cam.times[0] = 1 / 30.0; s.cam.times[1] = 1 / 240.0; s.cam.times[2] = 1 / 1920.0;
+            if (!calib) return fail("--camera v4l2: needs --calib FILE, the lens and response of the camera (see envprobe fuse and calibrate-response)");
+            {
+                size_t len;
+                uint8_t *text = slurp(calib, &len);
+                unsigned line;
+                const char *why;
+                if (!text) return fail("%s: %s", calib, strerror(errno));
+                if (ep_calib_parse(&s.cal, (const char *)text, len, 0, &line, &why) != EP_OK) { free(text); return fail("%s:%u: %s", calib, line, why); }
+                free(text);
+            }
+            snprintf(what, sizeof what, "the V4L2 camera %s", s.v4l2_path);
         }
-        /* a 320x240 sensor: the host's simulator renders it four times faster than 640x480, and
-           it still gives the 1° probe about 1.3 sensor pixels a degree */
-        s.cam.w /= 2; s.cam.h /= 2; s.cam.cx = (s.cam.cx + 0.5) / 2 - 0.5; s.cam.cy = (s.cam.cy + 0.5) / 2 - 0.5; s.cam.f /= 2;
-        sim_auto_bracket(&s.cam, s.map, s.mw, s.mh);
-    } else if (!strncmp(camera, "v4l2:", 5)) {
-        return fail("--camera v4l2: this build has no V4L2 capture yet (the V4L2 port is its own issue); use sim or burst:DIR");
-    } else return fail("--camera is sim[:FILE.hdr[:SCENARIO]], burst:DIR or v4l2:/dev/videoN, not '%s'", camera);
+        if (v4l2_open(&s.v4l2, s.v4l2_sys, s.v4l2_path, s.cal.lens.w ? s.cal.lens.w : 640, s.cal.lens.h ? s.cal.lens.h : 480)) {
+            free(s.map);
+            return fail("%s", s.v4l2.why);
+        }
+        s.v4l2_up = 1; s.reopens = 1;
+        if (s.v4l2.w != s.cal.lens.w || s.v4l2.h != s.cal.lens.h) {
+            unsigned w = s.v4l2.w, h = s.v4l2.h;
+            v4l2_close(&s.v4l2); free(s.map);
+            return fail("%s gives %ux%u frames, the calibration is for %ux%u", s.v4l2_path, w, h, (unsigned)s.cal.lens.w, (unsigned)s.cal.lens.h);
+        }
+    } else return fail("--camera is sim[:FILE.hdr[:SCENARIO]], burst:DIR, v4l2:/dev/videoN (with --calib FILE) or v4l2-emu[:FORMAT], not '%s'", camera);
     s.what = what;
     /* the socket */
     if ((lfd = socket(AF_INET, SOCK_STREAM, 0)) < 0) { free(s.map); return fail("socket: %s", strerror(errno)); }
@@ -760,6 +884,7 @@ int cmd_serve(int argc, char **argv)
     for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
     close(lfd);
     for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
+    if (s.kind == 2 && s.v4l2_up) v4l2_close(&s.v4l2);
     free(s.map);
     pthread_rwlock_destroy(&s.lock);
     pthread_mutex_destroy(&s.cfg_lock);

@@ -156,7 +156,7 @@ static void sensor_grid(const sim_camera *c, const float *map, int mw, int mh, d
 /* Irradiance-like sensor exposure of every pixel: the mean over 4 x 4 points in the pixel, or
  * over 16 x 16 where those points differ by more than 4x (a sun's rim or a hard edge, where
  * the map's texels are squares that 16 points would cover only to within 1/32 of a pixel). */
-static float *sensor_radiance(const sim_camera *c, const float *map, int mw, int mh, double t)
+float *sim_sensor_radiance(const sim_camera *c, const float *map, int mw, int mh, double t)
 {
     float *e = calloc((size_t)c->w * c->h * 3, sizeof *e);
     double rho90 = lens_rho(c, SIM_PI / 2);
@@ -191,7 +191,7 @@ static double sensor_quantile(const sim_camera *c, const float *e, double p)
 
 void sim_auto_gain(sim_camera *c, const float *map, int mw, int mh, double quantile)
 {
-    float *e = sensor_radiance(c, map, mw, mh, 0);
+    float *e = sim_sensor_radiance(c, map, mw, mh, 0);
     double tmin = c->times[0], peak;
     unsigned k;
     if (!e) { c->gain = 1; return; }
@@ -203,7 +203,7 @@ void sim_auto_gain(sim_camera *c, const float *map, int mw, int mh, double quant
 
 void sim_auto_bracket(sim_camera *c, const float *map, int mw, int mh)
 {
-    float *e = sensor_radiance(c, map, mw, mh, 0);
+    float *e = sim_sensor_radiance(c, map, mw, mh, 0);
     double peak, dark;
     unsigned k;
     if (!e) { c->gain = 1; return; }
@@ -230,7 +230,7 @@ void sim_truth_sensor(const sim_camera *c, const float *map, int mw, int mh, dou
     int u, v, i, j, ch;
     double rot = c->rot_deg * SIM_PI / 180;
     flat.vig[0] = flat.vig[1] = 0; /* the radiance itself, before the lens darkens it */
-    e = sensor_radiance(&flat, map, mw, mh, t);
+    e = sim_sensor_radiance(&flat, map, mw, mh, t);
     if (!e) return;
     for (v = 0; v < ph; v++) {
         double rho[4];
@@ -280,11 +280,17 @@ static int clampi(long v, int hi) { return v < 0 ? 0 : v > hi ? hi : (int)v; }
 
 void sim_burst(const sim_camera *c, const float *map, int mw, int mh, double t, uint8_t *const *frames)
 {
-    float *e = sensor_radiance(c, map, mw, mh, t);
+    float *e = sim_sensor_radiance(c, map, mw, mh, t);
+    if (!e) return;
+    sim_expose(c, e, t, frames);
+    free(e);
+}
+
+void sim_expose(const sim_camera *c, const float *e, double t, uint8_t *const *frames)
+{
     size_t stride = sim_stride(c);
     int zmax = (1 << c->bits) - 1;
     unsigned k;
-    if (!e) return;
     for (k = 0; k < c->nexp; k++) {
         uint64_t rng = 0x9E3779B97F4A7C15ull * (c->seed * 16 + k + 1) + (uint64_t)(t * 1000);
         int x, y;
@@ -330,7 +336,6 @@ void sim_burst(const sim_camera *c, const float *map, int mw, int mh, double t, 
             }
         }
     }
-    free(e);
 }
 
 void sim_truth(const sim_camera *c, const float *map, int mw, int mh, double t, int pw, int ph, float *out)

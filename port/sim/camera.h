@@ -67,6 +67,10 @@ void sim_radiance(const sim_camera *cam, const float *map, int mw, int mh, const
  * per row from sim_stride). */
 size_t sim_stride(const sim_camera *cam);
 void sim_burst(const sim_camera *cam, const float *map, int mw, int mh, double t, uint8_t *const *frames);
+/* The two halves of sim_burst: the radiance each sensor pixel sees at time t (w·h·3 floats,
+ * malloc'ed; NULL without memory), and the burst's frames exposed from it (noise seeded by t). */
+float *sim_sensor_radiance(const sim_camera *cam, const float *map, int mw, int mh, double t);
+void sim_expose(const sim_camera *cam, const float *radiance, double t, uint8_t *const *frames);
 
 /* The ground-truth polar probe (pw x ph, float RGB, the map's units): each pixel the mean
  * radiance over its area, at time t; the map's part by the core's exact area-weighted

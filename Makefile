@@ -28,7 +28,7 @@ HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h p
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu \
+.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -112,6 +112,24 @@ $(BUILD)/mcu/unit.elf: $(UNIT_DEPS) $(BUILD)/gen/golden.h port/mcu/startup.c por
 	@mkdir -p $(BUILD)/mcu
 	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -DEP_NO_CAPTURE -DEP_SUITE='"unit-mcu"' -I$(BUILD)/gen $(MCU_LINK) \
 	    port/mcu/startup.c tests/unit.c envprobe.c -o $@
+# the microcontroller pipeline: a simulated 320x240 RGB565 burst embedded in flash, six
+# exposures 8x apart in whole microseconds (the built-in scene's sun is 2^20 times its sky)
+MCU_TIMES := 0.524288,0.065536,0.008192,0.001024,0.000128,0.000016
+$(BUILD)/gen/mcu/lens.txt: $(BUILD)/envprobe tests/mcu-lens.txt Makefile
+	@mkdir -p $(BUILD)/gen/mcu
+	@$(BUILD)/envprobe sim --lens tests/mcu-lens.txt --format rgb565 --times $(MCU_TIMES) -o $(BUILD)/gen/mcu > $(BUILD)/gen/mcu-sim.log 2>&1 || { cat $(BUILD)/gen/mcu-sim.log; exit 1; }
+$(BUILD)/gen/mcu_burst.h: $(BUILD)/gen/mcu/lens.txt tests/bin2c.sh
+	{ for k in 0 1 2 3 4 5; do sh tests/bin2c.sh $(BUILD)/gen/mcu/frame$$k.rgb565 mcu_frame$$k; done; \
+	  sh tests/bin2c.sh $(BUILD)/gen/mcu/lens.txt mcu_lens; sh tests/bin2c.sh $(BUILD)/gen/mcu/response.txt mcu_response; \
+	  echo 'static const unsigned char *const mcu_frames[6] = {mcu_frame0, mcu_frame1, mcu_frame2, mcu_frame3, mcu_frame4, mcu_frame5};'; \
+	  echo 'static const uint32_t mcu_times_us[6] = {524288, 65536, 8192, 1024, 128, 16};'; } > $@.tmp && mv $@.tmp $@
+MCU_PIPE := tests/mcu_pipeline.c port/mcu/camera.c envprobe.c
+$(BUILD)/mcu/pipeline.elf: $(MCU_PIPE) port/mcu/camera.h tests/check.h $(BUILD)/gen/mcu_burst.h port/mcu/startup.c port/mcu/mps2-an385.ld $(CORE)
+	@mkdir -p $(BUILD)/mcu
+	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -I$(BUILD)/gen $(MCU_LINK) port/mcu/startup.c $(MCU_PIPE) -o $@
+$(BUILD)/host/mcu_pipeline: $(MCU_PIPE) port/mcu/camera.h tests/check.h $(BUILD)/gen/mcu_burst.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128 -I$(BUILD)/gen $(MCU_PIPE) -o $@
 $(BUILD)/mcu/capture.elf: tests/mcu_capture.c tests/capture_stream.h tests/check.h $(CORE) $(BUILD)/gen/golden.h port/mcu/startup.c port/mcu/mps2-an385.ld
 	@mkdir -p $(BUILD)/mcu
 	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -I$(BUILD)/gen $(MCU_LINK) port/mcu/startup.c tests/mcu_capture.c envprobe.c -o $@
@@ -162,12 +180,38 @@ check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	    && echo "  fuzz $$t: $$(grep -c '' $(LOGS)/fuzz-$$t.log) log lines, no crash" \
 	    || { fails=$$((fails + 1)); tail -n 20 $(LOGS)/fuzz-$$t.log; echo "  fuzz $$t: CRASH (input saved in the working directory)"; }; \
 	done; echo "fuzz: $$(($(words $(FUZZERS)) - fails)) passed, $$fails failed" | tee $(LOGS)/fuzz.log; [ $$fails -eq 0 ]
-check-arm: $(BUILD)/arm/unit | deps-check
+# the N900-class build: the unit tests, the V4L2 port on the emulated device, and the server
+# with real clients (on a smaller simulated sensor and probe: qemu-arm runs the simulator slowly)
+check-arm: $(BUILD)/arm/unit $(BUILD)/arm/v4l2 $(BUILD)/arm/envprobe $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
-	@$(QEMU_ARM) $< > $(LOGS)/unit-arm.log 2>&1; s=$$?; cat $(LOGS)/unit-arm.log; exit $$s
-check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf | deps-check
+	@$(QEMU_ARM) $(BUILD)/arm/unit > $(LOGS)/unit-arm.log 2>&1; s=$$?; cat $(LOGS)/unit-arm.log; \
+	 $(QEMU_ARM) $(BUILD)/arm/v4l2 > $(LOGS)/v4l2-arm.log 2>&1; t=$$?; sed 's/^v4l2:/v4l2-arm:/' $(LOGS)/v4l2-arm.log > $(LOGS)/v4l2-arm.tmp; mv $(LOGS)/v4l2-arm.tmp $(LOGS)/v4l2-arm.log; cat $(LOGS)/v4l2-arm.log; \
+	 SERVE_ARGS="--sensor 160x120 --probe 180x45" sh tests/serve.sh "$(QEMU_ARM) $(BUILD)/arm/envprobe" $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve-arm \
+	   > $(LOGS)/serve-arm.log 2>&1; u=$$?; sed -i 's/^serve:/serve-arm:/' $(LOGS)/serve-arm.log; cat $(LOGS)/serve-arm.log; [ $$s -eq 0 ] && [ $$t -eq 0 ] && [ $$u -eq 0 ]
+ARM_HOST_SRC := $(HOST_SRC) tests/stb_impl.c
+$(BUILD)/arm/envprobe: $(ARM_HOST_SRC) $(HOST_HDR) | deps-check
+	@mkdir -p $(BUILD)/arm
+	$(ARM_CC) $(HOSTFLAGS) $(ARM_FLAGS) -pthread -o $@ $(ARM_HOST_SRC) -lm
+# a static binary to copy onto the N900 (or any armhf Linux) by itself
+$(BUILD)/arm/envprobe-static: $(ARM_HOST_SRC) $(HOST_HDR) | deps-check
+	@mkdir -p $(BUILD)/arm
+	$(ARM_CC) $(HOSTFLAGS) $(ARM_FLAGS) -static -pthread -o $@ $(ARM_HOST_SRC) -lm
+$(BUILD)/arm/v4l2: $(V4L2_SRC) tests/stb_impl.c tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h $(CORE) | deps-check
+	@mkdir -p $(BUILD)/arm
+	$(ARM_CC) $(HOSTFLAGS) $(ARM_FLAGS) $(V4L2_SRC) tests/stb_impl.c -lm -o $@
+n900: $(BUILD)/arm/envprobe-static
+check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.elf $(BUILD)/host/mcu_pipeline | deps-check
 	@mkdir -p $(LOGS)
-	@arm-none-eabi-size $^
+	@arm-none-eabi-size $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.elf
+	@$(MCU_CC) $(STRICT) -mcpu=cortex-m4 -mthumb -O2 -c port/mcu/template/board.c -o $(BUILD)/mcu/template-board.o && echo "the template board port compiles for Cortex-M4 (-pedantic -Werror)"
+	@$(BUILD)/host/mcu_pipeline > $(LOGS)/pipeline-host.out 2>&1; \
+	 timeout 600 $(QEMU_MCU) $(BUILD)/mcu/pipeline.elf > $(LOGS)/pipeline-mcu.out 2>&1; \
+	 { cat $(LOGS)/pipeline-mcu.out; \
+	   grep -v '^  RAM:' $(LOGS)/pipeline-host.out > $(LOGS)/pipeline-host.cmp; grep -v '^  RAM:' $(LOGS)/pipeline-mcu.out > $(LOGS)/pipeline-mcu.cmp; \
+	   if cmp -s $(LOGS)/pipeline-host.cmp $(LOGS)/pipeline-mcu.cmp; then echo "ok   the Cortex-M3's output is the host's, byte for byte ($$(wc -c < $(LOGS)/pipeline-mcu.cmp) bytes; the RAM line aside, as pointers differ)"; p=1; f=0; \
+	   else echo "FAIL the Cortex-M3's output differs from the host's:"; diff $(LOGS)/pipeline-host.cmp $(LOGS)/pipeline-mcu.cmp | head -n 20; p=0; f=1; fi; \
+	   grep -q '^mcu-pipeline: [0-9]* passed, 0 failed' $(LOGS)/pipeline-mcu.out && p=$$((p + 4)) || f=$$((f + 1)); \
+	   echo "mcu-pipeline: $$p passed, $$f failed"; } > $(LOGS)/mcu-pipeline.log; cat $(LOGS)/mcu-pipeline.log
 	@timeout 600 $(QEMU_MCU) $(BUILD)/mcu/unit.elf > $(LOGS)/unit-mcu.log 2>&1; s=$$?; cat $(LOGS)/unit-mcu.log; \
 	 timeout 600 $(QEMU_MCU) $(BUILD)/mcu/capture.elf > $(LOGS)/capture-mcu.log 2>&1; t=$$?; cat $(LOGS)/capture-mcu.log; [ $$s -eq 0 ] && [ $$t -eq 0 ]
 
@@ -176,7 +220,7 @@ check: deps-check
 	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log
+	    $(LOGS)/stability.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)
@@ -227,6 +271,10 @@ size: | deps-check
 	@arm-linux-gnueabihf-size $(BUILD)/size/ctx-n900.o | tail -n 1
 	@echo "microcontroller capture (320x240 RGB565 lines into 180x45), bss on Cortex-M3 (the target: 160 KiB = 163840):"
 	@arm-none-eabi-size $(BUILD)/size/ctx-mcu-capture.o | tail -n 1
+	@$(MAKE) --no-print-directory $(BUILD)/mcu/pipeline.elf > /dev/null
+	@echo "the whole microcontroller pipeline (tests/mcu_pipeline.c: 320x240 RGB565 lines, a 160x40 probe, HEALPix nside 8, 24 lights,"
+	@echo "the HTTP responder) on Cortex-M3: flash is text + data (921,600 bytes of it the six embedded test frames), RAM data + bss (the target 163840):"
+	@arm-none-eabi-size $(BUILD)/mcu/pipeline.elf | awk 'NR == 1 {print "  flash    RAM"} NR == 2 {print "  " $$1 + $$2 "  " $$2 + $$3}'
 
 clean:
 	rm -rf $(BUILD)

@@ -1,7 +1,9 @@
 #!/bin/sh
 # The device server (built with ASan and UBSan) with real clients: curl against every endpoint, the probe against the
 # lights of the same frame (serve_check, with stb_image), then many, slow and bad clients
-# (serve_clients), and a clean stop on SIGTERM. Usage: serve.sh ENVPROBE SERVE_CHECK SERVE_CLIENTS OUTDIR
+# (serve_clients), a clean stop on SIGTERM, and the server on the emulated V4L2 device.
+# Usage: serve.sh ENVPROBE SERVE_CHECK SERVE_CLIENTS OUTDIR; ENVPROBE may be a command with a
+# wrapper (qemu-arm ...), and SERVE_ARGS adds options to both servers (--sensor 160x120).
 set -u
 BIN=$1; CHECK=$2; CLIENTS=$3; OUT=$4
 mkdir -p "$OUT"; rm -f "$OUT"/*
@@ -11,7 +13,7 @@ bad()  { fail=$((fail + 1)); echo "FAIL $1"; }
 t()    { if eval "$2"; then ok "$1"; else bad "$1"; fi; }
 hdr()  { grep -i "^$1:" "$2" | head -n 1 | cut -d' ' -f2- | tr -d '\r'; }
 
-"$BIN" serve --listen 127.0.0.1:0 --method q2tree -n 64 --token s3cret --fps 4 > "$OUT/server.log" 2>&1 &
+$BIN serve --listen 127.0.0.1:0 --method q2tree -n 64 --token s3cret --fps 4 ${SERVE_ARGS:-} > "$OUT/server.log" 2>&1 &
 PID=$!
 i=0; URL=""
 while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server.log" | head -n 1); i=$((i + 1)); done
@@ -72,7 +74,7 @@ kill -9 $PID 2>/dev/null
 
 # the server on the emulated V4L2 device: MJPEG frames, exposures that show two frames late,
 # EAGAIN now and then, and a device that vanishes after 45 frames and comes back
-"$BIN" serve --camera v4l2-emu:mjpeg:unplug=45 --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 > "$OUT/server-v4l2.log" 2>&1 &
+$BIN serve --camera v4l2-emu:mjpeg:unplug=45 --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-} > "$OUT/server-v4l2.log" 2>&1 &
 PID=$!
 i=0; URL=""
 while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server-v4l2.log" | head -n 1); i=$((i + 1)); done

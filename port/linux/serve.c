@@ -207,6 +207,7 @@ typedef struct {
     int mw, mh;
     sim_camera cam;
     unsigned pw, ph;
+    unsigned sensor_w, sensor_h; /* the simulated sensor (320x240) */
     /* V4L2: the device, its calibration, and reopening it when it goes */
     v4l2_cam v4l2;
     const v4l2_sys *v4l2_sys;
@@ -644,15 +645,19 @@ static int sim_scene(srv *sv, const char *file, const char *scen, char *what, si
         sv->cam.src[0].kind = SIM_MOVE; sv->cam.src[0].rate_hz = 1 / 12.0;
         snprintf(what, cap, "the simulated camera on %s, with a flashlight carried round it", *file ? file : "the built-in room (a window with sky, two ceiling lamps)");
     }
-    /* a 320x240 sensor: the host's simulator renders it four times faster than 640x480, and
-       it still gives the 1° probe about 1.3 sensor pixels a degree */
-    sv->cam.w /= 2; sv->cam.h /= 2; sv->cam.cx = (sv->cam.cx + 0.5) / 2 - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) / 2 - 0.5; sv->cam.f /= 2;
+    /* the sensor scaled from the simulator's 640x480 (320x240 by default: rendered four times
+       faster, and still about 1.3 sensor pixels a degree for the 1° probe) */
+    {
+        double k = (double)sv->sensor_w / sv->cam.w;
+        sv->cam.w = (int)sv->sensor_w; sv->cam.h = (int)sv->sensor_h;
+        sv->cam.cx = (sv->cam.cx + 0.5) * k - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) * k - 0.5; sv->cam.f *= k;
+    }
     sim_auto_bracket(&sv->cam, sv->map, sv->mw, sv->mh);
     return 0;
 }
 
 static const char serve_usage[] =
-    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--method M] [-n N|auto] [--fps F] [--probe WxH]";
+    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
 
 int cmd_serve(int argc, char **argv)
 {
@@ -668,6 +673,7 @@ int cmd_serve(int argc, char **argv)
     memset(&s, 0, sizeof s);
     cfg_defaults(&s.cfg);
     s.pw = 360; s.ph = 90;
+    s.sensor_w = 320; s.sensor_h = 240;
     for (i = 0; i < argc; i++) {
         char why[320];
         const char *bad = NULL;
@@ -685,6 +691,12 @@ int cmd_serve(int argc, char **argv)
             if (sscanf(argv[++i], "%ux%u%c", &w, &h, &extra) != 2 || w < 8 || h < 2 || w > 720 || (size_t)w * h > EP_MAX_PROBE_PX)
                 return fail("--probe wants WxH, 8 to 720 wide and at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
             s.pw = w; s.ph = h;
+        } else if (!strcmp(argv[i], "--sensor") && i + 1 < argc) {
+            unsigned w, h;
+            char extra;
+            if (sscanf(argv[++i], "%ux%u%c", &w, &h, &extra) != 2 || w < 32 || w > 1280 || h * 4 != w * 3)
+                return fail("--sensor wants the simulated sensor as WxH, 4:3, 32 to 1280 wide (320x240), not '%s'", argv[i]);
+            s.sensor_w = w; s.sensor_h = h;
         } else return fail("serve: unknown option '%s'\nusage: envprobe %s", argv[i], serve_usage);
         if (bad) return fail("%s", bad);
     }

@@ -116,12 +116,14 @@ $(BUILD)/mcu/unit.elf: $(UNIT_DEPS) $(BUILD)/gen/golden.h port/mcu/startup.c por
 # exposures 8x apart in whole microseconds (the built-in scene's sun is 2^20 times its sky)
 MCU_TIMES := 0.524288,0.065536,0.008192,0.001024,0.000128,0.000016
 $(BUILD)/gen/mcu/lens.txt: $(BUILD)/envprobe tests/mcu-lens.txt Makefile
-	@mkdir -p $(BUILD)/gen/mcu
+	@mkdir -p $(BUILD)/gen/mcu $(BUILD)/gen/mcu-yuyv
 	@$(BUILD)/envprobe sim --lens tests/mcu-lens.txt --format rgb565 --times $(MCU_TIMES) -o $(BUILD)/gen/mcu > $(BUILD)/gen/mcu-sim.log 2>&1 || { cat $(BUILD)/gen/mcu-sim.log; exit 1; }
+	@$(BUILD)/envprobe sim --lens tests/mcu-lens.txt --format yuyv --times $(MCU_TIMES) -o $(BUILD)/gen/mcu-yuyv > $(BUILD)/gen/mcu-sim.log 2>&1 || { cat $(BUILD)/gen/mcu-sim.log; exit 1; }
 $(BUILD)/gen/mcu_burst.h: $(BUILD)/gen/mcu/lens.txt tests/bin2c.sh
-	{ for k in 0 1 2 3 4 5; do sh tests/bin2c.sh $(BUILD)/gen/mcu/frame$$k.rgb565 mcu_frame$$k; done; \
+	{ for k in 0 1 2 3 4 5; do sh tests/bin2c.sh $(BUILD)/gen/mcu/frame$$k.rgb565 mcu_frame$$k; sh tests/bin2c.sh $(BUILD)/gen/mcu-yuyv/frame$$k.yuyv mcu_yuyv$$k; done; \
 	  sh tests/bin2c.sh $(BUILD)/gen/mcu/lens.txt mcu_lens; sh tests/bin2c.sh $(BUILD)/gen/mcu/response.txt mcu_response; \
 	  echo 'static const unsigned char *const mcu_frames[6] = {mcu_frame0, mcu_frame1, mcu_frame2, mcu_frame3, mcu_frame4, mcu_frame5};'; \
+	  echo 'static const unsigned char *const mcu_yuyv[6] = {mcu_yuyv0, mcu_yuyv1, mcu_yuyv2, mcu_yuyv3, mcu_yuyv4, mcu_yuyv5};'; \
 	  echo 'static const uint32_t mcu_times_us[6] = {524288, 65536, 8192, 1024, 128, 16};'; } > $@.tmp && mv $@.tmp $@
 MCU_PIPE := tests/mcu_pipeline.c port/mcu/camera.c envprobe.c
 $(BUILD)/mcu/pipeline.elf: $(MCU_PIPE) port/mcu/camera.h tests/check.h $(BUILD)/gen/mcu_burst.h port/mcu/startup.c port/mcu/mps2-an385.ld $(CORE)
@@ -210,7 +212,8 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 	   grep -v '^  RAM:' $(LOGS)/pipeline-host.out > $(LOGS)/pipeline-host.cmp; grep -v '^  RAM:' $(LOGS)/pipeline-mcu.out > $(LOGS)/pipeline-mcu.cmp; \
 	   if cmp -s $(LOGS)/pipeline-host.cmp $(LOGS)/pipeline-mcu.cmp; then echo "ok   the Cortex-M3's output is the host's, byte for byte ($$(wc -c < $(LOGS)/pipeline-mcu.cmp) bytes; the RAM line aside, as pointers differ)"; p=1; f=0; \
 	   else echo "FAIL the Cortex-M3's output differs from the host's:"; diff $(LOGS)/pipeline-host.cmp $(LOGS)/pipeline-mcu.cmp | head -n 20; p=0; f=1; fi; \
-	   grep -q '^mcu-pipeline: [0-9]* passed, 0 failed' $(LOGS)/pipeline-mcu.out && p=$$((p + 4)) || f=$$((f + 1)); \
+	   n=$$(sed -n 's/^mcu-pipeline: \([0-9]*\) passed, 0 failed$$/\1/p' $(LOGS)/pipeline-mcu.out); \
+	   if [ -n "$$n" ]; then p=$$((p + n)); else f=$$((f + 1)); fi; \
 	   echo "mcu-pipeline: $$p passed, $$f failed"; } > $(LOGS)/mcu-pipeline.log; cat $(LOGS)/mcu-pipeline.log
 	@timeout 600 $(QEMU_MCU) $(BUILD)/mcu/unit.elf > $(LOGS)/unit-mcu.log 2>&1; s=$$?; cat $(LOGS)/unit-mcu.log; \
 	 timeout 600 $(QEMU_MCU) $(BUILD)/mcu/capture.elf > $(LOGS)/capture-mcu.log 2>&1; t=$$?; cat $(LOGS)/capture-mcu.log; [ $$s -eq 0 ] && [ $$t -eq 0 ]

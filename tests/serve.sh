@@ -60,6 +60,8 @@ while [ $i -lt 20 ] && [ $same = 0 ]; do
   i=$((i + 1))
 done
 t "the lights and the probe of one frame fetched (frame $(hdr x-frame-id $OUT/ha))" '[ $same = 1 ]'
+t "envprobe eval reads the served /lights.csv (its comment line) against the served /probe.hdr" \
+  '$BIN eval --hemisphere $OUT/same.hdr $OUT/same.csv > $OUT/eval.txt 2>&1 && grep -q "diffuse" $OUT/eval.txt'
 "$CHECK" $OUT/same.hdr $OUT/same.csv 64 $OUT/tree.bin "$(hdr x-frame-id $OUT/h5)" > $OUT/check.log 2>&1; s=$?; sed 's/^/  /' $OUT/check.log
 t "serve_check: stb_image loads /probe.hdr, the lights come again from it, /q2tree.bin carries its frame" '[ $s = 0 ]'
 c -H "Authorization: Bearer s3cret" -d "fps=4" $URL/config > /dev/null

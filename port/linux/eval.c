@@ -118,6 +118,7 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
 {
     size_t pos = 0, cap = 0, n = 0;
     long line = 0;
+    int header = 0;
     ev_light *l = NULL;
     *out = NULL;
     while (pos < len) {
@@ -132,8 +133,10 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
         buf[end - pos] = 0;
         if (end - pos && buf[end - pos - 1] == '\r') buf[end - pos - 1] = 0;
         pos = end + 1;
-        if (line == 1) {
-            if (strcmp(buf, "x,y,z,r,g,b") != 0) { snprintf(err, errlen, "line 1: expected the header x,y,z,r,g,b"); return -1; }
+        if (buf[0] == '#') continue; /* a comment, as the device's "# frame F time_us T" */
+        if (!header) {
+            if (strcmp(buf, "x,y,z,r,g,b") != 0) { snprintf(err, errlen, "line %ld: expected the header x,y,z,r,g,b", line); free(l); return -1; }
+            header = 1;
             continue;
         }
         if (!buf[0]) continue;

@@ -28,7 +28,8 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
 /* Converts a core light set to doubles; returns the count. */
 size_t ev_from_lightset(const ep_lightset *ls, ev_light *out);
 
-/* Parses CSV lights ("x,y,z,r,g,b" header, then six numbers a line). Returns the count,
+/* Parses CSV lights ("x,y,z,r,g,b" header, then six numbers a line; lines starting with '#'
+ * are comments, as the device's "# frame F time_us T"). Returns the count,
  * or -1 with a message in err (line number and reason). *out is malloc'ed. */
 long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_t errlen);
 #endif

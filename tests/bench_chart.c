@@ -5,7 +5,11 @@
  *   bench_chart OUTDIR MAP.hdr...
  * A frame here is what a device does once a probe is ready: Pharr builds its CDFs and draws;
  * Hemigon splats the map into its 64² cells a square, builds their CDFs and draws (no filters);
- * the Q2-Tree resamples onto HEALPix (nside 64), builds its tree and places its lights. */
+ * the Q2-Tree resamples onto HEALPix (nside 64), builds its tree and places its lights; live
+ * resamples and updates its tree in place (the second frame of a still map: the re-evaluation
+ * a sequence pays, with no split to make); median cut (Debevec 2005, a float peer in
+ * tests/peers.h) builds its summed-area table and cuts. SH9 (nine spherical harmonics, also in
+ * peers.h) has no lights: its diffuse error is drawn as a level line. */
 #define _POSIX_C_SOURCE 200809L
 #include <math.h>
 #include <stdio.h>
@@ -14,14 +18,17 @@
 #include <time.h>
 #include "../envprobe.h"
 #include "../port/linux/eval.h"
+#include "peers.h"
 
 #define MAXMAPS 32
-#define NMETHODS 4
+#define NMETHODS 6
+#define LIVE 4      /* the live method, one update on a still map after a first */
+#define MEDIANCUT 5 /* the peer in tests/peers.h */
 #define NCOUNTS 7
 #define AUTO 0 /* the count that -n auto --tolerance 1% picks */
 
-static const char *const method_names[NMETHODS] = {"pharr", "hemigon", "q2tree-centre", "q2tree-centroid"};
-static const char *const colours[NMETHODS] = {"#d62728", "#ff7f0e", "#1f77b4", "#2ca02c"};
+static const char *const method_names[NMETHODS] = {"pharr", "hemigon", "q2tree-centre", "q2tree-centroid", "live", "median-cut (peer)"};
+static const char *const colours[NMETHODS] = {"#d62728", "#ff7f0e", "#1f77b4", "#2ca02c", "#9467bd", "#7f7f7f"};
 static const unsigned counts[NCOUNTS] = {16, 64, 200, 256, 1000, 10000, AUTO};
 
 typedef struct { double ms, diffuse, occluded, lights; int ok; } point;
@@ -48,6 +55,29 @@ static ep_err frame(const ep_image *im, int m, unsigned n, ep_lightset *ls, uint
         ep_hemigon g;
         e = ep_hemigon_build(&g, im, 64, pw, ep_hemigon_work_words(64, im->layout));
         return e == EP_OK ? ep_hemigon_sample(&g, n, ls) : e;
+    } else if (m == LIVE) {
+        static ep_live lv;
+        static ep_q2dnode *pool;
+        static ep_q2hent *lh, *mh;
+        static ep_q2node *lnodes;
+        static const ep_image *last_im;
+        static unsigned last_n;
+        static ep_hpx_map map;
+        ep_live_cfg cfg;
+        uint32_t cap;
+        ep_live_defaults(&cfg);
+        cap = ep_live_nodes(n, &cfg);
+        if (im != last_im || n != last_n) { /* a new sequence: its first frame, untimed by the caller's median */
+            free(pool); free(lh); free(mh); free(lnodes);
+            pool = malloc(cap * sizeof *pool); lh = malloc(cap * sizeof *lh); mh = malloc(cap * sizeof *mh); lnodes = malloc(cap * sizeof *lnodes);
+            if (!pool || !lh || !mh || !lnodes) return EP_E_SPACE;
+            if ((e = ep_live_init(&lv, pool, lh, mh, lnodes, cap, &cfg)) != EP_OK) return e;
+            if ((e = ep_hpx_map_build(&map, im, 6, hw, ep_hpx_map_words(6, im->w))) != EP_OK) return e;
+            if ((e = ep_live_update(&lv, &map, n, ls)) != EP_OK) return e;
+            last_im = im; last_n = n;
+        }
+        e = ep_hpx_map_build(&map, im, 6, hw, ep_hpx_map_words(6, im->w));
+        return e == EP_OK ? ep_live_update(&lv, &map, n, ls) : e;
     } else {
         ep_hpx_map map;
         ep_q2tree t = {0};
@@ -85,6 +115,8 @@ static double logpos(double v, double lo, double hi, double len)
     return p < len ? p : len;
 }
 
+static double sh_level = -1; /* SH9's median diffuse error, %: a level line on the diffuse panel */
+
 /* One panel: x time (ms), y error (%), each method a line through its counts, the front dashed. */
 static void panel(FILE *o, double x0, double y0, const char *title, point med[NMETHODS][NCOUNTS], int which)
 {
@@ -102,6 +134,11 @@ static void panel(FILE *o, double x0, double y0, const char *title, point med[NM
         fprintf(o, "<line x1='0' y1='%.1f' x2='%g' y2='%.1f' stroke='#ddd'/><text x='-4' y='%.1f' font-size='10' text-anchor='end'>%g%%</text>\n", y, W, y, y + 3, d);
     }
     fprintf(o, "<text x='%g' y='%g' font-size='11' text-anchor='middle'>one frame on this host, ms (median over maps)</text>\n", W / 2, H + 30);
+    if (!which && sh_level > 0) {
+        double y = H - logpos(sh_level, ylo, yhi, H);
+        fprintf(o, "<line x1='0' y1='%.1f' x2='%g' y2='%.1f' stroke='#8c564b' stroke-dasharray='2 4'/><text x='%g' y='%.1f' font-size='10' fill='#8c564b' text-anchor='end'>SH9 irradiance (9 numbers, no lights, no shadows): %.2f%%</text>\n",
+                y, W, y, W - 4, y - 4, sh_level);
+    }
     for (m = 0; m < NMETHODS; m++) {
         fprintf(o, "<polyline fill='none' stroke='%s' stroke-width='1.5' points='", colours[m]);
         for (k = 0; k < NCOUNTS - 1; k++)
@@ -144,6 +181,8 @@ int main(int argc, char **argv)
 {
     const char *out = argc > 1 ? argv[1] : "build/bench";
     static point res[MAXMAPS][NMETHODS][NCOUNTS];
+    static double sh_ms[MAXMAPS], sh_diffuse[MAXMAPS];
+    ep_live_cfg live_cfg;
     point med[NMETHODS][NCOUNTS];
     char names[MAXMAPS][64], path[1024];
     int nmaps = 0, m, k, i, a;
@@ -152,9 +191,10 @@ int main(int argc, char **argv)
     ep_q2node *nodes = malloc(sizeof *nodes * ncap);
     ep_q2auto *au = malloc(sizeof *au);
     ep_lightset ls;
-    ev_light *el = malloc(sizeof *el * 10002);
-    ls.light = malloc(sizeof *ls.light * 10002);
-    ls.cap = 10002;
+    ev_light *el = malloc(sizeof *el * 15020);
+    ls.light = malloc(sizeof *ls.light * 15020);
+    ls.cap = 15020; /* live's slack: half as many again */
+    ep_live_defaults(&live_cfg);
     if (argc < 3) { fprintf(stderr, "usage: bench_chart OUTDIR MAP.hdr...\n"); return 2; }
     snprintf(path, sizeof path, "%s/results.csv", out);
     if (!(csv = fopen(path, "w"))) { fprintf(stderr, "bench-chart: cannot write %s\n", path); return 1; }
@@ -177,18 +217,33 @@ int main(int argc, char **argv)
                 int runs = counts[k] >= 1000 || counts[k] == AUTO ? 3 : 7, r;
                 ev_result er;
                 p->ok = 0;
-                if (m <= 1 && counts[k] == AUTO) continue; /* the automatic count is the Q2-Tree's */
+                long nl = 0;
+                if ((m <= 1 || m >= LIVE) && counts[k] == AUTO) continue; /* the automatic count is the Q2-Tree's */
+                if (m == LIVE && ep_live_lights(counts[k], &live_cfg) > EP_FILTER_MAX_LIGHTS) continue; /* its smoother's limit */
+                if (m == LIVE) frame(&im, m, counts[k], &ls, pw, hw, nodes, ncap, au); /* the sequence's first frame */
                 for (r = 0; r < runs; r++) {
                     double t0 = now_ms();
-                    if (frame(&im, m, counts[k], &ls, pw, hw, nodes, ncap, au) != EP_OK) break;
+                    if (m == MEDIANCUT) { if ((nl = median_cut(&im, counts[k], el)) < 0) break; }
+                    else if (frame(&im, m, counts[k], &ls, pw, hw, nodes, ncap, au) != EP_OK) break;
                     t[r] = now_ms() - t0;
                 }
-                if (r < runs || ev_evaluate(&im, el, ev_from_lightset(&ls, el), &er) != 0) { fprintf(stderr, " [%s %u failed]", method_names[m], counts[k]); continue; }
-                p->ms = median(t, runs); p->diffuse = 100 * er.diffuse; p->occluded = 100 * er.occluded; p->lights = ls.count; p->ok = 1;
-                fprintf(csv, "%s,%s,%s%u,%u,%.4f,%.4f,%.4f,%.5f\n", name, method_names[m], counts[k] == AUTO ? "auto:" : "", counts[k] == AUTO ? 1u : counts[k],
-                        (unsigned)ls.count, p->ms, p->diffuse, p->occluded, 100 * er.power);
+                if (m != MEDIANCUT && r == runs) nl = (long)ev_from_lightset(&ls, el);
+                if (r < runs || ev_evaluate(&im, el, (size_t)nl, &er) != 0) { fprintf(stderr, " [%s %u failed]", method_names[m], counts[k]); continue; }
+                p->ms = median(t, runs); p->diffuse = 100 * er.diffuse; p->occluded = 100 * er.occluded; p->lights = (double)nl; p->ok = 1;
+                fprintf(csv, "%s,%s,%s%u,%ld,%.4f,%.4f,%.4f,%.5f\n", name, method_names[m], counts[k] == AUTO ? "auto:" : "", counts[k] == AUTO ? 1u : counts[k],
+                        nl, p->ms, p->diffuse, p->occluded, 100 * er.power);
                 fprintf(stderr, ".");
             }
+        { /* SH9: accuracy only (no lights to time against the others, nor to occlude) */
+            sh9 sh;
+            double t0 = now_ms(), d;
+            sh9_project(&im, &sh);
+            sh_ms[nmaps] = now_ms() - t0;
+            if (ev_diffuse_of(&im, sh9_irradiance, &sh, &d) == 0) {
+                sh_diffuse[nmaps] = 100 * d;
+                fprintf(csv, "%s,sh9,9 coefficients,0,%.4f,%.4f,,\n", name, sh_ms[nmaps], sh_diffuse[nmaps]);
+            }
+        }
         fprintf(stderr, "\n");
         free(pw); free(hw); free(im.px);
         nmaps++;
@@ -207,6 +262,12 @@ int main(int argc, char **argv)
             med[m][k].ms = median(v[0], n); med[m][k].diffuse = median(v[1], n); med[m][k].occluded = median(v[2], n); med[m][k].lights = median(v[3], n);
             printf("%-16s %7s %8.0f %10.3f %9.3f%% %9.3f%%\n", method_names[m], counts[k] == AUTO ? "auto 1%" : "", med[m][k].lights, med[m][k].ms, med[m][k].diffuse, med[m][k].occluded);
         }
+    {
+        double v[MAXMAPS], t[MAXMAPS];
+        for (i = 0; i < nmaps; i++) { v[i] = sh_diffuse[i]; t[i] = sh_ms[i]; }
+        sh_level = median(v, nmaps);
+        printf("%-16s %7s %8s %10.3f %9.3f%% %10s\n", "sh9 (peer)", "", "9 coef", median(t, nmaps), sh_level, "-");
+    }
     snprintf(path, sizeof path, "%s/speed-accuracy.svg", out);
     if (!(svg = fopen(path, "w"))) { fprintf(stderr, "bench-chart: cannot write %s\n", path); return 1; }
     fprintf(svg, "<svg xmlns='http://www.w3.org/2000/svg' width='1000' height='470' font-family='sans-serif'>\n<rect width='1000' height='470' fill='#fff'/>\n");
@@ -215,7 +276,7 @@ int main(int argc, char **argv)
     panel(svg, 70, 70, "diffuse error", med, 0);
     panel(svg, 560, 70, "occluded error", med, 1);
     for (m = 0; m < NMETHODS; m++)
-        fprintf(svg, "<text x='%d' y='460' font-size='12' fill='%s'>&#9679; %s</text>\n", 220 + 150 * m, colours[m], method_names[m]);
+        fprintf(svg, "<text x='%d' y='460' font-size='12' fill='%s'>&#9679; %s</text>\n", 60 + 150 * m, colours[m], method_names[m]);
     fprintf(svg, "</svg>\n");
     fclose(svg);
     fflush(stdout);

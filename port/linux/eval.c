@@ -24,23 +24,16 @@ void ev_fibonacci(unsigned i, unsigned n, double d[3])
 
 static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
-int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out)
+/* The map's pixels as directions at their centres and luminance weights Y·dω (exact row solid
+ * angles), with the channel and luminance totals; malloc'ed. 0, or -1 without memory. */
+static int pixel_table(const ep_image *im, double (**dir_out)[3], double **y_out, double total[4])
 {
-    size_t w = im->w, h = im->h, np = w * h, i, k;
-    double tm = im->layout == EP_HEMISPHERE ? EV_PI / 2 : EV_PI, cap_cos = cos(30 * EV_PI / 180);
-    double (*dir)[3] = malloc(sizeof *dir * np), *y = malloc(sizeof *y * np);
-    double (*nrm)[3] = malloc(sizeof *nrm * EV_NORMALS), (*cap)[3] = malloc(sizeof *cap * EV_CAPS);
-    double *e_true = calloc(EV_NORMALS, sizeof *e_true), *e_cap = calloc((size_t)EV_NORMALS * EV_CAPS, sizeof *e_cap);
-    double total[4] = {0, 0, 0, 0}, lsum[4] = {0, 0, 0, 0};
-    double se = 0, me = 0, sec = 0, mec = 0;
-    unsigned j, c;
-    if (!dir || !y || !nrm || !cap || !e_true || !e_cap) {
-        free(dir); free(y); free(nrm); free(cap); free(e_true); free(e_cap);
-        return -1;
-    }
-    for (j = 0; j < EV_NORMALS; j++) ev_fibonacci(j, EV_NORMALS, nrm[j]);
-    for (j = 0; j < EV_CAPS; j++) ev_fibonacci(j, EV_CAPS, cap[j]);
-    /* pixel directions at centres, weights L dω with the exact row solid angle */
+    size_t w = im->w, h = im->h, i, k;
+    double tm = im->layout == EP_HEMISPHERE ? EV_PI / 2 : EV_PI;
+    double (*dir)[3] = malloc(sizeof *dir * w * h), *y = malloc(sizeof *y * w * h);
+    unsigned c;
+    if (!dir || !y) { free(dir); free(y); return -1; }
+    total[0] = total[1] = total[2] = total[3] = 0;
     for (i = 0; i < h; i++) {
         double t0 = tm * i / h, t1 = tm * (i + 1) / h, th = tm * (i + 0.5) / h;
         double domega = 2 * EV_PI / w * (cos(t0) - cos(t1));
@@ -53,6 +46,44 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
             total[3] += y[p];
         }
     }
+    *dir_out = dir; *y_out = y;
+    return 0;
+}
+
+int ev_diffuse_of(const ep_image *im, void (*irradiance)(void *ctx, const double n[3], double *e), void *ctx, double *diffuse)
+{
+    size_t np = (size_t)im->w * im->h, i;
+    double (*dir)[3], *y, total[4], se = 0, me = 0;
+    unsigned j;
+    if (pixel_table(im, &dir, &y, total)) return -1;
+    for (j = 0; j < EV_NORMALS; j++) {
+        double n[3], e = 0, el;
+        ev_fibonacci(j, EV_NORMALS, n);
+        for (i = 0; i < np; i++) { double d = dot(n, dir[i]); if (d > 0) e += d * y[i]; }
+        irradiance(ctx, n, &el);
+        se += (el - e) * (el - e);
+        me += e;
+    }
+    *diffuse = me > 0 ? sqrt(se / EV_NORMALS) / (me / EV_NORMALS) : 0;
+    free(dir); free(y);
+    return 0;
+}
+
+int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out)
+{
+    size_t np = (size_t)im->w * im->h, i, k;
+    double cap_cos = cos(30 * EV_PI / 180), (*dir)[3] = NULL, *y = NULL;
+    double (*nrm)[3] = malloc(sizeof *nrm * EV_NORMALS), (*cap)[3] = malloc(sizeof *cap * EV_CAPS);
+    double *e_true = calloc(EV_NORMALS, sizeof *e_true), *e_cap = calloc((size_t)EV_NORMALS * EV_CAPS, sizeof *e_cap);
+    double total[4], lsum[4] = {0, 0, 0, 0};
+    double se = 0, me = 0, sec = 0, mec = 0;
+    unsigned j, c;
+    if (!nrm || !cap || !e_true || !e_cap || pixel_table(im, &dir, &y, total)) {
+        free(nrm); free(cap); free(e_true); free(e_cap);
+        return -1;
+    }
+    for (j = 0; j < EV_NORMALS; j++) ev_fibonacci(j, EV_NORMALS, nrm[j]);
+    for (j = 0; j < EV_CAPS; j++) ev_fibonacci(j, EV_CAPS, cap[j]);
     /* exact irradiance for every normal, then subtract each cap's pixels */
     for (j = 0; j < EV_NORMALS; j++) {
         double e = 0;

@@ -25,6 +25,10 @@ double ev_px(const ep_image *im, size_t i, unsigned c);
 /* Evaluates n lights against the map. Returns 0, or -1 when memory runs out. */
 int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out);
 
+/* The diffuse error (as ev_evaluate's) of any irradiance function, e.g. spherical harmonics:
+ * irradiance(ctx, n, &e) gives the luminance irradiance at unit normal n. 0, or -1 without memory. */
+int ev_diffuse_of(const ep_image *im, void (*irradiance)(void *ctx, const double n[3], double *e), void *ctx, double *diffuse);
+
 /* Converts a core light set to doubles; returns the count. */
 size_t ev_from_lightset(const ep_lightset *ls, ev_light *out);
 

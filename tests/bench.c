@@ -1,7 +1,9 @@
 /* Benchmarks (host): wall-clock medians of repeated runs, and one stage at a time under
  * callgrind for instruction counts, which repeat exactly from run to run.
  *   bench FILE.hdr                        the timing table
- *   bench --stage NAME -n N --order K FILE.hdr   one run of one stage, collected by callgrind
+ *   bench --stage NAME -n N --order K [--size WxH] [--time] FILE.hdr   one run of one stage, collected by
+ *       callgrind (pharr, hemigon, q2tree: a whole sample generation; map, sat-tree, update, rebuild:
+ *       the Q2-Tree's parts); --size resamples the map first, --time adds the median of nine runs
  * Stages: map (resampling onto HEALPix and the prefix sums), sat-tree (prefix sums, tree and
  * lights, the paper's "sample generation"), update and rebuild (the next frame's tree and
  * lights, incrementally or from scratch, on its ready map), pharr (CDFs and samples). */
@@ -64,6 +66,15 @@ static void run_stage(ctx *c, const char *stage, unsigned order, uint32_t n)
     } else if (!strcmp(stage, "pharr")) {
         ep_pharr_build(&c->ph, &c->im, c->pwork, ep_pharr_work_words(c->im.w, c->im.h));
         ep_pharr_sample(&c->ph, n, &c->ls);
+    } else if (!strcmp(stage, "hemigon")) { /* one frame: its cells' CDFs and the samples (the filters are per sequence) */
+        ep_hemigon g;
+        ep_hemigon_build(&g, &c->im, 64, c->pwork, ep_hemigon_work_words(64, c->im.layout));
+        ep_hemigon_sample(&g, n, &c->ls);
+    } else if (!strcmp(stage, "q2tree")) { /* the whole of the Q2-Tree's sample generation from the probe: the map, the tree, the lights */
+        ep_q2tree t = {0};
+        ep_hpx_map_build(&c->m, &c->im, order, c->work, c->words);
+        ep_q2_build(&t, &c->m, n, c->nodes, ep_q2_nodes(n));
+        ep_q2_lights(&t, EP_PLACE_CENTROID, &c->ls);
     }
 }
 
@@ -95,6 +106,8 @@ int main(int argc, char **argv)
     const char *stage = NULL, *path = NULL;
     unsigned order = 6, i;
     uint32_t n = 200;
+    unsigned size_w = 0, size_h = 0; /* --size: the map resampled to this first (the probe-size series) */
+    int timed = 0;                   /* --time: after the measured run, the median of nine */
     ctx c;
     FILE *f;
     long len;
@@ -104,6 +117,10 @@ int main(int argc, char **argv)
         if (!strcmp(argv[i], "--stage") && i + 1 < (unsigned)argc) stage = argv[++i];
         else if (!strcmp(argv[i], "-n") && i + 1 < (unsigned)argc) n = (uint32_t)atol(argv[++i]);
         else if (!strcmp(argv[i], "--order") && i + 1 < (unsigned)argc) order = (unsigned)atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--time")) timed = 1;
+        else if (!strcmp(argv[i], "--size") && i + 1 < (unsigned)argc) {
+            if (sscanf(argv[++i], "%ux%u", &size_w, &size_h) != 2 || size_w < 8 || size_h < 4 || size_w > 4096 || size_h > 2048) { fprintf(stderr, "bench: --size WxH\n"); return 2; }
+        }
         else path = argv[i];
     }
     if (!path || !(f = fopen(path, "rb"))) { fprintf(stderr, "bench: need a readable FILE.hdr\n"); return 2; }
@@ -115,11 +132,22 @@ int main(int argc, char **argv)
     c.im.cap_px = (size_t)info.w * info.h;
     c.im.px = malloc(c.im.cap_px * 12);
     if (ep_hdr_read(buf, (size_t)len, &c.im, &info) != EP_OK) { fprintf(stderr, "bench: %s: not a Radiance file\n", path); return 2; }
+    if (size_w) { /* by the core's exact resampler, so every size holds the same light */
+        ep_image r;
+        r.px = malloc((size_t)size_w * size_h * 12);
+        if (!r.px || ep_image_init(&r, r.px, (size_t)size_w * size_h, (uint16_t)size_w, (uint16_t)size_h, c.im.layout) != EP_OK || ep_resample(&c.im, &r) != EP_OK) {
+            fprintf(stderr, "bench: cannot resample to %ux%u\n", size_w, size_h);
+            return 2;
+        }
+        free(c.im.px);
+        c.im = r;
+    }
     c.work = malloc(ep_hpx_map_words(7, c.im.w) * sizeof *c.work);
     c.perpix = malloc(ep_hpx_map_words(7, c.im.w) * sizeof *c.perpix);
     c.nodes = malloc(sizeof *c.nodes * ep_q2_nodes(65535));
     c.ls.light = malloc(sizeof *c.ls.light * 65536); c.ls.cap = 65536;
-    c.pwork = malloc(ep_pharr_work_words(c.im.w, c.im.h) * sizeof *c.pwork);
+    c.pwork = malloc((ep_pharr_work_words(c.im.w, c.im.h) > ep_hemigon_work_words(64, c.im.layout) ? ep_pharr_work_words(c.im.w, c.im.h)
+                                                                                          : ep_hemigon_work_words(64, c.im.layout)) * sizeof *c.pwork);
     c.pool = malloc(sizeof *c.pool * ep_q2dyn_nodes(65535));
     c.ha = malloc(sizeof *c.ha * ep_q2dyn_nodes(65535));
     c.hb = malloc(sizeof *c.hb * ep_q2dyn_nodes(65535));
@@ -138,6 +166,19 @@ int main(int argc, char **argv)
         run_stage(&c, stage, order, n);
         CALLGRIND_TOGGLE_COLLECT;
         printf("%s n=%u order=%u: %u lights\n", stage, (unsigned)n, order, (unsigned)c.ls.count);
+        if (timed) { /* then the host's median of nine runs, in ms */
+            double t[9];
+            unsigned r;
+            for (r = 0; r < 9; r++) {
+                double t0;
+                prepare(&c, stage, order, n);
+                t0 = now_ms();
+                run_stage(&c, stage, order, n);
+                t[r] = now_ms() - t0;
+            }
+            qsort(t, 9, sizeof *t, cmp_double);
+            printf("median_ms %.3f\n", t[4]);
+        }
         return 0;
     }
     {

@@ -40,6 +40,30 @@ for n in 200 1000 10000; do
   printf '%-10s %6s %7s %14s %16s\n' pharr - $n "$i" "$cyc"
   echo "pharr,-,$n,$i,$cyc," >> "$csv"
 done
+# The paper's Table 1: sample generation for 200, 1000 and 10000 samples, the three methods, three
+# probe sizes (the map resampled exactly), against the N900's milliseconds at 600 MHz
+echo "bench: the paper's Table 1 on this host: instructions (callgrind) and host ms, at three probe sizes"
+t1="$out/table1.csv"
+echo "method,size,lights,instructions,host_ms,n900_ms,n900_cycles,cycles_per_instruction" > "$t1"
+printf '%-8s %9s %6s %13s %9s %9s %8s\n' method size lights instructions "host ms" "N900 ms" "cyc/ins"
+for size in 128x64 256x128 512x256; do
+  for m in pharr hemigon q2tree; do
+    for n in 200 1000 10000; do
+      case $m.$n in
+        pharr.200) ms=10;; pharr.1000) ms=10;; pharr.10000) ms=80;;
+        hemigon.200) ms=150;; hemigon.1000) ms=150;; hemigon.10000) ms=170;;
+        q2tree.200) ms=30;; q2tree.1000) ms=50;; q2tree.10000) ms=430;;
+      esac
+      f="$out/cg.t1.$m.$size.$n"
+      valgrind --tool=callgrind --collect-atstart=no --callgrind-out-file="$f" "$bench" --stage $m -n $n --size $size "$map" >/dev/null 2>"$f.log"
+      i=$(awk '/^(summary|totals):/ {print $2; exit}' "$f")
+      h=$("$bench" --stage $m -n $n --size $size --time "$map" | awk '/^median_ms/ {print $2}')
+      r=$(awk -v c=$((ms * 600000)) -v i="$i" 'BEGIN {printf "%.1f", c / i}')
+      printf '%-8s %9s %6s %13s %9s %9s %8s\n' $m $size $n "$i" "$h" "$ms" "$r"
+      echo "$m,$size,$n,$i,$h,$ms,$((ms * 600000)),$r" >> "$t1"
+    done
+  done
+done
 echo "bench: wall-clock medians of 9 runs on this host (ms):"
 "$bench" "$map" | tee "$out/times.csv" | column -t -s,
-echo "bench: wrote $csv and $out/times.csv"
+echo "bench: wrote $csv, $t1 and $out/times.csv"

@@ -22,7 +22,7 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/v4l2.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
               port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
 HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
@@ -236,7 +236,7 @@ $(BUILD)/tools/bench: tests/bench.c $(CORE)
 $(BUILD)/tools/bench_capture: tests/bench_capture.c port/sim/camera.c port/sim/scene.c port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_capture.c port/sim/camera.c port/sim/scene.c envprobe.c -lm -o $@
-$(BUILD)/tools/bench_chart: tests/bench_chart.c port/linux/eval.c port/linux/eval.h $(CORE)
+$(BUILD)/tools/bench_chart: tests/bench_chart.c tests/peers.h port/linux/eval.c port/linux/eval.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_chart.c port/linux/eval.c envprobe.c -lm -o $@
 $(BUILD)/tools/bench_healpix: tests/bench_healpix.c $(CORE)
@@ -252,6 +252,7 @@ bench: $(BUILD)/tools/bench $(BUILD)/tools/bench_capture $(BUILD)/tools/bench_ch
 	@$(BUILD)/tools/bench_healpix | tee $(BUILD)/bench/healpix.csv | column -t -s,
 	@sh tests/bench.sh $(BUILD)/tools/bench $(BENCH_MAP) $(BUILD)/bench
 	@sh tests/bench_capture.sh $(BUILD)/tools/bench_capture $(BUILD)/envprobe $(BUILD)/bench $(wildcard $(HDRI)/city.hdr)
+	@sh tests/previews.sh $(BUILD)/envprobe $(BENCH_MAP) $(BUILD)/bench/previews
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
 fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%)

@@ -21,6 +21,8 @@ float *load_map(const char *path, int scene_w, int *w, int *h);
 /* A whole number in [lo, hi]. */
 int parse_count(const char *s, long lo, long hi, long *out);
 
+/* The preview (render.c). */
+int cmd_render(int argc, char **argv);
 /* The sequence commands (stability.c). */
 int cmd_track(int argc, char **argv);
 int cmd_stability(int argc, char **argv);

@@ -52,6 +52,11 @@ static const char usage[] =
     "                                Cameras: v4l2:/dev/videoN (needs --calib, the lens and response\n"
     "                                text), v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=N]\n"
     "                                (an emulated V4L2 device); --sensor sizes the simulated sensor\n"
+    "  render --lights L.csv [--hdr FILE] [--size WxH] [--samples N] [--reference-cache F] -o out.png\n"
+    "                                a preview: a sphere and a torus on a ground plane lit by the\n"
+    "                                lights with hard shadows, beside a Monte Carlo reference from\n"
+    "                                FILE's full map (the error between them printed; the cache F\n"
+    "                                keeps the reference for the next call on the same map)\n"
     "  track [--method M] [-n N] FILE.hdr...   (or --burst DIR...)\n"
     "                                lights frame after frame, keeping the method's temporal state:\n"
     "                                one JSON light set a line, with its frame number. Methods:\n"
@@ -467,6 +472,7 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
     if (!strcmp(cmd, "track")) return cmd_track(argc - 2, argv + 2);
     if (!strcmp(cmd, "serve")) return cmd_serve(argc - 2, argv + 2);
+    if (!strcmp(cmd, "render")) return cmd_render(argc - 2, argv + 2);
     if (!strcmp(cmd, "stability")) return cmd_stability(argc - 2, argv + 2);
     if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);
     if (!strcmp(cmd, "fuse")) return cmd_fuse(argc - 2, argv + 2);

@@ -28,7 +28,7 @@ HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h p
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu \
+.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -167,6 +167,9 @@ check-stability: $(BUILD)/host/stability | deps-check
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 FUZZERS := hdr q2 calib http
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
+check-render: $(BUILD)/envprobe | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/render.sh $(BUILD)/envprobe $(BUILD)/render > $(LOGS)/render.log 2>&1; s=$$?; cat $(LOGS)/render.log; exit $$s
 check-v4l2: $(BUILD)/host/v4l2 | deps-check
 	@mkdir -p $(LOGS)
 	@$(BUILD)/host/v4l2 > $(LOGS)/v4l2.log 2>&1; s=$$?; cat $(LOGS)/v4l2.log; exit $$s
@@ -220,10 +223,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-v4l2 check-serve check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

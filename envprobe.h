@@ -789,6 +789,9 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
 #ifndef EP_MAX_BODY
 #define EP_MAX_BODY 4096          /* a request body, e.g. a configuration form (413 beyond) */
 #endif
+#if EP_MAX_HEADER_BYTES > 65535
+#error "EP_MAX_HEADER_BYTES must fit ep_http_field's 16-bit lengths"
+#endif
 
 enum { EP_HTTP_GET = 0, EP_HTTP_HEAD, EP_HTTP_POST };
 
@@ -816,8 +819,8 @@ typedef struct {
 ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len);
 /* The value of the first field named name_lower (compared without case), or NULL. */
 const uint8_t *ep_http_field_value(const ep_http_req *r, const char *name_lower, size_t *len);
-/* Parameter name of a query or form body (a=1&b=2), %XX and + decoded into out[0..cap) with a
- * NUL. EP_E_EMPTY when absent, EP_E_FORMAT for a bad escape or a control byte, EP_E_SPACE. */
+/* The value of parameter name in a query or form body (a=1&b=2), %XX and + decoded into
+ * out[0..cap) with a NUL. EP_E_EMPTY when absent, EP_E_FORMAT for a bad escape or a control byte, EP_E_SPACE. */
 ep_err ep_http_param(const uint8_t *q, size_t qlen, const char *name, char *out, size_t cap, size_t *outlen);
 const char *ep_http_reason(uint16_t status);
 

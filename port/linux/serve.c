@@ -564,7 +564,7 @@ static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, uns
         ep_http_frame hf;
         ep_err e;
         size_t mark = c->out_len;
-        static uint8_t scratch[1024 * 160]; /* the text forms: up to 1024 lights; only the HTTP thread uses it */
+        static uint8_t scratch[1600 * 160]; /* the text forms: 1024 lights and live's slack; only the HTTP thread uses it */
         pthread_rwlock_rdlock(&s->lock);
         {
             const srv_frame *f = &s->fr[s->front];
@@ -622,7 +622,7 @@ static int parse_listen(const char *s, struct sockaddr_in *a)
 }
 
 /* The simulated camera's scene: a map (or the built-in room) and a scenario (or the room's
- * flashlight), seen by a 320x240 sensor, auto-bracketed. 0, or 1 after saying why. */
+ * flashlight), seen by the --sensor size (320x240), auto-bracketed. 0, or 1 after saying why. */
 static int sim_scene(srv *sv, const char *file, const char *scen, char *what, size_t cap)
 {
     if (*file) { if (!(sv->map = load_map(file, 0, &sv->mw, &sv->mh))) return 1; }

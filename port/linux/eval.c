@@ -69,21 +69,35 @@ int ev_diffuse_of(const ep_image *im, void (*irradiance)(void *ctx, const double
     return 0;
 }
 
+/* The map's truth, kept for the next call on the same map (make bench evaluates every method
+ * and count on one map): keyed by a hash of its size, layout, scale and every pixel. */
+static struct { uint64_t key; double total[4], e_true[EV_NORMALS], e_cap[EV_NORMALS * EV_CAPS]; int valid; } ev_truth;
+
+static uint64_t map_key(const ep_image *im)
+{
+    uint64_t h = 1469598103934665603ull;
+    size_t i, n = (size_t)im->w * im->h * 3;
+    h = (h ^ im->w) * 1099511628211ull; h = (h ^ im->h) * 1099511628211ull;
+    h = (h ^ im->layout) * 1099511628211ull; h = (h ^ (uint16_t)im->scale_log2) * 1099511628211ull;
+    for (i = 0; i < n; i++) h = (h ^ im->px[i]) * 1099511628211ull;
+    return h;
+}
+
 int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out)
 {
     size_t np = (size_t)im->w * im->h, i, k;
     double cap_cos = cos(30 * EV_PI / 180), (*dir)[3] = NULL, *y = NULL;
     double (*nrm)[3] = malloc(sizeof *nrm * EV_NORMALS), (*cap)[3] = malloc(sizeof *cap * EV_CAPS);
-    double *e_true = calloc(EV_NORMALS, sizeof *e_true), *e_cap = calloc((size_t)EV_NORMALS * EV_CAPS, sizeof *e_cap);
-    double total[4], lsum[4] = {0, 0, 0, 0};
+    double *e_true = ev_truth.e_true, *e_cap = ev_truth.e_cap, *total = ev_truth.total, lsum[4] = {0, 0, 0, 0};
     double se = 0, me = 0, sec = 0, mec = 0;
+    uint64_t key = map_key(im);
     unsigned j, c;
-    if (!nrm || !cap || !e_true || !e_cap || pixel_table(im, &dir, &y, total)) {
-        free(nrm); free(cap); free(e_true); free(e_cap);
-        return -1;
-    }
+    if (!nrm || !cap) { free(nrm); free(cap); return -1; }
     for (j = 0; j < EV_NORMALS; j++) ev_fibonacci(j, EV_NORMALS, nrm[j]);
     for (j = 0; j < EV_CAPS; j++) ev_fibonacci(j, EV_CAPS, cap[j]);
+    if (ev_truth.valid && ev_truth.key == key) goto lights;
+    ev_truth.valid = 0;
+    if (pixel_table(im, &dir, &y, total)) { free(nrm); free(cap); return -1; }
     /* exact irradiance for every normal, then subtract each cap's pixels */
     for (j = 0; j < EV_NORMALS; j++) {
         double e = 0;
@@ -101,6 +115,9 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
             }
         }
     }
+    free(dir); free(y);
+    ev_truth.key = key; ev_truth.valid = 1;
+lights:
     for (k = 0; k < n; k++) {
         double ly = lum(lights[k].rgb[0], lights[k].rgb[1], lights[k].rgb[2]);
         for (c = 0; c < 3; c++) lsum[c] += lights[k].rgb[c];
@@ -129,7 +146,7 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
     out->occluded = mec > 0 ? sqrt(sec / (EV_NORMALS * EV_CAPS)) / (mec / (EV_NORMALS * EV_CAPS)) : 0;
     out->power = total[3] > 0 ? lsum[3] / total[3] - 1 : 0;
     for (c = 0; c < 3; c++) out->power_rgb[c] = total[c] > 0 ? lsum[c] / total[c] - 1 : 0;
-    free(dir); free(y); free(nrm); free(cap); free(e_true); free(e_cap);
+    free(nrm); free(cap);
     return 0;
 }
 

@@ -1008,6 +1008,16 @@ static void twin_compare(const ep_lightset *ls, const twin_light *ref, unsigned 
 }
 #endif
 
+#ifdef EP_TEST_FLOAT
+/* A sampler's lights against its float twin, compared and printed (the tests hold the bounds). */
+static void twin_report(const ep_lightset *ls, const twin_light *ref, unsigned n, double total, double *worst_p, double *mean_a,
+                        double *worst_a, double *sum)
+{
+    twin_compare(ls, ref, n, worst_p, mean_a, worst_a, sum);
+    printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n", *worst_p, fabs(*sum / total - 1), *mean_a, *worst_a);
+}
+#endif
+
 static void test_pharr(void)
 {
     ep_image im;
@@ -1093,9 +1103,7 @@ static void test_pharr(void)
         ls.light = malloc(sizeof(ep_light) * n); ls.cap = n;
         CHECK_EQ(ep_pharr_sample(&ph, n, &ls), EP_OK);
         twin_pharr(&im, n, ref);
-        twin_compare(&ls, ref, n, &worst_p, &mean_a, &worst_a, &sum);
-        printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n",
-               worst_p, fabs(sum / total - 1), mean_a, worst_a);
+        twin_report(&ls, ref, n, total, &worst_p, &mean_a, &worst_a, &sum);
         CHECK(worst_p < 1e-5);
         CHECK(fabs(sum / total - 1) < 1e-6);
         CHECK(mean_a < 1e-4);
@@ -1216,8 +1224,7 @@ static void test_hemigon(void)
         ls.light = malloc(sizeof(ep_light) * n); ls.cap = n;
         CHECK_EQ(ep_hemigon_sample(&g, n, &ls), EP_OK);
         twin_hemigon(&im, 16, n, ref);
-        twin_compare(&ls, ref, n, &worst_p, &mean_a, &worst_a, &sum);
-        printf("  power: worst light %.2e, total %.2e; direction: mean %.2e, worst %.2e rad\n", worst_p, fabs(sum / total - 1), mean_a, worst_a);
+        twin_report(&ls, ref, n, total, &worst_p, &mean_a, &worst_a, &sum);
         CHECK(worst_p < 1e-5);
         CHECK(fabs(sum / total - 1) < 1e-5);
         CHECK(mean_a < 1e-4);

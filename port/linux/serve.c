@@ -208,11 +208,11 @@ typedef struct {
     sim_camera cam;
     unsigned pw, ph;
     unsigned sensor_w, sensor_h; /* the simulated sensor (320x240) */
-    /* V4L2: the device, its calibration, and reopening it when it goes */
+    ep_calib cal;                /* the camera's lens and response, parsed once */
+    /* V4L2: the device, and reopening it when it goes */
     v4l2_cam v4l2;
     const v4l2_sys *v4l2_sys;
     char v4l2_path[128];
-    ep_calib cal;
     int v4l2_up;
     unsigned reopens, attempt;
     double retry_at_ms;
@@ -262,18 +262,25 @@ static void srv_state(srv *s, const char *fmt, const char *arg)
     pthread_mutex_unlock(&s->cfg_lock);
 }
 
+/* Appends data to a growing buffer (doubling), up to max bytes in all: the sinks below share it. */
+static ep_err buf_append(uint8_t **buf, size_t *used, size_t *cap, size_t max, const uint8_t *data, size_t len)
+{
+    if (*used + len > max) return EP_E_SPACE;
+    if (*used + len > *cap) {
+        size_t c = (*used + len) * 2;
+        uint8_t *p = realloc(*buf, c);
+        if (!p) return EP_E_SPACE;
+        *buf = p; *cap = c;
+    }
+    memcpy(*buf + *used, data, len);
+    *used += len;
+    return EP_OK;
+}
+
 static ep_err grow_write(void *ctx, const uint8_t *data, size_t len)
 {
     srv_frame *f = ctx;
-    if (f->tree_len + len > f->tree_cap) {
-        size_t cap = (f->tree_len + len) * 2;
-        uint8_t *p = realloc(f->tree, cap);
-        if (!p) return EP_E_SPACE;
-        f->tree = p; f->tree_cap = cap;
-    }
-    memcpy(f->tree + f->tree_len, data, len);
-    f->tree_len += len;
-    return EP_OK;
+    return buf_append(&f->tree, &f->tree_len, &f->tree_cap, (size_t)-1 / 2, data, len);
 }
 
 /* One burst through fusion into probe (its px replaced); 0 or 1 with the reason in s->state. */
@@ -329,10 +336,7 @@ static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_fr
         sim_camera cam = s->cam;
         uint8_t *frames[EP_MAX_FRAMES];
         size_t stride = sim_stride(&cam);
-        char text[16384];
-        unsigned line, k;
-        const char *why;
-        ep_calib cal;
+        unsigned k;
         int r;
         if (c->nexp) { cam.nexp = c->nexp; memcpy(cam.times, c->times, sizeof cam.times); }
         for (k = 0; k < cam.nexp; k++)
@@ -340,9 +344,8 @@ static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_fr
         sim_burst(&cam, s->map, s->mw, s->mh, t_s, frames);
         t1 = now_ms();
         f->ms_capture = t1 - t0;
-        r = !sim_calib_text(&cam, text, sizeof text, 1) || ep_calib_parse(&cal, text, strlen(text), 0, &line, &why) != EP_OK;
         free(probe->px); probe->px = NULL;
-        if (!r) r = fuse_frames(&cal, cam.format, frames, cam.nexp, cam.times, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
+        r = fuse_frames(&s->cal, cam.format, frames, cam.nexp, cam.times, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
         for (k = 0; k < cam.nexp; k++) free(frames[k]);
         f->ms_fuse = now_ms() - t1;
         f->nexp = cam.nexp;
@@ -463,16 +466,7 @@ typedef struct {
 static ep_err conn_write(void *ctx, const uint8_t *data, size_t len)
 {
     conn *c = ctx;
-    if (c->out_len + len > SRV_OUT_MAX) return EP_E_SPACE;
-    if (c->out_len + len > c->out_cap) {
-        size_t cap = (c->out_len + len) * 2;
-        uint8_t *p = realloc(c->out, cap);
-        if (!p) return EP_E_SPACE;
-        c->out = p; c->out_cap = cap;
-    }
-    memcpy(c->out + c->out_len, data, len);
-    c->out_len += len;
-    return EP_OK;
+    return buf_append(&c->out, &c->out_len, &c->out_cap, SRV_OUT_MAX, data, len);
 }
 
 extern const char srv_page[];
@@ -653,6 +647,15 @@ static int sim_scene(srv *sv, const char *file, const char *scen, char *what, si
         sv->cam.cx = (sv->cam.cx + 0.5) * k - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) * k - 0.5; sv->cam.f *= k;
     }
     sim_auto_bracket(&sv->cam, sv->map, sv->mw, sv->mh);
+    { /* the calibration, once: the lens, the response and the scale of the gain just chosen */
+        char text[16384];
+        unsigned line;
+        const char *why;
+        if (!sim_calib_text(&sv->cam, text, sizeof text, 1) || ep_calib_parse(&sv->cal, text, strlen(text), 0, &line, &why) != EP_OK) {
+            free(sv->map); sv->map = NULL;
+            return fail("the simulated camera's calibration does not parse");
+        }
+    }
     return 0;
 }
 

@@ -22,13 +22,13 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
               port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-fuzz check-arm check-mcu \
+.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -96,6 +96,9 @@ V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/captur
 $(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(V4L2_SRC) -lstb -lm -o $@
+$(BUILD)/host/merge: tests/merge.c tests/check.h port/sim/scene.c port/sim/scene.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/merge.c port/sim/scene.c envprobe.c -lm -o $@
 $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
@@ -165,7 +168,7 @@ check-stability: $(BUILD)/host/stability | deps-check
 	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
 	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
-FUZZERS := hdr q2 calib http
+FUZZERS := hdr q2 calib http lights resp
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
 check-render: $(BUILD)/envprobe | deps-check
 	@mkdir -p $(LOGS)
@@ -176,6 +179,10 @@ check-v4l2: $(BUILD)/host/v4l2 | deps-check
 check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
 	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
+check-merge: $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge | deps-check
+	@mkdir -p $(LOGS)
+	@echo "merge: Algorithm 2 and the PDF merge on the maps in $(HDRI), the four-corner scenario on each, the client, and four devices with one killed (about 2 min)"
+	@sh tests/merge.sh $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge $(BUILD)/merge $(HDRI) > $(LOGS)/merge.log 2>&1; s=$$?; cat $(LOGS)/merge.log; exit $$s
 check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	@mkdir -p $(LOGS)
 	@rm -f $(LOGS)/fuzz.log; fails=0; for t in $(FUZZERS); do \
@@ -223,10 +230,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

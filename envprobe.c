@@ -11,11 +11,16 @@
  *   7. Radiance .hdr writer
  *   8. Numbers as text, and light output
  *   9. The Pharr sampler
- *  10. HEALPix
- *  11. Maps of light on the HEALPix grid
- *  12. The Q2-Tree, and an automatic light count
- *  13. The compact tree
- *  14. The Q2-Tree for live sequences
+ *  10. The Hemigon sampler
+ *  11. HEALPix
+ *  12. Maps of light on the HEALPix grid
+ *  13. The Q2-Tree, and an automatic light count
+ *  14. The compact tree
+ *  15. The Q2-Tree for live sequences
+ *  16. Temporal filters
+ *  17. Several cameras: merging Q2-Trees and PDF samples
+ *  18. Capture: lenses, the remap table, and HDR fusion at remap
+ *  19. The HTTP/1.1 responder, and a response parser for clients
  */
 #include "envprobe.h"
 
@@ -1666,16 +1671,20 @@ static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi
 
 #define Q2_DARK (INT64_MIN / 4) /* the importance of a quad without light: it is never split */
 
+/* The importance of a level-`level` quad of luminance y (any unit: a unit only shifts every key alike). */
+static int64_t q2_key(uint64_t y, int32_t a_q16, int32_t b_q16, unsigned level)
+{
+    if (!y) return Q2_DARK;
+    return ((a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)b_q16 * level;
+}
+
 static int64_t q2_importance(const ep_hpx_map *m, int32_t a_q16, int32_t b_q16, uint32_t idx, unsigned level)
 {
     ep_q2node q;
     uint32_t lo, hi;
-    uint64_t y;
     q.idx = idx; q.level = (uint8_t)level;
     q2_range(m, &q, &lo, &hi);
-    y = q2_sum(m, 3, lo, hi);
-    if (!y) return Q2_DARK;
-    return ((a_q16 * log2_q16(y)) >> 16) - 2 * (int64_t)b_q16 * level;
+    return q2_key(q2_sum(m, 3, lo, hi), a_q16, b_q16, level);
 }
 
 static int64_t q2_prio(const ep_q2tree *t, const ep_q2node *q) { return q2_importance(t->map, t->a_q16, t->b_q16, q->idx, q->level); }
@@ -1975,33 +1984,58 @@ static void out_varint(ep_out *o, uint64_t v)
     out_bytes(o, b, n);
 }
 
-/* Version 1, or 2 with the frame id and capture time after the fixed header. */
-static ep_err q2_write(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+/* What the writer writes from: a tree with its map, or a compact tree (a parsed or merged one). */
+typedef struct {
+    const ep_q2tree *t;
+    const ep_q2compact *c;
+} q2_src;
+
+static uint32_t q2s_count(const q2_src *s) { return s->t ? s->t->count : s->c->count; }
+
+static void q2s_leaf(const q2_src *s, uint32_t i, ep_q2leaf *l)
 {
     const ep_hpx_map *m;
+    uint32_t lo, hi;
+    unsigned c;
+    if (s->c) { *l = s->c->leaf[i]; return; }
+    m = s->t->map;
+    q2_range(m, &s->t->node[i], &lo, &hi);
+    l->idx = s->t->node[i].idx;
+    l->level = s->t->node[i].level;
+    for (c = 0; c < 4; c++) l->sum[c] = q2_sum(m, c, lo, hi);
+    for (c = 0; c < 3; c++) l->mom[c] = m->mom[c][hi] - m->mom[c][lo];
+}
+
+/* Version 1, or 2 with the frame id and capture time after the fixed header. */
+static ep_err q2_write(const q2_src *s, int tagged, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+{
     ep_out o;
+    ep_q2leaf l;
     uint8_t hdr[8], bits = 0;
-    uint32_t i, lo, hi, p;
-    unsigned c, level, vshift, nb = 0;
+    uint32_t i, p, count = q2s_count(s), unit_mant;
+    unsigned c, level, vshift, nb = 0, order, base_shift;
     uint32_t idx;
     uint64_t peak = 0;
-    if (!t || !t->map || !t->node || !fn) return EP_E_ARG;
-    m = t->map;
-    for (i = 0; i < t->count; i++) {
-        q2_range(m, &t->node[i], &lo, &hi);
-        for (c = 0; c < 4; c++) if (q2_sum(m, c, lo, hi) > peak) peak = q2_sum(m, c, lo, hi);
+    int16_t unit_log2;
+    if (count < 12 || (count - 12) % 3) return EP_E_ARG;
+    if (s->t) { order = s->t->map->order; base_shift = 0; unit_mant = s->t->map->unit_mant; unit_log2 = s->t->map->unit_log2; hdr[7] = (uint8_t)s->t->map->mom_shift; }
+    else { order = s->c->order; base_shift = s->c->value_shift; unit_mant = s->c->unit_mant; unit_log2 = s->c->unit_log2; hdr[7] = s->c->mom_shift; }
+    for (i = 0; i < count; i++) {
+        q2s_leaf(s, i, &l);
+        for (c = 0; c < 4; c++) if (l.sum[c] > peak) peak = l.sum[c];
     }
     vshift = bitlen64(peak) > 32 ? bitlen64(peak) - 32 : 0;
+    if (base_shift + vshift > 63) return EP_E_RANGE;
     o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
     memcpy(hdr, "EPQ2", 4);
-    hdr[4] = tagged ? 2 : 1; hdr[5] = (uint8_t)m->order; hdr[6] = 0; hdr[7] = (uint8_t)m->mom_shift;
+    hdr[4] = tagged ? 2 : 1; hdr[5] = (uint8_t)order; hdr[6] = 0;
     out_bytes(&o, hdr, 8);
-    out_u32le(&o, m->unit_mant);
-    hdr[0] = (uint8_t)((uint16_t)m->unit_log2 & 0xFF); hdr[1] = (uint8_t)((uint16_t)m->unit_log2 >> 8);
-    hdr[2] = (uint8_t)vshift; hdr[3] = 0;
+    out_u32le(&o, unit_mant);
+    hdr[0] = (uint8_t)((uint16_t)unit_log2 & 0xFF); hdr[1] = (uint8_t)((uint16_t)unit_log2 >> 8);
+    hdr[2] = (uint8_t)(base_shift + vshift); hdr[3] = 0;
     out_bytes(&o, hdr, 4);
-    out_u32le(&o, t->count);
-    out_u32le(&o, 12 + 4 * ((t->count - 12) / 3)); /* every split adds four nodes and three leaves */
+    out_u32le(&o, count);
+    out_u32le(&o, 12 + 4 * ((count - 12) / 3)); /* every split adds four nodes and three leaves */
     if (tagged) {
         out_u32le(&o, frame);
         out_u32le(&o, (uint32_t)time_us);
@@ -2010,8 +2044,9 @@ static ep_err q2_write(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t 
     /* the structure: walk the tree, the sorted leaves telling where it stops splitting */
     level = 0; idx = 0; p = 0;
     for (;;) {
-        const ep_q2node *q = &t->node[p < t->count ? p : 0];
-        int split = p < t->count && !(q->level == level && q->idx == idx) && level < m->order;
+        int split;
+        q2s_leaf(s, p < count ? p : 0, &l);
+        split = p < count && !(l.level == level && l.idx == idx) && level < order;
         if (split) bits |= (uint8_t)(1u << nb);
         if (++nb == 8) { out_bytes(&o, &bits, 1); bits = 0; nb = 0; }
         if (split) { level++; idx *= 4; continue; } /* on to the first child */
@@ -2019,11 +2054,11 @@ static ep_err q2_write(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t 
         if (!q2_walk_next(&level, &idx)) break;
     }
     if (nb) out_bytes(&o, &bits, 1);
-    for (i = 0; i < t->count; i++) {
-        q2_range(m, &t->node[i], &lo, &hi);
-        for (c = 0; c < 4; c++) out_varint(&o, q2_sum(m, c, lo, hi) >> vshift);
+    for (i = 0; i < count; i++) {
+        q2s_leaf(s, i, &l);
+        for (c = 0; c < 4; c++) out_varint(&o, l.sum[c] >> vshift);
         for (c = 0; c < 3; c++) { /* moments are already within 32 bits or so: kept whole */
-            int64_t v = m->mom[c][hi] - m->mom[c][lo];
+            int64_t v = l.mom[c];
             out_varint(&o, v < 0 ? ((uint64_t)(-(v + 1)) << 1) | 1u : (uint64_t)v << 1); /* zigzag */
         }
     }
@@ -2031,11 +2066,27 @@ static ep_err q2_write(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t 
     return o.err;
 }
 
-ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx) { return q2_write(t, 0, 0, 0, fn, ctx); }
+static ep_err q2_write_tree(const ep_q2tree *t, int tagged, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+{
+    q2_src s;
+    if (!t || !t->map || !t->node || !fn) return EP_E_ARG;
+    s.t = t; s.c = NULL;
+    return q2_write(&s, tagged, frame, time_us, fn, ctx);
+}
+
+ep_err ep_q2_write(const ep_q2tree *t, ep_write_fn fn, void *ctx) { return q2_write_tree(t, 0, 0, 0, fn, ctx); }
 
 ep_err ep_q2_write_frame(const ep_q2tree *t, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
 {
-    return q2_write(t, 1, frame, time_us, fn, ctx);
+    return q2_write_tree(t, 1, frame, time_us, fn, ctx);
+}
+
+ep_err ep_q2c_write_frame(const ep_q2compact *c, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx)
+{
+    q2_src s;
+    if (!c || !c->leaf || !fn || c->order > EP_HPX_MAX_ORDER) return EP_E_ARG;
+    s.t = NULL; s.c = c;
+    return q2_write(&s, 1, frame, time_us, fn, ctx);
 }
 
 static uint32_t rd_u32le(const uint8_t *p) { return p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24; }
@@ -2703,7 +2754,343 @@ ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset 
 }
 
 /* ===================================================================== */
-/* 17. Capture: lenses, the remap table, and HDR fusion at remap          */
+/* 17. Several cameras: merging Q2-Trees and PDF samples                  */
+/* ===================================================================== */
+/* The paper's Algorithm 2. Each camera's compact tree is a list of leaves in nested order, so
+ * the trees are traversed in parallel as k sorted lists: at each position the deepest of the
+ * current leaves is the next leaf of the union, and every node of the union is a node of at
+ * least one tree. A node's sum S is what the cameras that hold it as a leaf put there plus the
+ * sums of its children; normalising top down, N(child) = S(child) · N(parent) / Σ S(children),
+ * shares out a camera's power where its tree stopped above the node, in the proportions of the
+ * cameras that went deeper. Where every camera holds a node and its children the ratio is 1,
+ * and N is exactly the weighted mean of the cameras' sums. Then the least important interior
+ * node whose children are all leaves is cut, in the order Algorithm 1 splits in reverse, until
+ * one more cut would leave fewer lights than ep_q2_count(n).
+ * Values are carried in one common unit, chosen so a camera's whole power is at most 2^59 of
+ * it (eight cameras sum within 2^62); moments Σ Y·d likewise. */
+
+#define Q2M_LEAF 1
+#define Q2M_INTERIOR 2
+#define Q2M_CUT 3
+
+static uint64_t add_sat_u64(uint64_t a, uint64_t b) { return a > UINT64_MAX - b ? UINT64_MAX : a + b; }
+static int64_t add_sat_i64(int64_t a, int64_t b)
+{
+    if (b > 0 && a > INT64_MAX - b) return INT64_MAX;
+    if (b < 0 && a < INT64_MIN - b) return INT64_MIN;
+    return a + b;
+}
+
+/* v · m · 2^sh, saturated (m below 2^32). */
+static uint64_t scale_u64(uint64_t v, uint32_t m, int sh)
+{
+    uint64_t p;
+    if (sh <= 0) return -sh > 95 ? 0 : mulshr_u64(v, m, (unsigned)-sh);
+    p = mulshr_u64(v, m, 0);
+    return sh >= 64 || p > (UINT64_MAX >> sh) ? UINT64_MAX : p << sh;
+}
+
+static uint64_t mag_i64(int64_t v) { return v < 0 ? 0 - (uint64_t)v : (uint64_t)v; }
+static int64_t signed_i64(int neg, uint64_t m) { if (m > (uint64_t)INT64_MAX) m = (uint64_t)INT64_MAX; return neg ? -(int64_t)m : (int64_t)m; }
+
+/* b · a / d, rounded down and saturated; a and d keep their 32 leading bits (a ≤ d in use,
+ * so the result is at most b and keeps 32 good bits). */
+static uint64_t muldiv_frac(uint64_t b, uint64_t a, uint64_t d)
+{
+    unsigned len = bitlen64(a > d ? a : d), sh = len > 32 ? len - 32 : 0;
+    u96 p;
+    uint64_t q_hi, q_mid, q_lo, r;
+    if (a == d) return b;
+    a >>= sh; d >>= sh;
+    if (!d) return a ? UINT64_MAX : 0;
+    p = mul_u64_u32(b, (uint32_t)a);
+    /* long division of the 96-bit product by a 32-bit divisor, 32 bits at a time */
+    q_hi = p.hi / d; r = p.hi % d;
+    q_mid = ((r << 32) | (p.lo >> 32)) / d; r = ((r << 32) | (p.lo >> 32)) % d;
+    q_lo = ((r << 32) | (p.lo & 0xFFFFFFFFu)) / d;
+    return q_hi ? UINT64_MAX : q_mid << 32 | q_lo;
+}
+
+uint32_t ep_q2_merge_nodes(const ep_q2compact *const *in, unsigned k)
+{
+    uint64_t n = 0;
+    unsigned j;
+    if (!in) return 0;
+    for (j = 0; j < k; j++) if (in[j] && in[j]->count >= 12) n += 12 + 4 * (uint64_t)((in[j]->count - 12) / 3);
+    return sat_u32(n);
+}
+
+/* A camera's conversion into the common unit: sums v · m · 2^sh, moments v · m · 2^msh. */
+typedef struct { uint32_t m; int sh, msh; } q2m_conv;
+
+static void q2m_add(ep_q2mnode *x, const ep_q2leaf *l, const q2m_conv *cv, unsigned cam)
+{
+    unsigned c;
+    for (c = 0; c < 4; c++) x->sum[c] = add_sat_u64(x->sum[c], scale_u64(l->sum[c], cv->m, cv->sh));
+    for (c = 0; c < 3; c++) x->mom[c] = add_sat_i64(x->mom[c], signed_i64(l->mom[c] < 0, scale_u64(mag_i64(l->mom[c]), cv->m, cv->msh)));
+    x->cams |= 1u << cam;
+}
+
+/* A finished node's sums and cameras into its parent's. */
+static void q2m_close(ep_q2mnode *node, uint32_t i, uint32_t end)
+{
+    ep_q2mnode *x = &node[i];
+    unsigned c;
+    x->end = end;
+    if (x->parent == Q2_NONE) return;
+    for (c = 0; c < 4; c++) node[x->parent].sum[c] = add_sat_u64(node[x->parent].sum[c], x->sum[c]);
+    for (c = 0; c < 3; c++) node[x->parent].mom[c] = add_sat_i64(node[x->parent].mom[c], x->mom[c]);
+    node[x->parent].cams |= x->cams;
+}
+
+static ep_q2hent q2m_entry(const ep_q2mnode *node, uint32_t i)
+{
+    ep_q2hent e;
+    e.key.prio = node[i].prio; e.key.idx = node[i].idx; e.key.level = node[i].level;
+    e.pool = i;
+    return e;
+}
+
+static int q2m_mergeable(const ep_q2mnode *node, uint32_t i)
+{
+    uint32_t c;
+    if (node[i].state != Q2M_INTERIOR) return 0;
+    for (c = i + 1; c < node[i].end; c = node[c].end) if (node[c].state != Q2M_LEAF) return 0;
+    return 1;
+}
+
+/* Lit children of a mergeable node, less its own light: what cutting it costs. */
+static uint32_t q2m_gain(const ep_q2mnode *node, uint32_t i)
+{
+    uint32_t c, lit = 0;
+    for (c = i + 1; c < node[i].end; c = node[c].end) lit += node[c].sum[3] != 0;
+    return lit - (node[i].sum[3] != 0);
+}
+
+ep_err ep_q2_merge(const ep_q2compact *const *in, const uint32_t *weight, unsigned k, uint32_t n,
+                   ep_q2mnode *node, ep_q2hent *heap, uint32_t cap, ep_q2compact *out, ep_q2merge_info *info)
+{
+    q2m_conv cv[EP_MAX_CAMERAS];
+    uint32_t cur[EP_MAX_CAMERAS], stack[EP_HPX_MAX_ORDER + 2];
+    uint64_t wsum = 0, pos = 0, npos;
+    uint32_t count = 0, lit = 0, want, nheap = 0, i, full = 0, all = 0;
+    unsigned j, c, order = 0, depth = 0, same_order = 1;
+    int e_common = INT32_MIN, have_interior = 0, have_leaf = 0;
+    ep_q2node worst_interior = {0, 0, 0}, best_leaf = {0, 0, 0};
+    int xs[EP_MAX_CAMERAS];
+    if (!in || !weight || !node || !heap || !out || !out->leaf || !info || k == 0) return EP_E_ARG;
+    if (k > EP_MAX_CAMERAS) return EP_E_RANGE;
+    if (n == 0) return EP_E_ARG;
+    if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
+    memset(info, 0, sizeof *info);
+    for (j = 0; j < k; j++) {
+        if (!in[j] || !in[j]->leaf || in[j]->count < 12 || in[j]->order > EP_HPX_MAX_ORDER) return EP_E_ARG;
+        wsum += weight[j];
+        if (j && in[j]->order != in[0]->order) same_order = 0;
+        if (in[j]->order > order) order = in[j]->order;
+    }
+    if (!wsum) return EP_E_ARG;
+    if (ep_q2_merge_nodes(in, k) > cap) return EP_E_SPACE;
+    /* each camera's unit, weighted: unit_mant · 2^(unit_log2 + value_shift) · w / Σw, as a
+       32-bit mantissa and an exponent; then the common unit from the largest camera */
+    for (j = 0; j < k; j++) {
+        uint64_t f, total = 0;
+        unsigned len;
+        if (!weight[j]) continue;
+        full |= 1u << j;
+        f = in[j]->unit_mant * ((((uint64_t)weight[j]) << 32) / wsum); /* below 2^64: the weight share is at most 2^32 */
+        len = bitlen64(f);
+        if (!len) { full &= ~(1u << j); continue; }
+        cv[j].m = (uint32_t)(len > 32 ? f >> (len - 32) : f << (32 - len));
+        xs[j] = in[j]->unit_log2 + (int)in[j]->value_shift - 32 + ((int)len - 32);
+        for (c = 0; c < 4; c++) {
+            uint64_t t = 0;
+            for (i = 0; i < in[j]->count; i++) t = add_sat_u64(t, in[j]->leaf[i].sum[c]);
+            if (t > total) total = t;
+        }
+        if ((int)bitlen64(total) + 32 + xs[j] - 59 > e_common) e_common = (int)bitlen64(total) + 32 + xs[j] - 59;
+    }
+    if (!full) return EP_E_EMPTY;
+    for (j = 0; j < k; j++) {
+        if (!(full >> j & 1)) continue;
+        cv[j].sh = xs[j] - e_common;
+        cv[j].msh = cv[j].sh + (int)in[j]->mom_shift - (int)in[j]->value_shift; /* a moment unit is 2^mom_shift map units */
+        cur[j] = 0;
+    }
+    /* steps 1 and 2: the union of the trees, in pre-order, with the sums of present nodes */
+    npos = (uint64_t)12 << (2 * order);
+    while (pos < npos) {
+        unsigned leaf_level = 0, first_level;
+        uint32_t first;
+        for (j = 0; j < k; j++) {
+            const ep_q2leaf *l;
+            uint64_t start;
+            if (!(full >> j & 1)) continue;
+            if (cur[j] >= in[j]->count) return EP_E_FORMAT;
+            l = &in[j]->leaf[cur[j]];
+            if (l->level > in[j]->order || l->idx >= (12u << (2 * l->level))) return EP_E_FORMAT;
+            start = (uint64_t)l->idx << (2 * (order - l->level));
+            if (start > pos || start + ((uint64_t)1 << (2 * (order - l->level))) <= pos)
+                return EP_E_FORMAT; /* the leaves do not tile the sphere in nested order */
+            if (l->level > leaf_level) leaf_level = l->level;
+        }
+        while (depth) { /* close the open nodes that end before this leaf */
+            const ep_q2mnode *t = &node[stack[depth - 1]];
+            if (((uint64_t)(t->idx + 1) << (2 * (order - t->level))) > pos) break;
+            depth--; q2m_close(node, stack[depth], count);
+        }
+        first = count;
+        first_level = depth ? node[stack[depth - 1]].level + 1u : 0u;
+        for (c = first_level; c <= leaf_level; c++) { /* the new ancestors, then the leaf */
+            ep_q2mnode *x = &node[count];
+            if (count >= cap) return EP_E_SPACE;
+            memset(x, 0, sizeof *x);
+            x->idx = (uint32_t)(pos >> (2 * (order - c)));
+            x->level = (uint8_t)c;
+            x->parent = depth ? stack[depth - 1] : Q2_NONE;
+            x->state = c == leaf_level ? Q2M_LEAF : Q2M_INTERIOR;
+            stack[depth++] = count++;
+        }
+        for (j = 0; j < k; j++) { /* the cameras whose leaf starts here put their sums on its node */
+            const ep_q2leaf *l;
+            if (!(full >> j & 1)) continue;
+            l = &in[j]->leaf[cur[j]];
+            if (((uint64_t)l->idx << (2 * (order - l->level))) != pos) continue;
+            if (l->level < first_level) return EP_E_FORMAT;
+            q2m_add(&node[first + (l->level - first_level)], l, &cv[j], j);
+        }
+        depth--; q2m_close(node, stack[depth], count); /* the leaf is done */
+        pos += (uint64_t)1 << (2 * (order - leaf_level));
+        for (j = 0; j < k; j++) { /* on to the next leaf of each camera whose leaf ends here */
+            const ep_q2leaf *l;
+            if (!(full >> j & 1)) continue;
+            l = &in[j]->leaf[cur[j]];
+            if (((uint64_t)(l->idx + 1) << (2 * (order - l->level))) == pos) cur[j]++;
+        }
+    }
+    while (depth) { depth--; q2m_close(node, stack[depth], count); }
+    for (j = 0; j < k; j++) if ((full >> j & 1) && cur[j] != in[j]->count) return EP_E_FORMAT;
+    info->union_nodes = count;
+    /* step 3: normalise top down (pre-order visits a parent before its children) */
+    for (i = 0; i < count; i++) {
+        ep_q2mnode *p = &node[i];
+        uint64_t sub[4] = {0, 0, 0, 0};
+        uint32_t ch;
+        if (p->state == Q2M_LEAF) { info->union_leaves++; lit += p->sum[3] != 0; continue; }
+        for (ch = i + 1; ch < p->end; ch = node[ch].end)
+            for (c = 0; c < 4; c++) sub[c] = add_sat_u64(sub[c], node[ch].sum[c]);
+        for (ch = i + 1; ch < p->end; ch = node[ch].end) {
+            ep_q2mnode *x = &node[ch];
+            /* children all dark where a parent is not (only cameras that stopped above saw light): equal shares */
+            for (c = 0; c < 4; c++) if (sub[c] != p->sum[c]) x->sum[c] = sub[c] ? muldiv_frac(p->sum[c], x->sum[c], sub[c]) : p->sum[c] / 4;
+            if (sub[3] != p->sum[3] && sub[3])
+                for (c = 0; c < 3; c++) x->mom[c] = signed_i64(x->mom[c] < 0, muldiv_frac(p->sum[3], mag_i64(x->mom[c]), sub[3]));
+        }
+    }
+    /* step 4: importances, as Algorithm 1 weighs them (a = 1, b = 1/4) */
+    for (i = 0; i < count; i++) node[i].prio = q2_key(node[i].sum[3], 65536, 16384, node[i].level);
+    for (i = 0; i < count; i++) if (q2m_mergeable(node, i)) hent_push(heap, &nheap, q2m_entry(node, i), hent_after);
+    /* step 5: cut the least important mergeable node while the count allows */
+    want = ep_q2_count(n);
+    while (nheap) {
+        uint32_t p = heap[0].pool, gain = q2m_gain(node, heap[0].pool), ch;
+        if (lit - gain < want) break;
+        heap[0] = heap[--nheap];
+        hent_sift_down(heap, nheap, 0, hent_after);
+        for (ch = p + 1; ch < node[p].end; ch = node[ch].end) node[ch].state = Q2M_CUT;
+        node[p].state = Q2M_LEAF;
+        lit -= gain;
+        info->cuts++;
+        if (node[p].parent != Q2_NONE && q2m_mergeable(node, node[p].parent)) hent_push(heap, &nheap, q2m_entry(node, node[p].parent), hent_after);
+    }
+    /* step 6's input: the leaves in nested order, and whether this is the mean map's own tree */
+    out->count = 0;
+    for (i = 0; i < count;) {
+        ep_q2mnode *x = &node[i];
+        ep_q2node q;
+        q.prio = x->prio; q.idx = x->idx; q.level = x->level;
+        if (x->cams != full) info->partial++;
+        if (x->state == Q2M_INTERIOR) {
+            if (!have_interior || q2_before(&worst_interior, &q, 0)) worst_interior = q;
+            have_interior = 1;
+            i++;
+            continue;
+        }
+        if (out->count >= out->cap) return EP_E_SPACE;
+        out->leaf[out->count].idx = x->idx;
+        out->leaf[out->count].level = x->level;
+        for (c = 0; c < 4; c++) out->leaf[out->count].sum[c] = x->sum[c];
+        for (c = 0; c < 3; c++) out->leaf[out->count].mom[c] = x->mom[c];
+        out->count++;
+        if (x->sum[3] && x->level < order && (!have_leaf || q2_before(&q, &best_leaf, 0))) { best_leaf = q; have_leaf = 1; }
+        all += x->sum[3] != 0;
+        i = x->end;
+    }
+    out->order = order;
+    out->mom_shift = 0;
+    out->value_shift = 0;
+    out->unit_mant = 1u << 31;
+    out->unit_log2 = (int16_t)(e_common - 31);
+    out->frame = 0; out->time_us = 0;
+    info->exact = same_order && !info->partial && (all >= want || !have_leaf) &&
+                  (!have_interior || !have_leaf || q2_before(&worst_interior, &best_leaf, 0));
+    return EP_OK;
+}
+
+
+/* PDF samples (Pharr, Hemigon): sample i of every camera comes from the same quasi-random
+ * point, so the merged sample i is the weighted mean of the cameras' samples i: the direction
+ * normalised on the sphere, the colour and power linear. The maps must share the world's
+ * azimuth (each device's calibration rotation aligns it). */
+ep_err ep_lights_merge(const ep_lightset *const *in, const uint32_t *weight, unsigned k, ep_lightset *out)
+{
+    uint64_t wsum = 0;
+    uint32_t share[EP_MAX_CAMERAS], i, count = 0;
+    unsigned j, c, first = k;
+    int top = INT32_MIN;
+    if (!in || !weight || !out || !out->light || k == 0) return EP_E_ARG;
+    if (k > EP_MAX_CAMERAS) return EP_E_RANGE;
+    for (j = 0; j < k; j++) {
+        if (!in[j] || (!in[j]->light && in[j]->count)) return EP_E_ARG;
+        wsum += weight[j];
+    }
+    if (!wsum) return EP_E_ARG;
+    for (j = 0; j < k; j++) {
+        uint32_t peak = 0;
+        share[j] = (uint32_t)((((uint64_t)weight[j]) << 31) / wsum); /* Q31, the shares summing to at most 1 */
+        if (!weight[j]) continue;
+        if (first == k) { first = j; count = in[j]->count; }
+        else if (in[j]->count != count || in[j]->method != in[first]->method) return EP_E_ARG; /* samples must correspond */
+        for (i = 0; i < count; i++) for (c = 0; c < 3; c++) if (in[j]->light[i].rgb[c] > peak) peak = in[j]->light[i].rgb[c];
+        if (peak && in[j]->rgb_log2 + (int)bitlen64(peak) > top) top = in[j]->rgb_log2 + (int)bitlen64(peak);
+    }
+    if (count > out->cap) return EP_E_SPACE;
+    if (top == INT32_MIN) top = 0;
+    out->rgb_log2 = (int16_t)(top - 32); /* a weighted mean of values below 2^top stays below it */
+    for (i = 0; i < count; i++) {
+        int64_t d[3] = {0, 0, 0};
+        uint64_t rgb[3] = {0, 0, 0};
+        for (j = 0; j < k; j++) {
+            const ep_light *l;
+            if (!weight[j]) continue;
+            l = &in[j]->light[i];
+            for (c = 0; c < 3; c++) {
+                d[c] += (int64_t)l->dir_q30[c] * share[j];
+                rgb[c] += scale_u64(l->rgb[c], share[j], in[j]->rgb_log2 - out->rgb_log2 - 31);
+            }
+        }
+        if (!vec_normalize(d, out->light[i].dir_q30)) /* opposite samples cancel: keep the first camera's */
+            for (c = 0; c < 3; c++) out->light[i].dir_q30[c] = in[first]->light[i].dir_q30[c];
+        for (c = 0; c < 3; c++) out->light[i].rgb[c] = sat_u32(rgb[c]);
+    }
+    out->count = count;
+    out->method = in[first]->method;
+    out->frame = 0; out->time_us = 0;
+    return EP_OK;
+}
+
+/* ===================================================================== */
+/* 18. Capture: lenses, the remap table, and HDR fusion at remap          */
 /* ===================================================================== */
 /* The paper fuses whole frames and then remaps them. Here the remap table comes first:
  * it lists, for each probe pixel, one or four bilinear taps of four sensor pixels each, and
@@ -3802,7 +4189,7 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
 }
 
 /* ===================================================================== */
-/* 18. The HTTP/1.1 responder                                            */
+/* 19. The HTTP/1.1 responder, and a response parser for clients       */
 /* ===================================================================== */
 /* A request is parsed from the bytes received so far, each call from the start (the head is
  * at most EP_MAX_HEADER_BYTES, so a rescan costs little), and nothing is copied: the fields
@@ -3908,19 +4295,12 @@ static void http_connection(ep_http_req *r, const uint8_t *v, size_t n)
     }
 }
 
-ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
+/* The header fields from pos to the blank line (pos then after it), for a request or a response. */
+static ep_err http_fields(ep_http_req *r, const uint8_t *buf, size_t len, size_t *pos_io, size_t *cl, int *have_host)
 {
-    size_t pos = 0, n, cl = 0;
-    int have_cl = 0, have_te = 0, have_host = 0;
+    size_t pos = *pos_io, n;
+    int have_cl = 0, have_te = 0;
     ep_err e;
-    if (!r || (!buf && len)) return EP_E_ARG;
-    memset(r, 0, sizeof *r);
-    e = http_line(r, buf, len, 0, EP_MAX_REQUEST_LINE, &n);
-    if (e == EP_E_RANGE) return http_bad(r, 414, "the request line is longer than EP_MAX_REQUEST_LINE");
-    if (e != EP_OK) return e;
-    if ((e = http_request_line(r, buf, n)) != EP_OK) return e;
-    r->keep_alive = r->version >= 11;
-    pos = n + 2;
     for (;;) {
         const uint8_t *p = buf + pos, *v;
         size_t i = 0, vn;
@@ -3944,15 +4324,33 @@ ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
         r->nfields++;
         if (http_same(p, i, "content-length")) {
             if (have_cl) return http_bad(r, 400, "a second Content-Length");
-            if (!http_length(v, vn, &cl)) return http_bad(r, 400, "a Content-Length that is not digits");
+            if (!http_length(v, vn, cl)) return http_bad(r, 400, "a Content-Length that is not digits");
             have_cl = 1;
         } else if (http_same(p, i, "transfer-encoding")) have_te = 1;
         else if (http_same(p, i, "connection")) http_connection(r, v, vn);
-        else if (http_same(p, i, "host")) have_host = 1;
+        else if (http_same(p, i, "host")) *have_host = 1;
         if (have_cl && have_te) return http_bad(r, 400, "Content-Length together with Transfer-Encoding");
         pos += n + 2;
     }
     if (have_te) return http_bad(r, 400, "Transfer-Encoding is not accepted: send Content-Length");
+    *pos_io = pos;
+    return EP_OK;
+}
+
+ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
+{
+    size_t pos = 0, n, cl = 0;
+    int have_host = 0;
+    ep_err e;
+    if (!r || (!buf && len)) return EP_E_ARG;
+    memset(r, 0, sizeof *r);
+    e = http_line(r, buf, len, 0, EP_MAX_REQUEST_LINE, &n);
+    if (e == EP_E_RANGE) return http_bad(r, 414, "the request line is longer than EP_MAX_REQUEST_LINE");
+    if (e != EP_OK) return e;
+    if ((e = http_request_line(r, buf, n)) != EP_OK) return e;
+    r->keep_alive = r->version >= 11;
+    pos = n + 2;
+    if ((e = http_fields(r, buf, len, &pos, &cl, &have_host)) != EP_OK) return e;
     if (r->version >= 11 && !have_host) return http_bad(r, 400, "an HTTP/1.1 request without Host");
     if (cl > EP_MAX_BODY) return http_bad(r, 413, "the body is longer than EP_MAX_BODY");
     r->head_len = pos;
@@ -3960,6 +4358,43 @@ ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
     r->body = buf + pos;
     r->body_len = cl;
     r->total_len = pos + cl;
+    return EP_OK;
+}
+
+ep_err ep_http_parse_response(ep_http_resp_in *rs, const uint8_t *buf, size_t len, size_t max_body)
+{
+    ep_http_req *r = &rs->head;
+    size_t pos, n, cl = 0;
+    int have_host = 0, have_cl;
+    ep_err e;
+    if (!rs || (!buf && len)) return EP_E_ARG;
+    memset(rs, 0, sizeof *rs);
+    e = http_line(r, buf, len, 0, EP_MAX_REQUEST_LINE, &n);
+    if (e == EP_E_RANGE) return http_bad(r, 0, "the status line is longer than EP_MAX_REQUEST_LINE");
+    if (e != EP_OK) return e;
+    /* HTTP/1.x SP ddd SP reason */
+    if (n < 12 || memcmp(buf, "HTTP/1.", 7) || buf[7] < '0' || buf[7] > '9' || buf[8] != ' ' ||
+        buf[9] < '1' || buf[9] > '5' || buf[10] < '0' || buf[10] > '9' || buf[11] < '0' || buf[11] > '9' || (n > 12 && buf[12] != ' '))
+        return http_bad(r, 0, "the status line is not HTTP/1.x, a 3-digit status and a reason");
+    r->version = (uint8_t)(10 + (buf[7] - '0'));
+    rs->status = (uint16_t)((buf[9] - '0') * 100 + (buf[10] - '0') * 10 + (buf[11] - '0'));
+    r->keep_alive = r->version >= 11;
+    pos = n + 2;
+    cl = (size_t)-1;
+    if ((e = http_fields(r, buf, len, &pos, &cl, &have_host)) != EP_OK) { r->status = 0; return e; }
+    have_cl = cl != (size_t)-1;
+    if (!have_cl) return http_bad(r, 0, "a response without Content-Length");
+    if (cl > max_body) return http_bad(r, 0, "the body is longer than the caller allows");
+    r->head_len = pos;
+    if (len - pos < cl) return EP_E_AGAIN;
+    r->body = buf + pos;
+    r->body_len = cl;
+    r->total_len = pos + cl;
+    {
+        const uint8_t *v;
+        size_t vn, x;
+        if ((v = ep_http_field_value(r, "x-frame-id", &vn)) && http_length(v, vn, &x)) { rs->frame = sat_u32(x); rs->has_frame = 1; }
+    }
     return EP_OK;
 }
 
@@ -4114,6 +4549,36 @@ ep_err ep_lights_bin_write(const ep_lightset *ls, ep_write_fn fn, void *ctx)
     }
     out_flush(&o);
     return o.err;
+}
+
+ep_err ep_lights_bin_parse(const uint8_t *buf, size_t len, ep_lightset *out)
+{
+    uint32_t count, i;
+    unsigned c;
+    if (!out || !out->light || (!buf && len)) return EP_E_ARG;
+    if (len < 24) return len >= 4 && memcmp(buf, "EPL1", 4) ? EP_E_SIGNATURE : EP_E_TRUNCATED;
+    if (memcmp(buf, "EPL1", 4)) return EP_E_SIGNATURE;
+    count = rd_u32le(buf + 16);
+    if (buf[22] > EP_METHOD_LIVE || buf[23]) return EP_E_FORMAT;
+    if (count > EP_MAX_LIGHTS) return EP_E_RANGE;
+    if (count > out->cap) return EP_E_SPACE;
+    if ((len - 24) / 24 < count) return EP_E_TRUNCATED;
+    if (len - 24 != (size_t)count * 24) return EP_E_FORMAT; /* bytes after the last light */
+    for (i = 0; i < count; i++) {
+        const uint8_t *q = buf + 24 + (size_t)i * 24;
+        for (c = 0; c < 3; c++) {
+            int32_t d = (int32_t)rd_u32le(q + 4 * c);
+            if (d > Q30_ONE || d < -Q30_ONE) return EP_E_FORMAT; /* not a component of a unit vector */
+            out->light[i].dir_q30[c] = d;
+            out->light[i].rgb[c] = rd_u32le(q + 12 + 4 * c);
+        }
+    }
+    out->frame = rd_u32le(buf + 4);
+    out->time_us = rd_u32le(buf + 8) | (uint64_t)rd_u32le(buf + 12) << 32;
+    out->count = count;
+    out->rgb_log2 = (int16_t)(uint16_t)(buf[20] | buf[21] << 8);
+    out->method = buf[22];
+    return EP_OK;
 }
 
 static ep_err http_count(void *ctx, const uint8_t *data, size_t len)

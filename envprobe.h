@@ -593,6 +593,69 @@ ep_err ep_q2_parse(const uint8_t *buf, size_t len, ep_q2compact *out);
 
 /* The lights of a parsed tree, exactly as ep_q2_lights gives them from the map. */
 ep_err ep_q2c_lights(const ep_q2compact *c, uint8_t placement, ep_lightset *out);
+/* A compact tree (parsed, or merged by ep_q2_merge) written again as version 2. */
+ep_err ep_q2c_write_frame(const ep_q2compact *c, uint32_t frame, uint64_t time_us, ep_write_fn fn, void *ctx);
+
+/* ---- Several cameras (the paper's section 4)
+ * Q2-Trees: the paper's Algorithm 2. The k trees (compact forms, from ep_q2_parse) are
+ * traversed in parallel into their union, each node holding the weighted sum of the cameras
+ * that have it (as a leaf or an interior node); normalised top down, a child gets
+ * L_i' = L_i · L_P / Σ L_siblings, which shares a camera's power where its tree stopped above
+ * the node; importances are evaluated as Algorithm 1 does (a = 1, b = 1/4); then the least
+ * important interior node whose children are all leaves is cut, repeatedly, while
+ * ep_q2_count(n) lights remain. O(m log m) for m nodes in the union.
+ * When it is exact: with equal orders, the result is the tree ep_q2_build gives on the
+ * weighted per-pixel mean of the cameras' maps, with the same sums (up to each tree's rounding
+ * of its values), provided every node of that tree is a node of every camera's tree:
+ * the cameras' trees must be deep enough wherever the mean's tree splits. Sufficient, and
+ * what info->exact checks on the result: every node of the result is in every weighted
+ * camera's tree (so its sums are exact), and every interior node of the result outranks its
+ * every splittable leaf (so Algorithm 1 on the mean would split exactly these); it holds if
+ * and only if the condition does. A complete tree (every pixel a leaf) always meets it; on 18
+ * real maps, trees of 4x the merge's lights met it wherever the cameras saw nearly the same
+ * distant light (tests/merge.c). */
+#ifndef EP_MAX_CAMERAS
+#define EP_MAX_CAMERAS 8 /* cameras one merge takes; at most 32 */
+#endif
+
+typedef struct {
+    uint64_t sum[4];   /* R, G, B, Y in the merge's common unit: summed, then normalised */
+    int64_t mom[3];    /* first moments Σ Y·d, likewise */
+    int64_t prio;      /* importance, as ep_q2node's */
+    uint32_t idx, parent, end; /* nested index; parent node; end: the node after this one's subtree (pre-order) */
+    uint32_t cams;     /* bit j: camera j's tree has this node */
+    uint8_t level, state;
+} ep_q2mnode;
+
+typedef struct {
+    uint8_t exact;          /* 1: the result is ep_q2_build's on the weighted mean of the maps (see above) */
+    uint32_t union_nodes, union_leaves; /* the union of the trees, before the cuts */
+    uint32_t cuts;          /* interior nodes cut to reach the count */
+    uint32_t partial;       /* nodes of the result some weighted camera lacks: their sums were shared out */
+} ep_q2merge_info;
+
+/* Node entries (and heap entries) a merge of these trees needs: the sum of their nodes; at
+ * compile time, for static arrays, EP_Q2_MERGE_NODES(k, leaves) for k trees of up to that many
+ * leaves each (12 + 3s leaves come with 12 + 4s nodes). */
+uint32_t ep_q2_merge_nodes(const ep_q2compact *const *in, unsigned k);
+#define EP_Q2_MERGE_NODES(k, leaves) ((k) * (12u + 4u * (((leaves) - 12u) / 3u)))
+
+/* Merges k ≤ EP_MAX_CAMERAS compact trees with weights (any scale; 0 leaves a camera out, at
+ * least one must not be 0) into out (leaf and cap set by the caller: at least
+ * ep_q2_nodes(n) entries), whose lights ep_q2c_lights gives: ep_q2_count(n) of them, as a build
+ * of n. node and heap: cap entries each, at least ep_q2_merge_nodes. The result's unit is
+ * common (unit_mant 2^31, a unit_log2 of its own). EP_E_FORMAT when a tree's leaves do not tile
+ * the sphere in nested order; EP_E_EMPTY when no weighted camera holds light. */
+ep_err ep_q2_merge(const ep_q2compact *const *in, const uint32_t *weight, unsigned k, uint32_t n,
+                   ep_q2mnode *node, ep_q2hent *heap, uint32_t cap, ep_q2compact *out, ep_q2merge_info *info);
+
+/* PDF samples (Pharr, Hemigon): the cameras' light sets, each of the same count and method
+ * from the same quasi-random sequence, so that sample i corresponds across cameras; sample i
+ * of out is their weighted mean: direction normalised on the sphere (the first weighted
+ * camera's where they cancel), colour and power linear. The probes must share the world's
+ * azimuth, as each device's calibration rotation makes them. O(k · count). EP_E_ARG for
+ * sets that differ in count or method. */
+ep_err ep_lights_merge(const ep_lightset *const *in, const uint32_t *weight, unsigned k, ep_lightset *out);
 
 
 /* ---- Capture: a fisheye lens, its remap table, and HDR fusion at remap
@@ -819,6 +882,19 @@ typedef struct {
 ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len);
 /* The value of the first field named name_lower (compared without case), or NULL. */
 const uint8_t *ep_http_field_value(const ep_http_req *r, const char *name_lower, size_t *len);
+
+/* A response, for a client (the merging client reads devices with it): the status line
+ * HTTP/1.x ddd reason, then the head as a request's (fields in head.field, the same limits and
+ * faults), a Content-Length required and at most max_body; head.body and head.total_len as for
+ * a request. Zero-copy, never reads past len; EP_E_AGAIN until the body is whole, EP_E_FORMAT
+ * with the reason in head.why. */
+typedef struct {
+    ep_http_req head;
+    uint16_t status;      /* 100..599 */
+    uint8_t has_frame;    /* an X-Frame-Id field came */
+    uint32_t frame;
+} ep_http_resp_in;
+ep_err ep_http_parse_response(ep_http_resp_in *rs, const uint8_t *buf, size_t len, size_t max_body);
 /* The value of parameter name in a query or form body (a=1&b=2), %XX and + decoded into
  * out[0..cap) with a NUL. EP_E_EMPTY when absent, EP_E_FORMAT for a bad escape or a control byte, EP_E_SPACE. */
 ep_err ep_http_param(const uint8_t *q, size_t qlen, const char *name, char *out, size_t cap, size_t *outlen);
@@ -843,6 +919,10 @@ ep_err ep_http_error(uint16_t status, const char *why, int keep_alive, ep_write_
 /* The compact light set served as /lights.bin, little-endian: "EPL1", u32 frame, u64 time_us,
  * u32 count, i16 rgb_log2, u8 method, u8 0, then per light 3 x i32 dir_q30 and 3 x u32 rgb. */
 ep_err ep_lights_bin_write(const ep_lightset *ls, ep_write_fn fn, void *ctx);
+/* Reads it back from buf[0..len) into out (light and cap set by the caller); never reads past
+ * len. EP_E_SIGNATURE, EP_E_TRUNCATED, EP_E_RANGE, EP_E_SPACE, or EP_E_FORMAT (a reserved
+ * byte, an unknown method, a direction component beyond ±1, or bytes after the last light). */
+ep_err ep_lights_bin_parse(const uint8_t *buf, size_t len, ep_lightset *out);
 
 /* What the data endpoints serve: one frame's results, read-only while a response is written. */
 typedef struct {

@@ -91,6 +91,7 @@ static union {
     uint32_t hemigon[16 * 32 * 9 + 2 * 32]; /* ep_hemigon_work_words(16, EP_SPHERE) */
     ep_filter filter;
     struct { uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64], out[2048], text[1024]; uint32_t px[16 * 4 * 3], back[16 * 4 * 3]; } http;
+    struct { ep_q2leaf a[64], b[64], out[64]; ep_q2mnode node[EP_Q2_MERGE_NODES(2, 63)]; ep_q2hent heap[EP_Q2_MERGE_NODES(2, 63)]; } merge;
 } scratch;
 #define px_b scratch.px
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
@@ -804,6 +805,67 @@ static void test_q2compact(void)
         q2bytes[n] = 0; CHECK_EQ(ep_q2_parse(q2bytes, n + 1, &c), EP_E_FORMAT); /* trailing bytes */
         q2bytes[24] ^= 1; CHECK(ep_q2_parse(q2bytes, n, &c) != EP_OK); q2bytes[24] ^= 1;
         CHECK_EQ(ep_q2_parse(q2bytes, n, &c), EP_OK);
+    }
+}
+
+/* The merge in integers, on every platform: a map's trees of 63 and 30 lights merged to 30 give
+ * the 30-light tree back (the deeper tree holds the shallower, so the condition holds), with the
+ * same lights; the merged tree writes and parses again. */
+static void test_q2merge(void)
+{
+    ep_image im;
+    ep_hpx_map m;
+    ep_q2tree t;
+    ep_q2compact c[2], out;
+    const ep_q2compact *in[2] = {&c[0], &c[1]};
+    ep_q2merge_info info;
+    ep_lightset a, b;
+    ep_buf sink;
+    uint32_t w[2] = {1, 3}, i, k;
+    static const uint32_t asks[2] = {63, 30};
+    small_scene(&im, 64, 32);
+    ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+    TEST("q2 merge (Algorithm 2): trees of 63 and 30 lights of one map merged to 30 are its 30-light tree, exactly") {
+        c[0].leaf = scratch.merge.a; c[1].leaf = scratch.merge.b;
+        for (k = 0; k < 2; k++) {
+            t.a_q16 = t.b_q16 = 0;
+            CHECK_EQ(ep_q2_build(&t, &m, asks[k], q2nodes, 256), EP_OK);
+            sink.buf = q2bytes; sink.cap = sizeof q2bytes; sink.len = 0;
+            CHECK_EQ(ep_q2_write(&t, ep_buf_write, &sink), EP_OK);
+            c[k].cap = 64;
+            CHECK_EQ(ep_q2_parse(q2bytes, sink.len, &c[k]), EP_OK);
+        }
+        CHECK_LE(ep_q2_merge_nodes(in, 2), EP_Q2_MERGE_NODES(2, 63));
+        out.leaf = scratch.merge.out; out.cap = 64;
+        CHECK_EQ(ep_q2_merge(in, w, 2, 30, scratch.merge.node, scratch.merge.heap, EP_Q2_MERGE_NODES(2, 63), &out, &info), EP_OK);
+        CHECK_EQ(info.exact, 1);
+        CHECK_EQ(info.partial, 0);
+        CHECK_EQ(out.count, c[1].count);
+        for (i = 0; i < out.count && i < c[1].count; i++) CHECK(out.leaf[i].idx == c[1].leaf[i].idx && out.leaf[i].level == c[1].leaf[i].level);
+        a.light = lights; a.cap = 64; b.light = lights2; b.cap = 64;
+        CHECK_EQ(ep_q2c_lights(&out, EP_PLACE_CENTROID, &a), EP_OK);
+        CHECK_EQ(ep_q2c_lights(&c[1], EP_PLACE_CENTROID, &b), EP_OK);
+        CHECK_EQ(a.count, b.count);
+        for (i = 0; i < a.count && i < b.count; i++) {
+            unsigned j;
+            for (j = 0; j < 3; j++) {
+                int sh = a.rgb_log2 - b.rgb_log2;
+                uint64_t x = a.light[i].rgb[j], y = b.light[i].rgb[j];
+                if (sh > 0) y >>= sh; else x >>= -sh;
+                CHECK_LE(a.light[i].dir_q30[j] - b.light[i].dir_q30[j], 64); /* 6e-8 rad */
+                CHECK_LE(b.light[i].dir_q30[j] - a.light[i].dir_q30[j], 64);
+                CHECK_LE((long long)(x > y ? x - y : y - x), 2 + (long long)(y >> 16)); /* a light's rgb keeps 31 bits */
+            }
+        }
+        sink.buf = q2bytes; sink.cap = sizeof q2bytes; sink.len = 0;
+        CHECK_EQ(ep_q2c_write_frame(&out, 5, 6, ep_buf_write, &sink), EP_OK);
+        c[0].cap = 64;
+        CHECK_EQ(ep_q2_parse(q2bytes, sink.len, &c[0]), EP_OK);
+        CHECK_EQ(c[0].count, out.count);
+        CHECK_EQ(c[0].frame, 5);
+        /* not a tiling: a leaf moved */
+        c[1].leaf[3].idx ^= 2;
+        CHECK_EQ(ep_q2_merge(in, w, 2, 30, scratch.merge.node, scratch.merge.heap, EP_Q2_MERGE_NODES(2, 63), &out, &info), EP_E_FORMAT);
     }
 }
 
@@ -1686,6 +1748,7 @@ int main(int argc, char **argv)
     test_embedded_probe();
     test_q2tree();
     test_q2compact();
+    test_q2merge();
     test_q2dyn();
     test_q2auto();
     test_q2_random();

@@ -11,6 +11,8 @@
 #include "eval.h"
 #include "cli.h"
 #include "serve.h"
+#include "merge.h"
+#include "merge.h"
 
 #define EP_STR2(x) #x
 #define EP_STR(x) EP_STR2(x)
@@ -52,6 +54,18 @@ static const char usage[] =
     "                                Cameras: v4l2:/dev/videoN (needs --calib, the lens and response\n"
     "                                text), v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=N]\n"
     "                                (an emulated V4L2 device); --sensor sizes the simulated sensor\n"
+    "  merge [--method q2tree|pdf] [-n N] [--weights W,...|--at X,Y] [--positions X,Y,Z;...] [--near]\n"
+    "        [--format json|csv] [--truth FILE.hdr] [--watch [--serve ADDR:PORT] [--interval-ms I]\n"
+    "        [--stale-ms S] [--timeout-ms T] [--frames F]] SOURCE...\n"
+    "                                several cameras merged: Algorithm 2 on their Q2-Trees (q2tree)\n"
+    "                                or their Pharr/Hemigon samples (pdf). SOURCE is a device\n"
+    "                                (http://HOST:PORT) or a file: a compact tree, a light set\n"
+    "                                (EPL1) or an .hdr probe. --near triangulates near lights (JSON\n"
+    "                                \"points\"); --watch polls the devices, drops those that stop and\n"
+    "                                takes them back, and --serve serves the merged lights\n"
+    "  multicam [--hdr FILE] [-n N] [--distances D,...] [--write DIR [--distance D]]\n"
+    "                                four cameras at the corners of a 1 m square and a reference at\n"
+    "                                its centre, near lights at each distance: every merge's error\n"
     "  render --lights L.csv [--hdr FILE] [--size WxH] [--samples N] [--reference-cache F] -o out.png\n"
     "                                a preview: a sphere and a torus on a ground plane lit by the\n"
     "                                lights with hard shadows, beside a Monte Carlo reference from\n"
@@ -472,6 +486,8 @@ int main(int argc, char **argv)
     if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
     if (!strcmp(cmd, "track")) return cmd_track(argc - 2, argv + 2);
     if (!strcmp(cmd, "serve")) return cmd_serve(argc - 2, argv + 2);
+    if (!strcmp(cmd, "merge")) return cmd_merge(argc - 2, argv + 2);
+    if (!strcmp(cmd, "multicam")) return cmd_multicam(argc - 2, argv + 2);
     if (!strcmp(cmd, "render")) return cmd_render(argc - 2, argv + 2);
     if (!strcmp(cmd, "stability")) return cmd_stability(argc - 2, argv + 2);
     if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);

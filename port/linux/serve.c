@@ -4,6 +4,7 @@
  * the frame is held for reading, so a slow client holds nothing but its own buffer. */
 #include "serve.h"
 #include "cli.h"
+#include "http.h"
 #include "track.h"
 #include "../sim/camera.h"
 #include "../sim/scene.h"
@@ -27,22 +28,9 @@
 #include <time.h>
 #include <unistd.h>
 
-#define SRV_MAX_CLIENTS 256        /* connections at once; one more gets 503 and is closed */
-#define SRV_HEAD_MS 5000           /* a request must arrive whole within this of its first byte (slowloris) */
-#define SRV_IDLE_MS 30000          /* a kept-alive connection with nothing to do is closed after this */
-#define SRV_SEND_MS 30000          /* a client that takes nothing of its response for this long is dropped */
-#define SRV_OUT_MAX (16u << 20)    /* bytes a connection may have queued */
-#define SRV_IN (EP_MAX_HEADER_BYTES + EP_MAX_BODY)
-
 static volatile sig_atomic_t srv_stop;
 static void on_signal(int sig) { (void)sig; srv_stop = 1; }
 
-static double now_ms(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
-}
 
 
 static uint64_t wall_us(void)
@@ -262,21 +250,6 @@ static void srv_state(srv *s, const char *fmt, const char *arg)
     pthread_mutex_unlock(&s->cfg_lock);
 }
 
-/* Appends data to a growing buffer (doubling), up to max bytes in all: the sinks below share it. */
-static ep_err buf_append(uint8_t **buf, size_t *used, size_t *cap, size_t max, const uint8_t *data, size_t len)
-{
-    if (*used + len > max) return EP_E_SPACE;
-    if (*used + len > *cap) {
-        size_t c = (*used + len) * 2;
-        uint8_t *p = realloc(*buf, c);
-        if (!p) return EP_E_SPACE;
-        *buf = p; *cap = c;
-    }
-    memcpy(*buf + *used, data, len);
-    *used += len;
-    return EP_OK;
-}
-
 static ep_err grow_write(void *ctx, const uint8_t *data, size_t len)
 {
     srv_frame *f = ctx;
@@ -451,33 +424,7 @@ static void *camera_loop(void *arg)
     return NULL;
 }
 
-/* ---- Connections */
-
-typedef struct {
-    int fd;
-    uint8_t in[SRV_IN];
-    size_t in_len;
-    uint8_t *out;
-    size_t out_len, out_off, out_cap;
-    double first_byte_ms, active_ms;
-    int closing;                /* close once the output is sent */
-} conn;
-
-static ep_err conn_write(void *ctx, const uint8_t *data, size_t len)
-{
-    conn *c = ctx;
-    return buf_append(&c->out, &c->out_len, &c->out_cap, SRV_OUT_MAX, data, len);
-}
-
 extern const char srv_page[];
-
-static void send_text(conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only)
-{
-    ep_http_resp h;
-    memset(&h, 0, sizeof h);
-    h.status = status; h.content_type = type; h.content_length = len; h.keep_alive = (uint8_t)keep;
-    if (ep_http_head_write(&h, conn_write, c) == EP_OK && !head_only) conn_write(c, (const uint8_t *)body, len);
-}
 
 static int token_ok(const ep_http_req *r, const char *token)
 {
@@ -512,21 +459,21 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
 }
 
 /* One complete request: its response appended to c->out. */
-static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, unsigned clients)
+static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token, unsigned clients)
 {
     int keep = r->keep_alive, head = r->method == EP_HTTP_HEAD;
     char text[4096];
     if (r->path_len == 1 && r->path[0] == '/') {
-        if (r->method == EP_HTTP_POST) { ep_http_error(405, "the page is read with GET", keep, conn_write, c); return; }
-        send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head);
+        if (r->method == EP_HTTP_POST) { ep_http_error(405, "the page is read with GET", keep, http_conn_write, c); return; }
+        http_send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head);
         return;
     }
     if (r->path_len == 12 && !memcmp(r->path, "/status.json", 12)) {
-        if (r->method == EP_HTTP_POST) { ep_http_error(405, "status is read with GET", keep, conn_write, c); return; }
+        if (r->method == EP_HTTP_POST) { ep_http_error(405, "status is read with GET", keep, http_conn_write, c); return; }
         pthread_rwlock_rdlock(&s->lock);
         status_json(s, &s->fr[s->front], text, sizeof text, clients);
         pthread_rwlock_unlock(&s->lock);
-        send_text(c, 200, "application/json", text, strlen(text), keep, head);
+        http_send_text(c, 200, "application/json", text, strlen(text), keep, head);
         return;
     }
     if (r->path_len == 7 && !memcmp(r->path, "/config", 7)) {
@@ -535,12 +482,12 @@ static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, uns
         srv_cfg cfg;
         if (flen) { /* a change */
             char why[320];
-            if (token && !token_ok(r, token)) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, conn_write, c); return; }
+            if (token && !token_ok(r, token)) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, http_conn_write, c); return; }
             pthread_mutex_lock(&s->cfg_lock);
             cfg = s->cfg;
             if (cfg_form(&cfg, form, flen, why, sizeof why)) {
                 pthread_mutex_unlock(&s->cfg_lock);
-                ep_http_error(400, why, keep, conn_write, c);
+                ep_http_error(400, why, keep, http_conn_write, c);
                 return;
             }
             s->cfg = cfg;
@@ -551,13 +498,13 @@ static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, uns
             cfg = s->cfg;
             pthread_mutex_unlock(&s->cfg_lock);
         }
-        send_text(c, 200, "application/json", text, cfg_json(&cfg, text, sizeof text), keep, head);
+        http_send_text(c, 200, "application/json", text, cfg_json(&cfg, text, sizeof text), keep, head);
         return;
     }
     {
         ep_http_frame hf;
         ep_err e;
-        size_t mark = c->out_len;
+        size_t mark = http_conn_mark(c);
         static uint8_t scratch[1600 * 160]; /* the text forms: 1024 lights and live's slack; only the HTTP thread uses it */
         pthread_rwlock_rdlock(&s->lock);
         {
@@ -569,50 +516,20 @@ static void handle(srv *s, conn *c, const ep_http_req *r, const char *token, uns
                 hf.frame = f->frame; hf.time_us = f->time_us;
             }
             hf.text = scratch; hf.text_cap = sizeof scratch;
-            e = ep_http_data(r, &hf, keep, conn_write, c);
+            e = ep_http_data(r, &hf, keep, http_conn_write, c);
         }
         pthread_rwlock_unlock(&s->lock);
-        if (e == EP_E_EMPTY) ep_http_error(404, "no such resource (/, /lights.json, /lights.csv, /lights.bin, /probe.hdr, /q2tree.bin, /status.json, /config)", keep, conn_write, c);
-        else if (e != EP_OK) { c->out_len = mark; ep_http_error(500, ep_strerror(e), 0, conn_write, c); c->closing = 1; }
+        if (e == EP_E_EMPTY) ep_http_error(404, "no such resource (/, /lights.json, /lights.csv, /lights.bin, /probe.hdr, /q2tree.bin, /status.json, /config)", keep, http_conn_write, c);
+        else if (e != EP_OK) { http_conn_rollback(c, mark); ep_http_error(500, ep_strerror(e), 0, http_conn_write, c); http_conn_close_after(c); }
     }
 }
 
-static void conn_close(conn *c)
-{
-    close(c->fd);
-    free(c->out);
-    memset(c, 0, sizeof *c);
-    c->fd = -1;
-}
+typedef struct { srv *s; const char *token; } srv_http;
 
-/* Parses and answers what c has received; returns after the first incomplete request. */
-static void conn_process(srv *s, conn *c, const char *token, unsigned clients)
+static void srv_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned clients)
 {
-    while (c->in_len && !c->closing) {
-        ep_http_req r;
-        ep_err e = ep_http_parse(&r, c->in, c->in_len);
-        if (e == EP_E_AGAIN) return;
-        if (e != EP_OK) { ep_http_error(r.status ? r.status : 400, r.why, 0, conn_write, c); c->closing = 1; return; }
-        handle(s, c, &r, token, clients);
-        if (!r.keep_alive) c->closing = 1;
-        memmove(c->in, c->in + r.total_len, c->in_len - r.total_len);
-        c->in_len -= r.total_len;
-        c->first_byte_ms = c->in_len ? now_ms() : 0;
-    }
-}
-
-static int parse_listen(const char *s, struct sockaddr_in *a)
-{
-    char host[64];
-    const char *colon = strrchr(s, ':');
-    long port;
-    if (!colon || (size_t)(colon - s) >= sizeof host || !parse_count(colon + 1, 0, 65535, &port)) return 0;
-    memcpy(host, s, (size_t)(colon - s));
-    host[colon - s] = 0;
-    memset(a, 0, sizeof *a);
-    a->sin_family = AF_INET;
-    a->sin_port = htons((uint16_t)port);
-    return inet_pton(AF_INET, host, &a->sin_addr) == 1;
+    srv_http *h = ctx;
+    handle(h->s, c, r, h->token, clients);
 }
 
 /* The simulated camera's scene: a map (or the built-in room) and a scenario (or the room's
@@ -665,13 +582,11 @@ static const char serve_usage[] =
 int cmd_serve(int argc, char **argv)
 {
     static srv s;
-    static conn cs[SRV_MAX_CLIENTS];
-    struct pollfd pfd[SRV_MAX_CLIENTS + 1];
+    srv_http hs;
     const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL, *calib = NULL;
     struct sockaddr_in addr;
-    socklen_t alen = sizeof addr;
     struct sigaction sa;
-    int i, lfd, one = 1, r = 0;
+    int i, lfd, r = 0;
     char what[600];
     memset(&s, 0, sizeof s);
     cfg_defaults(&s.cfg);
@@ -704,7 +619,7 @@ int cmd_serve(int argc, char **argv)
         if (bad) return fail("%s", bad);
     }
     if (s.cfg.n == 0 && s.cfg.method != TRK_Q2CENTRE && s.cfg.method != TRK_Q2CENTROID) return fail("-n auto is for the q2tree methods (--method q2tree)");
-    if (!parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
+    if (!http_parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
     /* the camera */
     if (!strncmp(camera, "burst:", 6)) {
         s.kind = 1; s.burst_dir = camera + 6;
@@ -787,14 +702,10 @@ int cmd_serve(int argc, char **argv)
     } else return fail("--camera is sim[:FILE.hdr[:SCENARIO]], burst:DIR, v4l2:/dev/videoN (with --calib FILE) or v4l2-emu[:FORMAT], not '%s'", camera);
     s.what = what;
     /* the socket */
-    if ((lfd = socket(AF_INET, SOCK_STREAM, 0)) < 0) { free(s.map); return fail("socket: %s", strerror(errno)); }
-    setsockopt(lfd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-    if (bind(lfd, (struct sockaddr *)&addr, sizeof addr) || listen(lfd, 128) || getsockname(lfd, (struct sockaddr *)&addr, &alen)) {
-        int er = errno;
-        close(lfd); free(s.map);
-        return fail("cannot listen on %s: %s", listen_at, strerror(er));
+    {
+        char why[300];
+        if ((lfd = http_listen(listen_at, &addr, why, sizeof why)) < 0) { free(s.map); return fail("%s", why); }
     }
-    fcntl(lfd, F_SETFL, O_NONBLOCK);
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = on_signal;
     sigaction(SIGINT, &sa, NULL);
@@ -815,88 +726,14 @@ int cmd_serve(int argc, char **argv)
                trk_name[s.cfg.method], n, s.pw, s.ph, token ? "; a configuration change needs the token" : "");
         fflush(stdout);
     }
-    for (i = 0; i < SRV_MAX_CLIENTS; i++) cs[i].fd = -1;
-    while (!srv_stop) {
-        int np = 0, k, nclients = 0;
-        double t = now_ms();
-        pfd[np].fd = lfd; pfd[np].events = POLLIN; np++;
-        for (i = 0; i < SRV_MAX_CLIENTS; i++) {
-            conn *c = &cs[i];
-            if (c->fd < 0) continue;
-            nclients++;
-            /* timeouts: a head that dribbles in, an idle keep-alive, a client that reads nothing */
-            if ((c->first_byte_ms && t - c->first_byte_ms > SRV_HEAD_MS && c->out_off == c->out_len) ||
-                (!c->in_len && c->out_off == c->out_len && t - c->active_ms > SRV_IDLE_MS) ||
-                (c->out_off < c->out_len && t - c->active_ms > SRV_SEND_MS)) {
-                if (c->first_byte_ms && c->out_off == c->out_len) { /* tell a slow sender why, best effort */
-                    ssize_t w;
-                    c->out_len = c->out_off = 0;
-                    ep_http_error(408, "the request did not arrive in time", 0, conn_write, c);
-                    w = send(c->fd, c->out, c->out_len, MSG_DONTWAIT);
-                    (void)w;
-                }
-                conn_close(c);
-                continue;
-            }
-            pfd[np].fd = c->fd;
-            pfd[np].events = (short)(c->out_off < c->out_len ? POLLOUT : (c->closing ? 0 : POLLIN));
-            np++;
-        }
-        if (poll(pfd, (nfds_t)np, 100) < 0) { if (errno == EINTR) continue; r = fail("poll: %s", strerror(errno)); break; }
-        if (pfd[0].revents & POLLIN) {
-            for (;;) { /* accept all that wait */
-                int fd = accept(lfd, NULL, NULL);
-                if (fd < 0) break;
-                fcntl(fd, F_SETFL, O_NONBLOCK);
-                for (i = 0; i < SRV_MAX_CLIENTS && cs[i].fd >= 0; i++) {}
-                if (i == SRV_MAX_CLIENTS) { /* full: say so, and close */
-                    uint8_t busy[512];
-                    ep_buf b = {busy, sizeof busy, 0};
-                    if (ep_http_error(503, "too many connections", 0, ep_buf_write, &b) == EP_OK) {
-                        ssize_t w = send(fd, busy, b.len, MSG_DONTWAIT);
-                        (void)w;
-                    }
-                    close(fd);
-                    continue;
-                }
-                memset(&cs[i], 0, sizeof cs[i]);
-                cs[i].fd = fd;
-                cs[i].active_ms = now_ms();
-                nclients++;
-            }
-        }
-        for (k = 1; k < np; k++) {
-            conn *c = NULL;
-            for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd == pfd[k].fd) { c = &cs[i]; break; }
-            if (!c || !pfd[k].revents) continue;
-            if (pfd[k].revents & (POLLERR | POLLHUP | POLLNVAL) && !(pfd[k].revents & (POLLIN | POLLOUT))) { conn_close(c); continue; }
-            if (pfd[k].revents & POLLIN) {
-                ssize_t got = recv(c->fd, c->in + c->in_len, sizeof c->in - c->in_len, 0);
-                if (got <= 0) { if (got < 0 && (errno == EAGAIN || errno == EINTR)) continue; conn_close(c); continue; }
-                if (!c->in_len) c->first_byte_ms = now_ms();
-                c->in_len += (size_t)got;
-                c->active_ms = now_ms();
-                conn_process(&s, c, token, (unsigned)nclients);
-            }
-            if (c->fd >= 0 && c->out_off < c->out_len) {
-                ssize_t w = send(c->fd, c->out + c->out_off, c->out_len - c->out_off, MSG_DONTWAIT);
-                if (w < 0 && errno != EAGAIN && errno != EINTR) { conn_close(c); continue; }
-                if (w > 0) { c->out_off += (size_t)w; c->active_ms = now_ms(); }
-                if (c->out_off == c->out_len) {
-                    c->out_off = c->out_len = 0;
-                    if (c->closing) { conn_close(c); continue; }
-                    conn_process(&s, c, token, (unsigned)nclients); /* requests that came pipelined */
-                }
-            }
-        }
-    }
+    hs.s = &s; hs.token = token;
+    r = http_run(lfd, &srv_stop, srv_handle, &hs);
     printf("envprobe serve: stopping\n");
     fflush(stdout);
     pthread_mutex_lock(&s.cfg_lock);
     s.quit = 1;
     pthread_mutex_unlock(&s.cfg_lock);
     pthread_join(s.thread, NULL);
-    for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
     close(lfd);
     for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
     if (s.kind == 2 && s.v4l2_up) v4l2_close(&s.v4l2);

@@ -2,6 +2,7 @@
 
 #include <math.h>
 #include <stdlib.h>
+#include <string.h>
 
 #define SC_PI 3.14159265358979323846
 
@@ -85,4 +86,41 @@ float *scene_room(int w, int h)
         }
     }
     return rgb;
+}
+
+/* ---- Near lights seen from a place */
+
+float *scene_near(const float *map, int w, int h, const scene_point *pt, unsigned np, const double at[3])
+{
+    float *out = malloc(sizeof *out * (size_t)w * h * 3);
+    unsigned i;
+    int u, v;
+    if (!out) return NULL;
+    memcpy(out, map, sizeof *out * (size_t)w * h * 3);
+    for (i = 0; i < np; i++) {
+        double c[3], d, ca, omega, L[3], pix = 3.14159265358979 / h;
+        unsigned k;
+        for (k = 0; k < 3; k++) c[k] = pt[i].pos[k] - at[k];
+        d = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        for (k = 0; k < 3; k++) c[k] /= d;
+        ca = sqrt(1 - (pt[i].radius_m / d) * (pt[i].radius_m / d)); /* cos of the disc's angular radius */
+        omega = 2 * 3.14159265358979 * (1 - ca);
+        for (k = 0; k < 3; k++) L[k] = pt[i].rgb[k] / (d * d) / omega;
+        for (v = 0; v < h; v++)
+            for (u = 0; u < w; u++) {
+                double th = 3.14159265358979 * (v + 0.5) / h, ph = 2 * 3.14159265358979 * (u + 0.5) / w, cov = 0;
+                double dir[3] = {sin(th) * cos(ph), sin(th) * sin(ph), cos(th)};
+                int a, b;
+                /* pixels within a pixel's diagonal of the disc: 8 x 8 points for the covered fraction */
+                if (dir[0] * c[0] + dir[1] * c[1] + dir[2] * c[2] < cos(acos(ca) + 1.5 * pix * (sin(th) > 0.05 ? 2 / sin(th) : 40))) continue;
+                for (a = 0; a < 8; a++)
+                    for (b = 0; b < 8; b++) {
+                        double t2 = 3.14159265358979 * (v + (a + 0.5) / 8) / h, p2 = 2 * 3.14159265358979 * (u + (b + 0.5) / 8) / w;
+                        double e[3] = {sin(t2) * cos(p2), sin(t2) * sin(p2), cos(t2)};
+                        cov += e[0] * c[0] + e[1] * c[1] + e[2] * c[2] >= ca;
+                    }
+                for (k = 0; k < 3; k++) out[3 * ((size_t)v * w + u) + k] += (float)(L[k] * cov / 64);
+            }
+    }
+    return out;
 }

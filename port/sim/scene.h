@@ -16,4 +16,15 @@ void scene_store(ep_image *im, const float *rgb);
  * walls, floor and ceiling, a window with sky, two ceiling lamps. Its moving flashlight is a
  * sim_source the server adds. */
 float *scene_room(int w, int h);
+
+/* A near light for scenes seen from several places: a sphere of radius_m at pos (metres) with
+ * intensity rgb, so a surface at distance r facing it receives rgb / r². */
+typedef struct {
+    double pos[3], radius_m, rgb[3];
+} scene_point;
+
+/* What a camera at `at` sees: the distant map (w x h float RGB, full sphere) with the near
+ * lights drawn over it, each as a disc of uniform radiance whose power there is rgb / r²
+ * (pixels at its edge by their covered fraction). A new w x h float map (malloc'ed), or NULL. */
+float *scene_near(const float *map, int w, int h, const scene_point *pt, unsigned np, const double at[3]);
 #endif

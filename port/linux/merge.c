@@ -870,6 +870,8 @@ int cmd_merge(int argc, char **argv)
     if (!k) return fail("merge: no sources\nusage: envprobe %s", merge_usage);
     if (!o.n_source) o.n_source = 4 * o.n; /* .hdr sources: trees deep enough for the merge to be exact (tests/merge.c) */
     if (nw && nw != k) return fail("--weights gives %u weights for %u sources", nw, k);
+    for (j = 0; j < nw; j++) if (!(w[j] >= 0)) return fail("--weights are 0 or more (0 leaves a source out), not %g", w[j]);
+    if (nw) { double sum = 0; for (j = 0; j < nw; j++) sum += w[j]; if (!(sum > 0)) return fail("--weights are all 0: at least one source must count"); }
     if (nw && have_at) return fail("--weights and --at both set the weights: give one");
     if (npos && npos != k) return fail("--positions gives %u positions for %u sources", npos, k);
     if (!npos && (near || have_at)) {

@@ -99,6 +99,9 @@ $(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_em
 $(BUILD)/host/merge: tests/merge.c tests/check.h port/sim/scene.c port/sim/scene.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/merge.c port/sim/scene.c envprobe.c -lm -o $@
+$(BUILD)/host/frozen_device: tests/frozen_device.c port/linux/http.c port/linux/http.h port/linux/cli.c $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) tests/frozen_device.c port/linux/http.c port/linux/cli.c envprobe.c -lm -o $@
 $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
@@ -179,10 +182,10 @@ check-v4l2: $(BUILD)/host/v4l2 | deps-check
 check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
 	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
-check-merge: $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge | deps-check
+check-merge: $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge $(BUILD)/host/frozen_device | deps-check
 	@mkdir -p $(LOGS)
 	@echo "merge: Algorithm 2 and the PDF merge on the maps in $(HDRI), the four-corner scenario on each, the client, and four devices with one killed (about 2 min)"
-	@sh tests/merge.sh $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge $(BUILD)/merge $(HDRI) > $(LOGS)/merge.log 2>&1; s=$$?; cat $(LOGS)/merge.log; exit $$s
+	@sh tests/merge.sh $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge $(BUILD)/host/frozen_device $(BUILD)/merge $(HDRI) > $(LOGS)/merge.log 2>&1; s=$$?; cat $(LOGS)/merge.log; exit $$s
 check-fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%) | deps-check
 	@mkdir -p $(LOGS)
 	@rm -f $(LOGS)/fuzz.log; fails=0; for t in $(FUZZERS); do \

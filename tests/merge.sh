@@ -3,14 +3,17 @@
 # four-corner scenario of the paper's Figure 8 (envprobe multicam) on each map with bounds, the
 # merging client on files, and the fault test with real processes on loopback: four device
 # servers and a merging client in --watch mode; one device is killed mid-run and restarted.
-# Usage: merge.sh ENVPROBE ENVPROBE_SAN MERGE_TEST OUTDIR HDRI
+# Usage: merge.sh ENVPROBE ENVPROBE_SAN MERGE_TEST FROZEN_DEVICE OUTDIR HDRI
 set -u
-BIN=$1; SAN=$2; TEST=$3; OUT=$4; HDRI=$5
+BIN=$1; SAN=$2; TEST=$3; FROZEN=$4; OUT=$5; HDRI=$6
 mkdir -p "$OUT"; rm -rf "$OUT"/*
 pass=0; fail=0
 ok()   { pass=$((pass + 1)); echo "ok   $1"; }
 bad()  { fail=$((fail + 1)); echo "FAIL $1"; }
 t()    { if eval "$2"; then ok "$1"; else bad "$1"; fi; }
+wait_for() { # wait_for SECONDS CONDITION: a liveness limit (what must happen eventually), not a speed target
+  i=0; while [ $i -lt $(($1 * 5)) ] && ! eval "$2"; do sleep 0.2; i=$((i + 1)); done; eval "$2"
+}
 
 # ---- the core's merges on the maps (their own verdicts)
 "$TEST" "$HDRI" > "$OUT/merge-test.log" 2>&1; s=$?
@@ -71,6 +74,21 @@ A=$(angle r0 r90); B=$(angle r0 r90w)
 echo "  sample i of a camera turned 90°, against an unturned one: $A° apart on average with its calibration's rotation, $B° without"
 t "a turned camera's calibration rotation aligns its samples (within 0.5°, against over 10° without)" 'awk "BEGIN { exit !($A < 0.5 && $B > 10) }"'
 
+# ---- a device that answers every request but whose frame id never advances is dropped too
+$BIN tree --method q2tree -n 256 $OUT/corner1.hdr -o $OUT/frozen.bin > /dev/null 2>&1
+$FROZEN $OUT/frozen.bin 127.0.0.1:0 > $OUT/frozen.log 2>&1 &
+FPID=$!
+wait_for 10 'grep -q "http://" $OUT/frozen.log'
+FURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/frozen.log | head -n 1)
+$SAN merge --watch -n 64 --interval-ms 200 --stale-ms 1000 --timeout-ms 400 --serve 127.0.0.1:0 $OUT/corner0.hdr $FURL > $OUT/frozen.jsonl 2> $OUT/frozen.err &
+ZPID=$!
+wait_for 20 'grep -q "serving http" $OUT/frozen.err'
+ZURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/frozen.err | head -n 1)
+t "a device whose frame id stops advancing is dropped, though it answers (its fetches ok), and the file source carries on" \
+  'wait_for 20 "curl -s -m 2 $ZURL/status.json | grep -q \"\\\"live\\\":1,\" && curl -s -m 2 $ZURL/status.json | grep -o \"{\\\"source\\\":\\\"$FURL\\\"[^}]*}\" | grep -q \"\\\"live\\\":false,\\\"frame\\\":7,.*\\\"failures\\\":0,\\\"state\\\":\\\"ok\\\"\"" &&
+   n1=$(grep -c "" $OUT/frozen.jsonl) && sleep 1 && [ $(grep -c "" $OUT/frozen.jsonl) -gt $n1 ]'
+kill -TERM $ZPID $FPID 2>/dev/null; wait $ZPID 2>/dev/null; wait $FPID 2>/dev/null
+
 # ---- the fault test: four devices, a watching client, one device killed and restarted
 start_dev() { # start_dev J [PORT]: device J on PORT (0: any), its URL in dev$J.url
   $BIN serve --camera sim:$OUT/corner$1.hdr --method q2tree -n 256 --fps 3 --listen 127.0.0.1:${2:-0} > $OUT/dev$1.log 2>&1 &
@@ -82,9 +100,6 @@ start_dev() { # start_dev J [PORT]: device J on PORT (0: any), its URL in dev$J.
 }
 merges_live() { grep -c "live $1 " $OUT/client.err; }
 cam_state() { curl -s -m 2 $CURL/status.json | grep -o "{\"source\":\"http://127.0.0.1:$1\"[^}]*}"; }
-wait_for() { # wait_for SECONDS CONDITION
-  i=0; while [ $i -lt $(($1 * 5)) ] && ! eval "$2"; do sleep 0.2; i=$((i + 1)); done; eval "$2"
-}
 for j in 0 1 2 3; do start_dev $j; done
 URLS=$(cat $OUT/dev0.url $OUT/dev1.url $OUT/dev2.url $OUT/dev3.url | tr '\n' ' ')
 echo "devices: $URLS"

@@ -76,7 +76,7 @@ t "a turned camera's calibration rotation aligns its samples (within 0.5°, agai
 
 # ---- a device that answers every request but whose frame id never advances is dropped too
 $BIN tree --method q2tree -n 256 $OUT/corner1.hdr -o $OUT/frozen.bin > /dev/null 2>&1
-$FROZEN $OUT/frozen.bin 127.0.0.1:0 > $OUT/frozen.log 2>&1 &
+$FROZEN frozen $OUT/frozen.bin 127.0.0.1:0 > $OUT/frozen.log 2>&1 &
 FPID=$!
 wait_for 10 'grep -q "http://" $OUT/frozen.log'
 FURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/frozen.log | head -n 1)
@@ -88,6 +88,24 @@ t "a device whose frame id stops advancing is dropped, though it answers (its fe
   'wait_for 20 "curl -s -m 2 $ZURL/status.json | grep -q \"\\\"live\\\":1,\" && curl -s -m 2 $ZURL/status.json | grep -o \"{\\\"source\\\":\\\"$FURL\\\"[^}]*}\" | grep -q \"\\\"live\\\":false,\\\"frame\\\":7,.*\\\"failures\\\":0,\\\"state\\\":\\\"ok\\\"\"" &&
    n1=$(grep -c "" $OUT/frozen.jsonl) && sleep 1 && [ $(grep -c "" $OUT/frozen.jsonl) -gt $n1 ]'
 kill -TERM $ZPID $FPID 2>/dev/null; wait $ZPID 2>/dev/null; wait $FPID 2>/dev/null
+# ---- a device whose every other tree comes cut off: refused each time, the last good one kept
+$FROZEN flaky $OUT/frozen.bin 127.0.0.1:0 > $OUT/flaky.log 2>&1 &
+FPID=$!
+wait_for 10 'grep -q "http://" $OUT/flaky.log'
+FURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/flaky.log | head -n 1)
+$SAN merge --watch -n 64 --interval-ms 150 --stale-ms 1000 --timeout-ms 400 --serve 127.0.0.1:0 --truth $OUT/corner1.hdr $OUT/corner0.hdr $FURL \
+  > $OUT/flaky.jsonl 2> $OUT/flaky.err &
+ZPID=$!
+wait_for 20 'grep -q "serving http" $OUT/flaky.err'
+ZURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/flaky.err | head -n 1)
+wait_for 60 '[ $(grep -c "live 2 " $OUT/flaky.err) -ge 25 ]'
+curl -s -m 2 $ZURL/status.json | grep -o "{\"source\":\"$FURL\"[^}]*}" > $OUT/flaky.status
+kill -TERM $ZPID $FPID 2>/dev/null; wait $ZPID; fst=$?; wait $FPID 2>/dev/null
+FETCHES=$(sed -n 's/.*"fetches":\([0-9]*\),.*/\1/p' $OUT/flaky.status); FAILS=$(sed -n 's/.*"failures":\([0-9]*\),.*/\1/p' $OUT/flaky.status)
+echo "  the flaky device: ${FETCHES:-?} fetches, ${FAILS:-?} refused"
+t "a device that sends truncated trees: refused each time, the last good tree kept: 25 merges of both, 63 lights each" \
+  '[ $fst = 0 ] && [ $(grep -c "live 2 " $OUT/flaky.err) -ge 25 ] && [ "$(grep -o "\"count\":[0-9]*" $OUT/flaky.jsonl | sort -u)" = "\"count\":63" ] &&
+   [ "${FAILS:-0}" -ge 5 ] && [ "${FETCHES:-0}" -gt "${FAILS:-0}" ] && ! grep -q "merge: \|ERROR\|runtime error" $OUT/flaky.err'
 
 # ---- the fault test: four devices, a watching client, one device killed and restarted
 start_dev() { # start_dev J [PORT]: device J on PORT (0: any), its URL in dev$J.url

@@ -275,7 +275,7 @@ unsigned mg_near(ep_q2compact *tree, const double (*pos)[3], unsigned k, const m
                     memcpy(pp[1], pos[i], sizeof pp[1]); memcpy(dd[1], src[i].g[b].dir, sizeof dd[1]);
                     if (nearest_point((const double (*)[3])pp, (const double (*)[3])dd, 2, qq, &r) && r < best) { best = r; bg = b; }
                 }
-                if (best < 0.05) { /* within 5 cm of this ray (of 5 cm + 5% of the range, the final test) */
+                if (best < 0.05) { /* within 5 cm of this ray: a loose first match (the final test below is tighter) */
                     memcpy(p[n], pos[i], sizeof p[n]); memcpy(d[n], src[i].g[bg].dir, sizeof d[n]);
                     cam[n] = i; grp[n] = bg; n++;
                 }
@@ -289,7 +289,6 @@ unsigned mg_near(ep_q2compact *tree, const double (*pos)[3], unsigned k, const m
             /* a near light: intensity from each camera's power and distance, and out of the trees */
             memset(&pt[np], 0, sizeof pt[np]);
             memcpy(pt[np].pos, q, sizeof q);
-            pt[np].cameras = n;
             pt[np].residual_m = rms;
             {
                 /* each camera's estimate of the intensity, power · r²; the median's neighbours (within 1.5x)
@@ -529,8 +528,8 @@ typedef struct {
     char host[80];
     /* the latest data, under lock */
     pthread_mutex_t lock;
-    ep_q2compact tree;
-    ep_lightset ls;
+    ep_q2compact tree, tree_spare;
+    ep_lightset ls, ls_spare;
     int have;
     uint32_t frame;
     double last_ok_ms, advanced_ms;
@@ -550,28 +549,33 @@ typedef struct {
 static int src_take(mg_src *s, const mg_opts *o, const uint8_t *b, size_t len, char *why, size_t wcap)
 {
     ep_err e;
+    /* parsed into the spare, and swapped in only when whole: a bad response keeps the last good data */
     if (len >= 4 && !memcmp(b, "EPQ2", 4)) {
+        ep_q2compact t;
         if (o->method != MG_Q2) { snprintf(why, wcap, "a compact tree, for --method q2tree"); return 1; }
-        if (s->tree.cap < EP_MAX_LIGHTS) {
-            free(s->tree.leaf);
-            s->tree.cap = EP_MAX_LIGHTS;
-            if (!(s->tree.leaf = malloc(sizeof *s->tree.leaf * s->tree.cap))) { snprintf(why, wcap, "out of memory"); return 1; }
+        if (s->tree_spare.cap < EP_MAX_LIGHTS) {
+            free(s->tree_spare.leaf);
+            s->tree_spare.cap = EP_MAX_LIGHTS;
+            if (!(s->tree_spare.leaf = malloc(sizeof *s->tree_spare.leaf * s->tree_spare.cap))) { s->tree_spare.cap = 0; snprintf(why, wcap, "out of memory"); return 1; }
         }
-        if ((e = ep_q2_parse(b, len, &s->tree)) != EP_OK) { snprintf(why, wcap, "a bad compact tree: %s", ep_strerror(e)); return 1; }
+        if ((e = ep_q2_parse(b, len, &s->tree_spare)) != EP_OK) { snprintf(why, wcap, "a bad compact tree: %s", ep_strerror(e)); return 1; }
+        t = s->tree; s->tree = s->tree_spare; s->tree_spare = t;
         return 0;
     }
     if (len >= 4 && !memcmp(b, "EPL1", 4)) {
+        ep_lightset t;
         if (o->method != MG_PDF) { snprintf(why, wcap, "a light set, for --method pdf"); return 1; }
-        if (s->ls.cap < EP_MAX_LIGHTS) {
-            free(s->ls.light);
-            s->ls.cap = EP_MAX_LIGHTS;
-            if (!(s->ls.light = malloc(sizeof *s->ls.light * s->ls.cap))) { snprintf(why, wcap, "out of memory"); return 1; }
+        if (s->ls_spare.cap < EP_MAX_LIGHTS) {
+            free(s->ls_spare.light);
+            s->ls_spare.cap = EP_MAX_LIGHTS;
+            if (!(s->ls_spare.light = malloc(sizeof *s->ls_spare.light * s->ls_spare.cap))) { s->ls_spare.cap = 0; snprintf(why, wcap, "out of memory"); return 1; }
         }
-        if ((e = ep_lights_bin_parse(b, len, &s->ls)) != EP_OK) { snprintf(why, wcap, "a bad light set: %s", ep_strerror(e)); return 1; }
-        if (s->ls.method != EP_METHOD_PHARR && s->ls.method != EP_METHOD_HEMIGON) {
+        if ((e = ep_lights_bin_parse(b, len, &s->ls_spare)) != EP_OK) { snprintf(why, wcap, "a bad light set: %s", ep_strerror(e)); return 1; }
+        if (s->ls_spare.method != EP_METHOD_PHARR && s->ls_spare.method != EP_METHOD_HEMIGON) {
             snprintf(why, wcap, "a light set of neither Pharr nor Hemigon: its samples do not correspond across cameras");
             return 1;
         }
+        t = s->ls; s->ls = s->ls_spare; s->ls_spare = t;
         return 0;
     }
     if (len >= 2 && !memcmp(b, "#?", 2)) { /* a probe: sampled here */
@@ -1033,7 +1037,7 @@ done:
     mg_stop = 1;
     for (j = 0; j < k; j++) if (src[j].url && watch && src[j].thread) pthread_join(src[j].thread, NULL);
     if (hth.lfd >= 0) { pthread_join(ht, NULL); close(hth.lfd); }
-    for (j = 0; j < k; j++) { free(src[j].tree.leaf); free(src[j].ls.light); }
+    for (j = 0; j < k; j++) { free(src[j].tree.leaf); free(src[j].tree_spare.leaf); free(src[j].ls.light); free(src[j].ls_spare.light); }
     free(sv.ls.light); free(sv.json); free(sv.tree); free(truth.px);
     return r;
 }

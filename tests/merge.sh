@@ -1,8 +1,10 @@
 #!/bin/sh
 # Several cameras: the property tests of the core's merges (MERGE_TEST on the maps in HDRI), the
 # four-corner scenario of the paper's Figure 8 (envprobe multicam) on each map with bounds, the
-# merging client on files, and the fault test with real processes on loopback: four device
-# servers and a merging client in --watch mode; one device is killed mid-run and restarted.
+# merging client on files, calibration rotation aligning samples, two misbehaving stand-in
+# devices (FROZEN_DEVICE: a frame id that never advances, trees cut off), and the fault test with
+# real processes on loopback: four device servers and a merging client in --watch mode; one
+# device is killed mid-run and restarted, another hung and resumed.
 # Usage: merge.sh ENVPROBE ENVPROBE_SAN MERGE_TEST FROZEN_DEVICE OUTDIR HDRI
 set -u
 BIN=$1; SAN=$2; TEST=$3; FROZEN=$4; OUT=$5; HDRI=$6

@@ -18,7 +18,6 @@
 #include <fcntl.h>
 #include <math.h>
 #include <netinet/in.h>
-#include <poll.h>
 #include <pthread.h>
 #include <signal.h>
 #include <stdio.h>
@@ -30,8 +29,6 @@
 
 static volatile sig_atomic_t srv_stop;
 static void on_signal(int sig) { (void)sig; srv_stop = 1; }
-
-
 
 static uint64_t wall_us(void)
 {

@@ -4337,6 +4337,17 @@ static ep_err http_fields(ep_http_req *r, const uint8_t *buf, size_t len, size_t
     return EP_OK;
 }
 
+/* The body after a head of pos bytes: Content-Length cl of it, or EP_E_AGAIN until it has come. */
+static ep_err http_take_body(ep_http_req *r, const uint8_t *buf, size_t len, size_t pos, size_t cl)
+{
+    r->head_len = pos;
+    if (len - pos < cl) return EP_E_AGAIN;
+    r->body = buf + pos;
+    r->body_len = cl;
+    r->total_len = pos + cl;
+    return EP_OK;
+}
+
 ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
 {
     size_t pos = 0, n, cl = 0;
@@ -4353,12 +4364,7 @@ ep_err ep_http_parse(ep_http_req *r, const uint8_t *buf, size_t len)
     if ((e = http_fields(r, buf, len, &pos, &cl, &have_host)) != EP_OK) return e;
     if (r->version >= 11 && !have_host) return http_bad(r, 400, "an HTTP/1.1 request without Host");
     if (cl > EP_MAX_BODY) return http_bad(r, 413, "the body is longer than EP_MAX_BODY");
-    r->head_len = pos;
-    if (len - pos < cl) return EP_E_AGAIN;
-    r->body = buf + pos;
-    r->body_len = cl;
-    r->total_len = pos + cl;
-    return EP_OK;
+    return http_take_body(r, buf, len, pos, cl);
 }
 
 ep_err ep_http_parse_response(ep_http_resp_in *rs, const uint8_t *buf, size_t len, size_t max_body)
@@ -4385,11 +4391,7 @@ ep_err ep_http_parse_response(ep_http_resp_in *rs, const uint8_t *buf, size_t le
     have_cl = cl != (size_t)-1;
     if (!have_cl) return http_bad(r, 0, "a response without Content-Length");
     if (cl > max_body) return http_bad(r, 0, "the body is longer than the caller allows");
-    r->head_len = pos;
-    if (len - pos < cl) return EP_E_AGAIN;
-    r->body = buf + pos;
-    r->body_len = cl;
-    r->total_len = pos + cl;
+    if ((e = http_take_body(r, buf, len, pos, cl)) != EP_OK) return e;
     {
         const uint8_t *v;
         size_t vn, x;

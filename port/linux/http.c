@@ -208,3 +208,13 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
     for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
     return r;
 }
+
+void http_signals(void (*on_stop)(int))
+{
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_stop;
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN); /* a client that goes away is an error from send, not a signal */
+}

@@ -30,6 +30,9 @@ int http_listen(const char *at, struct sockaddr_in *bound, char *why, size_t cap
  * (408), 30 s idle, 30 s for a client that reads nothing. 0, or 1 when poll fails. */
 int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx);
 
+/* SIGINT and SIGTERM call on_stop (which sets the stop flag); SIGPIPE is ignored. */
+void http_signals(void (*on_stop)(int));
+
 /* Appends data to a growing buffer (doubling), up to max bytes in all. */
 ep_err buf_append(uint8_t **buf, size_t *used, size_t *cap, size_t max, const uint8_t *data, size_t len);
 double now_ms(void);

@@ -545,6 +545,15 @@ typedef struct {
     int timeout_ms, interval_ms, stale_ms;
 } mg_opts;
 
+/* A spare of EP_MAX_LIGHTS entries of elem bytes, allocated once: whatever a device sends fits. 0, or 1 without memory. */
+static int room(void **p, uint32_t *cap, size_t elem)
+{
+    if (*cap >= EP_MAX_LIGHTS) return 0;
+    free(*p);
+    *cap = (*p = malloc(elem * EP_MAX_LIGHTS)) ? EP_MAX_LIGHTS : 0;
+    return !*p;
+}
+
 /* Bytes of a tree, a light set or a probe into the source's data; 0, or 1 with why. */
 static int src_take(mg_src *s, const mg_opts *o, const uint8_t *b, size_t len, char *why, size_t wcap)
 {
@@ -553,11 +562,7 @@ static int src_take(mg_src *s, const mg_opts *o, const uint8_t *b, size_t len, c
     if (len >= 4 && !memcmp(b, "EPQ2", 4)) {
         ep_q2compact t;
         if (o->method != MG_Q2) { snprintf(why, wcap, "a compact tree, for --method q2tree"); return 1; }
-        if (s->tree_spare.cap < EP_MAX_LIGHTS) {
-            free(s->tree_spare.leaf);
-            s->tree_spare.cap = EP_MAX_LIGHTS;
-            if (!(s->tree_spare.leaf = malloc(sizeof *s->tree_spare.leaf * s->tree_spare.cap))) { s->tree_spare.cap = 0; snprintf(why, wcap, "out of memory"); return 1; }
-        }
+        if (room((void **)&s->tree_spare.leaf, &s->tree_spare.cap, sizeof *s->tree_spare.leaf)) { snprintf(why, wcap, "out of memory"); return 1; }
         if ((e = ep_q2_parse(b, len, &s->tree_spare)) != EP_OK) { snprintf(why, wcap, "a bad compact tree: %s", ep_strerror(e)); return 1; }
         t = s->tree; s->tree = s->tree_spare; s->tree_spare = t;
         return 0;
@@ -565,11 +570,7 @@ static int src_take(mg_src *s, const mg_opts *o, const uint8_t *b, size_t len, c
     if (len >= 4 && !memcmp(b, "EPL1", 4)) {
         ep_lightset t;
         if (o->method != MG_PDF) { snprintf(why, wcap, "a light set, for --method pdf"); return 1; }
-        if (s->ls_spare.cap < EP_MAX_LIGHTS) {
-            free(s->ls_spare.light);
-            s->ls_spare.cap = EP_MAX_LIGHTS;
-            if (!(s->ls_spare.light = malloc(sizeof *s->ls_spare.light * s->ls_spare.cap))) { s->ls_spare.cap = 0; snprintf(why, wcap, "out of memory"); return 1; }
-        }
+        if (room((void **)&s->ls_spare.light, &s->ls_spare.cap, sizeof *s->ls_spare.light)) { snprintf(why, wcap, "out of memory"); return 1; }
         if ((e = ep_lights_bin_parse(b, len, &s->ls_spare)) != EP_OK) { snprintf(why, wcap, "a bad light set: %s", ep_strerror(e)); return 1; }
         if (s->ls_spare.method != EP_METHOD_PHARR && s->ls_spare.method != EP_METHOD_HEMIGON) {
             snprintf(why, wcap, "a light set of neither Pharr nor Hemigon: its samples do not correspond across cameras");
@@ -825,7 +826,6 @@ int cmd_merge(int argc, char **argv)
     ep_image truth = {0};
     mg_http hth = {-1, NULL};
     pthread_t ht;
-    struct sigaction sa;
     memset(&o, 0, sizeof o);
     o.method = MG_Q2; o.n = 64; o.nside = 64; o.timeout_ms = 1000; o.interval_ms = 200; o.stale_ms = 2000;
     mg_near_defaults(&ncfg);
@@ -918,11 +918,7 @@ int cmd_merge(int argc, char **argv)
     sv.json = malloc(1u << 22);
     sv.src = src; sv.k = k; sv.w = w; sv.stale_ms = o.stale_ms; sv.method = o.method;
     pthread_mutex_init(&sv.lock, NULL);
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = mg_on_signal;
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
+    http_signals(mg_on_signal);
     mg_stop = 0;
     if (!watch) { /* once: every device read once, all must answer */
         for (j = 0; j < k; j++)

@@ -582,7 +582,6 @@ int cmd_serve(int argc, char **argv)
     srv_http hs;
     const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL, *calib = NULL;
     struct sockaddr_in addr;
-    struct sigaction sa;
     int i, lfd, r = 0;
     char what[600];
     memset(&s, 0, sizeof s);
@@ -703,11 +702,7 @@ int cmd_serve(int argc, char **argv)
         char why[300];
         if ((lfd = http_listen(listen_at, &addr, why, sizeof why)) < 0) { free(s.map); return fail("%s", why); }
     }
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal;
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
+    http_signals(on_signal);
     srv_stop = 0;
     pthread_rwlock_init(&s.lock, NULL);
     pthread_mutex_init(&s.cfg_lock, NULL);

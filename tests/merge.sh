@@ -159,15 +159,16 @@ N=$(grep -o '"count":[0-9]*' $OUT/client.jsonl | sort -u)
 t "every merged light set had the same count ($N), before, during and after the outage" '[ "$N" = "\"count\":63" ]'
 # the errors against the centre's map: with all four, with three, with four again
 awk '/^merge / { for (i = 1; i < NF; i++) if ($i == "diffuse") { v = $(i + 1); sub("%", "", v) }
+      if (!started && $4 != 4) next; started = 1 # merges before every device had answered once
       if ($4 == 4 && !three) a[na++] = v; else if ($4 == 3) { three = 1; b[nb++] = v } else if ($4 == 4) c[nc++] = v }
-     function med(x, n,   i, j, t) { for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) if (x[j] < x[i]) { t = x[i]; x[i] = x[j]; x[j] = t }; return x[int(n / 2)] }
-     function top(x, n,   i, m) { m = 0; for (i = 0; i < n; i++) if (x[i] > m) m = x[i]; return m }
+     function med(x, n,   i, j, t) { if (!n) return -1; for (i = 0; i < n; i++) for (j = i + 1; j < n; j++) if (x[j] < x[i]) { t = x[i]; x[i] = x[j]; x[j] = t }; return x[int(n / 2)] }
+     function top(x, n,   i, m) { if (!n) return -1; m = 0; for (i = 0; i < n; i++) if (x[i] > m) m = x[i]; return m }
      END { printf "%s %s %s %s %s %s\n", med(a, na), top(b, nb), med(c, nc), na, nb, nc }' $OUT/client.err > $OUT/errors.txt
 read eA eB eC nA nB nC < $OUT/errors.txt
 echo "  diffuse error against the centre: all four $eA% (median of $nA), three at most $eB% ($nB merges), four again $eC% (median of $nC)"
 echo "  (each device's own lights are about 7.9% off its own map: the simulated camera's fisheye and fusion, not the merge)"
 t "the error stays bounded while a camera is away (at most 2 points over the four's) and comes back (within 0.5 points)" \
-  'awk "BEGIN { exit !($eB <= $eA + 2 && $eC <= $eA + 0.5 && $nB >= 8 && $nC >= 8) }"'
+  'awk "BEGIN { exit !($nA >= 5 && $nB >= 8 && $nC >= 8 && $eB <= $eA + 2 && $eC <= $eA + 0.5) }"'
 grep -q "ERROR: AddressSanitizer\|runtime error" $OUT/client.err && bad "the client under ASan/UBSan reported an error" || ok "the client ran clean under ASan and UBSan"
 echo "merge: $pass passed, $fail failed"
 [ $fail -eq 0 ]

@@ -12,7 +12,7 @@ ARM_CC     := arm-linux-gnueabihf-gcc
 ARM_FLAGS  := -mcpu=cortex-a8 -mfpu=neon -mfloat-abi=hard -O2
 QEMU_ARM   := qemu-arm -L /usr/arm-linux-gnueabihf
 MCU_CC     := arm-none-eabi-gcc
-MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128  # smaller estimate and filters for 256 KiB of RAM
+MCU_FLAGS  := -mcpu=cortex-m3 -mthumb -O2 -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128 -DEP_LIVE_MAX_SOURCE=32 -DEP_LIVE_FILL_LEVEL=1  # smaller estimate, filters and source memory for 256 KiB of RAM
 MCU_LINK   := --specs=nano.specs --specs=rdimon.specs -nostartfiles -T port/mcu/mps2-an385.ld
 QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 
@@ -137,7 +137,7 @@ $(BUILD)/mcu/pipeline.elf: $(MCU_PIPE) port/mcu/camera.h tests/check.h $(BUILD)/
 	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -I$(BUILD)/gen $(MCU_LINK) port/mcu/startup.c $(MCU_PIPE) -o $@
 $(BUILD)/host/mcu_pipeline: $(MCU_PIPE) port/mcu/camera.h tests/check.h $(BUILD)/gen/mcu_burst.h $(CORE)
 	@mkdir -p $(BUILD)/host
-	$(CC) $(HOSTFLAGS) $(SAN) -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128 -I$(BUILD)/gen $(MCU_PIPE) -o $@
+	$(CC) $(HOSTFLAGS) $(SAN) -DEP_AUTO_NORMALS=128 -DEP_FILTER_MAX_LIGHTS=128 -DEP_LIVE_MAX_SOURCE=32 -DEP_LIVE_FILL_LEVEL=1 -I$(BUILD)/gen $(MCU_PIPE) -o $@
 $(BUILD)/mcu/capture.elf: tests/mcu_capture.c tests/capture_stream.h tests/check.h $(CORE) $(BUILD)/gen/golden.h port/mcu/startup.c port/mcu/mps2-an385.ld
 	@mkdir -p $(BUILD)/mcu
 	$(MCU_CC) -std=c99 -Wall -Wextra -Werror $(MCU_FLAGS) -I$(BUILD)/gen $(MCU_LINK) port/mcu/startup.c tests/mcu_capture.c envprobe.c -o $@

@@ -135,6 +135,27 @@ static uint32_t muldiv_norm(uint64_t a, uint32_t b, uint64_t d, unsigned bits, i
     return (uint32_t)top;
 }
 
+static uint64_t mag_i64(int64_t v) { return v < 0 ? 0 - (uint64_t)v : (uint64_t)v; }
+static int64_t signed_i64(int neg, uint64_t m) { if (m > (uint64_t)INT64_MAX) m = (uint64_t)INT64_MAX; return neg ? -(int64_t)m : (int64_t)m; }
+
+/* b · a / d, rounded down and saturated; a and d keep their 32 leading bits (a ≤ d in use,
+ * so the result is at most b and keeps 32 good bits). */
+static uint64_t muldiv_frac(uint64_t b, uint64_t a, uint64_t d)
+{
+    unsigned len = bitlen64(a > d ? a : d), sh = len > 32 ? len - 32 : 0;
+    u96 p;
+    uint64_t q_hi, q_mid, q_lo, r;
+    if (a == d) return b;
+    a >>= sh; d >>= sh;
+    if (!d) return a ? UINT64_MAX : 0;
+    p = mul_u64_u32(b, (uint32_t)a);
+    /* long division of the 96-bit product by a 32-bit divisor, 32 bits at a time */
+    q_hi = p.hi / d; r = p.hi % d;
+    q_mid = ((r << 32) | (p.lo >> 32)) / d; r = ((r << 32) | (p.lo >> 32)) % d;
+    q_lo = ((r << 32) | (p.lo & 0xFFFFFFFFu)) / d;
+    return q_hi ? UINT64_MAX : q_mid << 32 | q_lo;
+}
+
 /* ===================================================================== */
 /* 3. Trigonometry, directions and the Halton sequence                    */
 /* ===================================================================== */
@@ -1773,10 +1794,10 @@ static unsigned q2_set_shift(uint64_t peak)
     return len > 31 ? len - 31 : 0;
 }
 
-ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
+/* The tree's lights, at a shift that also fits channels up to peak (lights to be added). */
+static ep_err q2_lights_peak(const ep_q2tree *t, uint8_t placement, uint64_t peak, ep_lightset *out)
 {
     const ep_hpx_map *m;
-    uint64_t peak = 0;
     uint32_t i, lo, hi;
     unsigned c, sh;
     uint32_t lit = 0;
@@ -1802,6 +1823,8 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out)
     }
     return EP_OK;
 }
+
+ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out) { return q2_lights_peak(t, placement, 0, out); }
 
 /* The automatic light count: the lights' irradiance on a fixed set of Fibonacci normals,
  * updated split by split, against the map's level-5 quads as point lights. */
@@ -2627,110 +2650,298 @@ static uint32_t leaf_noise_q16(const ep_hpx_map *m, uint32_t lo, uint32_t hi, ui
     return (uint32_t)(((uint64_t)n_q16 * ep_isqrt64((uint64_t)r2_q30 << 2)) >> 16); /* √r2 in Q16 */
 }
 
-/* A leaf's angular spread, the RMS angle of its light about its centroid, in radians Q30: from
- * the mean resultant length R = |Σ Y d| / Σ Y of its moments, spread² ≈ 1 − R² (2 (1 − R) near
- * R = 1, where concentrated light gives a small spread). Noise moves the centroid by about the
- * leaf's relative noise times this. */
-static uint32_t leaf_spread_q30(const ep_hpx_map *m, uint32_t lo, uint32_t hi)
+/* A light's angular spread, the RMS angle of its light about its centroid, in radians Q30: from
+ * the mean resultant length R = |Σ Y d| / Σ Y of its moments mv (y is Σ Y in the moments' unit),
+ * spread² ≈ 1 − R² (2 (1 − R) near R = 1, where concentrated light gives a small spread). Noise
+ * moves the centroid by about the light's relative noise times this. */
+static uint32_t spread_q30(uint64_t y, const int64_t mv[3])
 {
-    uint64_t y = q2_sum(m, 3, lo, hi) >> m->mom_shift, r2 = 0;
+    uint64_t r2 = 0;
     unsigned c, sh = bitlen64(y) > 32 ? bitlen64(y) - 32 : 0;
-    if (!y) return 0;
+    if (!(y >> sh)) return 0;
     for (c = 0; c < 3; c++) { /* the centroid vector Σ (Y >> mom_shift) d / Σ (Y >> mom_shift), of length R, Q30 */
-        int64_t mv = m->mom[c][hi] - m->mom[c][lo];
-        uint64_t a = (mv < 0 ? 0 - (uint64_t)mv : (uint64_t)mv) >> sh, u = (a << 30) / (y >> sh); /* a ≤ y: no overflow */
+        uint64_t a = mag_i64(mv[c]) >> sh, u = a >= y >> sh ? 1u << 30 : (a << 30) / (y >> sh);
         r2 += u * u;
     }
     return r2 >= (1ull << 60) ? 0 : ep_isqrt64((1ull << 60) - r2);
 }
 
+static uint32_t leaf_spread_q30(const ep_hpx_map *m, uint32_t lo, uint32_t hi)
+{
+    int64_t mv[3];
+    unsigned c;
+    for (c = 0; c < 3; c++) mv[c] = m->mom[c][hi] - m->mom[c][lo];
+    return spread_q30(q2_sum(m, 3, lo, hi) >> m->mom_shift, mv);
+}
+
 /* A leaf's key: its first pixel at the map's order. Leaves in nested order have rising keys. */
 static uint32_t leaf_key(const ep_q2tree *t, const ep_q2node *q) { return q->idx << (2 * (t->map->order - q->level)); }
 
-ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls)
+/* Was there a light with this key and level last frame? Keys rise, so j only moves on. */
+static int smooth_find(const ep_smooth *s, uint32_t *j, uint32_t key, unsigned level)
 {
-    uint32_t i, j = 0, k = 0, lo, hi, pn;
+    while (*j < s->n && s->key[*j] < key) (*j)++;
+    return *j < s->n && s->key[*j] == key && s->level[*j] == level && s->cfg.keep_q16;
+}
+
+/* Light l against its last output j: smoothed while the change is within what its relative
+ * noise sigma (and the centroid noise sigma · spread) explains, taken as it is beyond. */
+static void smooth_light(ep_smooth *s, uint32_t j, uint32_t sigma_q16, uint32_t spread, int16_t rgb_log2, ep_light *l)
+{
+    const int32_t *pd = s->dir[j];
+    uint32_t prgb[3], yp, yn, z_q8, take;
+    uint64_t move_q30 = ((uint64_t)sigma_q16 * spread) >> 16, chord2 = 0, dy, keep = s->cfg.keep_q16;
+    int64_t acc[3];
+    unsigned c;
+    for (c = 0; c < 3; c++) {
+        int64_t dd = (int64_t)pd[c] - l->dir_q30[c];
+        chord2 += (uint64_t)(dd * dd);
+        prgb[c] = rescale_u32(s->rgb[j][c], s->rgb_log2, rgb_log2);
+    }
+    yp = ep_luminance(prgb); yn = ep_luminance(l->rgb);
+    dy = yn > yp ? yn - yp : yp - yn;
+    /* the change in σ, the larger of power and direction, Q8; σ is of this frame's light */
+    z_q8 = sat_u32(yn && sigma_q16 ? (dy << 24) / ((uint64_t)yn * sigma_q16) : 0xFFFFFFFFu);
+    if (move_q30) { uint32_t zd = sat_u32(((uint64_t)ep_isqrt64(chord2) << 8) / move_q30); if (zd > z_q8) z_q8 = zd; }
+    else if (chord2) z_q8 = 0xFFFFFFFFu;
+    /* the weight of the new value: 1 − keep while the change is calm, rising to 1 where it is real */
+    if (z_q8 >= s->cfg.real_q8) take = 65536;
+    else if (z_q8 <= s->cfg.calm_q8) take = (uint32_t)(65536 - keep);
+    else take = (uint32_t)(65536 - keep + keep * (z_q8 - s->cfg.calm_q8) / (s->cfg.real_q8 - s->cfg.calm_q8));
+    if (take == 65536) { s->reset++; return; }
+    for (c = 0; c < 3; c++) {
+        acc[c] = (int64_t)(65536 - take) * pd[c] + (int64_t)take * l->dir_q30[c];
+        l->rgb[c] = (uint32_t)(((uint64_t)(65536 - take) * prgb[c] + (uint64_t)take * l->rgb[c] + 32768) >> 16);
+    }
+    vec_normalize(acc, l->dir_q30);
+    s->kept++;
+}
+
+/* Smooths the tree's lights and after them, with lv, the live method's source lights (keyed
+ * npix + pixel, after every leaf); then this frame's output becomes the next frame's reference. */
+static ep_err smooth_run(ep_smooth *s, const ep_q2tree *t, const ep_live *lv, ep_lightset *ls)
+{
+    uint32_t i, j = 0, k = 0, lo, hi, nsrc = lv ? lv->nsrc : 0, npix;
     unsigned c;
     if (!s || !t || !t->map || !t->node || !ls || !ls->light) return EP_E_ARG;
-    if (ls->count > EP_FILTER_MAX_LIGHTS || t->lit != ls->count) return EP_E_ARG;
-    pn = s->n;
+    if (ls->count > EP_FILTER_MAX_LIGHTS || t->lit + nsrc != ls->count) return EP_E_ARG;
+    npix = t->map->npix;
     s->kept = s->reset = 0;
     /* a leaf's key is its first pixel at the finest order, with its level: the leaves are in
        nested order, so last frame's and this frame's come sorted by it and meet in one walk */
     for (i = 0; i < t->count; i++) {
         const ep_q2node *q = &t->node[i];
-        uint32_t key = leaf_key(t, q);
-        ep_light *l;
         q2_range(t->map, q, &lo, &hi);
         if (!q2_sum(t->map, 3, lo, hi)) continue; /* dark: no light, as in ep_q2_lights */
-        l = &ls->light[k];
-        while (j < pn && s->key[j] < key) j++;
-        if (j < pn && s->key[j] == key && s->level[j] == q->level && s->cfg.keep_q16) {
-            const int32_t *pd = s->dir[j];
-            uint32_t prgb[3], yp, yn, sigma_q16 = leaf_noise_q16(t->map, lo, hi, s->cfg.noise_q16), z_q8, take;
-            uint64_t move_q30 = ((uint64_t)sigma_q16 * leaf_spread_q30(t->map, lo, hi)) >> 16, chord2 = 0, dy;
-            uint64_t keep = s->cfg.keep_q16;
-            int64_t acc[3];
-            for (c = 0; c < 3; c++) {
-                int64_t dd = (int64_t)pd[c] - l->dir_q30[c];
-                chord2 += (uint64_t)(dd * dd);
-                prgb[c] = rescale_u32(s->rgb[j][c], s->rgb_log2, ls->rgb_log2);
-            }
-            yp = ep_luminance(prgb); yn = ep_luminance(l->rgb);
-            dy = yn > yp ? yn - yp : yp - yn;
-            /* the change in σ, the larger of power and direction, Q8 */
-            z_q8 = sat_u32(yp && sigma_q16 ? (dy << 24) / ((uint64_t)yp * sigma_q16) : 0xFFFFFFFFu);
-            if (move_q30) { uint32_t zd = sat_u32(((uint64_t)ep_isqrt64(chord2) << 8) / move_q30); if (zd > z_q8) z_q8 = zd; }
-            else if (chord2) z_q8 = 0xFFFFFFFFu;
-            /* the weight of the new value: 1 − keep while the change is calm, rising to 1 where it is real */
-            if (z_q8 >= s->cfg.real_q8) take = 65536;
-            else if (z_q8 <= s->cfg.calm_q8) take = (uint32_t)(65536 - keep);
-            else take = (uint32_t)(65536 - keep + keep * (z_q8 - s->cfg.calm_q8) / (s->cfg.real_q8 - s->cfg.calm_q8));
-            if (take < 65536) {
-                for (c = 0; c < 3; c++) {
-                    acc[c] = (int64_t)(65536 - take) * pd[c] + (int64_t)take * l->dir_q30[c];
-                    l->rgb[c] = (uint32_t)(((uint64_t)(65536 - take) * prgb[c] + (uint64_t)take * l->rgb[c] + 32768) >> 16);
-                }
-                vec_normalize(acc, l->dir_q30);
-                s->kept++;
-            } else s->reset++;
-        }
+        if (smooth_find(s, &j, leaf_key(t, q), q->level))
+            smooth_light(s, j, leaf_noise_q16(t->map, lo, hi, s->cfg.noise_q16), leaf_spread_q30(t->map, lo, hi), ls->rgb_log2, &ls->light[k]);
         k++;
     }
-    /* this frame's output is the next frame's reference */
+    for (i = 0; i < nsrc; i++, k++) /* a source pixel's noise is its pixel's, over the share that is its light */
+        if (smooth_find(s, &j, npix + lv->src_pix[i], t->map->order))
+            smooth_light(s, j, sat_u32(muldiv_frac(s->cfg.noise_q16, lv->src_y[i], lv->src_sum[i][3])),
+                         spread_q30(lv->src_sum[i][3] >> t->map->mom_shift, lv->src_mom[i]), ls->rgb_log2, &ls->light[k]);
     for (i = k = 0; i < t->count; i++) {
         const ep_q2node *q = &t->node[i];
         q2_range(t->map, q, &lo, &hi);
         if (!q2_sum(t->map, 3, lo, hi)) continue;
         s->key[k] = leaf_key(t, q);
-        s->level[k] = q->level;
-        for (c = 0; c < 3; c++) { s->dir[k][c] = ls->light[k].dir_q30[c]; s->rgb[k][c] = ls->light[k].rgb[c]; }
-        k++;
+        s->level[k++] = q->level;
     }
-    s->n = k;
+    for (i = 0; i < nsrc; i++, k++) { s->key[k] = npix + lv->src_pix[i]; s->level[k] = (uint8_t)t->map->order; }
+    for (k = 0; k < ls->count; k++)
+        for (c = 0; c < 3; c++) { s->dir[k][c] = ls->light[k].dir_q30[c]; s->rgb[k][c] = ls->light[k].rgb[c]; }
+    s->n = ls->count;
     s->rgb_log2 = ls->rgb_log2;
     return EP_OK;
+}
+
+ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls) { return smooth_run(s, t, NULL, ls); }
+
+/* Compact sources apart. A tree's lights sit at its leaves' centroids, which is exact for every
+ * normal that sees a whole leaf and wrong near a leaf's horizon; and a bright source that moves
+ * changes the tree's structure wherever it goes. So the light that a compact source adds to a
+ * pixel becomes a light of its own, one a pixel, and the tree keeps what the pixel held before:
+ *  - a pixel brighter than K times the map's mean pixel marks its 16 x 16 quad (at order 6,
+ *    15°) as near a source. Where no quad is marked, every pixel's value is remembered;
+ *  - in a marked quad, a pixel brighter than (1 + rim) times its remembered value, and by more
+ *    than the mean pixel, holds source light: between that and twice that, the share above its
+ *    remembered value moves linearly from the tree to its light, so nothing jumps as a source's
+ *    edge crosses a pixel. The light is that share, at its centroid; the tree keeps the rest;
+ *  - a quad marked when first seen has nothing remembered: its pixels above 4K times the mean
+ *    are taken as sources on the mean of its pixels below K, the others as they are;
+ *  - K follows the map's mean only when the mean moves by more than a factor 4, so that a lamp
+ *    switching on elsewhere does not move pixels in or out of other sources.
+ * So a still scene gives the tree what it gave without sources (but for cores seen at the start),
+ * and a source that moves or switches on leaves the tree as it was. */
+
+/* Pixel values from prefix sums, in place (prefix sums were summed as unsigned: so are these). */
+static void map_unprefix(ep_hpx_map *m)
+{
+    unsigned c;
+    uint32_t i;
+    for (c = 0; c < 7; c++) {
+        uint64_t *a = c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4];
+        for (i = m->npix; i > 0; i--) a[i] -= a[i - 1];
+    }
+}
+
+/* A pixel's power in channel c (R, G, B, Y), while the map holds pixel values. */
+#define PX(m, c, i) ((m)->sum[c][(i) + 1])
+
+/* v · 2^d, saturated (d > 0) or rounded down (d < 0). */
+static uint64_t shift_sat(uint64_t v, int d)
+{
+    if (d >= 0) return d >= 64 || v > (UINT64_MAX >> d) ? (v ? UINT64_MAX : 0) : v << d;
+    return -d >= 64 ? 0 : v >> -d;
+}
+
+/* A remembered luminance in 32 bits: a 26-bit mantissa and a 6-bit exponent. */
+static uint32_t mem_encode(uint64_t v)
+{
+    unsigned e = bitlen64(v) > 26 ? bitlen64(v) - 26 : 0;
+    return (uint32_t)(e << 26) | (uint32_t)(v >> e);
+}
+
+static uint64_t mem_decode(uint32_t w) { return (uint64_t)(w & 0x3FFFFFFu) << (w >> 26); }
+
+/* Takes pixel i's share of the power above its background b (Y, and R, G, B in the colour of
+ * rgb_y) out of the map, into source light k. */
+static void source_take(ep_live *lv, ep_hpx_map *m, uint32_t i, uint64_t b, const uint64_t rgb_y[4], uint64_t start)
+{
+    uint64_t y = PX(m, 3, i);
+    uint32_t k = lv->nsrc++, share_q16 = y - start >= start ? 65536 : (uint32_t)muldiv_frac(65536, y - start, start);
+    unsigned c;
+    for (c = 0; c < 4; c++) {
+        uint64_t p = PX(m, c, i), bc = c == 3 ? b : muldiv_frac(b, rgb_y[c], rgb_y[3]);
+        uint64_t ex = p > bc ? mulshr_u64(p - bc, share_q16, 16) : 0;
+        PX(m, c, i) = p - ex;
+        lv->src_sum[k][c] = ex;
+    }
+    for (c = 0; c < 3; c++) { /* the moments split as the luminance does */
+        int64_t mv = m->mom[c][i + 1], kept = signed_i64(mv < 0, muldiv_frac(mag_i64(mv), PX(m, 3, i), y));
+        m->mom[c][i + 1] = kept;
+        lv->src_mom[k][c] = mv - kept;
+    }
+    lv->src_pix[k] = i;
+    lv->src_y[k] = y;
+}
+
+/* Quad qi (pixels q.. q + n) is first seen while marked: what it is remembered as. */
+static void source_first(ep_live *lv, const ep_hpx_map *m, uint32_t qi, uint32_t q, uint32_t n, uint64_t k_mean)
+{
+    uint64_t bg[4] = {0, 0, 0, 0}, core = k_mean > UINT64_MAX / 4 ? UINT64_MAX : 4 * k_mean;
+    uint32_t i, nbg = 0;
+    unsigned c;
+    for (i = q; i < q + n; i++)
+        if (PX(m, 3, i) <= k_mean) { nbg++; for (c = 0; c < 4; c++) bg[c] += PX(m, c, i); }
+    for (c = 0; c < 4; c++) lv->mem[qi][c] = 0;
+    for (i = q; i < q + n; i++) {
+        int src = PX(m, 3, i) > core;
+        for (c = 0; c < 4; c++) lv->mem[qi][c] += src ? (nbg ? bg[c] / nbg : 0) : PX(m, c, i);
+        lv->px_mem[i] = mem_encode(src ? (nbg ? bg[3] / nbg : 0) : PX(m, 3, i));
+    }
+    lv->mem_ok[qi] = 1;
+}
+
+static void live_sources(ep_live *lv, ep_hpx_map *m, uint32_t max)
+{
+    uint32_t npix = m->npix, fill_px, mark_px, q, i, p0;
+    uint64_t mean, k_mean;
+    unsigned c, fl = m->order < 3 ? 0 : m->order - 3 > EP_LIVE_FILL_LEVEL ? EP_LIVE_FILL_LEVEL : m->order - 3, ml = fl ? fl - 1 : 0;
+    lv->nsrc = 0;
+    if (!lv->cfg.source_k || !lv->px_mem || lv->px_cap < npix) return;
+    mean = m->sum[3][npix] / npix;
+    if (lv->src_order != m->order + 1 || lv->src_unit_mant != m->unit_mant) { /* another grid or probe: nothing remembered */
+        memset(lv->mem_ok, 0, sizeof lv->mem_ok);
+        memset(lv->marked, 0, sizeof lv->marked);
+        lv->src_order = m->order + 1;
+        lv->src_unit_mant = m->unit_mant;
+        lv->src_unit_log2 = m->unit_log2;
+        lv->src_mean = 0;
+    }
+    fill_px = 1u << (2 * (m->order - fl));
+    mark_px = 1u << (2 * (m->order - ml));
+    if (lv->src_unit_log2 != m->unit_log2) { /* each frame has its own unit: the memory into this one's */
+        int d = lv->src_unit_log2 - m->unit_log2;
+        for (q = 0; q < npix / fill_px; q++) {
+            if (!lv->mem_ok[q]) continue;
+            for (c = 0; c < 4; c++) lv->mem[q][c] = shift_sat(lv->mem[q][c], d);
+            for (i = q * fill_px; i < (q + 1) * fill_px; i++) lv->px_mem[i] = mem_encode(shift_sat(mem_decode(lv->px_mem[i]), d));
+        }
+        lv->src_mean = shift_sat(lv->src_mean, d);
+        lv->src_unit_log2 = m->unit_log2;
+    }
+    if (mean > 4 * lv->src_mean || 4 * mean < lv->src_mean) lv->src_mean = mean;
+    if (!lv->src_mean) return;
+    k_mean = lv->src_mean > UINT64_MAX / lv->cfg.source_k ? UINT64_MAX : lv->src_mean * lv->cfg.source_k;
+    map_unprefix(m);
+    for (p0 = 0; p0 < npix; p0 += mark_px) {
+        uint64_t peak = 0;
+        uint32_t mq = p0 / mark_px;
+        for (i = p0; i < p0 + mark_px; i++) if (PX(m, 3, i) > peak) peak = PX(m, 3, i);
+        if (peak > k_mean) lv->marked[mq] = 1;
+        else if (peak <= k_mean / 4) lv->marked[mq] = 0; /* a source near K neither comes nor goes */
+        if (!lv->marked[mq]) { /* no source near: remember every pixel */
+            for (q = p0; q < p0 + mark_px; q += fill_px) {
+                uint32_t qi = q / fill_px;
+                for (c = 0; c < 4; c++) lv->mem[qi][c] = 0;
+                for (i = q; i < q + fill_px; i++) {
+                    for (c = 0; c < 4; c++) lv->mem[qi][c] += PX(m, c, i);
+                    lv->px_mem[i] = mem_encode(PX(m, 3, i));
+                }
+                lv->mem_ok[qi] = 1;
+            }
+            continue;
+        }
+        for (q = p0; q < p0 + mark_px; q += fill_px) {
+            uint32_t qi = q / fill_px;
+            if (!lv->mem_ok[qi]) source_first(lv, m, qi, q, fill_px, k_mean);
+            for (i = q; i < q + fill_px && lv->nsrc < max; i++) {
+                uint64_t b = mem_decode(lv->px_mem[i]), rim = b > UINT64_MAX / 256 ? UINT64_MAX / 2 : b * lv->cfg.source_rim;
+                uint64_t start = b + (rim > lv->src_mean ? rim : lv->src_mean); /* rim ≤ 255 b: no overflow below 2^63 */
+                if (start >= b && PX(m, 3, i) > start) source_take(lv, m, i, b, lv->mem[qi], start);
+            }
+        }
+    }
+    ep_hpx_map_finish(m);
+}
+
+/* The sources' light back into the map: as it was before live_sources, bit for bit. */
+static void live_restore(const ep_live *lv, ep_hpx_map *m)
+{
+    uint32_t k;
+    unsigned c;
+    if (!lv->nsrc) return;
+    map_unprefix(m);
+    for (k = 0; k < lv->nsrc; k++) {
+        for (c = 0; c < 4; c++) PX(m, c, lv->src_pix[k]) += lv->src_sum[k][c];
+        for (c = 0; c < 3; c++) m->mom[c][lv->src_pix[k] + 1] += lv->src_mom[k][c];
+    }
+    ep_hpx_map_finish(m);
 }
 
 void ep_live_defaults(ep_live_cfg *c)
 {
     c->hysteresis = 65536; /* a factor of 2 in importance */
     c->slack_q16 = 32768;  /* half as many lights again */
+    c->source_k = 64;     /* a pixel brighter than 64 times the mean: a 3° source holding a twentieth of the sky's light */
+    c->source_rim = 3;    /* and round it, pixels 4 times brighter than they were: the rim of a source down to a few % of a pixel */
     ep_smooth_defaults(&c->smooth);
 }
 
-uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c)
-{
-    return ep_q2_count(n) + (uint32_t)(((uint64_t)n * c->slack_q16) >> 16) + 2; /* a split past the slack adds up to 3 */
-}
+/* The tree's most lights: n and the slack, and a split past the slack adds up to 3. */
+static uint32_t live_tree_lights(uint32_t n, const ep_live_cfg *c) { return ep_q2_count(n) + (uint32_t)(((uint64_t)n * c->slack_q16) >> 16) + 2; }
 
-uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(ep_live_lights(n, c)); }
+uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { return live_tree_lights(n, c) + (c->source_k ? EP_LIVE_MAX_SOURCE : 0); }
+
+uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(live_tree_lights(n, c)); }
 
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg)
 {
     ep_err e;
-    if (!lv || !nodes || !cfg || cfg->hysteresis < 0 || cfg->slack_q16 > 65536) return EP_E_ARG;
+    if (!lv || !nodes || !cfg || cfg->hysteresis < 0 || cfg->slack_q16 > 65536 || cfg->source_rim > 255) return EP_E_ARG;
     if ((e = ep_q2dyn_init(&lv->tree, pool, leafheap, mergeheap, cap)) != EP_OK) return e;
     if ((e = ep_smooth_init(&lv->smooth, &cfg->smooth)) != EP_OK) return e;
     lv->cfg = *cfg;
@@ -2740,17 +2951,39 @@ ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hen
     return EP_OK;
 }
 
-ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset *out)
+ep_err ep_live_memory(ep_live *lv, uint32_t *px, uint32_t npix)
+{
+    if (!lv || (!px && npix)) return EP_E_ARG;
+    lv->px_mem = px;
+    lv->px_cap = npix;
+    lv->src_order = 0; /* nothing remembered yet */
+    return EP_OK;
+}
+
+ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
 {
     ep_err e;
-    if (!lv || !out) return EP_E_ARG;
+    uint64_t peak = 0;
+    uint32_t k, tree_max;
+    unsigned c;
+    if (!lv || !out || !m || !m->sum[0]) return EP_E_ARG;
+    if (lv->tree.used && lv->tree.map && lv->tree.map->order != m->order) return EP_E_ARG;
+    tree_max = live_tree_lights(n, &lv->cfg);
+    /* sources up to the smoother's capacity beside the tree's most */
+    live_sources(lv, m, tree_max >= EP_FILTER_MAX_LIGHTS ? 0 : EP_FILTER_MAX_LIGHTS - tree_max < EP_LIVE_MAX_SOURCE ? EP_FILTER_MAX_LIGHTS - tree_max : EP_LIVE_MAX_SOURCE);
+    for (k = 0; k < lv->nsrc; k++) for (c = 0; c < 3; c++) if (lv->src_sum[k][c] > peak) peak = lv->src_sum[k][c];
     lv->tree.slack = (uint32_t)(((uint64_t)n * lv->cfg.slack_q16) >> 16);
-    if ((e = ep_q2dyn_update(&lv->tree, m, n)) != EP_OK) return e;
-    if ((e = ep_q2dyn_tree(&lv->tree, &lv->view, lv->nodes, lv->cap)) != EP_OK) return e;
-    if ((e = ep_q2_lights(&lv->view, EP_PLACE_CENTROID, out)) != EP_OK) return e;
-    if ((e = ep_smooth_apply(&lv->smooth, &lv->view, out)) != EP_OK) return e;
-    out->method = EP_METHOD_LIVE;
-    return EP_OK;
+    e = ep_q2dyn_update(&lv->tree, m, n);
+    if (e == EP_OK) e = ep_q2dyn_tree(&lv->tree, &lv->view, lv->nodes, lv->cap);
+    if (e == EP_OK) e = q2_lights_peak(&lv->view, EP_PLACE_CENTROID, peak, out);
+    if (e == EP_OK && out->count + lv->nsrc > out->cap) e = EP_E_SPACE;
+    for (k = 0; e == EP_OK && k < lv->nsrc; k++) /* at the tree's shift, which fits them */
+        q2_light(lv->src_sum[k], lv->src_mom[k], lv->src_pix[k], m->order, EP_PLACE_CENTROID, m->unit_mant,
+                 (unsigned)(out->rgb_log2 - m->unit_log2), &out->light[out->count++]);
+    if (e == EP_OK) e = smooth_run(&lv->smooth, &lv->view, lv, out);
+    live_restore(lv, m); /* the tree's leaves then hold all the light again, for a compact tree of the frame */
+    if (e == EP_OK) out->method = EP_METHOD_LIVE;
+    return e;
 }
 
 /* ===================================================================== */
@@ -2790,26 +3023,6 @@ static uint64_t scale_u64(uint64_t v, uint32_t m, int sh)
     return sh >= 64 || p > (UINT64_MAX >> sh) ? UINT64_MAX : p << sh;
 }
 
-static uint64_t mag_i64(int64_t v) { return v < 0 ? 0 - (uint64_t)v : (uint64_t)v; }
-static int64_t signed_i64(int neg, uint64_t m) { if (m > (uint64_t)INT64_MAX) m = (uint64_t)INT64_MAX; return neg ? -(int64_t)m : (int64_t)m; }
-
-/* b · a / d, rounded down and saturated; a and d keep their 32 leading bits (a ≤ d in use,
- * so the result is at most b and keeps 32 good bits). */
-static uint64_t muldiv_frac(uint64_t b, uint64_t a, uint64_t d)
-{
-    unsigned len = bitlen64(a > d ? a : d), sh = len > 32 ? len - 32 : 0;
-    u96 p;
-    uint64_t q_hi, q_mid, q_lo, r;
-    if (a == d) return b;
-    a >>= sh; d >>= sh;
-    if (!d) return a ? UINT64_MAX : 0;
-    p = mul_u64_u32(b, (uint32_t)a);
-    /* long division of the 96-bit product by a 32-bit divisor, 32 bits at a time */
-    q_hi = p.hi / d; r = p.hi % d;
-    q_mid = ((r << 32) | (p.lo >> 32)) / d; r = ((r << 32) | (p.lo >> 32)) % d;
-    q_lo = ((r << 32) | (p.lo & 0xFFFFFFFFu)) / d;
-    return q_hi ? UINT64_MAX : q_mid << 32 | q_lo;
-}
 
 uint32_t ep_q2_merge_nodes(const ep_q2compact *const *in, unsigned k)
 {

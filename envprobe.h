@@ -517,14 +517,28 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
 
 /* ---- The live method (EP_METHOD_LIVE), the default for sequences: a Q2-Tree updated in
  * place (ep_q2dyn) with split/merge hysteresis and a slack of lights, so that a local change
- * splits where it happens without merging elsewhere, a light at each leaf's energy centroid, and
- * per-light smoothing that takes real changes at once (ep_smooth). It passes every stability
+ * splits where it happens without merging elsewhere, a light at each leaf's energy centroid,
+ * per-light smoothing that takes real changes at once (ep_smooth), and compact sources apart:
+ * the light a bright source adds to a pixel is a light of its own, and the tree keeps what the
+ * pixel held before, so a source that moves leaves the tree as it was. It passes every stability
  * scenario of tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
 typedef struct {
     int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 1: a factor of 2 in importance) */
     uint32_t slack_q16;    /* lights beyond n the tree may hold, as a fraction of n, Q16 (default 0.5) */
+    uint32_t source_k;     /* compact sources: a pixel brighter than source_k times the mean starts one (0: none; default 64) */
+    uint32_t source_rim;   /* ... and near it, pixels brighter than 1 + source_rim times what they were join it (0..255; default 3) */
     ep_smooth_cfg smooth;
 } ep_live_cfg;
+
+#ifndef EP_LIVE_MAX_SOURCE
+#define EP_LIVE_MAX_SOURCE 256 /* pixels of compact sources, each its own light */
+#endif
+#ifndef EP_LIVE_FILL_LEVEL
+#define EP_LIVE_FILL_LEVEL 3   /* the coarsest level of the quads whose colour is remembered: 768 of them, 7° */
+#endif
+#if EP_LIVE_FILL_LEVEL < 1 || EP_LIVE_FILL_LEVEL > EP_HPX_MAX_ORDER
+#error "EP_LIVE_FILL_LEVEL is 1 to EP_HPX_MAX_ORDER"
+#endif
 
 typedef struct {
     ep_live_cfg cfg;
@@ -533,6 +547,20 @@ typedef struct {
     ep_q2node *nodes;  /* cap entries for the leaves, owned by the caller */
     uint32_t cap;
     ep_q2tree view;    /* the last update's leaves */
+    uint32_t nsrc;     /* the last update's source pixels: index, power, the share that is their light, and its moments */
+    uint32_t src_pix[EP_LIVE_MAX_SOURCE];
+    uint64_t src_y[EP_LIVE_MAX_SOURCE];
+    uint64_t src_sum[EP_LIVE_MAX_SOURCE][4];
+    int64_t src_mom[EP_LIVE_MAX_SOURCE][3];
+    uint32_t *px_mem;  /* each pixel's remembered luminance, owned by the caller (ep_live_memory) */
+    uint32_t px_cap;
+    uint64_t mem[12u << (2 * EP_LIVE_FILL_LEVEL)][4]; /* each 8 x 8 quad's remembered power, for the colour of its background */
+    uint8_t mem_ok[12u << (2 * EP_LIVE_FILL_LEVEL)];
+    uint8_t marked[12u << (2 * EP_LIVE_FILL_LEVEL - 2)]; /* each quad a level up: is a source near? */
+    unsigned src_order;  /* the map order the memory is for, plus 1 (0: none) */
+    uint32_t src_unit_mant; /* ... and the unit its values are in */
+    int16_t src_unit_log2;
+    uint64_t src_mean;   /* the mean pixel that K multiplies */
 } ep_live;
 
 void ep_live_defaults(ep_live_cfg *c);
@@ -542,8 +570,13 @@ uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c);
 /* pool, both heaps and nodes: cap entries each, at least ep_live_nodes(n). */
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg);
-/* This frame's lights on map m: from ep_q2_count(n) up to ep_live_lights(n) of them. */
-ep_err ep_live_update(ep_live *lv, const ep_hpx_map *m, uint32_t n, ep_lightset *out);
+/* Compact sources need a word of memory a pixel: npix at the map's order (12 · 4^order). Without
+ * it, or with source_k 0, there are none and the map is left as it is. */
+ep_err ep_live_memory(ep_live *lv, uint32_t *px, uint32_t npix);
+/* This frame's lights on map m: from ep_q2_count(n) up to ep_live_lights(n) of them. With
+ * compact sources, their light is taken out of m while the tree is updated on what remains,
+ * and put back before the call returns (m is then as it was, bit for bit). */
+ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out);
 
 /* ---- The compact tree, to send over the network
  * Little-endian, version 1:

@@ -60,6 +60,7 @@ static ep_err frame(const ep_image *im, int m, unsigned n, ep_lightset *ls, uint
         static ep_q2dnode *pool;
         static ep_q2hent *lh, *mh;
         static ep_q2node *lnodes;
+        static uint32_t px_mem[12u << 12]; /* a word a pixel at order 6, for compact sources */
         static const ep_image *last_im;
         static unsigned last_n;
         static ep_hpx_map map;
@@ -72,6 +73,7 @@ static ep_err frame(const ep_image *im, int m, unsigned n, ep_lightset *ls, uint
             pool = malloc(cap * sizeof *pool); lh = malloc(cap * sizeof *lh); mh = malloc(cap * sizeof *mh); lnodes = malloc(cap * sizeof *lnodes);
             if (!pool || !lh || !mh || !lnodes) return EP_E_SPACE;
             if ((e = ep_live_init(&lv, pool, lh, mh, lnodes, cap, &cfg)) != EP_OK) return e;
+            if ((e = ep_live_memory(&lv, px_mem, 12u << 12)) != EP_OK) return e;
             if ((e = ep_hpx_map_build(&map, im, 6, hw, ep_hpx_map_words(6, im->w))) != EP_OK) return e;
             if ((e = ep_live_update(&lv, &map, n, ls)) != EP_OK) return e;
             last_im = im; last_n = n;

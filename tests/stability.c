@@ -14,8 +14,7 @@
 
 /* The bounds, in the units the measurements print. */
 #define LAG_MAX 1            /* frames, after each step (on/off, the local lamp) */
-#define FLICKER_RATIO 0.25   /* of Pharr's flicker, in every scenario ... */
-#define FLICKER_FLOOR 0.0005 /* ... or 0.05% of the mean irradiance a frame, a twentieth of what a viewer sees */
+#define FLICKER_RATIO 0.25   /* of Pharr's flicker, in every scenario; and in (a), of Pharr's with as many lights as live gave */
 #define TRACK_MAX 1.0        /* degrees, mean over the frames (flashlight, swing) */
 #define MOVE_NOISE 0.01      /* degrees beyond the still scene's movement, for lights far from the lamp */
 
@@ -23,8 +22,8 @@ static const int all[TRK_COUNT] = {TRK_PHARR, TRK_HEMIGON, TRK_Q2CENTRE, TRK_Q2C
 
 static void print_row(const char *map, const scn *s, int m, const stab_result *r)
 {
-    printf("  %-10s %-10s %-16s err %7.3f%%  flicker %8.4f%%  lag %2d  move %7.3f°  track %7.3f°\n", map, s->name, trk_name[m],
-           100 * r->err_mean, 100 * r->flicker, r->lag, r->move_max, r->track_mean);
+    printf("  %-10s %-10s %-16s err %7.3f%%  flicker %8.4f%%  lag %2d  move %7.3f°  track %7.3f°  lights %5.1f\n", map, s->name,
+           trk_name[m], 100 * r->err_mean, 100 * r->flicker, r->lag, r->move_max, r->track_mean, r->lights_mean);
 }
 
 /* All scenarios and methods on one map, probes without the camera; real: a captured map (the
@@ -60,10 +59,22 @@ static void run_map(const char *name, const float *map, int mw, int mh, int real
         CHECK_LE(R(SCN_ONOFF, TRK_LIVE).lag, LAG_MAX);
         CHECK_LE(R(SCN_LOCAL, TRK_LIVE).lag, LAG_MAX);
     }
-    snprintf(title, sizeof title, "%s: live: flicker at most a quarter of Pharr's, or under 0.05%%, in every scenario", name);
+    snprintf(title, sizeof title, "%s: live: flicker at most a quarter of Pharr's in every scenario", name);
     TEST(title)
         for (k = 0; k < SCN_COUNT; k++)
-            CHECK(R(k, TRK_LIVE).flicker <= FLICKER_RATIO * R(k, TRK_PHARR).flicker || R(k, TRK_LIVE).flicker < FLICKER_FLOOR);
+            CHECK(R(k, TRK_LIVE).flicker <= FLICKER_RATIO * R(k, TRK_PHARR).flicker);
+    snprintf(title, sizeof title, "%s: live: the flashlight's flicker at most a quarter of Pharr's given as many lights as live's most (%u)", name,
+             R(SCN_FLASHLIGHT, TRK_LIVE).lights_max);
+    TEST(title) { /* live gives the flashlight a light a pixel: the same count for Pharr */
+        static const int pharr[1] = {TRK_PHARR};
+        stab_result same;
+        stab_opts on = o;
+        on.n = R(SCN_FLASHLIGHT, TRK_LIVE).lights_max;
+        CHECK_EQ(stab_run(&s[SCN_FLASHLIGHT], map, mw, mh, pharr, 1, &on, &same), 0);
+        print_row(name, &s[SCN_FLASHLIGHT], TRK_PHARR, &same);
+        CHECK(R(SCN_FLASHLIGHT, TRK_LIVE).flicker <= FLICKER_RATIO * same.flicker);
+        stab_free(&same);
+    }
     snprintf(title, sizeof title, "%s: live: the flashlight and the swinging bulb tracked within 1 degree", name);
     TEST(title) {
         CHECK(R(SCN_FLASHLIGHT, TRK_LIVE).track_mean < TRACK_MAX);

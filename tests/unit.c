@@ -90,6 +90,7 @@ static union {
     struct { ep_q2dnode pool[280]; ep_q2hent a[280], b[280]; ep_q2node tree[200]; } dyn;
     uint32_t hemigon[16 * 32 * 9 + 2 * 32]; /* ep_hemigon_work_words(16, EP_SPHERE) */
     ep_filter filter;
+    char text[1024 * 80]; /* light sets as CSV and JSON */
     struct { uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64], out[2048], text[1024]; uint32_t px[16 * 4 * 3], back[16 * 4 * 3]; } http;
     struct { ep_q2leaf a[64], b[64], out[64]; ep_q2mnode node[EP_Q2_MERGE_NODES(2, 63)]; ep_q2hent heap[EP_Q2_MERGE_NODES(2, 63)]; } merge;
 } scratch;
@@ -1128,16 +1129,16 @@ static void test_pharr(void)
         CHECK_EQ(ep_pharr_build(&ph, &im, work, sizeof work / sizeof work[0]), EP_OK);
     }
     TEST("CSV and JSON: exact text, and EP_E_SPACE for every buffer that is too small") {
-        static char text[1024 * 80];
+        char *const text = scratch.text;
         size_t len, k, len2;
         CHECK_EQ(ep_pharr_sample(&ph, 3, &ls), EP_OK);
-        CHECK_EQ(ep_lights_csv(&ls, text, sizeof text, &len), EP_OK);
+        CHECK_EQ(ep_lights_csv(&ls, text, sizeof scratch.text, &len), EP_OK);
         CHECK(strncmp(text, "x,y,z,r,g,b\n", 12) == 0);
         CHECK_EQ(len, strlen(text));
         { unsigned lines = 0; for (k = 0; k < len; k++) lines += text[k] == '\n'; CHECK_EQ(lines, 4); }
         for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_csv(&ls, text, k, &len2), EP_E_SPACE);
         CHECK_EQ(text[0], 0);
-        CHECK_EQ(ep_lights_json(&ls, text, sizeof text, &len), EP_OK);
+        CHECK_EQ(ep_lights_json(&ls, text, sizeof scratch.text, &len), EP_OK);
         CHECK(strncmp(text, "{\"frame\":7,\"time_us\":0,\"method\":\"pharr\",\"count\":3,\"lights\":[{\"dir\":[", 67) == 0);
         CHECK(strcmp(text + len - 3, "]}]") == 0 || strcmp(text + len - 4, "]}]}") == 0);
         for (k = 1; k <= len; k++) CHECK_EQ(ep_lights_json(&ls, text, k, &len2), EP_E_SPACE);
@@ -1504,6 +1505,109 @@ static void test_live(void)
     }
 }
 
+/* The scene with a lamp of `gain` at image pixel (u, v) added to every channel; no sun when sunless. */
+static void lamp_scene(ep_image *im, int sunless, unsigned u, unsigned v, uint32_t gain)
+{
+    unsigned c;
+    small_scene(im, 64, 32);
+    if (sunless) for (c = 0; c < 3; c++) px_a[(6 * 64 + 21) * 3 + c] = px_a[(6 * 64 + 20) * 3 + c];
+    for (c = 0; c < 3; c++) px_a[(v * 64 + u) * 3 + c] += gain;
+}
+
+static uint32_t live_mem[12 * 16]; /* a word a pixel at order 2 */
+
+/* A hash of a tree's leaves: which quads they are. */
+static uint32_t tree_shape(const ep_q2tree *t)
+{
+    uint32_t h = 2166136261u, i;
+    for (i = 0; i < t->count; i++) {
+        h = hash32(h, &t->node[i].idx, sizeof t->node[i].idx);
+        h = hash32(h, &t->node[i].level, sizeof t->node[i].level);
+    }
+    return h;
+}
+
+static void test_live_sources(void)
+{
+#ifdef EP_TEST_FLOAT
+    static uint64_t before[4][12 * 16];
+    static uint32_t mem_before[12 * 16];
+#endif
+    ep_image im;
+    ep_hpx_map m;
+    ep_live_cfg cfg;
+    ep_lightset ls;
+    unsigned f, c;
+    uint32_t n0 = 0, h0 = 0, k;
+    ls.light = lights; ls.cap = 512;
+    ep_live_defaults(&cfg);
+    TEST("live, compact sources: a lamp moving round the sky leaves the tree as it was, and the map comes back bit for bit") {
+        CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
+        CHECK_EQ(ep_live_memory(&live, live_mem, 12 * 16), EP_OK);
+        for (f = 0; f < 8; f++) {
+            uint64_t total[4], moved[4] = {0, 0, 0, 0};
+            uint32_t shape; /* a hash of the map: it comes back as it went in */
+            lamp_scene(&im, 0, 4 + 8 * f, 10, f ? 30000000u : 0); /* 8 px a frame: 45° */
+            ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+            for (c = 0; c < 4; c++) total[c] = m.sum[c][m.npix];
+            shape = hash32(2166136261u, m.sum[3], (m.npix + 1) * sizeof m.sum[3][0]);
+            shape = hash32(shape, m.mom[2], (m.npix + 1) * sizeof m.mom[2][0]);
+#ifdef EP_TEST_FLOAT
+            for (c = 0; c < 4; c++) for (k = 0; k < m.npix; k++) before[c][k] = m.sum[c][k + 1] - m.sum[c][k];
+            memcpy(mem_before, live_mem, sizeof live_mem);
+#endif
+            CHECK_EQ(ep_live_update(&live, &m, 30, &ls), EP_OK);
+            CHECK_EQ(ls.count, live.view.lit + live.nsrc);
+            for (k = 0; k < live.nsrc; k++) for (c = 0; c < 4; c++) moved[c] += live.src_sum[k][c];
+            for (c = 0; c < 4; c++) { CHECK(moved[c] < total[c]); CHECK_EQ(m.sum[c][m.npix], total[c]); }
+            CHECK_EQ(hash32(hash32(2166136261u, m.sum[3], (m.npix + 1) * sizeof m.sum[3][0]), m.mom[2], (m.npix + 1) * sizeof m.mom[2][0]), shape);
+            if (!f) { /* the sun marks its face, but is no core (4K) when first seen: it stays in the tree */
+                n0 = live.view.count;
+                h0 = tree_shape(&live.view);
+                CHECK_EQ(live.nsrc, 0);
+                continue;
+            }
+            CHECK(live.nsrc >= 1);
+            CHECK_EQ(live.view.count, n0);
+            CHECK_EQ(tree_shape(&live.view), h0); /* the same leaves */
+#ifdef EP_TEST_FLOAT
+            /* each source light against its definition in double: the share above the pixel's
+               remembered value, ramping from start = b + max(rim · b, mean) to twice that */
+            for (k = 0; k < live.nsrc; k++) {
+                uint32_t p = live.src_pix[k], q = p >> 4; /* order 2: the fill quads are the base faces */
+                double y = (double)before[3][p], b = (double)(mem_before[p] & 0x3FFFFFFu) * (double)(1u << (mem_before[p] >> 26));
+                double start = b + (b * cfg.source_rim > (double)live.src_mean ? b * cfg.source_rim : (double)live.src_mean);
+                double share = y >= 2 * start ? 1 : (y - start) / start;
+                CHECK(y > start);
+                for (c = 0; c < 4; c++) {
+                    double bc = c == 3 ? b : b * (double)live.mem[q][c] / (double)live.mem[q][3];
+                    double want = share * ((double)before[c][p] > bc ? (double)before[c][p] - bc : 0);
+                    CHECK_LE(fabs((double)live.src_sum[k][c] - want), 1e-6 * (double)before[c][p] + 2);
+                }
+            }
+#endif
+        }
+    }
+    TEST("live, compact sources: a still scene without a core gives the tree's lights bit for bit") {
+        static uint32_t count[8], sum[8]; /* each frame's light count and a hash of its lights */
+        unsigned pass;
+        for (pass = 0; pass < 2; pass++) {
+            CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
+            if (pass) CHECK_EQ(ep_live_memory(&live, live_mem, 12 * 16), EP_OK);
+            for (f = 0; f < 8; f++) {
+                lamp_scene(&im, 1, 0, 0, 0);
+                ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
+                CHECK_EQ(ep_live_update(&live, &m, 30, &ls), EP_OK);
+                CHECK_EQ(live.nsrc, 0);
+                if (!pass) { count[f] = ls.count; sum[f] = hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]); }
+                else { CHECK_EQ(ls.count, count[f]); CHECK_EQ(hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]), sum[f]); }
+            }
+        }
+        CHECK_EQ(ep_live_memory(&live, NULL, 1), EP_E_ARG);
+        small_scene(&im, 64, 32);
+    }
+}
+
 #ifndef EP_NO_CAPTURE
 #include "capture_stream.h"
 #endif
@@ -1755,6 +1859,7 @@ int main(int argc, char **argv)
     test_hemigon();
     test_filters();
     test_live();
+    test_live_sources();
     test_http();
 #ifndef EP_NO_CAPTURE
     test_capture_stream(&hashes[4]);

@@ -197,7 +197,7 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     float *base = malloc(sizeof *base * npx * 3), *truth = malloc(sizeof *truth * npx * 3), *tmp = malloc(sizeof *tmp * npx * 3);
     double *e_base = calloc(ST_NORMALS, sizeof *e_base), *e_true = malloc(sizeof *e_true * ST_NORMALS);
     double *e_prev_true = malloc(sizeof *e_true * ST_NORMALS), *e_l = malloc(sizeof *e_l * ST_NORMALS);
-    double *e_prev = calloc((size_t)nm * ST_NORMALS, sizeof *e_prev), *fsum = calloc(nm, sizeof *fsum), esum = 0;
+    double *e_prev = calloc((size_t)nm * ST_NORMALS, sizeof *e_prev), *fsum = calloc(nm, sizeof *fsum), *lsum = calloc(nm, sizeof *lsum), esum = 0;
     size_t lcap = ep_live_lights(o->n, &o->trk.live); /* the most lights any method gives */
     ev_light **prev = calloc(nm, sizeof *prev), *cur = malloc(sizeof *cur * lcap);
     size_t *nprev = calloc(nm, sizeof *nprev);
@@ -206,7 +206,7 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     ep_calib cal;
     geom g = {0, 0, NULL, NULL, NULL};
     int k, r = 1, j;
-    if (!base || !truth || !tmp || !e_base || !e_true || !e_prev_true || !e_l || !e_prev || !fsum || !prev || !cur || !nprev || !t ||
+    if (!base || !truth || !tmp || !e_base || !e_true || !e_prev_true || !e_l || !e_prev || !fsum || !lsum || !prev || !cur || !nprev || !t ||
         geom_init(&g, o->pw, o->ph)) { fail("out of memory"); goto done; }
     if (frames > 100000) { fail("too many frames"); goto done; }
     for (k = 0; k < nm; k++) {
@@ -251,6 +251,8 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
             double se = 0, sf = 0;
             if (trk_frame(&t[k], &probe)) goto done;
             n = ev_from_lightset(&t[k].ls, cur);
+            lsum[k] += (double)n;
+            if (n > res[k].lights_max) res[k].lights_max = (unsigned)n;
             irradiance_lights(&g, cur, n, e_l);
             for (j = 0; j < ST_NORMALS; j++) {
                 double d = e_l[j] - e_true[j];
@@ -279,13 +281,14 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         series_stats(q->track_t, frames, &q->track_mean, &q->track_max);
         series_stats(q->move_t, frames, &q->move_mean, &q->move_max);
         q->flicker = frames > 1 ? sqrt(fsum[k] / (frames - 1)) / (esum / frames) : 0;
+        q->lights_mean = lsum[k] / frames;
         q->lag = s->nsteps ? lag_frames(s, q->err_t, frames) : -1;
     }
     r = 0;
 done:
     if (o->progress && r) fprintf(stderr, "\n");
     for (k = 0; k < nm && t; k++) { trk_free(&t[k]); if (prev) free(prev[k]); }
-    free(base); free(truth); free(tmp); free(e_base); free(e_true); free(e_prev_true); free(e_l); free(e_prev); free(fsum);
+    free(base); free(truth); free(tmp); free(e_base); free(e_true); free(e_prev_true); free(e_l); free(e_prev); free(fsum); free(lsum);
     free(prev); free(cur); free(nprev); free(t); free(probe.px);
     if (g.dir || g.dw || g.nrm) geom_free(&g);
     return r;
@@ -369,7 +372,7 @@ int stab_chart(const char *path, const scn *s, const int *methods, int nm, const
  * its value), 0 when it is not, -1 (with the reason printed) when its value is bad. */
 static int method_option(int argc, char **argv, int *i, trk_opts *o)
 {
-    static const char *const names[] = {"--history", "--decay", "--horizon", "--cluster", "--side", "--hysteresis", "--slack", "--keep", "--noise"};
+    static const char *const names[] = {"--history", "--decay", "--horizon", "--cluster", "--side", "--hysteresis", "--slack", "--keep", "--noise", "--source", "--rim"};
     unsigned k;
     double v;
     char *end;
@@ -395,8 +398,12 @@ static int method_option(int argc, char **argv, int *i, trk_opts *o)
             o->live.slack_q16 = (uint32_t)(v * 65536 + 0.5); break;
     case 7: if (v < 0 || v >= 1) return fail("--keep is 0 (off) to below 1"), -1;
             o->live.smooth.keep_q16 = (uint32_t)(v * 65536 + 0.5); break;
-    default: if (v < 0 || v > 1) return fail("--noise is a pixel's relative noise, 0 to 1"), -1;
+    case 8: if (v < 0 || v > 1) return fail("--noise is a pixel's relative noise, 0 to 1"), -1;
             o->live.smooth.noise_q16 = (uint32_t)(v * 65536 + 0.5); break;
+    case 9: if (v < 0 || v > 65536 || v != floor(v)) return fail("--source is 0 (off) or a whole multiple of the mean pixel, up to 65536"), -1;
+            o->live.source_k = (uint32_t)v; break;
+    default: if (v < 0 || v > 255 || v != floor(v)) return fail("--rim is a whole number from 0 to 255"), -1;
+            o->live.source_rim = (uint32_t)v; break;
     }
     return 1;
 }
@@ -483,8 +490,8 @@ int cmd_stability(int argc, char **argv)
     }
     fprintf(stderr, "envprobe stability: %s, %s, %u lights, %ux%u probe\n", hdr ? hdr : "the built-in scene",
             o.camera ? "through the simulated camera and fusion" : "the truth probes, (f) with 1% noise (--no-camera)", o.n, o.pw, o.ph);
-    printf("%-10s %-16s %9s %9s %9s %5s %9s %9s %9s %9s\n", "scenario", "method", "err mean", "err max", "flicker", "lag",
-           "move max", "move avg", "track avg", "track max");
+    printf("%-10s %-16s %9s %9s %9s %5s %9s %9s %9s %9s %7s\n", "scenario", "method", "err mean", "err max", "flicker", "lag",
+           "move max", "move avg", "track avg", "track max", "lights");
     for (i = 0; i < ns && !r; i++) {
         scn s;
         stab_result res[TRK_COUNT];
@@ -498,8 +505,8 @@ int cmd_stability(int argc, char **argv)
             snprintf(mv[1], 16, res[k].move_mean < 0 ? "-" : "%.3f°", res[k].move_mean);
             snprintf(tr[0], 16, res[k].track_mean < 0 ? "-" : "%.3f°", res[k].track_mean);
             snprintf(tr[1], 16, res[k].track_max < 0 ? "-" : "%.3f°", res[k].track_max);
-            printf("%-10s %-16s %8.3f%% %8.3f%% %8.4f%% %5s %10s %10s %10s %10s\n", s.name, trk_name[methods[k]], 100 * res[k].err_mean,
-                   100 * res[k].err_max, 100 * res[k].flicker, lag, mv[0], mv[1], tr[0], tr[1]);
+            printf("%-10s %-16s %8.3f%% %8.3f%% %8.4f%% %5s %10s %10s %10s %10s %7.1f\n", s.name, trk_name[methods[k]], 100 * res[k].err_mean,
+                   100 * res[k].err_max, 100 * res[k].flicker, lag, mv[0], mv[1], tr[0], tr[1], res[k].lights_mean);
         }
         snprintf(path, sizeof path, "%s/%s.svg", out, s.name);
         if (stab_chart(path, &s, methods, nm, res)) r = 1;

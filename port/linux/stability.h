@@ -20,6 +20,8 @@ typedef struct {
     int lag;                  /* frames until the error is within 1.5x of the steady state after a step; -1: no step */
     double move_mean, move_max; /* degrees: mean movement of lights in the unchanged region (local, noise); -1 n/a */
     double track_mean, track_max; /* degrees: dominant-light tracking error (flashlight, swing); -1 n/a */
+    double lights_mean;       /* lights a frame, the mean over frames ... */
+    unsigned lights_max;      /* ... and the most */
     double *err_t, *flick_t, *move_t, *track_t; /* per frame, for the charts (malloc'ed) */
 } stab_result;
 

@@ -55,8 +55,10 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
         ep_q2dnode *pool = grow(t, 2, cap * sizeof *pool);
         ep_q2hent *lh = grow(t, 3, cap * sizeof *lh), *mh = grow(t, 4, cap * sizeof *mh);
         ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
-        if (!(t->live = malloc(sizeof *t->live)) || !pool || !lh || !mh || !nodes) return fail("out of memory");
+        uint32_t npix = 12u << (2 * o->order), *mem = grow(t, 6, npix * sizeof *mem); /* a word a pixel, for compact sources */
+        if (!(t->live = malloc(sizeof *t->live)) || !pool || !lh || !mh || !nodes || !mem) return fail("out of memory");
         if ((e = ep_live_init(t->live, pool, lh, mh, nodes, cap, &o->live)) != EP_OK) return fail("live: %s", ep_strerror(e));
+        ep_live_memory(t->live, mem, npix);
     }
     return 0;
 }
@@ -111,6 +113,6 @@ void trk_free(trk *t)
     free(t->filter);
     free(t->live);
     free(t->autow);
-    for (k = 0; k < 6; k++) free(t->mem[k]);
+    for (k = 0; k < 7; k++) free(t->mem[k]);
     memset(t, 0, sizeof *t);
 }

@@ -29,8 +29,8 @@ typedef struct {
     ep_q2tree tree;         /* their last tree (live: its leaves), for the compact form */
     int has_tree;
     ep_q2auto *autow;       /* the automatic count's work */
-    void *mem[6];           /* work memory, grown as maps need */
-    size_t mem_size[6];
+    void *mem[7];           /* work memory, grown as maps need */
+    size_t mem_size[7];
 } trk;
 
 void trk_defaults(trk_opts *o);

@@ -69,10 +69,14 @@ static void run_map(const char *name, const float *map, int mw, int mh, int real
         static const int pharr[1] = {TRK_PHARR};
         stab_result same;
         stab_opts on = o;
+        int r;
+        memset(&same, 0, sizeof same);
         on.n = R(SCN_FLASHLIGHT, TRK_LIVE).lights_max;
-        CHECK_EQ(stab_run(&s[SCN_FLASHLIGHT], map, mw, mh, pharr, 1, &on, &same), 0);
-        print_row(name, &s[SCN_FLASHLIGHT], TRK_PHARR, &same);
-        CHECK(R(SCN_FLASHLIGHT, TRK_LIVE).flicker <= FLICKER_RATIO * same.flicker);
+        CHECK_EQ(r = stab_run(&s[SCN_FLASHLIGHT], map, mw, mh, pharr, 1, &on, &same), 0);
+        if (!r) {
+            print_row(name, &s[SCN_FLASHLIGHT], TRK_PHARR, &same);
+            CHECK(R(SCN_FLASHLIGHT, TRK_LIVE).flicker <= FLICKER_RATIO * same.flicker);
+        }
         stab_free(&same);
     }
     snprintf(title, sizeof title, "%s: live: the flashlight and the swinging bulb tracked within 1 degree", name);

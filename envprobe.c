@@ -2786,8 +2786,9 @@ static void map_unprefix(ep_hpx_map *m)
     }
 }
 
-/* A pixel's power in channel c (R, G, B, Y), while the map holds pixel values. */
-#define PX(m, c, i) ((m)->sum[c][(i) + 1])
+/* A pixel's power in channel c (R, G, B, Y), and its moment on axis c, from the prefix sums. */
+#define PX(m, c, i) ((m)->sum[c][(i) + 1] - (m)->sum[c][i])
+#define PX_MOM(m, c, i) ((int64_t)((uint64_t)(m)->mom[c][(i) + 1] - (uint64_t)(m)->mom[c][i]))
 
 /* v · 2^d, saturated (d > 0) or rounded down (d < 0). */
 static uint64_t shift_sat(uint64_t v, int d)
@@ -2805,22 +2806,19 @@ static uint32_t mem_encode(uint64_t v)
 
 static uint64_t mem_decode(uint32_t w) { return (uint64_t)(w & 0x3FFFFFFu) << (w >> 26); }
 
-/* Takes pixel i's share of the power above its background b (Y, and R, G, B in the colour of
- * rgb_y) out of the map, into source light k. */
-static void source_take(ep_live *lv, ep_hpx_map *m, uint32_t i, uint64_t b, const uint64_t rgb_y[4], uint64_t start)
+/* Pixel i's share of the power above its background b (Y, and R, G, B in the colour of rgb_y),
+ * as source light k; the map is left as it is (sources_apply takes the lights out). */
+static void source_take(ep_live *lv, const ep_hpx_map *m, uint32_t i, uint64_t b, const uint64_t rgb_y[4], uint64_t start)
 {
     uint64_t y = PX(m, 3, i);
     uint32_t k = lv->nsrc++, share_q16 = y - start >= start ? 65536 : (uint32_t)muldiv_frac(65536, y - start, start);
     unsigned c;
     for (c = 0; c < 4; c++) {
         uint64_t p = PX(m, c, i), bc = c == 3 ? b : muldiv_frac(b, rgb_y[c], rgb_y[3]);
-        uint64_t ex = p > bc ? mulshr_u64(p - bc, share_q16, 16) : 0;
-        PX(m, c, i) = p - ex;
-        lv->src_sum[k][c] = ex;
+        lv->src_sum[k][c] = p > bc ? mulshr_u64(p - bc, share_q16, 16) : 0;
     }
     for (c = 0; c < 3; c++) { /* the moments split as the luminance does */
-        int64_t mv = m->mom[c][i + 1], kept = signed_i64(mv < 0, muldiv_frac(mag_i64(mv), PX(m, 3, i), y));
-        m->mom[c][i + 1] = kept;
+        int64_t mv = PX_MOM(m, c, i), kept = signed_i64(mv < 0, muldiv_frac(mag_i64(mv), y - lv->src_sum[k][3], y));
         lv->src_mom[k][c] = mv - kept;
     }
     lv->src_pix[k] = i;
@@ -2844,7 +2842,7 @@ static void source_first(ep_live *lv, const ep_hpx_map *m, uint32_t qi, uint32_t
     lv->mem_ok[qi] = 1;
 }
 
-static void live_sources(ep_live *lv, ep_hpx_map *m, uint32_t max)
+static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
 {
     uint32_t npix = m->npix, fill_px, mark_px, q, i, p0;
     uint64_t mean, k_mean;
@@ -2875,7 +2873,6 @@ static void live_sources(ep_live *lv, ep_hpx_map *m, uint32_t max)
     if (mean > 4 * lv->src_mean || 4 * mean < lv->src_mean) lv->src_mean = mean;
     if (!lv->src_mean) return;
     k_mean = lv->src_mean > UINT64_MAX / lv->cfg.source_k ? UINT64_MAX : lv->src_mean * lv->cfg.source_k;
-    map_unprefix(m);
     for (p0 = 0; p0 < npix; p0 += mark_px) {
         uint64_t peak = 0;
         uint32_t mq = p0 / mark_px;
@@ -2904,19 +2901,19 @@ static void live_sources(ep_live *lv, ep_hpx_map *m, uint32_t max)
             }
         }
     }
-    ep_hpx_map_finish(m);
 }
 
-/* The sources' light back into the map: as it was before live_sources, bit for bit. */
-static void live_restore(const ep_live *lv, ep_hpx_map *m)
+/* The sources' light out of the map (sign −1), or back in (+1: bit for bit as it was). */
+static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
 {
     uint32_t k;
     unsigned c;
     if (!lv->nsrc) return;
     map_unprefix(m);
     for (k = 0; k < lv->nsrc; k++) {
-        for (c = 0; c < 4; c++) PX(m, c, lv->src_pix[k]) += lv->src_sum[k][c];
-        for (c = 0; c < 3; c++) m->mom[c][lv->src_pix[k] + 1] += lv->src_mom[k][c];
+        uint32_t i = lv->src_pix[k] + 1;
+        for (c = 0; c < 4; c++) m->sum[c][i] += sign > 0 ? lv->src_sum[k][c] : 0 - lv->src_sum[k][c];
+        for (c = 0; c < 3; c++) m->mom[c][i] = (int64_t)((uint64_t)m->mom[c][i] + (sign > 0 ? (uint64_t)lv->src_mom[k][c] : 0 - (uint64_t)lv->src_mom[k][c]));
     }
     ep_hpx_map_finish(m);
 }
@@ -2964,13 +2961,14 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
 {
     ep_err e;
     uint64_t peak = 0;
-    uint32_t k, tree_max;
+    uint32_t k, tree_max, room;
     unsigned c;
     if (!lv || !out || !m || !m->sum[0]) return EP_E_ARG;
     if (lv->tree.used && lv->tree.map && lv->tree.map->order != m->order) return EP_E_ARG;
     tree_max = live_tree_lights(n, &lv->cfg);
-    /* sources up to the smoother's capacity beside the tree's most */
-    live_sources(lv, m, tree_max >= EP_FILTER_MAX_LIGHTS ? 0 : EP_FILTER_MAX_LIGHTS - tree_max < EP_LIVE_MAX_SOURCE ? EP_FILTER_MAX_LIGHTS - tree_max : EP_LIVE_MAX_SOURCE);
+    room = tree_max < EP_FILTER_MAX_LIGHTS ? EP_FILTER_MAX_LIGHTS - tree_max : 0; /* the smoother's capacity beside the tree's most */
+    live_sources(lv, m, room < EP_LIVE_MAX_SOURCE ? room : EP_LIVE_MAX_SOURCE);
+    sources_apply(lv, m, -1);
     for (k = 0; k < lv->nsrc; k++) for (c = 0; c < 3; c++) if (lv->src_sum[k][c] > peak) peak = lv->src_sum[k][c];
     lv->tree.slack = (uint32_t)(((uint64_t)n * lv->cfg.slack_q16) >> 16);
     e = ep_q2dyn_update(&lv->tree, m, n);
@@ -2981,7 +2979,7 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
         q2_light(lv->src_sum[k], lv->src_mom[k], lv->src_pix[k], m->order, EP_PLACE_CENTROID, m->unit_mant,
                  (unsigned)(out->rgb_log2 - m->unit_log2), &out->light[out->count++]);
     if (e == EP_OK) e = smooth_run(&lv->smooth, &lv->view, lv, out);
-    live_restore(lv, m); /* the tree's leaves then hold all the light again, for a compact tree of the frame */
+    sources_apply(lv, m, 1); /* the tree's leaves then hold all the light again, for a compact tree of the frame */
     if (e == EP_OK) out->method = EP_METHOD_LIVE;
     return e;
 }

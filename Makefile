@@ -22,13 +22,13 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/pipeline.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
               port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench all run check check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
+.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -80,11 +80,11 @@ $(BUILD)/host/stress: tests/stress.c tests/check.h tests/twin.h $(CORE)
 $(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
-CAPTURE_SRC := tests/capture.c port/linux/capture.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+CAPTURE_SRC := tests/capture.c port/linux/capture.c port/linux/pipeline.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
 $(BUILD)/host/capture: $(CAPTURE_SRC) tests/check.h port/linux/cli.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(CAPTURE_SRC) -lstb -lm -o $@
-STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/linux/capture.c port/linux/cli.c port/linux/eval.c \
+STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/linux/capture.c port/linux/pipeline.c port/linux/cli.c port/linux/eval.c \
             port/sim/scenario.c port/sim/camera.c port/sim/scene.c envprobe.c
 $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
@@ -92,10 +92,14 @@ $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/l
 $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) -pthread -o $@ $(HOST_SRC) -lstb -lm
-V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/capture.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/capture.c port/linux/pipeline.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
 $(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(V4L2_SRC) -lstb -lm -o $@
+SIMR_SRC := tests/sim_render.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/sim_render: $(SIMR_SRC) tests/check.h port/sim/camera.h port/sim/scene.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) $(SAN) -DEP_SUITE='"sim-render"' $(SIMR_SRC) -lm -o $@
 $(BUILD)/host/merge: tests/merge.c tests/check.h port/sim/scene.c port/sim/scene.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/merge.c port/sim/scene.c envprobe.c -lm -o $@
@@ -149,6 +153,9 @@ check-rules: | deps-check
 check-host: $(BUILD)/host/unit | deps-check
 	@mkdir -p $(LOGS)
 	@$< > $(LOGS)/unit-host.log 2>&1; s=$$?; cat $(LOGS)/unit-host.log; exit $$s
+check-sim: $(BUILD)/host/sim_render | deps-check
+	@mkdir -p $(LOGS)
+	@$< > $(LOGS)/sim-render.log 2>&1; s=$$?; cat $(LOGS)/sim-render.log; exit $$s
 check-stb: $(BUILD)/host/stb | deps-check
 	@mkdir -p $(LOGS)
 	@$< $(HDRI) > $(LOGS)/stb.log 2>&1; s=$$?; cat $(LOGS)/stb.log; exit $$s
@@ -233,9 +240,9 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
-	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
+	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
 	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
@@ -249,6 +256,10 @@ $(BUILD)/tools/bench: tests/bench.c $(CORE)
 $(BUILD)/tools/bench_capture: tests/bench_capture.c port/sim/camera.c port/sim/scene.c port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_capture.c port/sim/camera.c port/sim/scene.c envprobe.c -lm -o $@
+FRAME_SRC := tests/bench_frame.c port/linux/pipeline.c port/linux/track.c port/linux/capture.c port/linux/cli.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/tools/bench_frame: $(FRAME_SRC) port/linux/pipeline.h port/linux/track.h port/sim/camera.h $(CORE)
+	@mkdir -p $(BUILD)/tools
+	$(CC) $(HOSTFLAGS) -O2 -g $(FRAME_SRC) -lstb -lm -o $@
 $(BUILD)/tools/bench_chart: tests/bench_chart.c tests/peers.h port/linux/eval.c port/linux/eval.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_chart.c port/linux/eval.c envprobe.c -lm -o $@
@@ -257,8 +268,9 @@ $(BUILD)/tools/bench_healpix: tests/bench_healpix.c $(CORE)
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_healpix.c envprobe.c -lchealpix -lm -o $@
 # the chart runs on every shared map, or on the built-in scene where there are none
 CHART_MAPS = $(or $(wildcard $(HDRI)/*.hdr),$(BUILD)/gen/scene512.hdr)
-bench: $(BUILD)/tools/bench $(BUILD)/tools/bench_capture $(BUILD)/tools/bench_chart $(BUILD)/tools/bench_healpix $(BUILD)/envprobe $(BUILD)/gen/scene512.hdr | deps-bench
+bench: $(BUILD)/tools/bench_frame $(BUILD)/tools/bench $(BUILD)/tools/bench_capture $(BUILD)/tools/bench_chart $(BUILD)/tools/bench_healpix $(BUILD)/envprobe $(BUILD)/gen/scene512.hdr | deps-bench
 	@[ -d $(BUILD)/bench ] || rm -f $(BUILD)/bench; mkdir -p $(BUILD)/bench
+	@sh tests/bench_frame.sh $(BUILD)/tools/bench_frame $(BUILD)/envprobe $(BUILD)/bench
 	@echo "bench: speed against accuracy, every method and light count on $(words $(CHART_MAPS)) map(s) (about 10 s a map)"
 	@$(BUILD)/tools/bench_chart $(BUILD)/bench $(CHART_MAPS)
 	@echo "bench: HEALPix against libchealpix on the same directions, in one run:"
@@ -266,6 +278,11 @@ bench: $(BUILD)/tools/bench $(BUILD)/tools/bench_capture $(BUILD)/tools/bench_ch
 	@sh tests/bench.sh $(BUILD)/tools/bench $(BENCH_MAP) $(BUILD)/bench
 	@sh tests/bench_capture.sh $(BUILD)/tools/bench_capture $(BUILD)/envprobe $(BUILD)/bench $(wildcard $(HDRI)/city.hdr)
 	@sh tests/previews.sh $(BUILD)/envprobe $(BENCH_MAP) $(BUILD)/bench/previews
+
+# The device frame alone (the first table of make bench)
+bench-frame: $(BUILD)/tools/bench_frame $(BUILD)/envprobe | deps-bench
+	@mkdir -p $(BUILD)/bench
+	@sh tests/bench_frame.sh $(BUILD)/tools/bench_frame $(BUILD)/envprobe $(BUILD)/bench
 
 # A longer fuzzing session: make fuzz FUZZ_SECONDS=600
 fuzz: $(FUZZERS:%=$(BUILD)/fuzz/fuzz_%)

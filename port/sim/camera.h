@@ -68,9 +68,39 @@ void sim_radiance(const sim_camera *cam, const float *map, int mw, int mh, const
 size_t sim_stride(const sim_camera *cam);
 void sim_burst(const sim_camera *cam, const float *map, int mw, int mh, double t, uint8_t *const *frames);
 /* The two halves of sim_burst: the radiance each sensor pixel sees at time t (w·h·3 floats,
- * malloc'ed; NULL without memory), and the burst's frames exposed from it (noise seeded by t). */
+ * malloc'ed; NULL without memory), and the burst's frames exposed from it (noise seeded by t).
+ * A pixel's radiance is the mean over its area: the map's part from 4 x 4 points (16 x 16 at a
+ * hard edge), and each source's disc added by the part of the pixel's square whose rays fall in
+ * it (to ~1e-4 of a pixel, by subdividing the square where the disc's rim crosses it). */
 float *sim_sensor_radiance(const sim_camera *cam, const float *map, int mw, int mh, double t);
 void sim_expose(const sim_camera *cam, const float *radiance, double t, uint8_t *const *frames);
+/* sim_expose by the plain arithmetic, value by value (several times slower): the reference
+ * that sim_expose's frames equal byte for byte. */
+void sim_expose_reference(const sim_camera *cam, const float *radiance, double t, uint8_t *const *frames);
+
+/* A renderer for a live camera: the map's part of every sensor pixel's radiance is found once
+ * for the lens and sensor, with the cone of directions each pixel's area looks along, and each
+ * burst adds the sources' discs only to the pixels whose cone meets one before exposing. Its bursts
+ * equal sim_burst's byte for byte. The map is kept by pointer and must not change; a camera
+ * whose lens fields or w, h differ from the cache's makes a burst build the cache again; the
+ * sensor fields, exposures and sources may change from burst to burst. */
+typedef struct {
+    sim_camera lens;            /* the camera the cache is for (its lens fields and w, h) */
+    const float *map;
+    int mw, mh;
+    double rho90;               /* the image radius of 90°, for the vignetting */
+    float *map_part;            /* w·h·3: the map's part of the sensor radiance (NULL: no cache) */
+    float *radiance;            /* w·h·3: this burst's, the sources drawn over map_part */
+    double *cone;               /* w·h·6: each pixel's axis, and the angle round it that holds its area's directions (with cos, sin) */
+    unsigned builds;            /* caches built so far */
+} sim_renderer;
+
+/* Builds the cache for cam (some 100 ms on 320x240): 0, or nonzero without memory. */
+int sim_renderer_init(sim_renderer *r, const sim_camera *cam, const float *map, int mw, int mh);
+/* sim_burst(cam, map, mw, mh, t, frames) for the renderer's map; rebuilds the cache first when
+ * cam's lens or size is not the cache's (and renders as sim_burst does if that runs out of memory). */
+void sim_renderer_burst(sim_renderer *r, const sim_camera *cam, double t, uint8_t *const *frames);
+void sim_renderer_free(sim_renderer *r);
 
 /* The ground-truth polar probe (pw x ph, float RGB, the map's units): each pixel the mean
  * radiance over its area, at time t; the map's part by the core's exact area-weighted

@@ -1574,81 +1574,241 @@ size_t ep_hpx_map_words(unsigned order, uint16_t src_w)
     return 7 * ((size_t)hpx_npix(order) + 1) + (size_t)src_w * 12; /* + φ, cos φ, sin φ of ≤ 8 columns a pixel */
 }
 
-ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words)
+/* φ, cos φ and sin φ of the S columns of points across source pixel u of a w-wide row. */
+static void hpx_columns(uint32_t u, uint32_t w, unsigned S, int32_t *trig)
 {
-    uint32_t w, h, npix, v, u, i, j, S, S2;
-    unsigned ps, c;
-    uint64_t ytotal = 0, span;
-    int32_t *trig;
-    int e;
-    if (!m || !src || !src->px || !work || src->layout > EP_HEMISPHERE) return EP_E_ARG;
-    if (order > EP_HPX_MAX_ORDER) return EP_E_RANGE;
-    w = src->w; h = src->h;
-    if (!w || !h) return EP_E_SIZE;
-    if (w > EP_MAX_WIDTH || h > EP_MAX_HEIGHT) return EP_E_RANGE;
-    if (words < ep_hpx_map_words(order, src->w)) return EP_E_SPACE;
-    npix = hpx_npix(order);
+    unsigned j;
+    for (j = 0; j < S; j++) {
+        uint32_t phi = (uint32_t)(((2 * ((uint64_t)u * S + j) + 1) << 31) / ((uint64_t)w * S));
+        trig[3 * j] = (int32_t)phi;
+        trig[3 * j + 1] = ep_cos_q30(phi);
+        trig[3 * j + 2] = ep_sin_q30(phi);
+    }
+}
+
+/* The S rows of points across source row v: their rings and sines, once for the row. */
+static void hpx_rows(unsigned order, uint32_t v, uint32_t h, uint8_t layout, unsigned S, hpx_ring *ring, int32_t *st)
+{
+    uint64_t span = layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+    unsigned i;
+    for (i = 0; i < S; i++) {
+        uint32_t theta = (uint32_t)(span * (2 * ((uint64_t)v * S + i) + 1) / (2 * (uint64_t)h * S));
+        ring[i] = hpx_ring_at(order, theta);
+        st[i] = ep_sin_q30(theta);
+    }
+}
+
+/* The taps of one source pixel: the cells its S x S points fall in, in order of their first
+ * point, each with its count of points and their mean direction; returns how many (≤ S²).
+ * trig holds the pixel's S columns (hpx_columns), ring and st its S rows (hpx_rows). */
+static unsigned hpx_pixel_taps(const hpx_ring *ring, const int32_t *st, const int32_t *trig, unsigned S, ep_hpx_tap *out)
+{
+    int64_t sum[64][3]; /* Σ d of a tap's points */
+    unsigned n = 0, i, j, g, c;
+    for (i = 0; i < S; i++)
+        for (j = 0; j < S; j++) {
+            uint32_t cell = hpx_ring_pix(&ring[i], (uint32_t)trig[3 * j]);
+            int32_t d[3];
+            d[0] = mul_q30(st[i], trig[3 * j + 1]); d[1] = mul_q30(st[i], trig[3 * j + 2]); d[2] = (int32_t)ring[i].z;
+            for (g = n; g > 0 && out[g - 1].cell != cell; g--) {} /* the point's tap, searched from the latest */
+            if (g == 0) { g = ++n; out[g - 1].cell = cell; out[g - 1].points = 0; sum[g - 1][0] = sum[g - 1][1] = sum[g - 1][2] = 0; }
+            out[g - 1].points++;
+            for (c = 0; c < 3; c++) sum[g - 1][c] += d[c];
+        }
+    for (g = 0; g < n; g++) {
+        for (c = 0; c < 3; c++) out[g].d_q30[c] = (int32_t)(sum[g][c] / out[g].points); /* the live method's one-pixel lights sit here: keep it fine */
+        out[g].last = g + 1 == n;
+    }
+    return n;
+}
+
+/* Adds a source pixel's power pw (R, G, B, Y) through its taps: each takes its points' share,
+ * the first also the remainder, so the shares add up to pw exactly; the moments take each
+ * tap's luminance times its mean direction. */
+static void hpx_add(ep_hpx_map *m, const ep_hpx_tap *tap, unsigned S2, const uint64_t pw[4])
+{
+    uint64_t q[4], r[4];
+    unsigned c;
+    for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
+    for (;; tap++) {
+        uint32_t pix = tap->cell + 1, n = tap->points;
+        int64_t y;
+        for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] * n + r[c];
+        y = (int64_t)((q[3] * n + r[3]) >> m->mom_shift);
+        for (c = 0; c < 3; c++) m->mom[c][pix] += (y * tap->d_q30[c] + (1 << 29)) >> 30;
+        if (tap->last) break;
+        r[0] = r[1] = r[2] = r[3] = 0;
+    }
+}
+
+/* What a build does before and after its pixels: the arrays laid out and cleared, the shift
+ * ps that keeps every channel's total below 2^63, and mom_shift from the luminance total. */
+static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work)
+{
+    uint32_t npix = hpx_npix(order), v, u, w = src->w;
+    unsigned ps = bitlen64(w) + 1, c;
+    uint64_t ytotal = 0;
     m->order = order;
     m->npix = npix;
     for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
     memset(work, 0, 7 * ((size_t)npix + 1) * sizeof *work);
     memset(m->source_sum, 0, sizeof m->source_sum);
-    S = hpx_subsamples(src, order);
-    S2 = S * S;
-    m->subsamples = (uint8_t)S;
-    trig = (int32_t *)(work + 7 * ((size_t)npix + 1));
-    for (u = 0; u < w * S; u++) { /* φ, cos φ and sin φ of every column of points */
-        uint32_t phi = (uint32_t)(((2 * (uint64_t)u + 1) << 31) / ((uint64_t)w * S));
-        trig[3 * u] = (int32_t)phi;
-        trig[3 * u + 1] = ep_cos_q30(phi);
-        trig[3 * u + 2] = ep_sin_q30(phi);
-    }
-    /* a pixel's power is L · share >> ps: the shift keeps every channel's total below 2^63 */
-    ps = bitlen64(w) + 1;
-    for (v = 0; v < h; v++) {
-        uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
+    m->subsamples = (uint8_t)hpx_subsamples(src, order);
+    for (v = 0; v < src->h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * w * 3;
         for (u = 0; u < w; u++) ytotal += mulshr_u64(luma_q24(row + u * 3), share, 24 + ps);
     }
     m->mom_shift = bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; /* Σ (Y >> shift) · |d| < 2^62 */
-    span = src->layout == EP_HEMISPHERE ? (1u << 30) : (1u << 31);
+    return ps;
+}
+
+/* Pixel p's power in the map's units (row share `share`); 0 when it holds none. */
+static int hpx_power(ep_hpx_map *m, const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4])
+{
+    unsigned c;
+    pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
+    pw[1] = ((uint64_t)p[1] * share) >> ps;
+    pw[2] = ((uint64_t)p[2] * share) >> ps;
+    pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+    if (!(pw[0] | pw[1] | pw[2] | pw[3])) return 0;
+    for (c = 0; c < 4; c++) m->source_sum[c] += pw[c];
+    return 1;
+}
+
+static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps)
+{
+    int e;
+    /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
+    m->unit_mant = muldiv_norm(PI_Q30, 1, src->w, 32, &e);
+    m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
+    return ep_hpx_map_finish(m);
+}
+
+static ep_err hpx_check(const ep_image *src, unsigned order)
+{
+    if (!src || src->layout > EP_HEMISPHERE) return EP_E_ARG;
+    if (order > EP_HPX_MAX_ORDER) return EP_E_RANGE;
+    if (!src->w || !src->h) return EP_E_SIZE;
+    if (src->w > EP_MAX_WIDTH || src->h > EP_MAX_HEIGHT) return EP_E_RANGE;
+    return EP_OK;
+}
+
+ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words)
+{
+    uint32_t w, h, v, u;
+    unsigned ps, S;
+    int32_t *trig;
+    ep_err e;
+    if (!m || !src || !src->px || !work) return EP_E_ARG;
+    if ((e = hpx_check(src, order)) != EP_OK) return e;
+    if (words < ep_hpx_map_words(order, src->w)) return EP_E_SPACE;
+    w = src->w; h = src->h;
+    ps = hpx_begin(m, src, order, work);
+    S = m->subsamples;
+    trig = (int32_t *)(work + 7 * ((size_t)m->npix + 1));
+    for (u = 0; u < w; u++) hpx_columns(u, w, S, trig + 3 * S * u);
     for (v = 0; v < h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
         const uint32_t *row = src->px + (size_t)v * w * 3;
         hpx_ring ring[8];
         int32_t st[8];
-        for (i = 0; i < S; i++) { /* the rows of points across this source row, once for the row */
-            uint32_t theta = (uint32_t)(span * (2 * ((uint64_t)v * S + i) + 1) / (2 * (uint64_t)h * S));
-            ring[i] = hpx_ring_at(order, theta);
-            st[i] = ep_sin_q30(theta);
-        }
+        hpx_rows(order, v, h, src->layout, S, ring, st);
         for (u = 0; u < w; u++) {
-            const uint32_t *p = row + u * 3;
-            uint64_t pw[4], q[4], r[4];
-            pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
-            pw[1] = ((uint64_t)p[1] * share) >> ps;
-            pw[2] = ((uint64_t)p[2] * share) >> ps;
-            pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
-            if (!(pw[0] | pw[1] | pw[2] | pw[3])) continue;
-            for (c = 0; c < 4; c++) { m->source_sum[c] += pw[c]; q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
-            for (i = 0; i < S; i++)
-                for (j = 0; j < S; j++) {
-                    uint32_t k = i * S + j, col = u * S + j; /* point k of S² gets q, plus 1 while k < r */
-                    uint32_t pix = hpx_ring_pix(&ring[i], (uint32_t)trig[3 * col]) + 1;
-                    int64_t y;
-                    for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] + (k < r[c]);
-                    y = (int64_t)((q[3] + (k < r[3])) >> m->mom_shift);
-                    m->mom[0][pix] += (y * mul_q30(st[i], trig[3 * col + 1]) + (1 << 29)) >> 30;
-                    m->mom[1][pix] += (y * mul_q30(st[i], trig[3 * col + 2]) + (1 << 29)) >> 30;
-                    m->mom[2][pix] += (y * ring[i].z + (1 << 29)) >> 30;
-                }
+            ep_hpx_tap tap[64];
+            uint64_t pw[4];
+            if (!hpx_power(m, row + u * 3, share, ps, pw)) continue;
+            hpx_pixel_taps(ring, st, trig + 3 * S * u, S, tap);
+            hpx_add(m, tap, S * S, pw);
         }
     }
-    /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
-    m->unit_mant = muldiv_norm(PI_Q30, 1, w, 32, &e);
-    m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
-    return ep_hpx_map_finish(m);
+    return hpx_end(m, src, ps);
+}
+
+/* ---- A table of taps, for a source of one size frame after frame */
+
+/* Every source pixel's taps, counted (out NULL) or written; returns how many. */
+static size_t hpx_table_walk(unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned S, ep_hpx_tap *out, size_t cap)
+{
+    size_t n = 0;
+    uint32_t u, v;
+    for (v = 0; v < h; v++) {
+        hpx_ring ring[8];
+        int32_t st[8];
+        hpx_rows(order, v, h, layout, S, ring, st);
+        for (u = 0; u < w; u++) {
+            ep_hpx_tap tap[64];
+            int32_t trig[24];
+            unsigned k;
+            hpx_columns(u, w, S, trig);
+            k = hpx_pixel_taps(ring, st, trig, S, tap);
+            if (out && n + k <= cap) memcpy(out + n, tap, k * sizeof *tap);
+            n += k;
+        }
+    }
+    return n;
+}
+
+/* The subsampling a w x h source gets at this order (hpx_subsamples reads only the size). */
+static unsigned hpx_table_s(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
+{
+    ep_image im;
+    memset(&im, 0, sizeof im);
+    im.w = w; im.h = h; im.layout = layout;
+    return hpx_subsamples(&im, order);
+}
+
+size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
+{
+    ep_image im;
+    memset(&im, 0, sizeof im);
+    im.w = w; im.h = h; im.layout = layout;
+    if (hpx_check(&im, order) != EP_OK) return 0;
+    return hpx_table_walk(order, w, h, layout, hpx_table_s(order, w, h, layout), NULL, 0);
+}
+
+ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap)
+{
+    ep_image im;
+    size_t n;
+    ep_err e;
+    if (!t || !taps) return EP_E_ARG;
+    memset(&im, 0, sizeof im);
+    im.w = w; im.h = h; im.layout = layout;
+    if ((e = hpx_check(&im, order)) != EP_OK) return e;
+    memset(t, 0, sizeof *t);
+    t->order = order; t->w = w; t->h = h; t->layout = layout;
+    t->subsamples = (uint8_t)hpx_table_s(order, w, h, layout);
+    n = hpx_table_walk(order, w, h, layout, t->subsamples, taps, cap);
+    if (n > cap) return EP_E_SPACE;
+    t->tap = taps;
+    t->count = (uint32_t)n;
+    return EP_OK;
+}
+
+ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
+{
+    const ep_hpx_tap *tap;
+    uint32_t v, u, S2;
+    unsigned ps;
+    if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
+    if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
+    if (words < 7 * ((size_t)hpx_npix(t->order) + 1)) return EP_E_SPACE;
+    ps = hpx_begin(m, src, t->order, work);
+    S2 = (uint32_t)t->subsamples * t->subsamples;
+    tap = t->tap;
+    for (v = 0; v < src->h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
+        const uint32_t *row = src->px + (size_t)v * src->w * 3;
+        for (u = 0; u < src->w; u++) {
+            uint64_t pw[4];
+            if (hpx_power(m, row + u * 3, share, ps, pw)) hpx_add(m, tap, S2, pw);
+            while (!tap->last) tap++;
+            tap++;
+        }
+    }
+    return hpx_end(m, src, ps);
 }
 
 ep_err ep_hpx_map_finish(ep_hpx_map *m)
@@ -3569,14 +3729,6 @@ int ep_lens_project(const ep_lens *l, uint32_t theta, uint32_t phi, int32_t *x_q
  * (ep_fuse_burst only), rather than taps sorted by sensor row. */
 static int remap_by_pixel(uint8_t taps) { return taps == EP_TAPS_NEAREST || taps == EP_TAPS_AREA; }
 
-/* An area table: the nearest table, then row_x0 (sh), area_w (pw·ph), the rows' edge radii
- * (ph + 1, while building) and a word a sensor pixel. */
-size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sw, uint16_t sh, uint8_t taps)
-{
-    size_t npx = (size_t)pw * ph, base = (size_t)(remap_by_pixel(taps) ? 1 : taps) * npx + sh + 1u + ph;
-    return taps == EP_TAPS_AREA ? base + sh + npx + ph + 1u + (size_t)sw * sh : base;
-}
-
 /* Photometric scale over vignetting for probe row v, Q16. */
 static uint32_t remap_row_gain(const ep_lens *l, int64_t rho, int64_t rho90)
 {
@@ -3636,90 +3788,310 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
     r->count = (uint32_t)r->pw * r->ph - r->unseen;
 }
 
-/* The shares, Q8 of one sensor pixel, of the 2 x 2 probe pixels a footprint reaching fu, fv
- * (Q7) past its first column and row overlaps: the table's weight sums and the kernel's splat
- * take them from here alike. */
-static void area_shares(uint32_t fu, uint32_t fv, uint32_t w[4])
-{
-    w[0] = ((128 - fu) * (128 - fv)) >> 6; w[1] = (fu * (128 - fv)) >> 6;
-    w[2] = ((128 - fu) * fv) >> 6; w[3] = (fu * fv) >> 6;
-}
+/* ---- The area table
+ * Each sensor pixel below the horizon gives its value to the probe pixels its footprint
+ * overlaps, in shares of their solid angle, so that a probe pixel's value is the mean radiance
+ * over its area and a small source keeps its energy L·Ω wherever it falls. The footprint is a
+ * box one pixel wide in each direction, radially and around the centre, in probe coordinates
+ * (so near the zenith, where a sensor pixel covers many probe columns, it spans them all).
+ * Boxes do not tile the sphere exactly, so the overlaps are balanced (Sinkhorn's matrix
+ * scaling, AREA_ROUNDS rounds at build time): every sensor pixel's shares add up to its solid
+ * angle sinθ / (ρ · dρ/dθ), and every probe pixel's to its own. What is stored is each share
+ * as a fraction of its probe pixel (Q15): a frame then needs no division, and a uniform scene
+ * stays exactly uniform. Entries, sorted by sensor row and pixel, pack p << 16 | last << 15 | w. */
+#define AREA_ROUNDS 12           /* balancing rounds: a sensor pixel's shares then within 0.3% of its solid angle */
+#define AREA_CAP_ROUNDS 60       /* and over the polar cap, where the boxes fit worst and the balance comes slowest */
+#define AREA_RELAX_Q8 128        /* each factor over-relaxed to f^1.5: as close in half the rounds */
+#define AREA_LAST 0x8000u        /* an entry's bit: the last one of its sensor pixel */
+#define AREA_W_MAX 0x7FFFu       /* a whole probe pixel, less a 32768th */
 
-/* The area part. Each sensor pixel's footprint goes to probe coordinates: its centre's φ from
- * its azimuth, θ by ρ against the rows' edge radii (the lens's ρ(θ) rises; linear between edges),
- * and a pixel's width around it. Its value is then shared among the probe pixels the footprint
- * overlaps, by overlap (a box filter; Q8 weights, 7-bit fractions, at most 2 x 2, so a footprint
- * wider than a probe pixel counts as one), so every probe pixel's weight sum follows the area
- * the sensor covers of it, unlike a count of the pixel centres inside it; area_w[p] keeps that
- * sum. Entries pack p << 16 | wrap << 14 | fu << 7 | fv (wrap: u is the last column).
- * Pixels past the horizon, or that would push a sum past EP_AREA_MAX pixels' worth, are skipped. */
-static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *edge)
+/* The footprint of one sensor pixel: columns [u0, u1) and rows [v0, v1) in probe units (Q16,
+ * u may run past pw: it wraps), and its solid angle t (the balancing's units). */
+typedef struct { int64_t u0, u1, v0, v1; uint32_t t; } area_box;
+
+/* The rows' top edges as radii on the sensor (Q16 px; the lens's ρ(θ) rises: kept rising), each
+ * row's probe pixel in the balancing's units (NULL while only counting), and the unit shift that
+ * brings every solid angle below 2^30. */
+typedef struct { uint32_t *edge, *sr; unsigned shift; uint16_t pw, ph; } area_geo;
+
+/* A probe pixel of row v before the shift: its row share of the sphere (Q31) over pw, Q16 more. */
+static uint64_t area_pixel_q47(const area_geo *g, uint32_t v) { return ((uint64_t)ep_row_share_q31((uint16_t)v, g->ph, EP_HEMISPHERE) << 16) / g->pw; }
+
+static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint32_t *edge, uint32_t *sr)
 {
-    uint32_t npx = (uint32_t)r->pw * r->ph, y, x, v, total = 0, wmax = EP_AREA_MAX * 256u;
+    uint32_t v;
+    uint64_t big = 0;
     int64_t e;
+    g->edge = edge; g->sr = sr; g->pw = r->pw; g->ph = r->ph; g->shift = 0;
     for (v = 0; v <= r->ph; v++) { /* ρ at row v's top edge, θ = (π/2) v / ph, Q16 px */
         e = lens_rho(l, (uint32_t)(((uint64_t)v << 30) / r->ph));
         edge[v] = e < 0 ? 0xFFFFFFFFu : e > 0xFFFFFFFE ? 0xFFFFFFFEu : (uint32_t)e;
     }
     for (v = 1; v <= r->ph; v++) if (edge[v] <= edge[v - 1]) edge[v] = edge[v - 1] + 1; /* a lens that folds back: keep it rising */
-    memset(r->area_w, 0, sizeof *r->area_w * npx);
-    r->row_start[0] = 0;
+    for (v = 0; v < r->ph; v++) if (area_pixel_q47(g, v) > big) big = area_pixel_q47(g, v);
+    while ((big >> g->shift) >= (1u << 29)) g->shift++; /* sums of a few stay below 2^32 */
+    if (sr) for (v = 0; v < r->ph; v++) sr[v] = (uint32_t)(area_pixel_q47(g, v) >> g->shift);
+}
+
+/* Sensor pixel (x, y)'s box; 0 when it lies wholly past the horizon. */
+static int area_box_of(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t y, area_box *b)
+{
+    int64_t dx = ((int64_t)x << 16) - l->cx_q16, dy = ((int64_t)y << 16) - l->cy_q16, de, hu, hv, uc, vc, vce, vis;
+    uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g->ph, reff, theta;
+    uint32_t phi = ep_atan2((int32_t)(dy >> 4), (int32_t)(dx >> 4)) + l->rot; /* >> 4: within atan2's range */
+    uint64_t t;
+    if (rho >= g->edge[g->ph] + (1u << 15)) return 0; /* even its inner half is past the horizon */
+    if (rho >= g->edge[g->ph]) { lo = g->ph - 1u; }
+    else while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (g->edge[m] <= rho) lo = m; else hi = m; } /* edge[lo] <= ρ < edge[lo + 1] */
+    de = (int64_t)g->edge[lo + 1] - g->edge[lo]; /* px a row here, Q16 */
+    vc = ((int64_t)lo << 16) + (((int64_t)rho - g->edge[lo]) << 16) / de;
+    uc = (int64_t)(((uint64_t)phi * g->pw) >> 16);
+    reff = rho < (1u << 15) ? 1u << 15 : rho; /* the centre pixel: its solid angle as half a pixel out */
+    hu = (int64_t)(((((uint64_t)g->pw << 32) / reff) * 5215) >> 16); /* half a pixel around: pw / (4π ρ), 5215 = 2^16 / 4π */
+    hv = ((int64_t)1 << 31) / de;                                    /* half a pixel radially, in rows */
+    if (hu > (int64_t)g->pw << 15) hu = (int64_t)g->pw << 15;        /* at most the whole circle */
+    b->u0 = uc - hu; b->u1 = uc + hu;
+    if (b->u0 < 0) { b->u0 += (int64_t)g->pw << 16; b->u1 += (int64_t)g->pw << 16; }
+    b->v0 = vc - hv; b->v1 = vc + hv;
+    if (b->v0 < 0) b->v0 = 0; /* the pole: the box folds over it, into the same rows */
+    vis = (b->v1 > ((int64_t)g->ph << 16) ? ((int64_t)g->ph << 16) : b->v1) - b->v0; /* the part above the horizon */
+    if (vis <= 0) return 0;
+    /* Ω = sinθ / (ρ ρ'(θ)) sr a px², with ρ' = de · 2ph/π a radian; in a probe pixel's units (Ω/4π,
+       Q47, as g->sr): sinθ · 2^46 / (ph · ρ · de), ρ and de in Q16, sinθ in Q30; the part above
+       the horizon */
+    vce = reff == rho ? vc : ((int64_t)lo << 16) + (((int64_t)reff - g->edge[lo]) << 16) / de;
+    theta = (uint32_t)(((uint64_t)vce << 14) / g->ph); /* (π/2) · rows / ph */
+    t = ((uint64_t)(uint32_t)ep_sin_q30(theta) << 30) / g->ph;
+    t /= ((uint64_t)reff * (uint64_t)de) >> 16 ? ((uint64_t)reff * (uint64_t)de) >> 16 : 1;
+    t = ((t >> g->shift) * (uint64_t)vis) / (uint64_t)(b->v1 - b->v0);
+    b->t = t > 0x3FFFFFFFu ? 0x3FFFFFFFu : (uint32_t)t;
+    if (b->v1 > ((int64_t)g->ph << 16)) b->v1 = (int64_t)g->ph << 16;
+    return 1;
+}
+
+/* The overlap of [a0, a1) with cell [c, c + 1) in Q16 units of the cell. */
+static uint32_t area_overlap(int64_t a0, int64_t a1, int64_t c)
+{
+    int64_t lo = a0 > (c << 16) ? a0 : c << 16, hi = a1 < ((c + 1) << 16) ? a1 : (c + 1) << 16;
+    return hi > lo ? (uint32_t)(hi - lo) : 0;
+}
+
+/* Box b's shares, W = (overlap of each probe pixel) · its solid angle, into out as pairs
+ * (p | last, W), or only counted (out NULL); returns how many (at least one: a pixel always
+ * has an entry, perhaps of weight 0). */
+static uint32_t area_shares_of(const area_geo *g, const area_box *b, uint32_t *out)
+{
+    uint32_t n = 0, v, wv;
+    int64_t u;
+    for (v = (uint32_t)(b->v0 >> 16); (int64_t)v << 16 < b->v1 && v < g->ph; v++) {
+        uint32_t ov = area_overlap(b->v0, b->v1, v), sr = g->sr[v];
+        if (!ov) continue;
+        wv = (uint32_t)(((uint64_t)ov * sr) >> 16);
+        for (u = b->u0 >> 16; u << 16 < b->u1; u++) {
+            uint32_t ou = area_overlap(b->u0, b->u1, u);
+            if (!ou) continue;
+            if (out) { out[2 * n] = v * g->pw + (uint32_t)(u % g->pw); out[2 * n + 1] = (uint32_t)(((uint64_t)ou * wv) >> 16); }
+            n++;
+        }
+    }
+    if (!n) { if (out) { out[0] = 0; out[1] = 0; } n = 1; }
+    if (out) out[2 * (n - 1)] |= 1u << 31; /* the pixel's last pair */
+    return n;
+}
+
+/* The span of sensor row y whose boxes reach above the horizon: [*x0, *x1). */
+static void area_span(const area_geo *g, const ep_lens *l, uint32_t sw, uint32_t y, uint32_t *x0, uint32_t *x1)
+{
+    int64_t dy = ((int64_t)y << 16) - l->cy_q16;
+    uint64_t lim = (uint64_t)g->edge[g->ph] + (1u << 15), lim2 = lim * lim;
+    uint32_t x;
+    *x0 = sw; *x1 = 0;
+    if (lim > 0xFFFFFFFFu) lim2 = UINT64_MAX;
+    for (x = 0; x < sw; x++) {
+        int64_t dx = ((int64_t)x << 16) - l->cx_q16;
+        if ((uint64_t)(dx * dx + dy * dy) < lim2) { if (*x0 == sw) *x0 = x; *x1 = x + 1; }
+    }
+}
+
+/* At most how many entries the area table holds (each pixel's box spans at most its width in
+ * columns and rows, plus one each), without the box's azimuth; *pixels gets the sensor pixels. */
+static size_t area_bound(const ep_remap *r, const ep_lens *l, uint32_t *edge, size_t *pixels)
+{
+    area_geo g;
+    size_t n = 0;
+    uint32_t y, x, x0, x1;
+    area_geo_init(&g, r, l, edge, NULL);
+    *pixels = 0;
     for (y = 0; y < r->sh; y++) {
         int64_t dy = ((int64_t)y << 16) - l->cy_q16;
-        uint32_t x0 = r->sw, x1 = 0;
-        for (x = 0; x < r->sw; x++) { /* the span below the horizon */
-            int64_t dx = ((int64_t)x << 16) - l->cx_q16;
-            if (ep_isqrt64((uint64_t)(dx * dx + dy * dy)) < edge[r->ph]) { if (x0 == r->sw) x0 = x; x1 = x + 1; }
-        }
-        r->row_x0[y] = x0;
+        area_span(&g, l, r->sw, y, &x0, &x1);
         for (x = x0; x < x1; x++) {
-            int64_t dx = ((int64_t)x << 16) - l->cx_q16, uq, vq;
-            uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = r->ph, u0, v0, fu, fv, w[4], q[4], k, wrap;
-            uint32_t phi = ep_atan2((int32_t)(dy >> 4), (int32_t)(dx >> 4)) + l->rot; /* >> 4: within atan2's range */
-            if (rho >= edge[r->ph]) { r->area_idx[total++] = EP_REMAP_UNSEEN; continue; }
-            while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (edge[m] <= rho) lo = m; else hi = m; } /* edge[lo] <= ρ < edge[lo + 1] */
-            {   /* the pixel's footprint, one pixel wide, in probe units (Q16): φ from its centre ± 1/(2ρ), θ ± half a pixel */
-                int64_t de = (int64_t)edge[lo + 1] - edge[lo], half = 1 << 15, pu, pv;
-                int64_t uc = (int64_t)(((uint64_t)phi * r->pw) >> 16), vc = ((int64_t)lo << 16) + (((int64_t)(rho - edge[lo]) << 16) / de);
-                int64_t hu = rho ? (int64_t)(((((uint64_t)r->pw << 32) / rho) * 5215) >> 16) : half; /* pw / (4π ρ): 5215 = 2^16 / 4π */
-                int64_t hv = ((int64_t)1 << 31) / de;
-                if (hu > half) hu = half; /* a footprint wider than a probe pixel (near the zenith): its centre's two */
-                if (hv > half) hv = half;
-                uq = uc - hu; vq = vc - hv;
-                if (uq < 0) uq += (int64_t)r->pw << 16;
-                if (vq < 0) vq = 0;
-                u0 = (uint32_t)(uq >> 16); v0 = (uint32_t)(vq >> 16);
-                pu = (uq & 0xFFFF) + 2 * hu - 65536; /* how far the footprint reaches past the next column's edge */
-                pv = (vq & 0xFFFF) + 2 * hv - 65536;
-                fu = pu > 0 ? (uint32_t)((pu << 7) / (2 * hu)) : 0; /* that share, Q7 */
-                fv = pv > 0 ? (uint32_t)((pv << 7) / (2 * hv)) : 0;
-                if (fu > 127) fu = 127;
-                if (fv > 127) fv = 127;
-                if (u0 >= r->pw) u0 -= r->pw;
-                if (v0 >= r->ph - 1u) { v0 = r->ph - 1u; fv = 0; }
-            }
-            wrap = u0 == r->pw - 1u;
-            q[0] = v0 * r->pw + u0; q[1] = wrap ? q[0] + 1 - r->pw : q[0] + 1; q[2] = q[0] + r->pw; q[3] = q[1] + r->pw;
-            area_shares(fu, fv, w);
-            for (k = 0; k < 4; k++) if (w[k] && r->area_w[q[k]] + w[k] > wmax) break;
-            if (k < 4) { r->area_idx[total++] = EP_REMAP_UNSEEN; continue; }
-            for (k = 0; k < 4; k++) if (w[k]) r->area_w[q[k]] += w[k];
-            r->area_idx[total++] = q[0] << 16 | wrap << 14 | fu << 7 | fv;
+            int64_t dx = ((int64_t)x << 16) - l->cx_q16;
+            uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g.ph, reff = rho < (1u << 15) ? 1u << 15 : rho;
+            uint64_t de, cols, rows;
+            if (rho >= g.edge[g.ph]) lo = g.ph - 1u;
+            else while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (g.edge[m] <= rho) lo = m; else hi = m; }
+            de = (uint64_t)g.edge[lo + 1] - g.edge[lo];
+            cols = ((((((uint64_t)g.pw << 32) / reff) * 5215) >> 16) >> 15) + 2; /* 2hu, as area_box_of's */
+            rows = (((uint64_t)1 << 32) / de >> 16) + 2;                       /* 2hv */
+            n += (cols > g.pw + 1u ? g.pw + 1u : cols) * (rows > g.ph ? g.ph : rows);
+            (*pixels)++;
         }
-        r->row_start[y + 1] = total;
     }
-    r->count = total;
+    return n;
+}
+
+/* A run of whole sensor pixels' pairs, [e0, e1), the first pixel being pixel s0. */
+typedef struct { uint32_t e0, e1, s0; } area_run;
+
+/* Each probe pixel's total over the runs' pairs into sum (those below plim). */
+static void area_totals(const uint32_t *pair, const area_run *run, uint32_t nrun, uint32_t *sum, uint32_t plim)
+{
+    uint32_t k, i, p;
+    memset(sum, 0, sizeof *sum * plim);
+    for (k = 0; k < nrun; k++)
+        for (i = run[k].e0; i < run[k].e1; i++) { p = pair[2 * i] & 0xFFFFu; if (p < plim) sum[p] = sat_u32((uint64_t)sum[p] + pair[2 * i + 1]); }
+}
+
+/* A balancing factor (Q30) over-relaxed, f^AREA_RELAX to first order: the balance comes in fewer
+ * rounds; kept within [1/4, 4). */
+static uint64_t area_relax(uint64_t f)
+{
+    int64_t g = (int64_t)f + ((int64_t)f - (1 << 30)) * AREA_RELAX_Q8 / 256;
+    return g < (1 << 28) ? 1u << 28 : g >= ((int64_t)1 << 32) ? 0xFFFFFFFFu : (uint64_t)g;
+}
+
+/* One balancing round over the runs: every sensor pixel's shares scaled to its solid angle t,
+ * then every probe pixel below plim to its own (col), sum the scratch for their totals and then
+ * their factors (Q30: one division a pixel, not a share). */
+static void area_balance(uint32_t *pair, const area_run *run, uint32_t nrun, const uint32_t *t, const uint32_t *col, uint32_t *sum, uint32_t plim)
+{
+    uint32_t k, i, j, s, p;
+    for (k = 0; k < nrun; k++)
+        for (i = run[k].e0, s = run[k].s0; i < run[k].e1; i = j, s++) { /* rows: each sensor pixel to its solid angle */
+            uint64_t tot = 0;
+            for (j = i; j < run[k].e1; j++) { tot += pair[2 * j + 1]; if (pair[2 * j] >> 31) { j++; break; } }
+            if (tot) { uint64_t f = area_relax(((uint64_t)t[s] << 30) / tot); uint32_t q; for (q = i; q < j; q++) pair[2 * q + 1] = sat_u32((pair[2 * q + 1] * f) >> 30); }
+        }
+    area_totals(pair, run, nrun, sum, plim);
+    for (p = 0; p < plim; p++) sum[p] = sum[p] && col[p] ? (uint32_t)area_relax(((uint64_t)col[p] << 30) / sum[p]) : 1u << 30;
+    for (k = 0; k < nrun; k++)
+        for (i = run[k].e0; i < run[k].e1; i++) { /* columns: each probe pixel to its own */
+            p = pair[2 * i] & 0xFFFFu;
+            if (p < plim) pair[2 * i + 1] = sat_u32((pair[2 * i + 1] * (uint64_t)sum[p]) >> 30);
+        }
+}
+
+/* The polar cap's runs: in each sensor row, the pixels within rc (Q16 px) of the centre, those that
+ * share into the cap's rows; returns how many. soff[y]: row y's first pixel. */
+static uint32_t area_cap_runs(const ep_remap *r, const ep_lens *l, const uint32_t *pair, const uint32_t *soff, uint64_t rc, area_run *run)
+{
+    uint32_t y, nrun = 0;
+    for (y = 0; y < r->sh; y++) {
+        int64_t dy = ((int64_t)y << 16) - l->cy_q16;
+        uint32_t x = r->row_x0[y], i = r->row_start[y], s = soff[y];
+        area_run cur = {0, 0, 0};
+        int in = 0;
+        if ((uint64_t)(dy < 0 ? -dy : dy) >= rc) continue;
+        while (i < r->row_start[y + 1]) {
+            int64_t dx = ((int64_t)x << 16) - l->cx_q16;
+            int near = (uint64_t)(dx * dx + dy * dy) < rc * rc;
+            if (near && !in) { cur.e0 = i; cur.s0 = s; in = 1; }
+            if (!near && in) break;
+            while (!(pair[2 * i] >> 31)) i++; /* past the pixel's pairs */
+            i++; x++; s++;
+        }
+        if (in) { cur.e1 = i; run[nrun++] = cur; }
+    }
+    return nrun;
+}
+
+/* Builds the area table: the pairs and targets, the balancing (then more rounds over the polar
+ * cap, the first tenth of the rows, where the boxes fit the pixels worst and the balance comes
+ * slowest), then each share as a fraction of its probe pixel, in place. tmp holds edges (ph + 1),
+ * the rows' pixel units (ph), the pixels' targets, two words a probe pixel (targets, totals), the
+ * rows' first pixels (sh + 1) and the cap's runs (3 sh). */
+static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *tmp, size_t pixels)
+{
+    uint32_t npx = (uint32_t)r->pw * r->ph, y, x, x0, x1, p, round, nrun, vcap;
+    uint32_t *edge = tmp, *sr = edge + r->ph + 1u, *t = sr + r->ph, *col = t + pixels, *sum = col + npx, *soff = sum + npx;
+    area_run *run = (area_run *)(soff + r->sh + 1u), all;
+    size_t n = 0, s = 0, i;
+    uint64_t tt = 0, tc = 0;
+    area_geo g;
+    area_geo_init(&g, r, l, edge, sr);
+    r->row_start[0] = 0;
+    for (y = 0; y < r->sh; y++) {
+        area_span(&g, l, r->sw, y, &x0, &x1);
+        r->row_x0[y] = x0;
+        soff[y] = (uint32_t)s;
+        for (x = x0; x < x1; x++) {
+            area_box b;
+            if (area_box_of(&g, l, x, y, &b)) { n += area_shares_of(&g, &b, pair + 2 * n); t[s] = b.t; }
+            else { pair[2 * n] = 1u << 31; pair[2 * n + 1] = 0; n++; t[s] = 0; }
+            tt += t[s++];
+        }
+        r->row_start[y + 1] = (uint32_t)n;
+    }
+    /* the probe pixels' targets, those the sensor covers at least half of, in the pixels' total */
+    all.e0 = 0; all.e1 = (uint32_t)n; all.s0 = 0;
+    area_totals(pair, &all, 1, sum, npx);
+    for (p = 0; p < npx; p++) { uint32_t full = sr[p / r->pw]; col[p] = 2 * (uint64_t)sum[p] >= full ? full : sum[p]; tc += col[p]; }
+    for (p = 0; p < npx && tc; p++) col[p] = (uint32_t)muldiv_frac(col[p], tt, tc);
+    for (round = 0; round < AREA_ROUNDS; round++) area_balance(pair, &all, 1, t, col, sum, npx);
+    vcap = r->ph / 9 ? r->ph / 9 : 1;
+    nrun = area_cap_runs(r, l, pair, soff, (uint64_t)edge[vcap] + (2u << 16), run);
+    for (round = 0; round < AREA_CAP_ROUNDS; round++) area_balance(pair, run, nrun, t, col, sum, vcap * r->pw);
+    /* each share as a fraction of its probe pixel's total, Q15, in place */
+    area_totals(pair, &all, 1, sum, npx);
+    memset(r->area_w, 0, sizeof *r->area_w * npx);
+    for (i = 0; i < n; i++) {
+        uint32_t last = pair[2 * i] >> 31, w;
+        p = pair[2 * i] & 0xFFFFu;
+        w = sum[p] ? (uint32_t)((((uint64_t)pair[2 * i + 1] << 15) + sum[p] / 2) / sum[p]) : 0;
+        if (w > AREA_W_MAX) w = AREA_W_MAX;
+        if (w) r->area_w[p] = 1;
+        r->area_idx[i] = p << 16 | (last ? AREA_LAST : 0) | w;
+    }
+    r->count = (uint32_t)n;
+}
+
+/* An area table: the nearest table, row_x0 (sh), area_w (pw·ph), then while it is built the pairs
+ * (two words an entry; one once built), the rows' edges (ph + 1), the sensor pixels' solid angles
+ * and two words a probe pixel. */
+static size_t remap_words_of(const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, size_t *n, size_t *pixels)
+{
+    size_t npx = (size_t)pw * ph, base;
+    uint32_t edge[EP_AREA_MAX_ROWS + 1];
+    ep_remap r;
+    *n = *pixels = 0;
+    if (!l) return 0;
+    base = (size_t)(remap_by_pixel(taps) ? 1 : taps) * npx + l->h + 1u + ph;
+    if (taps != EP_TAPS_AREA) return base;
+    if (!pw || !ph || ph > EP_AREA_MAX_ROWS || l->w < 2 || l->h < 2 || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return 0;
+    memset(&r, 0, sizeof r);
+    r.pw = pw; r.ph = ph; r.sw = l->w; r.sh = l->h;
+    *n = area_bound(&r, l, edge, pixels);
+    return base + l->h + npx + 2 * *n + ph + 1u + ph + *pixels + 2 * npx + l->h + 1u + 3u * l->h;
+}
+
+size_t ep_remap_words(const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps)
+{
+    size_t n, pixels;
+    return remap_words_of(l, pw, ph, taps, &n, &pixels);
 }
 
 ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words)
 {
     uint32_t npx = (uint32_t)pw * ph, y, total = 0;
+    size_t n, pixels;
     uint16_t u, v;
     unsigned pass, bits, side = taps == 16 ? 4 : taps == 4 ? 2 : 1, s, t;
     int64_t rho90;
     if (!r || !l || !work || !pw || !ph || l->w < 2 || l->h < 2 || (taps > 2 && taps != 4 && taps != 16)) return EP_E_ARG;
     if (npx > EP_MAX_PROBE_PX || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return EP_E_RANGE;
-    if (words < ep_remap_words(pw, ph, l->w, l->h, taps)) return EP_E_SPACE;
+    if (taps == EP_TAPS_AREA && (npx > 65535u || ph > EP_AREA_MAX_ROWS)) return EP_E_RANGE; /* an area entry holds the probe index in 16 bits */
+    if (words < remap_words_of(l, pw, ph, taps, &n, &pixels)) return EP_E_SPACE;
     memset(r, 0, sizeof *r);
     r->pw = pw; r->ph = ph; r->sw = l->w; r->sh = l->h; r->taps = taps;
     r->idx_bits = (uint8_t)bitlen64(npx - 1);
@@ -3736,11 +4108,10 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
     for (v = 0; v < ph; v++) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
     if (remap_by_pixel(taps)) remap_nearest(r, l);
     if (taps == EP_TAPS_AREA) {
-        if (npx > 65535u) return EP_E_RANGE; /* an area entry holds the probe index in 16 bits */
         r->row_x0 = r->row_gain_q16 + ph;
         r->area_w = r->row_x0 + l->h;
-        r->area_idx = r->area_w + npx + ph + 1u;
-        remap_area(r, l, r->area_idx - (ph + 1u));
+        r->area_idx = r->area_w + npx;
+        remap_area(r, l, r->area_idx, r->area_idx + 2 * n, pixels); /* the work past the pairs' bound */
     }
     if (remap_by_pixel(taps)) return EP_OK;
     /* pass 0 counts the entries of each tap row, pass 1 places them (a counting sort). With
@@ -3987,12 +4358,19 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
 
 /* ---- Fusion of a whole burst at once: each tap pixel fused on its own, then interpolated */
 
-/* Work memory: per frame a table g(z)·m_k >> shift, and two sensor rows of fused values
- * with a flag byte each (as words). */
-size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits)
+/* Work memory: per frame a table g(z)·m_k >> shift, and two sensor rows of fused values with a
+ * flag byte each (as words); the pixel paths' packed tables instead, and with an area table the
+ * probe's 64-bit sums (and a word to align them). */
+static size_t fuse_words(uint16_t sensor_w, size_t npx, uint8_t taps, unsigned nframes, unsigned bits)
 {
     size_t tables = (size_t)nframes << bits, rows = 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
-    return tables + (rows > 2 * tables + 512 ? rows : 2 * tables + 512); /* the nearest path: 2 words an entry, and 2 x 256 reciprocals */
+    size_t pixel = 2 * tables + 512 + (taps == EP_TAPS_AREA ? 6 * npx + 1 : 0); /* 2 words an entry, 2 x 256 reciprocals, the sums */
+    return tables + (rows > pixel ? rows : pixel);
+}
+
+size_t ep_fuse_burst_words(const ep_remap *map, unsigned nframes, unsigned bits)
+{
+    return map ? fuse_words(map->sw, (size_t)map->pw * map->ph, map->taps, nframes, bits) : 0;
 }
 
 typedef struct {
@@ -4143,34 +4521,51 @@ static uint8_t pixel_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off, 
 /* A fused value times a row's gain mr / 2^24. */
 static uint32_t fuse_scale(uint32_t v, uint32_t mr) { return (uint32_t)fuse_round_shift((uint64_t)v * mr, 24); }
 
+/* Whether the two best-exposed frames' greens disagree beyond the noise (burst_pixel's test, on
+ * one channel and the two frames that weigh most): the cheap screen before the per-channel merge
+ * that drops the frames which moved. */
+EP_ALWAYS_INLINE int green_moved(const burst_loop *L, const uint32_t *zg, uint32_t k1, uint32_t k2)
+{
+    uint32_t v1 = L->gm[k1][zg[k1]], v2 = L->gm[k2][zg[k2]], d = v1 > v2 ? v1 - v2 : v2 - v1;
+    return (uint64_t)d > (((uint64_t)v1 * L->motion_q8) >> 8) + (L->floor2[k1] > L->floor2[k2] ? L->floor2[k1] : L->floor2[k2]);
+}
+
 /* One sensor pixel (x of the row at off) fused on its own codes into r[3], times the gain mr/2^24:
- * rtab[Σw] is mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself). */
+ * rtab[Σw] is mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself).
+ * With motion, a pixel whose green differs between its two best-exposed frames takes the
+ * per-channel merge that drops the frames which moved (pixel_motion); the others, nearly all,
+ * the packed sums. */
 EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
                                   const uint8_t *const *tab, size_t off, uint32_t x, const uint32_t *rtab, uint32_t mr,
                                   const uint32_t *gm, uint32_t r[3])
 {
-    uint32_t out[3], k, zmax = (1u << f->bits) - 1;
+    uint32_t out[3], k, zmax = (1u << f->bits) - 1, zg[EP_MAX_FRAMES], w1 = 0, w2 = 0, k1 = 0, k2 = 0;
+    uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
     uint8_t fl = 0;
-    if (motion) {
+    EP_UNROLL
+    for (k = 0; k < n; k++) {
+        uint32_t z[3], w;
+        uint64_t g1;
+        fuse_fetch(fmt, zmax, fr[k] + off, x, z);
+        g1 = packed_wg(tab[k], z[1]);
+        s0 += packed_wg(tab[k], z[0]); s1 += g1; s2 += packed_wg(tab[k], z[2]);
+        zg[k] = z[1]; w = (uint32_t)(g1 & 0xFF);
+        if (w > w1) { w2 = w1; k2 = k1; w1 = w; k1 = k; } /* the two frames that weigh most in green */
+        else if (w > w2) { w2 = w; k2 = k; }
+    }
+    if (motion && w2 && green_moved(L, zg, k1, k2)) {
         fl = pixel_motion(L, fmt, n, fr, off, x, out);
         for (k = 0; k < 3; k++) r[k] = fuse_scale(out[k], mr);
-    } else {
-        uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
-        EP_UNROLL
-        for (k = 0; k < n; k++) {
-            uint32_t z[3];
-            fuse_fetch(fmt, zmax, fr[k] + off, x, z);
-            s0 += packed_wg(tab[k], z[0]); s1 += packed_wg(tab[k], z[1]); s2 += packed_wg(tab[k], z[2]);
-        }
-        r[0] = (uint32_t)(((s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
-        r[1] = (uint32_t)(((s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
-        r[2] = (uint32_t)(((s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
-        if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
-            fl = pixel_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
-            if (!(s0 & 0xFF)) r[0] = fuse_scale(out[0], mr);
-            if (!(s1 & 0xFF)) r[1] = fuse_scale(out[1], mr);
-            if (!(s2 & 0xFF)) r[2] = fuse_scale(out[2], mr);
-        }
+        return fl;
+    }
+    r[0] = (uint32_t)(((s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
+    r[1] = (uint32_t)(((s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
+    r[2] = (uint32_t)(((s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
+    if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
+        fl = pixel_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
+        if (!(s0 & 0xFF)) r[0] = fuse_scale(out[0], mr);
+        if (!(s1 & 0xFF)) r[1] = fuse_scale(out[1], mr);
+        if (!(s2 & 0xFF)) r[2] = fuse_scale(out[2], mr);
     }
     return fl;
 }
@@ -4182,43 +4577,36 @@ static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const ui
     for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
 }
 
-/* Adds w·v / 2^8 to probe pixel q's sums, rounded, so that dim values (a long burst's darkest
- * are some tens of steps) are not pulled down. */
-EP_ALWAYS_INLINE void area_add(uint32_t *px, uint32_t q, uint32_t w, const uint32_t v[3])
-{
-    px[3 * q] += (w * (uint64_t)v[0] + 128) >> 8;
-    px[3 * q + 1] += (w * (uint64_t)v[1] + 128) >> 8;
-    px[3 * q + 2] += (w * (uint64_t)v[2] + 128) >> 8;
-}
-
-/* An area table's first pass: every sensor pixel below the horizon fused and splatted onto its
- * 2 x 2 probe pixels (a pixel's weights sum to at most EP_AREA_MAX · 2^8 and each value is below
- * 2^32 / 31, so its sums stay below 2^32), flags or'ed in. */
+/* An area table's first pass: every sensor pixel below the horizon fused and added into the 64-bit
+ * sums of the probe pixels it shares into, by its share (Q15 of each: a probe pixel's shares add
+ * up to 2^15, so its sum over 2^15 is its mean), flags or'ed in where it gave weight. */
 EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
-                                const uint32_t *gm, const uint32_t *wg, const uint32_t *recip)
+                                const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint64_t *acc)
 {
     const ep_remap *m = f->map;
     const uint32_t *idx = m->area_idx;
     const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
-    uint32_t *px = f->probe->px, y, i, pw = m->pw;
+    uint32_t y, i;
     uint8_t *flags = f->flags;
     burst_loop L;
     burst_loop_init(f, &L, gm);
     pixel_setup(f, frames, wg, fr, tab);
+    memset(acc, 0, sizeof *acc * 3u * m->pw * m->ph);
     for (y = 0; y < m->sh; y++) {
         size_t off = (size_t)y * stride;
         uint32_t x = m->row_x0[y], end = m->row_start[y + 1];
-        for (i = m->row_start[y]; i < end; i++, x++) {
-            uint32_t en = idx[i], v[3], q0, q1, fu, fv, w[4];
-            uint8_t fl;
-            if (en == EP_REMAP_UNSEEN) continue;
-            fl = fuse_one(f, &L, fmt, n, motion, fr, tab, off, x, recip, 1u << 24, gm, v);
-            q0 = en >> 16; q1 = en & (1u << 14) ? q0 + 1 - pw : q0 + 1; fu = (en >> 7) & 127; fv = en & 127;
-            area_shares(fu, fv, w);
-            area_add(px, q0, w[0], v);
-            if (fu) area_add(px, q1, w[1], v);
-            if (fv) { area_add(px, q0 + pw, w[2], v); if (fu) area_add(px, q1 + pw, w[3], v); }
-            if (fl && flags) { flags[q0] |= fl; if (fu) flags[q1] |= fl; if (fv) { flags[q0 + pw] |= fl; if (fu) flags[q1 + pw] |= fl; } } /* where it added weight */
+        for (i = m->row_start[y]; i < end; x++) {
+            uint32_t v[3], en;
+            uint8_t fl = fuse_one(f, &L, fmt, n, motion, fr, tab, off, x, recip, 1u << 24, gm, v);
+            do {
+                uint64_t *a;
+                uint32_t w;
+                en = idx[i++];
+                a = acc + 3 * (en >> 16);
+                w = en & AREA_W_MAX;
+                a[0] += (uint64_t)v[0] * w; a[1] += (uint64_t)v[1] * w; a[2] += (uint64_t)v[2] * w;
+                if (fl && flags && w) flags[en >> 16] |= fl;
+            } while (!(en & AREA_LAST));
         }
     }
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
@@ -4229,7 +4617,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
  * ep_fuse_end has nothing left (luminance goes to f->luma as it is written). n is a constant
  * where it is inlined; what the loop reads sits in locals, since a store through flags (bytes)
  * could alias any field. */
-EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, int area, const uint8_t *const *frames, size_t stride,
+EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint64_t *acc, const uint8_t *const *frames, size_t stride,
                                    const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *rowrecip)
 {
     const uint32_t *entry = f->map->entry;
@@ -4244,17 +4632,16 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     for (v = 0; v < ph; v++) {
         uint32_t mr = fuse_row_gain(f, (uint16_t)v, e), *o = px + 3 * pw * v, *lu = luma ? luma + pw * v : NULL;
         const uint32_t *ent = entry + pw * v;
-        const uint32_t *aw = area ? f->map->area_w + pw * v : NULL;
+        const uint32_t *aw = acc ? f->map->area_w + pw * v : NULL;
+        const uint64_t *ac = acc ? acc + 3 * pw * v : NULL;
         uint8_t *fo = flags ? flags + pw * v : NULL;
         for (d = 0; d <= dmax; d++) rowrecip[d] = (uint32_t)(((uint64_t)recip[d] * mr + (1u << 23)) >> 24); /* the row's gain over Σw, or over a count */
         for (u = 0; u < pw; u++, o += 3) {
             uint32_t sp = ent[u], r[3];
             uint8_t fl = 0;
-            if (area && aw[u]) { /* the weighted mean of the sensor pixels splatted here */
+            if (acc && aw[u]) { /* the mean of the sensor pixels that share into it, over its area */
                 unsigned c;
-                for (c = 0; c < 3; c++) {
-                    r[c] = fuse_scale((uint32_t)((((uint64_t)o[c] << 8) + aw[u] / 2) / aw[u]), mr); /* the mean, rounded, is below 2^32 / 31 */
-                }
+                for (c = 0; c < 3; c++) r[c] = fuse_scale((uint32_t)((ac[3 * u + c] + (1u << 14)) >> 15), mr); /* the mean is below 2^32 / 31 */
                 if (fo) fl = *fo; /* what area_rows or'ed in */
             } else if (sp == EP_REMAP_UNSEEN) r[0] = r[1] = r[2] = 0;
             else fl = fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r);
@@ -4283,17 +4670,15 @@ static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride,
     recip[0] = 0;
     for (z = 1; z < 256; z++) recip[z] = (uint32_t)((0xFFFFFFFFull + z / 2) / z); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
     if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
-        if (f->motion || f->nframes != 3) area_rows(f, f->format, f->nframes, f->motion, frames, stride, gm, wg, recip);
-        else {
-#define AREA(fmt) area_rows(f, fmt, 3, 0, frames, stride, gm, wg, recip)
-            FUSE_BY_FORMAT(f->format, AREA)
+        uint64_t *acc = (uint64_t *)(rowrecip + 256 + (((uintptr_t)(rowrecip + 256) & 7) ? 1 : 0)); /* 8-byte aligned */
+#define AREA(fmt) area_rows(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, acc)
+        FUSE_BY_FORMAT(f->format, AREA) /* the format a constant in each copy: its fetches inline to a few loads */
 #undef AREA
-        }
-        probe_rows(f, f->format, f->nframes, f->motion, 1, frames, stride, gm, wg, recip, rowrecip);
+        probe_rows(f, f->format, f->nframes, f->motion, acc, frames, stride, gm, wg, recip, rowrecip);
     } else if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
-        probe_rows(f, f->format, f->nframes, f->motion, 0, frames, stride, gm, wg, recip, rowrecip);
+        probe_rows(f, f->format, f->nframes, f->motion, NULL, frames, stride, gm, wg, recip, rowrecip);
     } else { /* the default burst of three without motion: one loop per format */
-#define NEAREST(fmt) probe_rows(f, fmt, 3, 0, 0, frames, stride, gm, wg, recip, rowrecip)
+#define NEAREST(fmt) probe_rows(f, fmt, 3, 0, NULL, frames, stride, gm, wg, recip, rowrecip)
         FUSE_BY_FORMAT(f->format, NEAREST)
 #undef NEAREST
     }
@@ -4307,7 +4692,7 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     if (!f || !f->map || !frames || !work) return EP_E_ARG;
     for (k = 0; k < f->nframes; k++) if (!frames[k]) return EP_E_ARG;
     r = f->map;
-    if (words < ep_fuse_burst_words(r->sw, f->nframes, f->bits)) return EP_E_SPACE;
+    if (words < ep_fuse_burst_words(r, f->nframes, f->bits)) return EP_E_SPACE;
     fb = r->frac_bits; fmask = (1u << fb) - 1; xmask = (1u << r->x_bits) - 1; one = 1u << fb;
     nz = 1u << f->bits;
     gm = work;
@@ -4397,6 +4782,98 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
     }
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
     return EP_OK;
+}
+
+/* ---- The capture pipeline */
+
+/* The pieces of one block, in 8-byte words: the map's sums (with fusion's weights and work
+ * inside them while a burst is fused: the two are never needed at once), the remap table, the
+ * probe, the map's taps. Each returns its size; all 0 when a size is out of range. */
+typedef struct { size_t map, remap, probe, taps, fuse; } capture_layout;
+
+static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int count_taps, capture_layout *L)
+{
+    size_t npx = (size_t)cfg->pw * cfg->ph, scratch;
+    memset(L, 0, sizeof *L);
+    if (!cfg->pw || !cfg->ph || npx > EP_MAX_PROBE_PX || cal->lens.w < 2 || cal->lens.h < 2) return 0;
+    if (cfg->order != EP_CAPTURE_NO_MAP && cfg->order > EP_HPX_MAX_ORDER) return 0;
+    L->fuse = fuse_words(cal->lens.w, npx, cfg->taps, EP_MAX_FRAMES, cal->bits);
+    scratch = (L->fuse * 4 + 3 * npx + 7) / 8;
+    if (cfg->order != EP_CAPTURE_NO_MAP) {
+        L->map = cfg->map_table ? 7 * ((size_t)hpx_npix(cfg->order) + 1) : ep_hpx_map_words(cfg->order, cfg->pw);
+        if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE))) return 0;
+    }
+    if (L->map < scratch) L->map = scratch;
+    if (!(L->remap = ep_remap_words(&cal->lens, cfg->pw, cfg->ph, cfg->taps))) return 0;
+    L->remap = (L->remap + 1) / 2;
+    L->probe = (3 * npx + 1) / 2;
+    L->taps = (L->taps * sizeof(ep_hpx_tap) + 7) / 8;
+    return 1;
+}
+
+size_t ep_capture_bytes(const ep_capture_cfg *cfg, const ep_calib *cal)
+{
+    capture_layout L;
+    if (!cfg || !cal || !capture_layout_of(cfg, cal, 1, &L)) return 0;
+    return 8 * (L.map + L.remap + L.probe + L.taps);
+}
+
+ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib *cal, void *mem, size_t bytes)
+{
+    capture_layout L;
+    uint64_t *w = mem;
+    uint32_t builds;
+    ep_err e;
+    if (!c || !cfg || !cal || !mem || ((uintptr_t)mem & 7)) return EP_E_ARG;
+    if (!capture_layout_of(cfg, cal, 0, &L)) return EP_E_RANGE; /* the taps take what is left: their build says if it is enough */
+    if (bytes < 8 * (L.map + L.remap + L.probe)) return EP_E_SPACE;
+    L.taps = bytes / 8 - (L.map + L.remap + L.probe);
+    builds = c->builds; /* a rebuild keeps counting */
+    memset(c, 0, sizeof *c);
+    c->cfg = *cfg;
+    c->cal = *cal;
+    c->builds = builds + 1;
+    c->map_work = w; c->map_words = L.map;
+    c->fuse_work = (uint32_t *)w; c->fuse_words = L.fuse;
+    c->remap_work = (uint32_t *)(w + L.map); c->remap_words = 2 * L.remap;
+    if ((e = ep_image_init(&c->probe, (uint32_t *)(w + L.map + L.remap), 3 * (size_t)cfg->pw * cfg->ph, cfg->pw, cfg->ph, EP_HEMISPHERE)) != EP_OK) return e;
+    if ((e = ep_remap_build(&c->remap, &c->cal.lens, cfg->pw, cfg->ph, cfg->taps, c->remap_work, c->remap_words)) != EP_OK) return e;
+    if (cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
+        e = ep_hpx_table_build(&c->hpx, cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, (ep_hpx_tap *)(w + L.map + L.remap + L.probe),
+                               L.taps * 8 / sizeof(ep_hpx_tap));
+    return e;
+}
+
+ep_err ep_capture_begin(ep_capture *c, uint8_t format, const uint32_t *times, int times_log2, unsigned n, uint8_t motion)
+{
+    uint8_t *wsum;
+    ep_err e;
+    if (!c || !c->remap.entry || times_log2 < -30 || times_log2 > 30) return EP_E_ARG;
+    wsum = (uint8_t *)(c->fuse_work + c->fuse_words);
+    if ((e = ep_fuse_begin(&c->fuse, &c->remap, &c->cal, format, times, n, &c->probe, wsum, NULL, NULL)) != EP_OK) return e;
+    c->fuse.scale_log2 = (int16_t)(c->fuse.scale_log2 - times_log2); /* fusion took the units for µs: values 2^times_log2 too large */
+    c->fuse.motion = motion ? 1 : 0; /* ep_fuse_burst rejects motion pixel by pixel, without a buffer */
+    memset(&c->map, 0, sizeof c->map); /* its memory now holds fusion's */
+    return EP_OK;
+}
+
+ep_err ep_capture_end(ep_capture *c)
+{
+    ep_err e;
+    if (!c || !c->fuse.map) return EP_E_ARG;
+    if ((e = ep_fuse_end(&c->fuse, NULL)) != EP_OK) return e;
+    c->bursts++;
+    if (c->cfg.order == EP_CAPTURE_NO_MAP) return EP_OK;
+    if (c->cfg.map_table) return ep_hpx_map_apply(&c->map, &c->hpx, &c->probe, c->map_work, c->map_words);
+    return ep_hpx_map_build(&c->map, &c->probe, c->cfg.order, c->map_work, c->map_words);
+}
+
+ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stride, uint8_t format,
+                        const uint32_t *times, int times_log2, unsigned n, uint8_t motion)
+{
+    ep_err e = ep_capture_begin(c, format, times, times_log2, n, motion);
+    if (e == EP_OK) e = ep_fuse_burst(&c->fuse, frames, stride, c->fuse_work, c->fuse_words);
+    return e == EP_OK ? ep_capture_end(c) : e;
 }
 
 /* ===================================================================== */

@@ -312,11 +312,44 @@ size_t ep_hpx_map_words(unsigned order, uint16_t src_w);
 
 /* Maps an equirectangular image (sphere or hemisphere) onto the HEALPix grid. Each source
  * pixel's power L·dω, an integer, is split into S x S points spread evenly over the pixel
- * (S from 1 to 8, so that a HEALPix pixel receives about four points or more), in shares
- * that add up to that integer exactly; each point goes to the pixel that contains it. So
+ * (S from 1 to 8, so that a HEALPix pixel receives about four points or more); each HEALPix
+ * pixel its points fall in takes their share (the first also the remainder), and their mean
+ * direction for the moments. So
  * the grid's integer sum equals the source's, to the unit. O(w·h·S²). work is owned by the
  * caller and holds the sums for as long as the map is used. */
 ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, size_t words);
+
+/* A map of one source size frame after frame: the build's points cached. Each source pixel's
+ * S x S points fall in a few HEALPix pixels; a tap is one of those with its count of points
+ * and their mean direction, so a frame costs a few taps a source pixel instead of S² points
+ * (S = 4 for the 360x90 probe at order 6: about 3 taps where there were 16 points). */
+typedef struct {
+    uint32_t cell;      /* nested index at the table's order */
+    int32_t d_q30[3];   /* the mean direction of its points, Q2.30 */
+    uint8_t points;     /* how many of the source pixel's S² points fall in the cell */
+    uint8_t last;       /* 1 on a source pixel's last tap */
+} ep_hpx_tap;
+
+typedef struct {
+    const ep_hpx_tap *tap; /* every source pixel's taps, row by row */
+    uint32_t count;
+    unsigned order;
+    uint16_t w, h;
+    uint8_t layout, subsamples;
+} ep_hpx_table;
+
+/* Taps a w x h source (layout EP_SPHERE or EP_HEMISPHERE) needs at this order; 0 for a size
+ * or order out of range. O(w·h·S²): as long as the build itself. */
+size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout);
+
+/* Builds the table into taps[cap] (owned by the caller, read by every apply); EP_E_SPACE when
+ * cap is below ep_hpx_table_taps. Once per source size and order. */
+ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap);
+
+/* ep_hpx_map_build through a table: the same map (each tap's share and moments as the build
+ * gives them) in O(taps + npix). src must have the table's size and layout. work: 7·(npix + 1)
+ * words (ep_hpx_map_words is enough). */
+ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words);
 
 /* The last step of a build: turns per-pixel values (pixel i's in sum[c][i + 1] and
  * mom[c][i + 1], index 0 zero) into the prefix sums, in place, in O(npix). For a source that
@@ -757,11 +790,14 @@ void ep_calib_default(ep_calib *c);
  * taps = EP_TAPS_NEAREST instead stores, in probe order, the one sensor pixel nearest each probe
  * pixel's centre (y << 16 | x): the fast path of ep_fuse_burst, a point sample that aliases
  * fine texture and small suns more than the taps do. taps = EP_TAPS_AREA adds, for every sensor
- * pixel below the horizon, its footprint (one pixel wide, at most one probe pixel) in probe
- * coordinates: ep_fuse_burst fuses each sensor pixel once, shares it among the at most 2 x 2 probe
- * pixels its footprint overlaps, by overlap, and divides each by its shares' sum (the nearest
- * pixel where none fell), which keeps texture's mean and a small sun's energy. The probe must
- * have fewer than 65536 pixels. */
+ * pixel below the horizon, the probe pixels its footprint (a pixel wide radially and around the
+ * centre: near the zenith, many probe columns) overlaps, each with its share of that probe
+ * pixel's solid angle, balanced at build time so that every sensor pixel's shares add up to its
+ * own solid angle and every probe pixel's to its own: ep_fuse_burst fuses each sensor pixel
+ * once and adds it by these shares, so a probe pixel is the mean radiance over its area, a
+ * uniform scene stays uniform and a small source keeps its energy L·Ω at any angle from the
+ * zenith (the nearest pixel where no sensor pixel falls). The probe must have fewer than 65536
+ * pixels, and an area table at most EP_AREA_MAX_ROWS rows. */
 typedef struct {
     uint32_t *entry;      /* count entries, sorted by tap row */
     uint32_t *row_start;  /* sensor h + 1: the entries of tap row y are [row_start[y], row_start[y+1]) */
@@ -772,23 +808,26 @@ typedef struct {
     uint8_t taps;         /* 1, 4 or 16 a probe pixel, EP_TAPS_NEAREST or EP_TAPS_AREA */
     uint32_t count;       /* entries: taps on the sensor */
     uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
-    uint32_t *area_idx;   /* EP_TAPS_AREA: per sensor row y, from x = row_x0[y], each sensor pixel's first probe
-                             pixel and overlap shares, p << 16 | wrap << 14 | fu << 7 | fv (EP_REMAP_UNSEEN:
-                             none); row y's are [row_start[y], row_start[y+1]) */
+    uint32_t *area_idx;   /* EP_TAPS_AREA: per sensor row y, from x = row_x0[y], each sensor pixel's shares,
+                             p << 16 | last << 15 | w: probe pixel p takes w / 2^15 of its value from it
+                             (last: the pixel's last share); row y's are [row_start[y], row_start[y+1]) */
     uint32_t *row_x0;     /* EP_TAPS_AREA: sh words */
-    uint32_t *area_w;     /* EP_TAPS_AREA: per probe pixel, its shares' sum, Q8 (0: entry[p], the nearest) */
+    uint32_t *area_w;     /* EP_TAPS_AREA: per probe pixel, 1 where sensor pixels share into it (0: entry[p], the nearest) */
 } ep_remap;
 
 #define EP_TAPS_NEAREST 0        /* taps: the nearest sensor pixel of each probe pixel's centre, the fast path */
 #define EP_TAPS_AREA 2           /* taps: every sensor pixel shared among the probe pixels its footprint overlaps (a box filter) */
-#define EP_AREA_MAX 30           /* sensor pixels' worth of weight one probe pixel takes at most (its sums stay in 32 bits) */
+#define EP_AREA_MAX_ROWS 720     /* probe rows of an area table (an eighth of a degree): its build keeps ρ at each row edge */
 #define EP_REMAP_UNSEEN 0xFFFFFFFFu /* a nearest entry off the sensor, or a sensor pixel no probe pixel takes */
 
-/* 32-bit words of work memory for a pw x ph probe from an sw x sh sensor (an EP_TAPS_AREA table
- * holds a word for each sensor pixel below the horizon; the others use only sh). */
-size_t ep_remap_words(uint16_t pw, uint16_t ph, uint16_t sw, uint16_t sh, uint8_t taps);
+/* 32-bit words of work memory for a pw x ph probe from this lens's sensor; 0 for sizes out of
+ * range. An EP_TAPS_AREA table holds a word a share (about 2 a sensor pixel below the horizon,
+ * 2.1 for the default lens on 640x480 into 360x90) and twice that while it is built: counting
+ * them walks the sensor once. */
+size_t ep_remap_words(const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps);
 
-/* Builds the table once per calibration, in O(taps·pw·ph + sh). */
+/* Builds the table once per calibration, in O(taps·pw·ph + sh) (an area table: O(sensor
+ * pixels · AREA_ROUNDS), the balancing). */
 ep_err ep_remap_build(ep_remap *r, const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps, uint32_t *work, size_t words);
 
 /* Where the lens puts direction (θ, φ): *x, *y in pixels Q16.16; 0 when outside the fov. */
@@ -856,8 +895,9 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * horizon fused once and shared by overlap; f->luma as on the fast path). Motion rejection (f->motion) drops, pixel by pixel, the
  * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
- * ep_fuse_burst_words(sensor w, frames, bits) words (tables per frame, two fused rows). */
-size_t ep_fuse_burst_words(uint16_t sensor_w, unsigned nframes, unsigned bits);
+ * ep_fuse_burst_words(map, frames, bits) words (tables per frame, two fused rows; with an area
+ * table the probe's 64-bit sums). */
+size_t ep_fuse_burst_words(const ep_remap *map, unsigned nframes, unsigned bits);
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words);
 
 /* Ends the burst: divides out the weights, falls back to the shortest exposure where every
@@ -865,6 +905,57 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
  * row gains and sets probe->scale_log2 so radiance is in units of (full-scale code) / second
  * times the photometric scale. luma (NULL or one word a probe pixel) receives luminance. */
 ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
+
+/* ---- The capture pipeline: calibration → tables → fusion → the probe and its HEALPix map
+ * What a device runs every frame, with everything that depends only on the calibration and
+ * the sizes built once, at ep_capture_init: the remap table and the table of HEALPix taps.
+ * A burst then costs fusion and a pass over the taps; no table is touched again until the
+ * calibration or a size changes (a new ep_capture_init; `builds` counts them). All memory is
+ * the caller's, one block of ep_capture_bytes. */
+#define EP_CAPTURE_NO_MAP 0xFF    /* order: fuse the probe only (Pharr, Hemigon) */
+typedef struct {
+    uint16_t pw, ph;    /* the polar probe (hemisphere layout) */
+    uint8_t taps;       /* EP_TAPS_AREA (the accuracy default), EP_TAPS_NEAREST (the fast path), 1, 4 or 16 */
+    uint8_t order;      /* HEALPix order of the map, or EP_CAPTURE_NO_MAP */
+    uint8_t map_table;  /* 1: keep the map's taps (a few words a probe pixel; a map then costs
+                           O(taps)); 0: build the map point by point each burst (less memory) */
+} ep_capture_cfg;
+
+typedef struct {
+    ep_capture_cfg cfg;
+    ep_calib cal;       /* a copy: the tables were built from it */
+    ep_remap remap;
+    ep_hpx_table hpx;   /* cfg.map_table */
+    ep_image probe;     /* the last burst's probe */
+    ep_hpx_map map;     /* and its map, valid from ep_capture_end to the next ep_capture_begin */
+    ep_fuse fuse;       /* the burst in progress, or the last one (its counts) */
+    uint32_t *remap_work, *fuse_work;
+    size_t remap_words, fuse_words, map_words;
+    uint64_t *map_work; /* the map's sums; fusion's weights and tables while a burst is fused */
+    uint32_t builds;    /* tables built so far */
+    uint32_t bursts;    /* bursts fused so far */
+} ep_capture;
+
+/* Bytes of memory for this configuration and calibration (8-byte aligned), 0 when it cannot
+ * be served (a size out of range). Counting the map's taps walks the points once. */
+size_t ep_capture_bytes(const ep_capture_cfg *cfg, const ep_calib *cal);
+
+/* Builds the tables into mem (bytes long, 8-byte aligned, owned by the caller for as long as
+ * c is used). EP_E_SPACE when bytes is below ep_capture_bytes. */
+ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib *cal, void *mem, size_t bytes);
+
+/* A burst line by line (a microcontroller's DMA): ep_capture_begin, then ep_fuse_rows or
+ * ep_fuse_frame on &c->fuse for every frame (a table of one tap), then ep_capture_end, which
+ * finishes the probe and builds the map. n ≤ EP_MAX_FRAMES exposure times, in units of
+ * 2^times_log2 µs (0: µs; −4 keeps 1/64000 s exact as 250 units of 1/16 µs); their ratios
+ * are what fusion needs, the unit only scales the result. motion: reject pixels that moved
+ * between exposures (ep_capture_burst only). */
+ep_err ep_capture_begin(ep_capture *c, uint8_t format, const uint32_t *times, int times_log2, unsigned n, uint8_t motion);
+ep_err ep_capture_end(ep_capture *c);
+
+/* A burst held in memory (frames[k], rows stride bytes apart): begin, ep_fuse_burst, end. */
+ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stride, uint8_t format,
+                        const uint32_t *times, int times_log2, unsigned n, uint8_t motion);
 
 /* ---- The HTTP/1.1 responder: a request parsed in place, responses through an ep_write_fn
  * Zero-copy: a parsed request points into the caller's buffer. ep_http_parse takes all the

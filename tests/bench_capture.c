@@ -89,9 +89,9 @@ static void setup(ctx *c, int format, unsigned pw, unsigned ph)
     i = sim_calib_text(&c->cam, text, sizeof text, 1);
     ep_calib_parse(&c->cal, text, i, 0, NULL, NULL);
     c->pw = pw; c->ph = ph;
-    words = ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.w, c->cal.lens.h, 16);
-    if (ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.w, c->cal.lens.h, EP_TAPS_AREA) > words)
-        words = ep_remap_words((uint16_t)pw, (uint16_t)ph, c->cal.lens.w, c->cal.lens.h, EP_TAPS_AREA);
+    words = ep_remap_words(&c->cal.lens, (uint16_t)pw, (uint16_t)ph, 16);
+    if (ep_remap_words(&c->cal.lens, (uint16_t)pw, (uint16_t)ph, EP_TAPS_AREA) > words)
+        words = ep_remap_words(&c->cal.lens, (uint16_t)pw, (uint16_t)ph, EP_TAPS_AREA);
     c->work = malloc(words * 4);
     c->px = malloc((size_t)pw * ph * 12);
     c->luma = malloc((size_t)pw * ph * 4);
@@ -99,7 +99,12 @@ static void setup(ctx *c, int format, unsigned pw, unsigned ph)
     c->hdr = malloc((size_t)640 * 480 * 12);
     ep_image_init(&c->probe, c->px, (size_t)pw * ph, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE);
     c->words = words;
-    c->bwords = ep_fuse_burst_words(c->cal.lens.w, c->cam.nexp, c->cal.bits);
+    {
+        ep_remap most; /* the largest work any table asks: an area table's */
+        memset(&most, 0, sizeof most);
+        most.sw = c->cal.lens.w; most.pw = (uint16_t)pw; most.ph = (uint16_t)ph; most.taps = EP_TAPS_AREA;
+        c->bwords = ep_fuse_burst_words(&most, c->cam.nexp, c->cal.bits);
+    }
     c->bwork = malloc(c->bwords * 4);
     ep_remap_build(&c->map, &c->cal.lens, (uint16_t)pw, (uint16_t)ph, 1, c->work, words);
 }

@@ -35,13 +35,22 @@ typedef struct {
     uint8_t wsum[NPX * 3], flags[NPX];
     uint32_t best[NPX * 4];
     ep_remap map;
-    uint32_t work[16 * NPX + 2048 + PH + 640 * 480]; /* 16 taps, or an area table */
+    uint32_t *work;      /* the table: ep_remap_words for the lens, grown as it needs */
+    size_t words;
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
     uint8_t taps;   /* for the burst: 1, 4, 16, EP_TAPS_NEAREST (the fast path) or EP_TAPS_AREA */
 } capture;
 
-static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); }
+static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); free(c->work); c->work = NULL; c->words = 0; }
+
+/* Room for a table of these taps on c's lens. */
+static int cap_table(capture *c, uint8_t taps)
+{
+    size_t w = ep_remap_words(&c->cal.lens, PW, PH, taps);
+    if (w > c->words) { free(c->work); c->words = 0; if (!(c->work = malloc(w * sizeof *c->work))) return 0; c->words = w; }
+    return w != 0;
+}
 
 static int cap_calib(capture *c, int with_response)
 {
@@ -59,11 +68,12 @@ static ep_err cap_fuse(capture *c, int motion)
     ep_err e;
     for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
-    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst ? c->taps : 1, c->work, sizeof c->work / 4)) != EP_OK) return e;
+    if (!cap_table(c, c->burst ? c->taps : 1)) return EP_E_SPACE;
+    if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst ? c->taps : 1, c->work, c->words)) != EP_OK) return e;
     if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
     if (c->burst) {
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
-        size_t words = ep_fuse_burst_words(c->cal.lens.w, c->cam.nexp, c->cal.bits);
+        size_t words = ep_fuse_burst_words(&c->map, c->cam.nexp, c->cal.bits);
         uint32_t *bw = malloc(words * sizeof *bw);
         e = ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, sim_stride(&c->cam), bw, words);
         free(bw);
@@ -257,52 +267,95 @@ static void twin_burst(const capture *c, int taps, double *out)
         }
 }
 
-/* The area path in floating point: each sensor pixel's footprint (a pixel wide around its centre,
- * through the float lens, θ by bisection) shared among the probe pixels it overlaps, its value
- * fused on its own, each probe pixel divided by its weights' sum; the nearest pixel where none fell. */
+/* The area path in floating point: each sensor pixel's footprint, a pixel wide radially and around
+ * the centre (θ by bisection, dρ/dθ by difference), shares each probe pixel's solid angle by
+ * overlap; the shares are balanced (12 rounds, then 60 over the first tenth of the rows, over-relaxed, as the core) so every sensor
+ * pixel's add up to its solid angle sinθ / (ρ dρ/dθ) and every probe pixel's to its own; a
+ * probe pixel is then its sensor pixels' mean by share (the nearest pixel where none fell). */
+typedef struct { int s, p; double w; } twin_share;
+
+static double twin_theta(const sim_camera *cam, double rho)
+{
+    double a = 0, b = M_PI / 2 + 0.2;
+    int i;
+    for (i = 0; i < 60; i++) { double m = 0.5 * (a + b); if (twin_rho(cam, m) <= rho) a = m; else b = m; }
+    return a;
+}
+
+/* The core's over-relaxed balancing factor: f^1.5 to first order, within [1/4, 4). */
+static double twin_relax(double f) { double g = f + 0.5 * (f - 1); return g < 0.25 ? 0.25 : g > 4 ? 4 : g; }
+
 static void twin_area(const capture *c, double *out)
 {
-    static double sum[NPX * 3], wsum[NPX];
+    static double sum[NPX * 3], col[NPX], tot[NPX], sr[NPX];
     static int bad[NPX];
-    int x, y, p, ch, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32;
+    size_t npix = (size_t)c->cam.w * c->cam.h;
+    double *t = malloc(sizeof *t * npix), tt = 0, tc = 0;
+    int *sx = malloc(sizeof *sx * npix), *sy = malloc(sizeof *sy * npix);
+    twin_share *e = malloc(sizeof *e * 8 * npix);
+    int x, y, p, ch, zmax = (1 << c->cam.bits) - 1, lo = 0, hi = zmax - zmax / 32, ns = 0, ne = 0, i, j, k, r;
     double rho90 = twin_rho(&c->cam, M_PI / 2);
     while (c->cal.response[lo] < 256) lo++;
-    memset(sum, 0, sizeof sum); memset(wsum, 0, sizeof wsum); memset(bad, 0, sizeof bad);
+    for (p = 0; p < NPX; p++) { int v = p / PW; sr[p] = (cos(v * M_PI / 2 / PH) - cos((v + 1) * M_PI / 2 / PH)) * 2 * M_PI / PW; }
     for (y = 0; y < c->cam.h; y++)
-        for (x = 0; x < c->cam.w; x++) {
-            double dx = x - c->cam.cx, dy = y - c->cam.cy, rho = hypot(dx, dy), a = 0, b = M_PI / 2, ph, uc, vc, fu, fv, e[3], w[4];
-            int i, u0, v0, q[4], k, isbad = 0;
-            if (rho >= rho90) continue;
-            for (i = 0; i < 60; i++) { double m = 0.5 * (a + b); if (twin_rho(&c->cam, m) <= rho) a = m; else b = m; }
+        for (x = 0; x < c->cam.w; x++) { /* the shares, each a probe pixel's overlap times its solid angle */
+            double dx = x - c->cam.cx, dy = y - c->cam.cy, rho = hypot(dx, dy), th, dr, ph, hu, hv, uc, vc, u0, u1, v0, v1, re;
+            int v, u;
+            if (rho >= rho90 + 0.5) continue;
+            th = twin_theta(&c->cam, rho);
+            dr = (twin_rho(&c->cam, th + 1e-6) - twin_rho(&c->cam, fmax(th - 1e-6, 0))) / (th + 1e-6 - fmax(th - 1e-6, 0));
             ph = atan2(dy, dx) + c->cam.rot_deg * M_PI / 180;
             ph -= 2 * M_PI * floor(ph / (2 * M_PI));
-            { /* the footprint: a pixel wide around the centre, in probe units, at most one probe pixel */
-                double hu = rho > 0 ? PW / (4 * M_PI * rho) : 0.5, dr = (twin_rho(&c->cam, a + 1e-6) - twin_rho(&c->cam, a - 1e-6)) / 2e-6;
-                double hv = 0.5 / (dr * (M_PI / 2) / PH), u1, v1;
-                if (hu > 0.5) hu = 0.5;
-                if (hv > 0.5) hv = 0.5;
-                uc = ph / (2 * M_PI) * PW - hu; vc = a / (M_PI / 2) * PH - hv;
-                if (uc < 0) uc += PW;
-                if (vc < 0) vc = 0;
-                u0 = (int)floor(uc); v0 = (int)floor(vc);
-                u1 = uc + 2 * hu - (u0 + 1); v1 = vc + 2 * hv - (v0 + 1);
-                fu = u1 > 0 ? u1 / (2 * hu) : 0; fv = v1 > 0 ? v1 / (2 * hv) : 0;
-                if (u0 >= PW) u0 -= PW;
-                if (v0 >= PH - 1) { v0 = PH - 1; fv = 0; }
+            re = rho < 0.5 ? 0.5 : rho;
+            hu = fmin(PW / (4 * M_PI * re), PW / 2.0); hv = PH / (M_PI * dr);
+            uc = ph / (2 * M_PI) * PW; vc = th / (M_PI / 2) * PH;
+            u0 = uc - hu; u1 = uc + hu; v0 = fmax(vc - hv, 0); v1 = vc + hv;
+            if (fmin(v1, PH) - v0 <= 0) continue;
+            t[ns] = sin(twin_theta(&c->cam, re)) / (re * dr) * (fmin(v1, PH) - v0) / (v1 - v0); /* its solid angle above the horizon */
+            tt += t[ns];
+            sx[ns] = x; sy[ns] = y;
+            for (v = (int)floor(v0); v < v1 && v < PH; v++) {
+                double ov = fmin(v1, v + 1) - fmax(v0, v);
+                if (ov <= 0) continue;
+                for (u = (int)floor(u0); u < u1; u++) {
+                    double ou = fmin(u1, u + 1) - fmax(u0, u);
+                    if (ou <= 0) continue;
+                    e[ne].s = ns; e[ne].p = v * PW + ((u % PW) + PW) % PW; e[ne].w = ou * ov * sr[e[ne].p]; ne++;
+                }
             }
-            q[0] = v0 * PW + u0; q[1] = v0 * PW + (u0 + 1) % PW; q[2] = q[0] + PW; q[3] = q[1] + PW;
-            w[0] = (1 - fu) * (1 - fv); w[1] = fu * (1 - fv); w[2] = (1 - fu) * fv; w[3] = fu * fv;
-            for (ch = 0; ch < 3; ch++) { e[ch] = twin_pixel(c, x, y, ch, lo, hi); if (e[ch] < 0) isbad = 1; }
-            for (k = 0; k < 4; k++) {
-                if (w[k] <= 0) continue;
-                wsum[q[k]] += w[k];
-                if (isbad) bad[q[k]] = 1;
-                else for (ch = 0; ch < 3; ch++) sum[3 * q[k] + ch] += w[k] * e[ch];
-            }
+            ns++;
         }
+    memset(col, 0, sizeof col); /* the probe pixels' targets: those covered half or more, in the sensor's total */
+    for (i = 0; i < ne; i++) col[e[i].p] += e[i].w;
+    for (p = 0; p < NPX; p++) { col[p] = 2 * col[p] >= sr[p] ? sr[p] : col[p]; tc += col[p]; }
+    for (p = 0; p < NPX; p++) col[p] *= tt / tc;
+    for (r = 0; r < 12 + 60; r++) { /* the balancing: rows to their solid angle, then columns to theirs; then 60 more over the cap */
+        int cap = r >= 12, plim = cap ? PH / 9 * PW : NPX;
+        double rc = twin_rho(&c->cam, (PH / 9) * (M_PI / 2) / PH) + 2;
+        for (i = 0; i < ne; i = j) {
+            double a = 0;
+            for (j = i; j < ne && e[j].s == e[i].s; j++) a += e[j].w;
+            if (cap && hypot(sx[e[i].s] - c->cam.cx, sy[e[i].s] - c->cam.cy) >= rc) continue;
+            if (a > 0) for (k = i; k < j; k++) e[k].w *= twin_relax(t[e[i].s] / a);
+        }
+        memset(tot, 0, sizeof tot);
+        for (i = 0; i < ne; i++) tot[e[i].p] += e[i].w;
+        for (i = 0; i < ne; i++) if (e[i].p < plim && tot[e[i].p] > 0 && col[e[i].p] > 0) e[i].w *= twin_relax(col[e[i].p] / tot[e[i].p]);
+    }
+    memset(tot, 0, sizeof tot); memset(sum, 0, sizeof sum); memset(bad, 0, sizeof bad);
+    for (i = 0; i < ne; i++) tot[e[i].p] += e[i].w;
+    for (i = 0; i < ne; i++) {
+        double val[3];
+        int isbad = 0;
+        if (e[i].w <= 0) continue;
+        for (ch = 0; ch < 3; ch++) { val[ch] = twin_pixel(c, sx[e[i].s], sy[e[i].s], ch, lo, hi); if (val[ch] < 0) isbad = 1; }
+        if (isbad) bad[e[i].p] = 1;
+        else for (ch = 0; ch < 3; ch++) sum[3 * e[i].p + ch] += e[i].w / tot[e[i].p] * val[ch];
+    }
     twin_burst(c, 0, out); /* where no sensor pixel fell */
     for (p = 0; p < NPX; p++)
-        if (wsum[p] > 0) for (ch = 0; ch < 3; ch++) out[3 * p + ch] = bad[p] ? -1 : sum[3 * p + ch] / wsum[p] / c->cam.gain;
+        if (tot[p] > 0) for (ch = 0; ch < 3; ch++) out[3 * p + ch] = bad[p] ? -1 : sum[3 * p + ch] / c->cam.gain;
+    free(t); free(e); free(sx); free(sy);
 }
 
 /* ---- the tests */
@@ -369,7 +422,7 @@ static void test_fuse_twin(const float *map, int mw, int mh)
         "fusion of the whole burst, 4 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, 16 taps: within 0.3% (median) and 2% (99th percentile) of the float twin",
         "fusion of the whole burst, nearest pixel (the fast path): within 0.3% (median) and 2% (99th percentile) of the float twin",
-        "fusion of the whole burst, area (each sensor pixel shared by overlap): within 0.3% (median) and 2% (99th percentile) of the float twin"};
+        "fusion of the whole burst, area (each sensor pixel shared by its solid angle): within 0.3% (median) and 2% (99th percentile) of the float twin"};
     int mode;
     for (mode = 0; mode < 6; mode++)
         TEST(names[mode]) {
@@ -471,7 +524,7 @@ static void test_fallbacks(void)
         for (z = 0; z < 2; z++) {
             for (k = 0; k < 3; k++) { c->frames[k] = malloc(640 * 480 * 3); memset(c->frames[k], codes[z], 640 * 480 * 3); }
             CHECK(ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE) == EP_OK);
-            CHECK(ep_remap_build(&c->map, &c->cal.lens, PW, PH, 1, c->work, sizeof c->work / 4) == EP_OK);
+            CHECK(cap_table(c, 1) && ep_remap_build(&c->map, &c->cal.lens, PW, PH, 1, c->work, c->words) == EP_OK);
             CHECK(ep_fuse_begin(&c->fu, &c->map, &c->cal, EP_PIX_RGB888, t_us, 3, &c->probe, c->wsum, c->flags, NULL) == EP_OK);
             for (k = 0; k < 3; k++) CHECK(ep_fuse_frame(&c->fu, k, c->frames[k], 640 * 3) == EP_OK);
             CHECK(ep_fuse_end(&c->fu, NULL) == EP_OK);
@@ -490,6 +543,7 @@ static void test_fallbacks(void)
             }
             for (k = 0; k < 3; k++) free(c->frames[k]);
         }
+        free(c->work);
         free(c);
     }
 }
@@ -606,6 +660,119 @@ static void disc_stats(const float *rgb, double scale, double th0, double ph0, d
         }
     *az = atan2(sy, sx) * 180 / M_PI;
     *power = p;
+}
+
+/* A small sun's energy from the area path, swept from the zenith to the horizon: Σ (L − L_bg) Ω over
+ * the probe against the disc's L·Ω, on a uniform sky, noise off; the table built once. */
+static void test_energy_sweep(void)
+{
+    TEST("area fusion keeps a 0.5° sun's energy within 2% of the truth at every angle from the zenith (0° to 89°, four azimuths), 1% from 2° on") {
+        static const double th[] = {0, 0.5, 1, 2, 3, 6, 9, 20, 45, 70, 85, 89}, az[] = {0, 17, 45, 100};
+        enum { MW = 64, MH = 32 };
+        const double lbg = 0.05, lsun = 2000, rad = 0.25, truth = (lsun - lbg) * 2 * M_PI * (1 - cos(rad * M_PI / 180));
+        float *map = malloc(sizeof *map * MW * MH * 3);
+        double *bg = malloc(sizeof *bg * NPX), worst = 0, worst_off = 0, worst_seen = 0, worst_sim = 0, sr[PH];
+        capture *c = calloc(1, sizeof *c);
+        unsigned i, j, k, pass;
+        int v, u;
+        for (i = 0; i < MW * MH * 3; i++) map[i] = (float)lbg;
+        for (v = 0; v < PH; v++) sr[v] = (cos(v * M_PI / 2 / PH) - cos((v + 1) * M_PI / 2 / PH)) * 2 * M_PI / PW;
+        sim_default(&c->cam);
+        c->cam.full_well = 0; /* noise off: the energy, not the noise, is measured */
+        c->cam.nsrc = 1;
+        c->cam.src[0].theta_deg = 45; c->cam.src[0].radius_deg = rad;
+        c->cam.src[0].rgb[0] = c->cam.src[0].rgb[1] = c->cam.src[0].rgb[2] = lsun;
+        sim_auto_bracket(&c->cam, map, MW, MH); /* one bracket for every position, */
+        c->cam.gain /= 4; /* with room for a pixel the disc fills more than at 45° */
+        CHECK(cap_calib(c, 1));
+        c->burst = 1; c->taps = EP_TAPS_AREA;
+        for (k = 0; k < c->cam.nexp; k++) c->frames[k] = malloc(sim_stride(&c->cam) * c->cam.h);
+        CHECK(cap_table(c, EP_TAPS_AREA) && ep_remap_build(&c->map, &c->cal.lens, PW, PH, EP_TAPS_AREA, c->work, c->words) == EP_OK);
+        { /* the table itself: each sensor pixel's shares, Σ w Ω_p, against its solid angle (4 x 4 points of the float lens) */
+            double worst_in[4] = {0, 0, 0, 0};
+            uint32_t yy, xx, ii;
+            for (yy = 0; yy < c->map.sh; yy++)
+                for (ii = c->map.row_start[yy], xx = c->map.row_x0[yy]; ii < c->map.row_start[yy + 1]; xx++) {
+                    double got = 0, om = 0, rr = hypot(xx - c->cam.cx, yy - c->cam.cy);
+                    int q, band = rr < 26 ? 0 : rr < 60 ? 1 : rr < 220 ? 2 : 3;
+                    uint32_t en;
+                    do { en = c->map.area_idx[ii++]; got += (en & 0x7FFF) / 32768.0 * sr[(en >> 16) / PW]; } while (!(en & 0x8000));
+                    for (q = 0; q < 16; q++) {
+                        double px = xx - 0.5 + (q % 4 + 0.5) / 4 - c->cam.cx, py = yy - 0.5 + (q / 4 + 0.5) / 4 - c->cam.cy, r = hypot(px, py), t = twin_theta(&c->cam, r);
+                        double dr = (twin_rho(&c->cam, t + 1e-6) - twin_rho(&c->cam, fmax(t - 1e-6, 0))) / (t + 1e-6 - fmax(t - 1e-6, 0));
+                        if (t < M_PI / 2) om += sin(t) / (r * dr) / 16;
+                    }
+                    if (rr < 230 && fabs(got / om - 1) > worst_in[band]) worst_in[band] = fabs(got / om - 1);
+                }
+            printf("  the table: a sensor pixel's shares against its solid angle, worst within 26 px of the centre %.2f%%, 26-60 px %.2f%%, to 220 px %.2f%%, to the horizon %.2f%%\n",
+                   100 * worst_in[0], 100 * worst_in[1], 100 * worst_in[2], 100 * worst_in[3]);
+            CHECK(worst_in[0] <= 0.03 && worst_in[1] <= 0.01 && worst_in[2] <= 0.01 && worst_in[3] <= 0.01); /* the balance comes slowest at the pole */
+        }
+        printf("  fused / true energy of the sun [what the sensor saw / true], by its angle from the zenith, at azimuths 0, 17, 45, 100°:\n");
+        for (pass = 0; pass < 1 + sizeof th / sizeof th[0]; pass++) {
+            uint32_t t_us[EP_MAX_FRAMES];
+            size_t words = ep_fuse_burst_words(&c->map, c->cam.nexp, c->cal.bits);
+            uint32_t *bw = malloc(words * sizeof *bw);
+            for (j = 0; j < (pass ? sizeof az / sizeof az[0] : 1); j++) {
+                double e = 0;
+                c->cam.nsrc = pass ? 1 : 0; /* pass 0: the sky alone */
+                if (pass) { c->cam.src[0].theta_deg = th[pass - 1]; c->cam.src[0].phi_deg = az[j]; }
+                sim_burst(&c->cam, map, MW, MH, 0, c->frames);
+                for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
+                CHECK(ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE) == EP_OK);
+                CHECK(ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, NULL, NULL) == EP_OK);
+                CHECK(ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, sim_stride(&c->cam), bw, words) == EP_OK);
+                CHECK(ep_fuse_end(&c->fu, NULL) == EP_OK);
+                for (v = 0; v < PH; v++)
+                    for (u = 0; u < PW; u++) {
+                        int q = v * PW + u;
+                        double y = 0.2126 * ldexp(c->px[3 * q], c->probe.scale_log2) + 0.7152 * ldexp(c->px[3 * q + 1], c->probe.scale_log2) +
+                                   0.0722 * ldexp(c->px[3 * q + 2], c->probe.scale_log2);
+                        if (!pass) bg[q] = y;
+                        else e += (y - bg[q]) * sr[v];
+                    }
+                if (!pass) continue;
+                if (!j) printf("  %4.1f°:", th[pass - 1]);
+                printf(" %.4f", e / truth);
+                { /* what the sensor saw: Σ (E − E_sky) Ω over its pixels, Ω by 4 x 4 points of the float lens */
+                    sim_camera sky = c->cam;
+                    float *rad = sim_sensor_radiance(&c->cam, map, MW, MH, 0), *rsky;
+                    double es = 0, unit;
+                    int x, y, q;
+                    sky.nsrc = 0;
+                    rsky = sim_sensor_radiance(&sky, map, MW, MH, 0);
+                    unit = rsky[3 * (240 * c->cam.w + 320) + 1] / lbg; /* its units per radiance */
+                    for (y = 0; y < c->cam.h; y++)
+                        for (x = 0; x < c->cam.w; x++) {
+                            size_t o = 3 * ((size_t)y * c->cam.w + x);
+                            double l = (0.2126 * (rad[o] - rsky[o]) + 0.7152 * (rad[o + 1] - rsky[o + 1]) + 0.0722 * (rad[o + 2] - rsky[o + 2])) / unit, om = 0;
+                            if (l == 0) continue;
+                            for (q = 0; q < 16; q++) {
+                                double px = x - 0.5 + (q % 4 + 0.5) / 4 - c->cam.cx, py = y - 0.5 + (q / 4 + 0.5) / 4 - c->cam.cy, r = hypot(px, py), t = twin_theta(&c->cam, r);
+                                double dr = (twin_rho(&c->cam, t + 1e-6) - twin_rho(&c->cam, fmax(t - 1e-6, 0))) / (t + 1e-6 - fmax(t - 1e-6, 0));
+                                om += sin(t) / (r * dr) / 16;
+                            }
+                            es += l * om;
+                        }
+                    free(rsky);
+                    printf(" [%.4f]", es / truth);
+                    if (fabs(e / es - 1) > worst_seen) worst_seen = fabs(e / es - 1);
+                    if (fabs(es / truth - 1) > worst_sim) worst_sim = fabs(es / truth - 1);
+                    free(rad);
+                }
+                if (c->fu.saturated) printf(" (%u saturated)", c->fu.saturated);
+                if (fabs(e / truth - 1) > worst) worst = fabs(e / truth - 1);
+                if (th[pass - 1] >= 2 && fabs(e / truth - 1) > worst_off) worst_off = fabs(e / truth - 1); /* away from the pole's slowest balance */
+            }
+            if (pass) printf("\n");
+            free(bw);
+        }
+        printf("  worst: fused %.2f%% from the truth (%.2f%% from 2° on), %.2f%% from what the sensor saw (the simulated sensor's own: %.2f%%)\n",
+               100 * worst, 100 * worst_off, 100 * worst_seen, 100 * worst_sim);
+        CHECK(worst <= 0.02 && worst_off <= 0.01 && worst_sim <= 0.002);
+        cap_free(c);
+        free(c); free(map); free(bg);
+    }
 }
 
 static void test_sources(const float *map, int mw, int mh)
@@ -751,6 +918,7 @@ int main(int argc, char **argv)
     test_formats(scene, mw, mh);
     test_lens_chain(scene, mw, mh);
     test_sources(scene, mw, mh);
+    test_energy_sweep();
     test_response(scene, mw, mh);
     /* the targets, on every map in dir and on the built-in scene */
     printf("  auto-bracketed bursts (1/64 s holds the peak, 8x steps); probe error against the map's own probe (and against\n"

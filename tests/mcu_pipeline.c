@@ -84,7 +84,7 @@ int main(void)
         snprintf(name, sizeof name, "%s: the burst through the camera layer in DMA halves, fused into the probe", run[r].name);
         TEST(name) {
             CHECK_EQ(ep_image_init(&probe, probe_px, NPX, PW, PH, EP_HEMISPHERE), EP_OK);
-            CHECK_LE(ep_remap_words(PW, PH, 320, 240, 1), sizeof work.fuse.table / 4);
+            CHECK_LE(ep_remap_words(&cal.lens, PW, PH, 1), sizeof work.fuse.table / 4);
             CHECK_EQ(ep_remap_build(&map, &cal.lens, PW, PH, 1, work.fuse.table, sizeof work.fuse.table / 4), EP_OK);
             CHECK_EQ(mcu_cam_begin(&cam, &s, &map, &cal, run[r].format, mcu_times_us, NEXP, &probe, work.fuse.wsum), EP_OK);
             showing_us = 0;

@@ -112,7 +112,9 @@ int main(void)
         unsigned line;
         const char *why;
         ep_calib cal;
-        ep_image a = {0}, b = {0};
+        ep_capture_cfg cfg;
+        pipeline pa = {0}, pb = {0};
+        const ep_image *a = &pa.cap.probe, *b = &pb.cap.probe;
         uint8_t *direct[8];
         double got[8], sa = 0, sb = 0;
         size_t n;
@@ -121,16 +123,18 @@ int main(void)
         CHECK_EQ(v4l2_burst(&v, cam.times, cam.nexp, frames, got), 0);
         CHECK(sim_calib_text(&cam, text, sizeof text, 1) > 0);
         CHECK_EQ(ep_calib_parse(&cal, text, strlen(text), 0, &line, &why), EP_OK);
-        CHECK_EQ(fuse_frames(&cal, EP_PIX_RGB888, frames, cam.nexp, got, 90, 23, 1, EP_TAPS_AREA, 0, &a), 0);
+        pipeline_cfg_default(&cfg);
+        cfg.pw = 90; cfg.ph = 23; cfg.order = EP_CAPTURE_NO_MAP;
+        CHECK_EQ(fuse_frames(&pa, &cal, &cfg, EP_PIX_RGB888, frames, cam.nexp, got, 1, 0, 0), 0);
         for (k = 0; k < cam.nexp; k++) direct[k] = malloc((size_t)160 * 120 * 3);
         cam.format = EP_PIX_RGB888;
         sim_burst(&cam, room, 256, 128, 0, direct);
-        CHECK_EQ(fuse_frames(&cal, EP_PIX_RGB888, direct, cam.nexp, cam.times, 90, 23, 1, EP_TAPS_AREA, 0, &b), 0);
-        for (n = 0; a.px && b.px && n < (size_t)90 * 23 * 3; n++) { sa += ldexp(a.px[n], a.scale_log2); sb += ldexp(b.px[n], b.scale_log2); }
+        CHECK_EQ(fuse_frames(&pb, &cal, &cfg, EP_PIX_RGB888, direct, cam.nexp, cam.times, 1, 0, 0), 0);
+        for (n = 0; a->px && b->px && n < (size_t)90 * 23 * 3; n++) { sa += ldexp(a->px[n], a->scale_log2); sb += ldexp(b->px[n], b->scale_log2); }
         printf("  mean radiance through V4L2 %.4g, direct %.4g\n", sa / (90 * 23 * 3), sb / (90 * 23 * 3));
         CHECK(sb > 0 && fabs(sa / sb - 1) < 0.02);
         for (k = 0; k < cam.nexp; k++) free(direct[k]);
-        free(a.px); free(b.px);
+        pipeline_free(&pa); pipeline_free(&pb);
         v4l2_close(&v);
     }
     for (k = 0; k < 8; k++) free(frames[k]);

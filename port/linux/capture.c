@@ -14,6 +14,7 @@
 #include "../sim/camera.h"
 #include "../sim/scene.h"
 #include "cli.h"
+#include "pipeline.h"
 
 static const char *const fmt_names[] = {"rgb888", "yuyv", "uyvy", "rgb565", "rgb16"};
 
@@ -31,26 +32,26 @@ static int parse_times(const char *s, double *t, unsigned *n)
     uint8_t *text = NULL;
     const char *p = s;
     char *end;
+    int r = 0;
     *n = 0;
-    if (!strchr(s, ',') && (text = slurp(s, &len)) != NULL) {
-        text = realloc(text, len + 1);
-        if (!text) return fail("out of memory");
+    if (!strchr(s, ',') && (strtod(s, &end), end == s || *end)) { /* not one number: a file */
+        if (!(text = slurp(s, &len))) return fail("--times: cannot open %s: %s", s, strerror(errno));
+        if (!(p = (const char *)(text = realloc(text, len + 1)))) return fail("out of memory");
         text[len] = 0;
-        p = (const char *)text;
     }
     for (;;) {
         double v;
         while (*p == ' ' || *p == ',' || *p == '\n' || *p == '\t' || *p == '\r') p++;
         if (!*p) break;
         v = strtod(p, &end);
-        if (end == p || !(v > 0) || v > 4000) { free(text); return fail("--times wants positive seconds, comma-separated or in a file, at '%.20s'", p); }
-        if (*n == EP_MAX_FRAMES) { free(text); return fail("--times: at most %d exposures", EP_MAX_FRAMES); }
+        if (end == p || !(v > 0) || v > 4000) { r = fail("--times wants positive seconds up to 4000, comma-separated or in a file, at '%.20s'", p); break; }
+        if (*n == EP_MAX_FRAMES) { r = fail("--times: at most %d exposures", EP_MAX_FRAMES); break; }
         t[(*n)++] = v;
         p = end;
     }
-    free(text);
-    if (!*n) return fail("--times holds no exposure times");
-    return 0;
+    free(text); /* after the messages, which quote it */
+    if (!r && !*n) r = fail("--times holds no exposure times");
+    return r;
 }
 
 static int load_text_calib(const char *path, ep_calib *c, int keep)
@@ -93,48 +94,48 @@ static uint8_t *load_frame(const char *path, const ep_lens *l, int *format)
     return buf;
 }
 
-/* Fuses frames into a freshly allocated pw x ph probe; prints the flags. taps 16, 4 or 1 fuses the
- * whole burst at once (ep_fuse_burst), and so do EP_TAPS_NEAREST (0), the fast path, and EP_TAPS_AREA; taps -1
- * feeds it frame by frame, one tap (ep_fuse_frame). */
-int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
-                unsigned pw, unsigned ph, int motion, int taps, int verbose, ep_image *probe)
+/* The fusion modes by name, for the messages. */
+static const char *fuse_how(int taps)
 {
-    ep_remap map;
-    ep_fuse fu;
-    int stream = taps < 0;
-    uint8_t t = (uint8_t)(stream ? 1 : taps);
-    size_t words = ep_remap_words((uint16_t)pw, (uint16_t)ph, cal->lens.w, cal->lens.h, t), npx = (size_t)pw * ph;
-    uint32_t *work = malloc(words * sizeof *work), *best = motion && stream ? malloc(npx * 4 * sizeof *best) : NULL;
-    uint32_t times_us[EP_MAX_FRAMES];
-    uint8_t *wsum = malloc(npx * 3);
-    size_t stride = (size_t)cal->lens.w * (format == EP_PIX_RGB888 ? 3 : format == EP_PIX_RGB16 ? 6 : 2);
-    unsigned k;
-    ep_err e;
-    static const char *const how[17] = {[0] = "the whole burst, the nearest sensor pixel (the fast path)", [1] = "the whole burst, 1 tap",
-                                        [2] = "the whole burst, each sensor pixel shared among the probe pixels it overlaps",
-                                        [4] = "the whole burst, 4 taps a pixel", [16] = "the whole burst, 16 taps a pixel"};
-    probe->px = malloc(npx * 3 * sizeof *probe->px);
-    if (!work || !wsum || !probe->px || (motion && stream && !best)) { free(work); free(wsum); free(best); free(probe->px); return fail("out of memory"); }
-    for (k = 0; k < n; k++) times_us[k] = (uint32_t)(times[k] * 1e6 + 0.5) ? (uint32_t)(times[k] * 1e6 + 0.5) : 1;
-    e = ep_image_init(probe, probe->px, npx, (uint16_t)pw, (uint16_t)ph, EP_HEMISPHERE);
-    if (e == EP_OK) e = ep_remap_build(&map, &cal->lens, (uint16_t)pw, (uint16_t)ph, t, work, words);
-    if (e == EP_OK) e = ep_fuse_begin(&fu, &map, cal, (uint8_t)format, times_us, n, probe, wsum, NULL, best);
-    if (!stream && e == EP_OK) {
-        size_t bw;
-        fu.motion = (uint8_t)motion; /* the burst path rejects motion pixel by pixel, without a buffer */
-        bw = ep_fuse_burst_words(cal->lens.w, n, cal->bits);
-        uint32_t *bwork = malloc(bw * sizeof *bwork);
-        e = bwork ? ep_fuse_burst(&fu, (const uint8_t *const *)frames, stride, bwork, bw) : EP_E_SPACE;
-        free(bwork);
+    switch (taps) {
+    case EP_TAPS_NEAREST: return "the whole burst, the nearest sensor pixel (the fast path)";
+    case EP_TAPS_AREA: return "the whole burst, each sensor pixel shared among the probe pixels it overlaps";
+    case 1: return "the whole burst, 1 tap";
+    case 4: return "the whole burst, 4 taps a pixel";
+    case 16: return "the whole burst, 16 taps a pixel";
+    default: return "frame by frame, 1 tap";
     }
-    else if (stream) for (k = 0; k < n && e == EP_OK; k++) e = ep_fuse_frame(&fu, k, frames[k], stride);
-    if (e == EP_OK) e = ep_fuse_end(&fu, NULL);
-    free(work); free(wsum); free(best);
-    if (e != EP_OK) { free(probe->px); return fail("fusion: %s", ep_strerror(e)); }
-    if (verbose)
+}
+
+/* Fuses a burst frame by frame with one tap, as a microcontroller streams it. */
+static int fuse_stream(pipeline *p, int format, uint8_t *const *frames, unsigned n, const double *times, size_t stride)
+{
+    uint32_t units[EP_MAX_FRAMES];
+    unsigned k;
+    int l;
+    ep_err e;
+    if (pipeline_times(times, n, units, &l)) return 1;
+    e = ep_capture_begin(&p->cap, (uint8_t)format, units, l, n, 0);
+    for (k = 0; k < n && e == EP_OK; k++) e = ep_fuse_frame(&p->cap.fuse, k, frames[k], stride);
+    if (e == EP_OK) e = ep_capture_end(&p->cap);
+    return e == EP_OK ? 0 : fail("fusion: %s", ep_strerror(e));
+}
+
+int fuse_frames(pipeline *p, const ep_calib *cal, const ep_capture_cfg *cfg, int format, uint8_t *const *frames, unsigned n,
+                const double *times, int motion, int stream, int verbose)
+{
+    ep_capture_cfg c = *cfg;
+    size_t stride = (size_t)cal->lens.w * (format == EP_PIX_RGB888 ? 3 : format == EP_PIX_RGB16 ? 6 : 2);
+    int r;
+    if (stream) c.taps = 1;
+    if (pipeline_setup(p, cal, &c)) return 1;
+    r = stream ? fuse_stream(p, format, frames, n, times, stride)
+               : pipeline_burst(p, (const uint8_t *const *)frames, stride, format, times, n, motion, verbose, NULL, 0);
+    if (!r && verbose)
         fprintf(stderr, "envprobe: fused %u frames into %ux%u (%s); %u probe pixels unseen; %s: %u saturated in every frame, %u dark in every frame, %u moved\n",
-            n, pw, ph, stream ? "frame by frame, 1 tap" : how[t], map.unseen, stream ? "probe channels" : "sensor samples", fu.saturated, fu.dark, fu.moved);
-    return 0;
+            n, c.pw, c.ph, fuse_how(stream ? -1 : c.taps), p->cap.remap.unseen, stream ? "probe channels" : "sensor samples",
+            p->cap.fuse.saturated, p->cap.fuse.dark, p->cap.fuse.moved);
+    return r;
 }
 
 /* The frames of a burst directory: frame0.png, frame1.png, ... (or the raw forms). */
@@ -154,25 +155,39 @@ static unsigned burst_frames(const char *dir, char paths[][512])
     return n;
 }
 
-int burst_probe(const char *dir, unsigned pw, unsigned ph, ep_image *probe)
+int burst_load(const char *dir, burst *b)
 {
     char path[512], frames[EP_MAX_FRAMES][512];
-    ep_calib cal;
-    double times[EP_MAX_FRAMES];
-    unsigned n, nt, k;
-    uint8_t *buf[EP_MAX_FRAMES] = {0};
-    int format = -1, r = 0;
+    unsigned nt, k;
+    memset(b, 0, sizeof *b);
+    b->format = -1;
     snprintf(path, sizeof path, "%s/lens.txt", dir);
-    if (load_text_calib(path, &cal, 0)) return 1;
+    if (load_text_calib(path, &b->cal, 0)) return 1;
     snprintf(path, sizeof path, "%s/response.txt", dir);
-    if (load_text_calib(path, &cal, 1)) return 1;
+    if (load_text_calib(path, &b->cal, 1)) return 1;
     snprintf(path, sizeof path, "%s/times.txt", dir);
-    if (parse_times(path, times, &nt)) return 1;
-    n = burst_frames(dir, frames);
-    if (n != nt) return fail("%s: %u frames but %u exposure times", dir, n, nt);
-    for (k = 0; k < n && !r; k++) if (!(buf[k] = load_frame(frames[k], &cal.lens, &format))) r = 1;
-    if (!r) r = fuse_frames(&cal, format, buf, n, times, pw, ph, 1, EP_TAPS_AREA, 1, probe);
-    for (k = 0; k < n; k++) free(buf[k]);
+    if (parse_times(path, b->times, &nt)) return 1;
+    b->n = burst_frames(dir, frames);
+    if (b->n != nt) return fail("%s: %u frames but %u exposure times", dir, b->n, nt);
+    for (k = 0; k < b->n; k++) if (!(b->frame[k] = load_frame(frames[k], &b->cal.lens, &b->format))) { burst_free(b); return 1; }
+    b->stride = (size_t)b->cal.lens.w * (b->format == EP_PIX_RGB888 ? 3 : b->format == EP_PIX_RGB16 ? 6 : 2);
+    return 0;
+}
+
+void burst_free(burst *b)
+{
+    unsigned k;
+    for (k = 0; k < EP_MAX_FRAMES; k++) free(b->frame[k]);
+    memset(b, 0, sizeof *b);
+}
+
+int burst_fuse(pipeline *p, const char *dir, const ep_capture_cfg *cfg)
+{
+    burst b;
+    int r;
+    if (burst_load(dir, &b)) return 1;
+    r = fuse_frames(p, &b.cal, cfg, b.format, b.frame, b.n, b.times, 1, 0, 1);
+    burst_free(&b);
     return r;
 }
 
@@ -239,7 +254,7 @@ int cmd_sim(int argc, char **argv)
     sim_camera cam;
     long pw = 360, ph = 90;
     double tsec = 0;
-    int i, mw, mh, auto_times = 0;
+    int i, mw, mh, auto_times = 1; /* without --times, the bracket the scene needs */
     unsigned k;
     float *map, *truth;
     uint8_t *frames[EP_MAX_FRAMES];
@@ -252,6 +267,7 @@ int cmd_sim(int argc, char **argv)
         else if (!strcmp(argv[i], "--times") && i + 1 < argc) {
             if (!strcmp(argv[++i], "auto")) auto_times = 1;
             else if (parse_times(argv[i], cam.times, &cam.nexp)) return 1;
+            else auto_times = 0;
         } else if (!strcmp(argv[i], "--seed") && i + 1 < argc) { long s; if (!parse_count(argv[++i], 0, 0x7FFFFFFF, &s)) return fail("--seed wants a whole number, not '%s'", argv[i]); cam.seed = (unsigned)s; }
         else if (!strcmp(argv[i], "--format") && i + 1 < argc) { if ((cam.format = parse_format(argv[++i])) < 0) return fail("--format is rgb888, yuyv, uyvy, rgb565 or rgb16, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "--bits") && i + 1 < argc) { long b; if (!parse_count(argv[++i], 8, 10, &b) || b == 9) return fail("--bits is 8 or 10, not '%s'", argv[i]); cam.bits = (int)b; }
@@ -347,8 +363,9 @@ int cmd_fuse(int argc, char **argv)
     long pw = 360, ph = 90;
     int i, format = -1, r = 0, motion = 1, taps = EP_TAPS_AREA;
     ep_calib cal;
+    ep_capture_cfg cfg;
+    pipeline pl;
     uint8_t *buf[EP_MAX_FRAMES] = {0};
-    ep_image probe;
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--lens") && i + 1 < argc) lens = argv[++i];
         else if (!strcmp(argv[i], "--response") && i + 1 < argc) resp = argv[++i];
@@ -373,11 +390,13 @@ int cmd_fuse(int argc, char **argv)
     if (load_text_calib(lens, &cal, 0)) return 1;
     if (resp && load_text_calib(resp, &cal, 1)) return 1;
     for (k = 0; k < n && !r; k++) if (!(buf[k] = load_frame(imgs[k], &cal.lens, &format))) r = 1;
-    if (!r) r = fuse_frames(&cal, format, buf, n, times, (unsigned)pw, (unsigned)ph, motion, taps, 1, &probe);
+    memset(&pl, 0, sizeof pl);
+    memset(&cfg, 0, sizeof cfg);
+    cfg.pw = (uint16_t)pw; cfg.ph = (uint16_t)ph; cfg.taps = (uint8_t)(taps < 0 ? 1 : taps); cfg.order = EP_CAPTURE_NO_MAP;
+    if (!r) r = fuse_frames(&pl, &cal, &cfg, format, buf, n, times, motion, taps < 0, 1);
     for (k = 0; k < n; k++) free(buf[k]);
-    if (r) return 1;
-    r = write_hdr(out, &probe);
-    free(probe.px);
+    if (!r) r = write_hdr(out, &pl.cap.probe);
+    pipeline_free(&pl);
     return r;
 }
 

@@ -4,6 +4,7 @@
 #include <stddef.h>
 #include <stdint.h>
 #include "../../envprobe.h"
+#include "pipeline.h"
 
 /* Prints "envprobe: " and the message to stderr; returns 1 (the exit status). */
 int fail(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
@@ -36,11 +37,24 @@ int cmd_calibrate(int argc, char **argv);
 int calibrate_response(uint8_t *const *frames, int w, int h, const double *times, unsigned n, double lambda, double *g_out);
 /* The response table from g: linear exposure, 1 at code 255, 0 at code 0, non-decreasing. */
 void response_linear(const double *g, double *lin);
-/* Fuses a burst held in memory into a freshly allocated pw x ph probe (taps as ep_remap's, or -1:
- * frame by frame, 1 tap); verbose prints the flag counts. Prints why and returns 1 on failure. */
-int fuse_frames(const ep_calib *cal, int format, uint8_t **frames, unsigned n, const double *times,
-                unsigned pw, unsigned ph, int motion, int taps, int verbose, ep_image *probe);
-/* Runs the chain burst, fuse, remap on directory dir (as `sim` writes it) into a freshly
- * allocated pw x ph probe. */
-int burst_probe(const char *dir, unsigned pw, unsigned ph, ep_image *probe);
+/* Fuses a burst held in memory through p (set up for cal and cfg, the tables kept when they
+ * are the last ones): the whole burst at once, or with stream frame by frame with one tap, as a
+ * microcontroller streams it. verbose prints the flag counts, and makes a burst that leaves most
+ * of the probe dark or saturated an error. Prints why and returns 1 on failure. */
+int fuse_frames(pipeline *p, const ep_calib *cal, const ep_capture_cfg *cfg, int format, uint8_t *const *frames, unsigned n,
+                const double *times, int motion, int stream, int verbose);
+/* A burst directory as `sim` writes it (lens.txt, response.txt, times.txt, frame0.png, ...),
+ * loaded whole. */
+typedef struct {
+    ep_calib cal;
+    uint8_t *frame[EP_MAX_FRAMES];
+    unsigned n;
+    double times[EP_MAX_FRAMES];
+    int format;
+    size_t stride;
+} burst;
+int burst_load(const char *dir, burst *b);
+void burst_free(burst *b);
+/* Loads directory dir and fuses it through p into p->cap.probe and its map. */
+int burst_fuse(pipeline *p, const char *dir, const ep_capture_cfg *cfg);
 #endif

@@ -12,7 +12,6 @@
 #include "cli.h"
 #include "serve.h"
 #include "merge.h"
-#include "merge.h"
 
 #define EP_STR2(x) #x
 #define EP_STR(x) EP_STR2(x)
@@ -94,12 +93,13 @@ static const char usage[] =
     "      --source K --rim R        live: compact sources, one light a pixel, start at pixels\n"
     "                                above K times the mean (64; 0: none) and take in their\n"
     "                                pixels above 1 + R times what was there before (3)\n"
-    "  sim [--hdr FILE] [--lens L] [--times T1,T2,..] [--seed S] [--format F] [--bits 8|10]\n"
+    "  sim [--hdr FILE] [--lens L] [--times T1,T2,..|auto] [--seed S] [--format F] [--bits 8|10]\n"
     "      [--time SEC] [--source th,ph,rad,r,g,b[,kind,rate,amp]] [--curve P,C] [--noise FW,READ]\n"
     "      [--no-noise] [--probe WxH] -o DIR\n"
     "                                the simulated fisheye camera: DIR/frame*.png (or raw\n"
     "                                .yuyv .uyvy .rgb565 .rgb16), times.txt, lens.txt,\n"
-    "                                response.txt and truth.hdr (without --hdr: the built-in scene)\n"
+    "                                response.txt and truth.hdr (without --hdr: the built-in scene;\n"
+    "                                without --times: auto, 8x steps until the scene is exposed)\n"
     "  fuse --lens L [--response R] --times T1,T2,.. [--probe WxH] [--no-motion] [--taps area|4|16|1|nearest] [--stream]\n"
     "      FRAME... -o PROBE.hdr       HDR fusion at remap, in the integer core: the whole burst, each\n"
     "                                sensor pixel fused on its own and shared among the probe pixels\n"
@@ -157,58 +157,26 @@ static int parse_importance(const char *s, sample_opts *o)
     return 1;
 }
 
-static int sample(const ep_image *im, const sample_opts *o, long n, ep_lightset *ls)
+/* One map through the method layer (track.c), the code a device runs frame after frame: n
+ * lights into t->ls, or with a tolerance the automatic count up to n. map: im's HEALPix map at
+ * o->order when the caller has it (a fused burst), or NULL. */
+static int sample(const ep_image *im, const ep_hpx_map *map, const sample_opts *o, long n, trk *t)
 {
-    ep_err e;
-    long cap = (n < 12 ? 12 : n) + 2; /* a Q2-Tree has 12 leaves at least, and a split may add up to two past n */
-    ls->light = malloc((size_t)cap * sizeof *ls->light);
-    ls->cap = (uint32_t)cap;
-    ls->frame = 0;
-    if (!ls->light) return fail("out of memory");
-    if (!strcmp(o->method, "pharr")) {
-        ep_pharr ph;
-        size_t words = ep_pharr_work_words(im->w, im->h);
-        uint32_t *work = malloc(words * sizeof *work);
-        if (!work) return fail("out of memory");
-        e = ep_pharr_build(&ph, im, work, words);
-        if (e == EP_OK) e = ep_pharr_sample(&ph, (uint32_t)n, ls);
-        free(work);
-    } else if (!strcmp(o->method, "hemigon")) {
-        ep_hemigon g;
-        size_t words = ep_hemigon_work_words(o->side, im->layout);
-        uint32_t *work = malloc(words * sizeof *work);
-        if (!work) return fail("out of memory");
-        e = ep_hemigon_build(&g, im, o->side, work, words);
-        if (e == EP_OK) e = ep_hemigon_sample(&g, (uint32_t)n, ls);
-        free(work);
-    } else if (!strcmp(o->method, "q2tree")) {
-        ep_hpx_map map;
-        ep_q2tree t = {0};
-        size_t words = ep_hpx_map_words(o->order, im->w);
-        t.a_q16 = o->a_q16; t.b_q16 = o->b_q16;
-        uint64_t *work = malloc(words * sizeof *work);
-        uint32_t cap = ep_q2_nodes((uint32_t)n);
-        ep_q2node *nodes = malloc((size_t)cap * sizeof *nodes);
-        if (!work || !nodes) { free(work); free(nodes); return fail("out of memory"); }
-        e = ep_hpx_map_build(&map, im, o->order, work, words);
-        if (e == EP_OK && o->tolerance_ppm >= 0) {
-            ep_q2auto *a = malloc(sizeof *a);
-            if (!a) e = EP_E_SPACE;
-            else {
-                e = ep_q2_build_auto(&t, &map, (uint32_t)o->tolerance_ppm, (uint8_t)o->placement, nodes, cap, a);
-                if (e == EP_OK)
-                    fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t.count,
-                            a->error_ppm / 1e4, o->tolerance_ppm / 1e4, a->met ? "" : ", NOT met: the limit came first (raise -n or --nside)");
-                free(a);
-            }
-        } else if (e == EP_OK) e = ep_q2_build(&t, &map, (uint32_t)n, nodes, cap);
-        if (e == EP_OK) e = ep_q2_lights(&t, (uint8_t)o->placement, ls);
-        free(work);
-        free(nodes);
-    } else {
-        return fail("unknown method '%s' (available: pharr, hemigon, q2tree)", o->method);
-    }
-    if (e != EP_OK) return fail("sampling: %s", ep_strerror(e));
+    trk_opts to;
+    int method;
+    trk_defaults(&to);
+    to.order = o->order; to.side = o->side; to.a_q16 = o->a_q16; to.b_q16 = o->b_q16;
+    to.unfiltered = 1; /* one map: Hemigon's filters are for sequences */
+    if (!strcmp(o->method, "pharr")) method = TRK_PHARR;
+    else if (!strcmp(o->method, "hemigon")) method = TRK_HEMIGON;
+    else if (!strcmp(o->method, "q2tree")) method = o->placement == EP_PLACE_CENTRE ? TRK_Q2CENTRE : TRK_Q2CENTROID;
+    else return fail("unknown method '%s' (available: pharr, hemigon, q2tree)", o->method);
+    if (o->tolerance_ppm >= 0) { to.tolerance_ppm = (uint32_t)o->tolerance_ppm; to.auto_max = (uint32_t)n; }
+    if (trk_init(t, method, o->tolerance_ppm >= 0 ? 0 : (uint32_t)n, &to) || trk_frame_map(t, im, map)) return 1;
+    if (t->autow)
+        fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t->tree.count,
+                t->autow->error_ppm / 1e4, o->tolerance_ppm / 1e4, t->autow->met ? "" : ", NOT met: the limit came first (raise -n or --nside)");
+    t->ls.frame = 0;
     return 0;
 }
 
@@ -306,8 +274,10 @@ static int cmd_lights(int argc, char **argv)
     long n = 64, pw = 360, ph = 90;
     int n_auto = 0;
     int json = 0, hemi = 0, i, r;
-    ep_image im;
-    ep_lightset ls = {0};
+    ep_image im = {0};
+    trk t;
+    pipeline pl;
+    ep_capture_cfg cfg;
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--method") && i + 1 < argc) o.method = argv[++i];
         else if (!strcmp(argv[i], "--importance") && i + 1 < argc) {
@@ -357,11 +327,16 @@ static int cmd_lights(int argc, char **argv)
         if (o.tolerance_ppm < 0) o.tolerance_ppm = 5000; /* 0.5% by default */
         n = 4095; /* the most lights auto may choose: 12 + 3k */
     } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto");
-    if (burst ? burst_probe(burst, (unsigned)pw, (unsigned)ph, &im) : load_hdr(path, &im)) return 1;
-    if (hemi && to_probe(&im, (unsigned)pw, (unsigned)ph)) { free(im.px); return 1; }
-    r = sample(&im, &o, n, &ls);
-    if (!r) r = print_lights(&ls, json);
-    free(ls.light);
+    memset(&pl, 0, sizeof pl);
+    memset(&t, 0, sizeof t);
+    pipeline_cfg_default(&cfg);
+    cfg.pw = (uint16_t)pw; cfg.ph = (uint16_t)ph; cfg.order = strcmp(o.method, "q2tree") ? EP_CAPTURE_NO_MAP : (uint8_t)o.order;
+    if (burst) r = burst_fuse(&pl, burst, &cfg);
+    else if (!(r = load_hdr(path, &im)) && hemi) r = to_probe(&im, (unsigned)pw, (unsigned)ph);
+    if (!r) r = burst ? sample(&pl.cap.probe, &pl.cap.map, &o, n, &t) : sample(&im, NULL, &o, n, &t);
+    if (!r) r = print_lights(&t.ls, json);
+    trk_free(&t);
+    pipeline_free(&pl);
     free(im.px);
     return r;
 }
@@ -450,7 +425,7 @@ static int cmd_demo(int argc, char **argv)
 {
     long n = 64;
     ep_image im;
-    ep_lightset ls = {0};
+    trk t;
     ev_light *el;
     ev_result res;
     if (argc == 2 && !strcmp(argv[0], "-n")) { if (!parse_count(argv[1], 1, EP_MAX_LIGHTS, &n)) return fail("-n: bad count '%s'", argv[1]); }
@@ -461,16 +436,16 @@ static int cmd_demo(int argc, char **argv)
     scene_render(&im, 0);
     {
         sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0, 64};
-        if (sample(&im, &o, n, &ls)) { free(im.px); return 1; }
+        if (sample(&im, NULL, &o, n, &t)) { trk_free(&t); free(im.px); return 1; }
     }
     fprintf(stderr, "envprobe demo: the built-in 256x128 scene, Pharr, %ld lights (CSV on stdout)\n", n);
-    print_lights(&ls, 0);
-    el = malloc(sizeof *el * ls.count);
-    if (el && !ev_evaluate(&im, el, ev_from_lightset(&ls, el), &res)) {
+    print_lights(&t.ls, 0);
+    el = malloc(sizeof *el * t.ls.count);
+    if (el && !ev_evaluate(&im, el, ev_from_lightset(&t.ls, el), &res)) {
         fprintf(stderr, "envprobe demo: diffuse %.3f%%, occluded %.3f%%, power %+.4f%%\n", 100 * res.diffuse, 100 * res.occluded, 100 * res.power);
     }
     free(el);
-    free(ls.light);
+    trk_free(&t);
     free(im.px);
     return 0;
 }

@@ -62,7 +62,7 @@ static void cfg_defaults(srv_cfg *c)
     c->keep = o.live.smooth.keep_q16 / 65536.0;
     c->decay = o.filter.energy_decay_q16 / 65536.0;
     c->history = o.filter.history;
-    c->fps = 5; /* the simulated camera gives about 3 a second on a 2-core host */
+    c->fps = 10; /* the simulated camera renders what moves alone: a frame takes about 45 ms on a 2-core host */
 }
 
 static void cfg_trk(const srv_cfg *c, trk_opts *o)
@@ -202,6 +202,17 @@ typedef struct {
     unsigned reopens, attempt;
     double retry_at_ms;
     unsigned st_skipped, st_retries, st_reopens; /* the V4L2 counters for /status.json, under cfg_lock */
+    unsigned st_builds;         /* the capture tables built so far, under cfg_lock: once per calibration */
+    /* the capture pipeline, and the burst's buffers (the camera thread's alone) */
+    pipeline pl;
+    ep_capture_cfg pcfg;
+    uint8_t *frames[EP_MAX_FRAMES];
+    size_t frame_bytes;
+    double got[EP_MAX_FRAMES];  /* the exposure times the V4L2 device took */
+    sim_camera shot;            /* the simulated camera of this burst */
+    sim_renderer rend;          /* its scene, rendered once where nothing moves */
+    burst bst;                  /* --camera burst:DIR, loaded once */
+    char warn[160];             /* what the last burst's exposures left unexposed, or "" */
     /* the double buffer: the loop fills fr[1 - front], then swaps under the write lock */
     pthread_rwlock_t lock;
     srv_frame fr[2];
@@ -253,41 +264,52 @@ static ep_err grow_write(void *ctx, const uint8_t *data, size_t len)
     return buf_append(&f->tree, &f->tree_len, &f->tree_cap, (size_t)-1 / 2, data, len);
 }
 
-/* One burst through fusion into probe (its px replaced); 0 or 1 with the reason in s->state. */
-static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_frame *f)
+/* The burst's buffers, allocated once (at the first frame) for every exposure a burst may hold. */
+static int srv_frames(srv *s, size_t bytes)
 {
-    double t0 = now_ms(), t1;
+    unsigned k;
+    if (s->frame_bytes >= bytes) return 0;
+    for (k = 0; k < EP_MAX_FRAMES; k++) {
+        free(s->frames[k]);
+        if (!(s->frames[k] = malloc(bytes))) { s->frame_bytes = 0; return 1; }
+    }
+    s->frame_bytes = bytes;
+    return 0;
+}
+
+/* The V4L2 device, reopened when it went: waiting 0.5, 1, 2 ... 8 s between attempts. 0 when it is up. */
+static int srv_v4l2_up(srv *s)
+{
+    char msg[300];
+    if (s->v4l2_up) return 0;
+    if (now_ms() < s->retry_at_ms) { sleep_ms(s, 100); return 1; }
+    if (v4l2_open(&s->v4l2, s->v4l2_sys, s->v4l2_path, s->cam.w, s->cam.h)) {
+        double wait = 500.0 * (1u << (s->attempt < 4 ? s->attempt : 4));
+        s->attempt++;
+        s->retry_at_ms = now_ms() + wait;
+        snprintf(msg, sizeof msg, "reopening %.60s: attempt %u failed (%.150s), next in %.1f s", s->v4l2_path, s->attempt, s->v4l2.why, wait / 1000);
+        srv_state(s, "%s", msg);
+        return 1;
+    }
+    s->v4l2_up = 1; s->attempt = 0; s->reopens++;
+    return 0;
+}
+
+/* One burst from the camera into s->frames (the burst directory's stays where it was loaded):
+ * *format, *times and *n say what it holds. 0, or 1 with the reason in s->state. */
+static int grab(srv *s, const srv_cfg *c, double t_s, int *format, const double **times, unsigned *n, size_t *stride)
+{
     if (s->kind == 1) {
-        free(probe->px); probe->px = NULL;
-        if (burst_probe(s->burst_dir, s->pw, s->ph, probe)) { srv_state(s, "burst %s: unreadable (see the server's log)", s->burst_dir); return 1; }
-        f->ms_capture = 0;
-        f->ms_fuse = now_ms() - t0;
-        f->nexp = 0;
+        *format = s->bst.format; *times = s->bst.times; *n = s->bst.n; *stride = s->bst.stride;
         return 0;
-    } else if (s->kind == 2) {
-        const double *times = c->nexp ? c->times : s->cam.times;
-        unsigned n = c->nexp ? c->nexp : s->cam.nexp, k;
-        uint8_t *frames[EP_MAX_FRAMES];
-        double got[EP_MAX_FRAMES];
-        int r = 0;
-        if (!s->v4l2_up) { /* gone: reopen, waiting 0.5, 1, 2 ... 8 s between attempts */
-            char msg[300];
-            if (now_ms() < s->retry_at_ms) { sleep_ms(s, 100); return 1; }
-            if (v4l2_open(&s->v4l2, s->v4l2_sys, s->v4l2_path, s->cam.w, s->cam.h)) {
-                double wait = 500.0 * (1u << (s->attempt < 4 ? s->attempt : 4));
-                s->attempt++;
-                s->retry_at_ms = now_ms() + wait;
-                snprintf(msg, sizeof msg, "reopening %.60s: attempt %u failed (%.150s), next in %.1f s", s->v4l2_path, s->attempt, s->v4l2.why, wait / 1000);
-                srv_state(s, "%s", msg);
-                return 1;
-            }
-            s->v4l2_up = 1; s->attempt = 0; s->reopens++;
-        }
-        for (k = 0; k < n; k++)
-            if (!(frames[k] = malloc(s->v4l2.stride * s->v4l2.h))) { while (k--) free(frames[k]); srv_state(s, "%s", "out of memory"); return 1; }
-        r = v4l2_burst(&s->v4l2, times, n, frames, got);
-        t1 = now_ms();
-        f->ms_capture = t1 - t0;
+    }
+    if (s->kind == 2) {
+        int r;
+        *times = c->nexp ? c->times : s->cam.times;
+        *n = c->nexp ? c->nexp : s->cam.nexp;
+        if (srv_v4l2_up(s)) return 1;
+        if (srv_frames(s, s->v4l2.stride * s->v4l2.h)) { srv_state(s, "%s", "out of memory"); return 1; }
+        r = v4l2_burst(&s->v4l2, *times, *n, s->frames, s->got);
         if (r == -2) { /* the device went away: say so, and reopen it from the next frame on */
             char msg[300];
             snprintf(msg, sizeof msg, "device gone (%.150s); reopening", s->v4l2.why);
@@ -296,32 +318,38 @@ static int capture(srv *s, const srv_cfg *c, double t_s, ep_image *probe, srv_fr
             s->retry_at_ms = now_ms() + 500;
             srv_state(s, "%s", msg);
         } else if (r) srv_state(s, "%s", s->v4l2.why);
-        free(probe->px); probe->px = NULL;
-        if (!r) r = fuse_frames(&s->cal, s->v4l2.ep_format, frames, n, got, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
-        for (k = 0; k < n; k++) free(frames[k]);
-        f->ms_fuse = now_ms() - t1;
-        f->nexp = n;
+        *format = s->v4l2.ep_format; *times = s->got; *stride = s->v4l2.stride;
         return r != 0;
-    } else {
-        sim_camera cam = s->cam;
-        uint8_t *frames[EP_MAX_FRAMES];
-        size_t stride = sim_stride(&cam);
-        unsigned k;
-        int r;
-        if (c->nexp) { cam.nexp = c->nexp; memcpy(cam.times, c->times, sizeof cam.times); }
-        for (k = 0; k < cam.nexp; k++)
-            if (!(frames[k] = malloc(stride * cam.h))) { while (k--) free(frames[k]); srv_state(s, "%s", "out of memory"); return 1; }
-        sim_burst(&cam, s->map, s->mw, s->mh, t_s, frames);
-        t1 = now_ms();
-        f->ms_capture = t1 - t0;
-        free(probe->px); probe->px = NULL;
-        r = fuse_frames(&s->cal, cam.format, frames, cam.nexp, cam.times, s->pw, s->ph, 1, EP_TAPS_AREA, 0, probe);
-        for (k = 0; k < cam.nexp; k++) free(frames[k]);
-        f->ms_fuse = now_ms() - t1;
-        f->nexp = cam.nexp;
-        if (r) { srv_state(s, "%s", "fusion failed (see the server's log)"); return 1; }
-        return 0;
     }
+    s->shot = s->cam;
+    if (c->nexp) { s->shot.nexp = c->nexp; memcpy(s->shot.times, c->times, sizeof s->shot.times); }
+    *stride = sim_stride(&s->shot);
+    if (srv_frames(s, *stride * s->shot.h)) { srv_state(s, "%s", "out of memory"); return 1; }
+    sim_renderer_burst(&s->rend, &s->shot, t_s, s->frames);
+    *format = s->shot.format; *times = s->shot.times; *n = s->shot.nexp;
+    return 0;
+}
+
+/* One burst through the capture pipeline into s->pl's probe and map; 0 or 1 with the reason in s->state. */
+static int capture(srv *s, const srv_cfg *c, double t_s, srv_frame *f)
+{
+    double t0 = now_ms(), t1;
+    const double *times;
+    unsigned n;
+    int format;
+    size_t stride;
+    const uint8_t *const *frames = (const uint8_t *const *)(s->kind == 1 ? s->bst.frame : s->frames);
+    if (grab(s, c, t_s, &format, &times, &n, &stride)) return 1;
+    t1 = now_ms();
+    f->ms_capture = t1 - t0;
+    if (pipeline_setup(&s->pl, s->kind == 1 ? &s->bst.cal : &s->cal, &s->pcfg) ||
+        pipeline_burst(&s->pl, frames, stride, format, times, n, 1, 0, s->warn, sizeof s->warn)) {
+        srv_state(s, "%s", "fusion failed (see the server's log)");
+        return 1;
+    }
+    f->ms_fuse = now_ms() - t1;
+    f->nexp = n;
+    return 0;
 }
 
 /* Copies this frame's results into the back half. */
@@ -359,7 +387,6 @@ static void *camera_loop(void *arg)
     srv_cfg c;
     trk t;
     unsigned version = ~0u;
-    ep_image probe = {0};
     double next = now_ms(), last = 0;
     int have_trk = 0;
     uint32_t frame = 0;
@@ -379,15 +406,15 @@ static void *camera_loop(void *arg)
         }
         pthread_mutex_unlock(&s->cfg_lock);
         interval = 1000 / c.fps;
-        if (!have_trk || capture(s, &c, (t0 - s->start_ms) / 1000, &probe, b)) { sleep_ms(s, 200); continue; }
+        if (!have_trk || capture(s, &c, (t0 - s->start_ms) / 1000, b)) { sleep_ms(s, 200); continue; }
         t2 = now_ms();
-        if (trk_frame(&t, &probe)) { srv_state(s, "%s", "the sampler failed (see the server's log)"); sleep_ms(s, 200); continue; }
+        if (pipeline_lights(&s->pl, &t)) { srv_state(s, "%s", "the sampler failed (see the server's log)"); sleep_ms(s, 200); continue; }
         b->ms_sample = now_ms() - t2;
         b->frame = frame;
         b->time_us = captured_us;
         t.ls.frame = frame;
         t.ls.time_us = b->time_us;
-        if (publish(&probe, &t, b)) { srv_state(s, "%s", "out of memory"); sleep_ms(s, 200); continue; }
+        if (publish(&s->pl.cap.probe, &t, b)) { srv_state(s, "%s", "out of memory"); sleep_ms(s, 200); continue; }
         b->ms_frame = now_ms() - t0;
         b->valid = 1;
         pthread_rwlock_wrlock(&s->lock);
@@ -398,7 +425,9 @@ static void *camera_loop(void *arg)
         if (last > 0) s->fps = s->fps ? 0.8 * s->fps + 0.2 * (1000 / (t0 - last)) : 1000 / (t0 - last);
         s->st_skipped = s->v4l2.skipped; s->st_retries = s->v4l2.retries;
         s->st_reopens = s->reopens > 0 ? s->reopens - 1 : 0; /* the first open is not a reopen */
-        snprintf(s->state, sizeof s->state, "running");
+        s->st_builds = s->pl.cap.builds;
+        if (s->warn[0]) snprintf(s->state, sizeof s->state, "running; %s", s->warn);
+        else snprintf(s->state, sizeof s->state, "running");
         pthread_mutex_unlock(&s->cfg_lock);
         last = t0;
         /* pace to the frame rate; frames the loop was too slow for are dropped, and counted */
@@ -417,7 +446,6 @@ static void *camera_loop(void *arg)
         }
     }
     if (have_trk) trk_free(&t);
-    free(probe.px);
     return NULL;
 }
 
@@ -438,21 +466,21 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
     srv_cfg c;
     double fps, up;
     uint32_t dropped;
-    unsigned skipped, retries, reopens;
+    unsigned skipped, retries, reopens, builds;
     char state[320];
     pthread_mutex_lock(&s->cfg_lock);
     c = s->cfg; fps = s->fps; dropped = s->dropped;
-    skipped = s->st_skipped; retries = s->st_retries; reopens = s->st_reopens;
+    skipped = s->st_skipped; retries = s->st_retries; reopens = s->st_reopens; builds = s->st_builds;
     memcpy(state, s->state, sizeof state);
     up = (now_ms() - s->start_ms) / 1000;
     pthread_mutex_unlock(&s->cfg_lock);
     snprintf(out, cap,
              "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
              "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
-             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u]}\n",
+             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
              s->kind == 2 ? "v4l2" : s->kind ? "burst" : "sim", s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
-             s->pw, s->ph);
+             s->pw, s->ph, builds);
 }
 
 /* One complete request: its response appended to c->out. */
@@ -561,6 +589,7 @@ static int sim_scene(srv *sv, const char *file, const char *scen, char *what, si
         sv->cam.cx = (sv->cam.cx + 0.5) * k - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) * k - 0.5; sv->cam.f *= k;
     }
     sim_auto_bracket(&sv->cam, sv->map, sv->mw, sv->mh);
+    if (sim_renderer_init(&sv->rend, &sv->cam, sv->map, sv->mw, sv->mh)) { free(sv->map); sv->map = NULL; return fail("out of memory"); }
     { /* the calibration, once: the lens, the response and the scale of the gain just chosen */
         char text[16384];
         unsigned line;
@@ -587,6 +616,7 @@ int cmd_serve(int argc, char **argv)
     memset(&s, 0, sizeof s);
     cfg_defaults(&s.cfg);
     s.pw = 360; s.ph = 90;
+    pipeline_cfg_default(&s.pcfg);
     s.sensor_w = 320; s.sensor_h = 240;
     for (i = 0; i < argc; i++) {
         char why[320];
@@ -617,9 +647,11 @@ int cmd_serve(int argc, char **argv)
     if (s.cfg.n == 0 && s.cfg.method != TRK_Q2CENTRE && s.cfg.method != TRK_Q2CENTROID) return fail("-n auto is for the q2tree methods (--method q2tree)");
     if (!http_parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
     /* the camera */
+    s.pcfg.pw = (uint16_t)s.pw; s.pcfg.ph = (uint16_t)s.ph;
     if (!strncmp(camera, "burst:", 6)) {
         s.kind = 1; s.burst_dir = camera + 6;
-        snprintf(what, sizeof what, "the burst in %s, fused again each frame", s.burst_dir);
+        if (burst_load(s.burst_dir, &s.bst)) return 1;
+        snprintf(what, sizeof what, "the burst in %s, loaded once and fused again each frame", s.burst_dir);
     } else if (!strncmp(camera, "sim", 3) && (!camera[3] || camera[3] == ':')) {
         char file[512] = "";
         const char *scen = NULL;
@@ -728,6 +760,10 @@ int cmd_serve(int argc, char **argv)
     pthread_join(s.thread, NULL);
     close(lfd);
     for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
+    for (i = 0; i < EP_MAX_FRAMES; i++) free(s.frames[i]);
+    pipeline_free(&s.pl);
+    burst_free(&s.bst);
+    sim_renderer_free(&s.rend);
     if (s.kind == 2 && s.v4l2_up) v4l2_close(&s.v4l2);
     free(s.map);
     pthread_rwlock_destroy(&s.lock);

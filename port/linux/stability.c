@@ -164,28 +164,30 @@ static void series_stats(const double *v, unsigned n, double *mean, double *max)
     if (m) *mean = sum / m;
 }
 
-/* The probe of frame f as the method sees it: through the camera and fusion, or the truth with noise. */
+/* The probe of frame f as the method sees it, into *im (and its map into *m, or NULL): through
+ * the camera and the capture pipeline pl (frames: the burst's buffers), or the truth with noise
+ * into probe. */
 static int observe(const scn *s, const float *map, int mw, int mh, const float *truth, unsigned f, const stab_opts *o,
-                   ep_calib *cal, float *tmp, ep_image *probe)
+                   const ep_calib *cal, pipeline *pl, uint8_t *const *frames, float *tmp, ep_image *probe,
+                   const ep_image **im, const ep_hpx_map **m)
 {
     size_t npx = (size_t)o->pw * o->ph;
     if (o->camera) {
-        uint8_t *frames[EP_MAX_FRAMES];
-        size_t stride = sim_stride(&s->cam);
-        unsigned k;
-        int r = 0;
-        for (k = 0; k < s->cam.nexp; k++)
-            if (!(frames[k] = malloc(stride * s->cam.h))) { while (k--) free(frames[k]); return fail("out of memory"); }
+        ep_capture_cfg cfg;
+        pipeline_cfg_default(&cfg);
+        cfg.pw = (uint16_t)o->pw; cfg.ph = (uint16_t)o->ph; cfg.order = (uint8_t)o->trk.order;
         sim_burst(&s->cam, map, mw, mh, scn_time(s, f), frames);
-        free(probe->px);
-        r = fuse_frames(cal, s->cam.format, frames, s->cam.nexp, s->cam.times, (unsigned)o->pw, (unsigned)o->ph, 1, EP_TAPS_AREA, 0, probe);
-        for (k = 0; k < s->cam.nexp; k++) free(frames[k]);
-        return r;
+        if (fuse_frames(pl, cal, &cfg, s->cam.format, frames, s->cam.nexp, s->cam.times, 1, 0, 0)) return 1;
+        *im = &pl->cap.probe;
+        *m = &pl->cap.map;
+        return 0;
     }
     scn_noisy(s, truth, f, o->pw, o->ph, tmp);
     if (!probe->px && !(probe->px = malloc(npx * 3 * sizeof *probe->px))) return fail("out of memory");
     ep_image_init(probe, probe->px, npx, (uint16_t)o->pw, (uint16_t)o->ph, EP_HEMISPHERE);
     scene_store(probe, tmp);
+    *im = probe;
+    *m = NULL;
     return 0;
 }
 
@@ -203,11 +205,16 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     size_t *nprev = calloc(nm, sizeof *nprev);
     trk *t = calloc(nm, sizeof *t);
     ep_image probe = {0};
+    const ep_image *seen = NULL;
+    const ep_hpx_map *seen_map = NULL;
     ep_calib cal;
+    pipeline pl;
+    uint8_t *frame[EP_MAX_FRAMES] = {0};
     geom g = {0, 0, NULL, NULL, NULL};
     int k, r = 1, j;
     if (!base || !truth || !tmp || !e_base || !e_true || !e_prev_true || !e_l || !e_prev || !fsum || !lsum || !prev || !cur || !nprev || !t ||
         geom_init(&g, o->pw, o->ph)) { fail("out of memory"); goto done; }
+    memset(&pl, 0, sizeof pl);
     if (frames > 100000) { fail("too many frames"); goto done; }
     for (k = 0; k < nm; k++) {
         memset(&res[k], 0, sizeof res[k]);
@@ -226,6 +233,8 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         sim_auto_bracket(&s->cam, map, mw, mh);
         if (!sim_calib_text(&s->cam, text, sizeof text, 1)) { fail("calibration text too long"); goto done; }
         if (ep_calib_parse(&cal, text, strlen(text), 0, &line, &why) != EP_OK) { fail("calibration line %u: %s", line, why); goto done; }
+        for (k = 0; k < (int)s->cam.nexp; k++) /* the burst's buffers, once */
+            if (!(frame[k] = malloc(sim_stride(&s->cam) * s->cam.h))) { fail("out of memory"); goto done; }
     }
     /* the map without the sources, and its irradiance, once */
     {
@@ -243,13 +252,13 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         for (j = 0; j < ST_NORMALS; j++) mean += e_true[j];
         mean /= ST_NORMALS;
         esum += mean;
-        if (observe(s, map, mw, mh, truth, f, o, &cal, tmp, &probe)) goto done;
+        if (observe(s, map, mw, mh, truth, f, o, &cal, &pl, frame, tmp, &probe, &seen, &seen_map)) goto done;
         if (s->tracked >= 0) sim_source_at(&s->cam.src[s->tracked], t_s, src, &gain);
         if (s->region >= 0) sim_source_at(&s->cam.src[s->region], t_s, region, &gain);
         for (k = 0; k < nm; k++) {
             size_t n;
             double se = 0, sf = 0;
-            if (trk_frame(&t[k], &probe)) goto done;
+            if (trk_frame_map(&t[k], seen, seen_map)) goto done;
             n = ev_from_lightset(&t[k].ls, cur);
             lsum[k] += (double)n;
             if (n > res[k].lights_max) res[k].lights_max = (unsigned)n;
@@ -290,6 +299,8 @@ done:
     for (k = 0; k < nm && t; k++) { trk_free(&t[k]); if (prev) free(prev[k]); }
     free(base); free(truth); free(tmp); free(e_base); free(e_true); free(e_prev_true); free(e_l); free(e_prev); free(fsum); free(lsum);
     free(prev); free(cur); free(nprev); free(t); free(probe.px);
+    for (k = 0; k < EP_MAX_FRAMES; k++) free(frame[k]);
+    pipeline_free(&pl);
     if (g.dir || g.dw || g.nrm) geom_free(&g);
     return r;
 }
@@ -412,6 +423,8 @@ int cmd_track(int argc, char **argv)
 {
     trk_opts o;
     trk t;
+    pipeline pl;
+    ep_capture_cfg cfg;
     long n = 64;
     int method = TRK_LIVE, burst = 0, i, k, nfiles = 0, r = 0;
     char *text = NULL;
@@ -432,12 +445,15 @@ int cmd_track(int argc, char **argv)
     if (trk_init(&t, method, (uint32_t)n, &o)) { trk_free(&t); return 1; }
     cap = 256 + (size_t)(n + 16) * 120;
     if (!(text = malloc(cap))) { trk_free(&t); return fail("out of memory"); }
+    memset(&pl, 0, sizeof pl);
+    pipeline_cfg_default(&cfg); /* one pipeline for every burst: its tables are built for the first */
+    cfg.order = (uint8_t)o.order;
     for (i = 0; i < nfiles && !r; i++) {
-        ep_image im;
+        ep_image im = {0};
         size_t len;
         ep_err e;
-        if (burst ? burst_probe(argv[i], 360, 90, &im) : load_hdr(argv[i], &im)) { r = 1; break; }
-        if (trk_frame(&t, &im)) r = 1;
+        if (burst ? burst_fuse(&pl, argv[i], &cfg) : load_hdr(argv[i], &im)) { r = 1; break; }
+        if (burst ? pipeline_lights(&pl, &t) : trk_frame(&t, &im)) r = 1;
         else {
             t.ls.frame = (uint32_t)i;
             if ((e = ep_lights_json(&t.ls, text, cap, &len)) != EP_OK) r = fail("%s: %s", argv[i], ep_strerror(e));
@@ -447,6 +463,7 @@ int cmd_track(int argc, char **argv)
     }
     free(text);
     trk_free(&t);
+    pipeline_free(&pl);
     return r;
 }
 

@@ -14,6 +14,9 @@ void trk_defaults(trk_opts *o)
     ep_filter_defaults(&o->filter);
     ep_live_defaults(&o->live);
     o->tolerance_ppm = 5000;
+    o->auto_max = TRK_AUTO_MAX;
+    o->a_q16 = o->b_q16 = 0;
+    o->unfiltered = 0;
 }
 
 int trk_find(const char *name)
@@ -44,10 +47,10 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     t->method = method; t->n = n; t->o = *o;
     if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID) return fail("%s: -n auto is for the q2tree methods", trk_name[method]);
     if (!n && !(t->autow = malloc(sizeof *t->autow))) return fail("out of memory");
-    t->ls.cap = n ? ep_live_lights(n, &o->live) : TRK_AUTO_MAX + 3; /* the most any method gives: a Q2-Tree has 12 at least, live a slack more */
+    t->ls.cap = n ? ep_live_lights(n < 12 ? 12 : n, &o->live) + 2 : o->auto_max + 3; /* the most any method gives: a Q2-Tree 12 at least and two past n, live a slack more */
     t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);
     if (!t->ls.light) return fail("out of memory");
-    if (method == TRK_HEMIGON) {
+    if (method == TRK_HEMIGON && !o->unfiltered) {
         if (!(t->filter = malloc(sizeof *t->filter))) return fail("out of memory");
         if ((e = ep_filter_init(t->filter, &o->filter)) != EP_OK) return fail("hemigon filters: %s", ep_strerror(e));
     } else if (method == TRK_LIVE) {
@@ -63,7 +66,9 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     return 0;
 }
 
-int trk_frame(trk *t, const ep_image *im)
+int trk_frame(trk *t, const ep_image *im) { return trk_frame_map(t, im, NULL); }
+
+int trk_frame_map(trk *t, const ep_image *im, const ep_hpx_map *given)
 {
     ep_err e = EP_OK;
     if (t->method == TRK_PHARR) {
@@ -80,22 +85,26 @@ int trk_frame(trk *t, const ep_image *im)
         if (!work) return fail("out of memory");
         e = ep_hemigon_build(&g, im, t->o.side, work, words);
         if (e == EP_OK) e = ep_hemigon_sample(&g, t->n, &t->ls);
-        if (e == EP_OK) e = ep_filter_apply(t->filter, &t->ls);
+        if (e == EP_OK && t->filter) e = ep_filter_apply(t->filter, &t->ls);
     } else {
         ep_hpx_map *map = &t->map; /* the live tree refers to it from frame to frame */
-        size_t words = ep_hpx_map_words(t->o.order, im->w);
-        uint64_t *work = grow(t, 1, words * 8);
-        if (!work) return fail("out of memory");
-        e = ep_hpx_map_build(map, im, t->o.order, work, words);
+        if (given && given->order == t->o.order && given->npix) *map = *given; /* the pipeline's, from its table of taps */
+        else {
+            size_t words = ep_hpx_map_words(t->o.order, im->w);
+            uint64_t *work = grow(t, 1, words * 8);
+            if (!work) return fail("out of memory");
+            e = ep_hpx_map_build(map, im, t->o.order, work, words);
+        }
         t->has_tree = 0;
         if (e == EP_OK && t->method == TRK_LIVE) {
             e = ep_live_update(t->live, map, t->n, &t->ls);
             t->tree = t->live->view;
         } else if (e == EP_OK) {
             uint8_t place = t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
-            uint32_t cap = ep_q2_nodes(t->n ? t->n : TRK_AUTO_MAX);
+            uint32_t cap = ep_q2_nodes(t->n ? t->n : t->o.auto_max);
             ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
             if (!nodes) return fail("out of memory");
+            t->tree.a_q16 = t->o.a_q16; t->tree.b_q16 = t->o.b_q16;
             e = t->n ? ep_q2_build(&t->tree, map, t->n, nodes, cap)
                      : ep_q2_build_auto(&t->tree, map, t->o.tolerance_ppm, place, nodes, cap, t->autow);
             if (e == EP_OK) e = ep_q2_lights(&t->tree, place, &t->ls);

@@ -14,6 +14,9 @@ typedef struct {
     ep_filter_cfg filter;   /* Hemigon's filters */
     ep_live_cfg live;       /* live: hysteresis, slack and smoothing */
     uint32_t tolerance_ppm; /* the Q2-Tree methods with n = 0 (auto): the diffuse error asked for (5000: 0.5%) */
+    uint32_t auto_max;      /* and the most lights it may choose (TRK_AUTO_MAX) */
+    int32_t a_q16, b_q16;   /* the Q2-Tree's importance L^a · dω^b; 0, 0 for the defaults (1, 1/4) */
+    int unfiltered;         /* hemigon without its temporal filters: one map, not a sequence */
 } trk_opts;
 
 #define TRK_AUTO_MAX 1024   /* the most lights an automatic count gives */
@@ -41,5 +44,8 @@ int trk_find(const char *name);
 int trk_init(trk *t, int method, uint32_t n, const trk_opts *o);
 /* This frame's lights into t->ls; the state carries over to the next frame. */
 int trk_frame(trk *t, const ep_image *probe);
+/* The same with the probe's HEALPix map already built at t's order (NULL: build it); the map's
+ * memory must last until the next frame. */
+int trk_frame_map(trk *t, const ep_image *probe, const ep_hpx_map *map);
 void trk_free(trk *t);
 #endif

@@ -3957,7 +3957,9 @@ static void area_totals(const uint32_t *pair, const area_run *run, uint32_t nrun
  * rounds; kept within [1/4, 4). */
 static uint64_t area_relax(uint64_t f)
 {
-    int64_t g = (int64_t)f + ((int64_t)f - (1 << 30)) * AREA_RELAX_Q8 / 256;
+    int64_t g;
+    if (f > 0xFFFFFFFFu) f = 0xFFFFFFFFu; /* the result saturates there anyway; the product below stays in range */
+    g = (int64_t)f + ((int64_t)f - (1 << 30)) * AREA_RELAX_Q8 / 256;
     return g < (1 << 28) ? 1u << 28 : g >= ((int64_t)1 << 32) ? 0xFFFFFFFFu : (uint64_t)g;
 }
 
@@ -4836,11 +4838,12 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     c->map_work = w; c->map_words = L.map;
     c->fuse_work = (uint32_t *)w; c->fuse_words = L.fuse;
     c->remap_work = (uint32_t *)(w + L.map); c->remap_words = 2 * L.remap;
-    if ((e = ep_image_init(&c->probe, (uint32_t *)(w + L.map + L.remap), 3 * (size_t)cfg->pw * cfg->ph, cfg->pw, cfg->ph, EP_HEMISPHERE)) != EP_OK) return e;
-    if ((e = ep_remap_build(&c->remap, &c->cal.lens, cfg->pw, cfg->ph, cfg->taps, c->remap_work, c->remap_words)) != EP_OK) return e;
-    if (cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
+    e = ep_image_init(&c->probe, (uint32_t *)(w + L.map + L.remap), 3 * (size_t)cfg->pw * cfg->ph, cfg->pw, cfg->ph, EP_HEMISPHERE);
+    if (e == EP_OK) e = ep_remap_build(&c->remap, &c->cal.lens, cfg->pw, cfg->ph, cfg->taps, c->remap_work, c->remap_words);
+    if (e == EP_OK && cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
         e = ep_hpx_table_build(&c->hpx, cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, (ep_hpx_tap *)(w + L.map + L.remap + L.probe),
                                L.taps * 8 / sizeof(ep_hpx_tap));
+    if (e != EP_OK) c->remap.entry = NULL; /* half built: ep_capture_begin refuses it */
     return e;
 }
 

@@ -59,10 +59,18 @@ const char *ep_strerror(ep_err e)
 /* Number of significant bits: 0 for 0, 64 for values with bit 63 set. */
 static unsigned bitlen64(uint64_t x)
 {
-    unsigned n = 0;
-    while (x >= 0x10000u) { x >>= 16; n += 16; }
-    while (x) { x >>= 1; n++; }
-    return n;
+#if defined(__GNUC__)
+    return x ? 64u - (unsigned)__builtin_clzll(x) : 0; /* one instruction (or two) where the core has CLZ */
+#else
+    unsigned n = 0; /* halving: six steps, not one a bit */
+    if (x >> 32) { x >>= 32; n += 32; }
+    if (x >> 16) { x >>= 16; n += 16; }
+    if (x >> 8) { x >>= 8; n += 8; }
+    if (x >> 4) { x >>= 4; n += 4; }
+    if (x >> 2) { x >>= 2; n += 2; }
+    if (x >> 1) { x >>= 1; n += 1; }
+    return n + (unsigned)x;
+#endif
 }
 
 static uint32_t sat_u32(uint64_t x) { return x > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)x; }
@@ -1617,6 +1625,7 @@ static unsigned hpx_pixel_taps(const hpx_ring *ring, const int32_t *st, const in
         }
     for (g = 0; g < n; g++) {
         for (c = 0; c < 3; c++) out[g].d_q30[c] = (int32_t)(sum[g][c] / out[g].points); /* the live method's one-pixel lights sit here: keep it fine */
+        out[g].first = g == 0;
         out[g].last = g + 1 == n;
     }
     return n;
@@ -1627,23 +1636,33 @@ static unsigned hpx_pixel_taps(const hpx_ring *ring, const int32_t *st, const in
  * tap's luminance times its mean direction. */
 static void hpx_add(ep_hpx_map *m, const ep_hpx_tap *tap, unsigned S2, const uint64_t pw[4])
 {
-    uint64_t q[4], r[4];
-    unsigned c;
-    for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; r[c] = pw[c] % S2; }
+    /* the arrays and the pixel's share of a point in locals: a store through a sum cannot then
+     * make the compiler read them again */
+    uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
+    int64_t *m0 = m->mom[0], *m1 = m->mom[1], *m2 = m->mom[2];
+    uint64_t q0 = pw[0] / S2, q1 = pw[1] / S2, q2 = pw[2] / S2, q3 = pw[3] / S2;
+    uint64_t r0 = pw[0] - q0 * S2, r1 = pw[1] - q1 * S2, r2 = pw[2] - q2 * S2, r3 = pw[3] - q3 * S2;
+    unsigned sh = m->mom_shift;
     for (;; tap++) {
         uint32_t pix = tap->cell + 1, n = tap->points;
-        int64_t y;
-        for (c = 0; c < 4; c++) m->sum[c][pix] += q[c] * n + r[c];
-        y = (int64_t)((q[3] * n + r[3]) >> m->mom_shift);
-        for (c = 0; c < 3; c++) m->mom[c][pix] += (y * tap->d_q30[c] + (1 << 29)) >> 30;
+        uint64_t y = q3 * n + r3;
+        int64_t ys = (int64_t)(y >> sh);
+        s0[pix] += q0 * n + r0; s1[pix] += q1 * n + r1; s2[pix] += q2 * n + r2; s3[pix] += y;
+        m0[pix] += (ys * tap->d_q30[0] + (1 << 29)) >> 30;
+        m1[pix] += (ys * tap->d_q30[1] + (1 << 29)) >> 30;
+        m2[pix] += (ys * tap->d_q30[2] + (1 << 29)) >> 30;
         if (tap->last) break;
-        r[0] = r[1] = r[2] = r[3] = 0;
+        r0 = r1 = r2 = r3 = 0; /* the first tap took the remainders */
     }
 }
 
 /* What a build does before and after its pixels: the arrays laid out and cleared, the shift
  * ps that keeps every channel's total below 2^63, and mom_shift from the luminance total. */
-static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work)
+static unsigned hpx_mom_shift(uint64_t ytotal) { return bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; } /* Σ (Y >> shift) · |d| < 2^62 */
+
+/* build: the sums cleared for adding, and mom_shift from a pass of its own (an apply, which
+ * writes every sum and has the luminance total before its moments, does neither). */
+static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, int build)
 {
     uint32_t npix = hpx_npix(order), v, u, w = src->w;
     unsigned ps = bitlen64(w) + 1, c;
@@ -1652,38 +1671,40 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, ui
     m->npix = npix;
     for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
-    memset(work, 0, 7 * ((size_t)npix + 1) * sizeof *work);
-    memset(m->source_sum, 0, sizeof m->source_sum);
     m->subsamples = (uint8_t)hpx_subsamples(src, order);
+    if (!build) return ps;
+    memset(work, 0, 7 * ((size_t)npix + 1) * sizeof *work);
     for (v = 0; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * w * 3;
         for (u = 0; u < w; u++) ytotal += mulshr_u64(luma_q24(row + u * 3), share, 24 + ps);
     }
-    m->mom_shift = bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; /* Σ (Y >> shift) · |d| < 2^62 */
+    m->mom_shift = hpx_mom_shift(ytotal);
     return ps;
 }
 
-/* Pixel p's power in the map's units (row share `share`); 0 when it holds none. */
-static int hpx_power(ep_hpx_map *m, const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4])
+/* Pixel p's power in the map's units (row share `share`), added to the totals tot; 0 when it
+ * holds none. The caller keeps tot in locals, where the sums' stores cannot touch them. */
+static int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4])
 {
-    unsigned c;
     pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
     pw[1] = ((uint64_t)p[1] * share) >> ps;
     pw[2] = ((uint64_t)p[2] * share) >> ps;
     pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
     if (!(pw[0] | pw[1] | pw[2] | pw[3])) return 0;
-    for (c = 0; c < 4; c++) m->source_sum[c] += pw[c];
+    tot[0] += pw[0]; tot[1] += pw[1]; tot[2] += pw[2]; tot[3] += pw[3];
     return 1;
 }
 
-static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps)
+/* The totals and the unit; the prefix sums too where the pixels were added in place. */
+static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps, const uint64_t tot[4], int finish)
 {
     int e;
+    memcpy(m->source_sum, tot, sizeof m->source_sum);
     /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
     m->unit_mant = muldiv_norm(PI_Q30, 1, src->w, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
-    return ep_hpx_map_finish(m);
+    return finish ? ep_hpx_map_finish(m) : EP_OK;
 }
 
 static ep_err hpx_check(const ep_image *src, unsigned order)
@@ -1700,12 +1721,13 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
     uint32_t w, h, v, u;
     unsigned ps, S;
     int32_t *trig;
+    uint64_t tot[4] = {0, 0, 0, 0};
     ep_err e;
     if (!m || !src || !src->px || !work) return EP_E_ARG;
     if ((e = hpx_check(src, order)) != EP_OK) return e;
     if (words < ep_hpx_map_words(order, src->w)) return EP_E_SPACE;
     w = src->w; h = src->h;
-    ps = hpx_begin(m, src, order, work);
+    ps = hpx_begin(m, src, order, work, 1);
     S = m->subsamples;
     trig = (int32_t *)(work + 7 * ((size_t)m->npix + 1));
     for (u = 0; u < w; u++) hpx_columns(u, w, S, trig + 3 * S * u);
@@ -1718,12 +1740,12 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
         for (u = 0; u < w; u++) {
             ep_hpx_tap tap[64];
             uint64_t pw[4];
-            if (!hpx_power(m, row + u * 3, share, ps, pw)) continue;
+            if (!hpx_power(row + u * 3, share, ps, pw, tot)) continue;
             hpx_pixel_taps(ring, st, trig + 3 * S * u, S, tap);
             hpx_add(m, tap, S * S, pw);
         }
     }
-    return hpx_end(m, src, ps);
+    return hpx_end(m, src, ps, tot, 1);
 }
 
 /* ---- A table of taps, for a source of one size frame after frame */
@@ -1740,9 +1762,10 @@ static size_t hpx_table_walk(unsigned order, uint16_t w, uint16_t h, uint8_t lay
         for (u = 0; u < w; u++) {
             ep_hpx_tap tap[64];
             int32_t trig[24];
-            unsigned k;
+            unsigned k, j;
             hpx_columns(u, w, S, trig);
             k = hpx_pixel_taps(ring, st, trig, S, tap);
+            for (j = 0; j < k; j++) tap[j].pixel = v * w + u;
             if (out && n + k <= cap) memcpy(out + n, tap, k * sizeof *tap);
             n += k;
         }
@@ -1757,6 +1780,39 @@ static unsigned hpx_table_s(unsigned order, uint16_t w, uint16_t h, uint8_t layo
     memset(&im, 0, sizeof im);
     im.w = w; im.h = h; im.layout = layout;
     return hpx_subsamples(&im, order);
+}
+
+/* Whether tap a goes after tap b: by cell, then by source pixel. */
+static int hpx_tap_after(const ep_hpx_tap *a, const ep_hpx_tap *b) { return a->cell != b->cell ? a->cell > b->cell : a->pixel > b->pixel; }
+
+/* Moves tap root of the heap t[0, n) down below its larger children. */
+static void hpx_sift(ep_hpx_tap *t, size_t root, size_t n)
+{
+    size_t child;
+    for (; (child = 2 * root + 1) < n; root = child) {
+        ep_hpx_tap x;
+        if (child + 1 < n && hpx_tap_after(&t[child + 1], &t[child])) child++;
+        if (!hpx_tap_after(&t[child], &t[root])) return;
+        x = t[root]; t[root] = t[child]; t[child] = x;
+    }
+}
+
+/* Heap sort of the taps into order of cell: in place and O(n log n), once a table. */
+static void hpx_taps_sort(ep_hpx_tap *t, size_t n)
+{
+    size_t k, end;
+    for (k = n / 2; k-- > 0;) hpx_sift(t, k, n);
+    for (end = n; end-- > 1;) {
+        ep_hpx_tap x = t[0];
+        t[0] = t[end]; t[end] = x;
+        hpx_sift(t, 0, end);
+    }
+}
+
+size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
+{
+    if (order > EP_HPX_MAX_ORDER || !w || !h) return 0;
+    return 7 * ((size_t)hpx_npix(order) + 1) + 5 * (size_t)w * h;
 }
 
 size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
@@ -1782,6 +1838,7 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     t->subsamples = (uint8_t)hpx_table_s(order, w, h, layout);
     n = hpx_table_walk(order, w, h, layout, t->subsamples, taps, cap);
     if (n > cap) return EP_E_SPACE;
+    hpx_taps_sort(taps, n);
     t->tap = taps;
     t->count = (uint32_t)n;
     return EP_OK;
@@ -1789,26 +1846,54 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
 
 ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
 {
-    const ep_hpx_tap *tap;
-    uint32_t v, u, S2;
-    unsigned ps;
+    const ep_hpx_tap *tap, *end;
+    uint64_t tot[4] = {0, 0, 0, 0}, *split, *q;
+    uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0; /* the sums so far (moments as unsigned: the same bits) */
+    uint64_t *s0, *s1, *s2, *s3, *m0, *m1, *m2;
+    uint32_t v, u, S2, i = 0;
+    unsigned ps, sh;
     if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
     if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
-    if (words < 7 * ((size_t)hpx_npix(t->order) + 1)) return EP_E_SPACE;
-    ps = hpx_begin(m, src, t->order, work);
+    if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
+    ps = hpx_begin(m, src, t->order, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
-    tap = t->tap;
-    for (v = 0; v < src->h; v++) {
+    split = work + 7 * ((size_t)m->npix + 1);
+    /* each source pixel's power split as hpx_add splits it: a point's share q per channel, and
+       the remainders (each below S² ≤ 64) packed in a fifth word, for its first tap */
+    for (v = 0, q = split; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * src->w * 3;
-        for (u = 0; u < src->w; u++) {
+        for (u = 0; u < src->w; u++, q += 5) {
             uint64_t pw[4];
-            if (hpx_power(m, row + u * 3, share, ps, pw)) hpx_add(m, tap, S2, pw);
-            while (!tap->last) tap++;
-            tap++;
+            unsigned c;
+            q[4] = 0;
+            if (!hpx_power(row + u * 3, share, ps, pw, tot)) { q[0] = q[1] = q[2] = q[3] = 0; continue; }
+            for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; q[4] |= (pw[c] - q[c] * S2) << (16 * c); }
         }
     }
-    return hpx_end(m, src, ps);
+    /* then the cells in order: each prefix sum is the total of the taps before it, so nothing
+       is cleared first; tot[3] is the build's luminance total, the moments' shift */
+    m->mom_shift = hpx_mom_shift(tot[3]);
+    s0 = m->sum[0]; s1 = m->sum[1]; s2 = m->sum[2]; s3 = m->sum[3];
+    m0 = (uint64_t *)m->mom[0]; m1 = (uint64_t *)m->mom[1]; m2 = (uint64_t *)m->mom[2];
+    sh = m->mom_shift;
+    for (tap = t->tap, end = tap + t->count; tap < end; tap++) {
+        uint32_t n = tap->points, cell = tap->cell;
+        uint64_t y, r;
+        int64_t ys;
+        for (; i <= cell; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+        q = split + 5 * (size_t)tap->pixel;
+        r = tap->first ? q[4] : 0;
+        a0 += q[0] * n + (r & 0xFFFF); a1 += q[1] * n + (r >> 16 & 0xFFFF); a2 += q[2] * n + (r >> 32 & 0xFFFF);
+        y = q[3] * n + (r >> 48);
+        a3 += y;
+        ys = (int64_t)(y >> sh);
+        b0 += (uint64_t)((ys * tap->d_q30[0] + (1 << 29)) >> 30);
+        b1 += (uint64_t)((ys * tap->d_q30[1] + (1 << 29)) >> 30);
+        b2 += (uint64_t)((ys * tap->d_q30[2] + (1 << 29)) >> 30);
+    }
+    for (; i <= m->npix; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+    return hpx_end(m, src, ps, tot, 0);
 }
 
 ep_err ep_hpx_map_finish(ep_hpx_map *m)
@@ -2935,17 +3020,6 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls) { retu
  * So a still scene gives the tree what it gave without sources (but for cores seen at the start),
  * and a source that moves or switches on leaves the tree as it was. */
 
-/* Pixel values from prefix sums, in place (prefix sums were summed as unsigned: so are these). */
-static void map_unprefix(ep_hpx_map *m)
-{
-    unsigned c;
-    uint32_t i;
-    for (c = 0; c < 7; c++) {
-        uint64_t *a = c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4];
-        for (i = m->npix; i > 0; i--) a[i] -= a[i - 1];
-    }
-}
-
 /* A pixel's power in channel c (R, G, B, Y), and its moment on axis c, from the prefix sums. */
 #define PX(m, c, i) ((m)->sum[c][(i) + 1] - (m)->sum[c][i])
 #define PX_MOM(m, c, i) ((int64_t)((uint64_t)(m)->mom[c][(i) + 1] - (uint64_t)(m)->mom[c][i]))
@@ -2960,7 +3034,7 @@ static uint64_t shift_sat(uint64_t v, int d)
 /* A remembered luminance in 32 bits: a 26-bit mantissa and a 6-bit exponent. */
 static uint32_t mem_encode(uint64_t v)
 {
-    unsigned e = bitlen64(v) > 26 ? bitlen64(v) - 26 : 0;
+    unsigned b = bitlen64(v), e = b > 26 ? b - 26 : 0;
     return (uint32_t)(e << 26) | (uint32_t)(v >> e);
 }
 
@@ -3066,16 +3140,26 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
 /* The sources' light out of the map (sign −1), or back in (+1: bit for bit as it was). */
 static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
 {
-    uint32_t k;
+    /* a pixel's change moves every prefix past it: one pass over each array from the first
+     * source's pixel, adding the change so far, in place of undoing and redoing the prefix sums
+     * (twice the passes); the sources in order of pixel, the sums as unsigned (the same bits) */
+    uint32_t by[EP_LIVE_MAX_SOURCE];
+    uint32_t k, j, i, n = lv->nsrc;
     unsigned c;
-    if (!lv->nsrc) return;
-    map_unprefix(m);
-    for (k = 0; k < lv->nsrc; k++) {
-        uint32_t i = lv->src_pix[k] + 1;
-        for (c = 0; c < 4; c++) m->sum[c][i] += sign > 0 ? lv->src_sum[k][c] : 0 - lv->src_sum[k][c];
-        for (c = 0; c < 3; c++) m->mom[c][i] = (int64_t)((uint64_t)m->mom[c][i] + (sign > 0 ? (uint64_t)lv->src_mom[k][c] : 0 - (uint64_t)lv->src_mom[k][c]));
+    if (!n) return;
+    for (k = 0; k < n; k++) { /* insertion sort: a frame's sources are few */
+        for (j = k; j > 0 && lv->src_pix[by[j - 1]] > lv->src_pix[k]; j--) by[j] = by[j - 1];
+        by[j] = k;
     }
-    ep_hpx_map_finish(m);
+    for (c = 0; c < 7; c++) {
+        uint64_t *a = c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4], d = 0;
+        for (k = 0; k < n; k++) {
+            uint64_t v = c < 4 ? lv->src_sum[by[k]][c] : (uint64_t)lv->src_mom[by[k]][c - 4];
+            uint32_t end = k + 1 < n ? lv->src_pix[by[k + 1]] + 1 : m->npix + 1; /* up to the next source's pixel */
+            d += sign > 0 ? v : 0 - v;
+            for (i = lv->src_pix[by[k]] + 1; i < end; i++) a[i] += d;
+        }
+    }
 }
 
 void ep_live_defaults(ep_live_cfg *c)
@@ -4598,7 +4682,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
         size_t off = (size_t)y * stride;
         uint32_t x = m->row_x0[y], end = m->row_start[y + 1];
         for (i = m->row_start[y]; i < end; x++) {
-            uint32_t v[3], en;
+            uint32_t v[3], en, i0 = i;
             uint8_t fl = fuse_one(f, &L, fmt, n, motion, fr, tab, off, x, recip, 1u << 24, gm, v);
             do {
                 uint64_t *a;
@@ -4607,8 +4691,9 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
                 a = acc + 3 * (en >> 16);
                 w = en & AREA_W_MAX;
                 a[0] += (uint64_t)v[0] * w; a[1] += (uint64_t)v[1] * w; a[2] += (uint64_t)v[2] * w;
-                if (fl && flags && w) flags[en >> 16] |= fl;
             } while (!(en & AREA_LAST));
+            if (fl && flags) /* rare: the pixel's flags to the probe pixels it gave weight */
+                for (; i0 < i; i0++) if (idx[i0] & AREA_W_MAX) flags[idx[i0] >> 16] |= fl;
         }
     }
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
@@ -4674,7 +4759,10 @@ static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride,
     if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
         uint64_t *acc = (uint64_t *)(rowrecip + 256 + (((uintptr_t)(rowrecip + 256) & 7) ? 1 : 0)); /* 8-byte aligned */
 #define AREA(fmt) area_rows(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, acc)
-        FUSE_BY_FORMAT(f->format, AREA) /* the format a constant in each copy: its fetches inline to a few loads */
+#define AREA3(fmt) area_rows(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, acc)
+        if (f->nframes == 3) { FUSE_BY_FORMAT(f->format, AREA3) } /* the default burst: its frame loop unrolls */
+        else { FUSE_BY_FORMAT(f->format, AREA) } /* the format a constant in each copy: its fetches inline to a few loads */
+#undef AREA3
 #undef AREA
         probe_rows(f, f->format, f->nframes, f->motion, acc, frames, stride, gm, wg, recip, rowrecip);
     } else if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
@@ -4802,7 +4890,7 @@ static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int
     L->fuse = fuse_words(cal->lens.w, npx, cfg->taps, EP_MAX_FRAMES, cal->bits);
     scratch = (L->fuse * 4 + 3 * npx + 7) / 8;
     if (cfg->order != EP_CAPTURE_NO_MAP) {
-        L->map = cfg->map_table ? 7 * ((size_t)hpx_npix(cfg->order) + 1) : ep_hpx_map_words(cfg->order, cfg->pw);
+        L->map = cfg->map_table ? ep_hpx_apply_words(cfg->order, cfg->pw, cfg->ph) : ep_hpx_map_words(cfg->order, cfg->pw);
         if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE))) return 0;
     }
     if (L->map < scratch) L->map = scratch;

@@ -322,11 +322,14 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
 /* A map of one source size frame after frame: the build's points cached. Each source pixel's
  * S x S points fall in a few HEALPix pixels; a tap is one of those with its count of points
  * and their mean direction, so a frame costs a few taps a source pixel instead of S² points
- * (S = 4 for the 360x90 probe at order 6: about 3 taps where there were 16 points). */
+ * (S = 4 for the 360x90 probe at order 6: about 3 taps where there were 16 points). The
+ * table holds them in order of cell, so a frame writes each prefix sum once, in order. */
 typedef struct {
     uint32_t cell;      /* nested index at the table's order */
+    uint32_t pixel;     /* the source pixel, v · w + u */
     int32_t d_q30[3];   /* the mean direction of its points, Q2.30 */
     uint8_t points;     /* how many of the source pixel's S² points fall in the cell */
+    uint8_t first;      /* 1 on a source pixel's first tap (it takes the remainder of the split) */
     uint8_t last;       /* 1 on a source pixel's last tap */
 } ep_hpx_tap;
 
@@ -346,9 +349,13 @@ size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
  * cap is below ep_hpx_table_taps. Once per source size and order. */
 ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap);
 
+/* Words of work ep_hpx_map_apply needs: the map's 7·(npix + 1) and each source pixel's split
+ * (5 words); 0 for a size or order out of range. */
+size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h);
+
 /* ep_hpx_map_build through a table: the same map (each tap's share and moments as the build
- * gives them) in O(taps + npix). src must have the table's size and layout. work: 7·(npix + 1)
- * words (ep_hpx_map_words is enough). */
+ * gives them) in O(taps + npix), each prefix sum written once. src must have the table's size
+ * and layout; work: ep_hpx_apply_words. */
 ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words);
 
 /* The last step of a build: turns per-pixel values (pixel i's in sum[c][i + 1] and

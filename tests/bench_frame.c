@@ -18,6 +18,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include <time.h>
 #include <valgrind/callgrind.h>
 
@@ -33,15 +34,16 @@ typedef struct {
     int format;
     uint8_t taps;
     int motion, stream, method;
-    unsigned sw, sh, pw, ph, order, n;
+    unsigned sw, sh, pw, ph, order, n, nexp; /* nexp 0: as many exposures as the scene's auto bracket picks */
 } frame_cfg;
 
 static const frame_cfg cfgs[] = {
-    {"accuracy default (area), UYVY 640x480", EP_PIX_UYVY, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64},
-    {"accuracy default (area), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64},
-    {"fast path (nearest), UYVY 640x480", EP_PIX_UYVY, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64},
-    {"fast path (nearest), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64},
-    {"microcontroller, RGB565 320x240 streamed into 180x45", EP_PIX_RGB565, 1, 0, 1, TRK_Q2CENTROID, 320, 240, 180, 45, 3, 24},
+    {"accuracy default (area), UYVY 640x480", EP_PIX_UYVY, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
+    {"accuracy default (area), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
+    {"fast path (nearest), UYVY 640x480", EP_PIX_UYVY, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
+    {"fast path (nearest), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
+    {"microcontroller, RGB565 320x240 streamed into 180x45", EP_PIX_RGB565, 1, 0, 1, TRK_Q2CENTROID, 320, 240, 180, 45, 3, 24, 3},
+    {"accuracy default (area), UYVY 640x480, auto-bracketed", EP_PIX_UYVY, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 0},
 };
 #define NCFG (sizeof cfgs / sizeof cfgs[0])
 static const char *const stage_names[5] = {"fuse", "map", "method", "bodies", "frame"};
@@ -77,6 +79,12 @@ static void camera_of(bench *b, const float *map, int mw, int mh)
     b->cam.cx = (b->cam.cx + 0.5) * k - 0.5; b->cam.cy = (b->cam.cy + 0.5) * k - 0.5; b->cam.f *= k;
     b->cam.format = b->c->format;
     sim_auto_bracket(&b->cam, map, mw, mh);
+    if (b->c->nexp && b->cam.nexp > b->c->nexp) { /* the same range in fewer, wider steps */
+        double span = b->cam.times[0] / b->cam.times[b->cam.nexp - 1];
+        unsigned j;
+        b->cam.nexp = b->c->nexp;
+        for (j = 1; j < b->cam.nexp; j++) b->cam.times[j] = b->cam.times[0] / pow(span, (double)j / (b->cam.nexp - 1));
+    }
     b->stride = sim_stride(&b->cam);
 }
 
@@ -94,6 +102,13 @@ static int burst_file(bench *b, const char *dir, unsigned k, int write, const fl
         for (j = 0; j < b->cam.nexp; j++) b->frames[j] = malloc(b->stride * b->cam.h);
         sim_burst(&b->cam, map, mw, mh, 0, b->frames);
         ok = fwrite(&b->cam, sizeof b->cam, 1, f) == 1;
+        if (ok) { /* the exposure times, for `envprobe sim --times` to render the same burst for OpenCV */
+            FILE *t;
+            snprintf(path, sizeof path, "%s/frame-times.%u", dir, k);
+            if (!(t = fopen(path, "w"))) return fail("%s: cannot open", path);
+            for (j = 0; j < b->cam.nexp; j++) fprintf(t, "%s%.9g", j ? "," : "", b->cam.times[j]);
+            fclose(t);
+        }
         for (j = 0; j < b->cam.nexp && ok; j++) ok = fwrite(b->frames[j], b->stride * b->cam.h, 1, f) == 1;
     } else {
         ok = fread(&b->cam, sizeof b->cam, 1, f) == 1;
@@ -126,6 +141,36 @@ static int setup(bench *b, unsigned k)
     b->tree.buf = malloc(b->tree.cap);
     (void)k;
     return !b->text || !b->tree.buf;
+}
+
+/* FNV-1a over the probe's values: a change of code that must not change the output keeps it. */
+static uint32_t probe_hash(const ep_image *p)
+{
+    uint32_t h = 2166136261u;
+    size_t i, n = (size_t)3 * p->w * p->h;
+    for (i = 0; i < n; i++) h = (h ^ p->px[i]) * 16777619u;
+    return (h ^ (uint32_t)p->scale_log2) * 16777619u;
+}
+
+/* The same over the map's prefix sums and moments. */
+static uint32_t map_hash(const ep_hpx_map *m)
+{
+    uint32_t h = 2166136261u, c;
+    size_t i;
+    for (c = 0; c < 7; c++)
+        for (i = 0; i <= m->npix; i++) {
+            uint64_t v = c < 4 ? m->sum[c][i] : (uint64_t)m->mom[c - 4][i];
+            h = (h ^ (uint32_t)v ^ (uint32_t)(v >> 32)) * 16777619u;
+        }
+    return h;
+}
+
+/* The same over the last body written (/lights.csv). */
+static uint32_t text_hash(const char *t)
+{
+    uint32_t h = 2166136261u;
+    for (; *t; t++) h = (h ^ (uint8_t)*t) * 16777619u;
+    return h;
 }
 
 static void stage_fuse(bench *b)
@@ -206,7 +251,7 @@ int main(int argc, char **argv)
             CALLGRIND_TOGGLE_COLLECT;
             CALLGRIND_DUMP_STATS_AT(stage_names[i]);
         }
-        printf("%s: %u exposures, %u lights, %u table builds\n", b.c->name, b.cam.nexp, b.t.ls.count, b.pl.cap.builds);
+        printf("%s: %u exposures, %u lights, %u table builds, probe hash %08x, map hash %08x, lights hash %08x\n", b.c->name, b.cam.nexp, b.t.ls.count, b.pl.cap.builds, probe_hash(&b.pl.cap.probe), map_hash(&b.pl.cap.map), text_hash(b.text));
         return 0;
     }
     printf("config,exposures,lights,fuse_ms,map_ms,method_ms,bodies_ms,frame_ms\n");

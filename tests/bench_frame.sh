@@ -8,8 +8,8 @@ set -eu
 bench=$1 envprobe=$2 out=$3/frame
 mkdir -p "$out"
 "$bench" --write "$out"
-names="accuracy-default-uyvy accuracy-default-rgb888 fast-path-uyvy fast-path-rgb888 microcontroller-rgb565"
-goals="30000000 30000000 8000000 8000000 -"
+names="accuracy-default-uyvy accuracy-default-rgb888 fast-path-uyvy fast-path-rgb888 microcontroller-rgb565 accuracy-uyvy-auto-bracket"
+goals="30000000 30000000 8000000 8000000 - -"
 csv="$out/../frame.csv"
 echo "config,exposures,tables,fuse,map,method,bodies,frame,frame_ms,goal" > "$csv"
 "$bench" --read "$out" > "$out/times.csv"
@@ -24,16 +24,17 @@ for name in $names; do
   echo "$name,$exps$row,$ms,$goal" >> "$csv"
   k=$((k + 1))
 done
-echo "bench: the device frame, a burst in memory (the built-in scene, auto-bracketed) to the served lights (live, -n 64; the"
+echo "bench: the device frame, a burst in memory (the built-in scene in 3 exposures over its auto bracket's range; the last row"
+echo "       the 6 the auto bracket picks) to the served lights (live, -n 64; the"
 echo "       microcontroller: a 24-light Q2-Tree), instructions under callgrind; the tables are built once a calibration"
-printf '%-24s %4s %14s %12s %11s %11s %10s %12s %9s %10s %s\n' config exp "tables (once)" fuse map method bodies frame "frame ms" "/ paper" goal
+printf '%-27s %4s %14s %12s %11s %11s %10s %12s %9s %10s %s\n' config exp "tables (once)" fuse map method bodies frame "frame ms" "/ paper" goal
 awk -F, 'NR > 1 {
   verdict = $10 == "-" ? "" : ($8 <= $10 ? "met" : "NOT met (goal " $10 ")");
-  printf "%-24s %4s %14s %12s %11s %11s %10s %12s %9s %9.2fx %s\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $8 / 90000000, verdict }' "$csv"
+  printf "%-27s %4s %14s %12s %11s %11s %10s %12s %9s %9.2fx %s\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $8 / 90000000, verdict }' "$csv"
 echo "bench: OpenCV on the same RGB888 burst (MergeDebevec, then remap onto the polar probe):"
 burst="$out/burst"
 rm -rf "$burst"; mkdir -p "$burst"
-"$envprobe" sim --times auto -o "$burst" 2>/dev/null
+"$envprobe" sim --times "$(cat "$out/frame-times.1")" -o "$burst" 2>/dev/null
 "$envprobe" fuse --lens "$burst/lens.txt" --response "$burst/response.txt" --times "$burst/times.txt" "$burst"/frame*.png -o "$burst/probe.hdr" 2>/dev/null
 ms=$(awk -F, '$1 == 1 {print $4 + $5}' "$out/times.csv")
 /usr/bin/python3 tests/opencv_fuse.py "$burst" "$burst/probe.hdr" "$ms" | tee "$out/../frame-opencv.csv" | column -t -s,

@@ -235,6 +235,7 @@ static void sensor_pixel(const view *v, int x, int y, float *out)
 #define DISC_SHIFT_PX 1e-4   /* a piece is a leaf when its boundaries, taken as straight, are off by at most this (pixels) */
 #define DISC_MIN_DEPTH 1     /* a pixel a boundary crosses is always split */
 #define DISC_MAX_DEPTH 10
+#define DISC_MAX_PIECES 4096 /* a pixel's pieces for one disc, where a wild lens model would split it without end (a smooth rim takes some hundreds) */
 #define DISC_NONE 4.0        /* g and h where the lens model gives no ray: beyond any angle */
 
 /* A point of the image plane: its ray's polar angle and direction by the lens model alone
@@ -244,12 +245,22 @@ typedef struct {
     int valid;
 } lens_pt;
 
+/* Kannala-Brandt's forward model: the image radius of polar angle th. */
+static double kb_rho(const sim_camera *c, double th)
+{
+    double t2 = th * th;
+    return c->f * th * (1 + t2 * (c->k[0] + t2 * (c->k[1] + t2 * (c->k[2] + t2 * c->k[3]))));
+}
+
+/* The lens point at (px, py) of the image plane. */
 static void lens_point(const sim_camera *c, double px, double py, lens_pt *p)
 {
     double dx = px - c->cx, dy = py - c->cy, ph, st;
     p->rho = sqrt(dx * dx + dy * dy);
     p->th = lens_model_theta(c, p->rho);
     p->valid = p->th >= 0 && p->th < HUGE_VAL; /* not NaN, not -1 */
+    /* past KB's largest radius Newton wanders: a ray that does not give back rho is none */
+    if (p->valid && c->model == EP_LENS_KB) p->valid = fabs(kb_rho(c, p->th) - p->rho) <= 1e-6 * (1 + p->rho);
     if (!p->valid) return;
     ph = atan2(dy, dx) + c->rot_deg * SIM_PI / 180;
     st = sin(p->th);
@@ -314,14 +325,15 @@ static double tri_inside(const double *f0, const double *f1, const double *f2)
     return twice; /* the triangle's own area is 1/2 */
 }
 
-/* One disc against a pixel: its centre and angular radius, and the lens. */
+/* One disc against a pixel: its centre and angular radius, the lens, and the pieces so far. */
 typedef struct {
     const sim_camera *cam;
     double rho90, half_fov;
     const src_now *s;
+    long pieces;
 } disc_job;
 
-static double disc_square(const disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], int depth);
+static double disc_square(disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], int depth);
 
 /* A leaf: the square as four triangles round its centre, g and h linear on each, times the
  * vignetting at the centre; f: the centre's and the corners' {g, h}. */
@@ -332,7 +344,7 @@ static double disc_leaf(const disc_job *j, const lens_pt *centre, double f[5][2]
 }
 
 /* The square's four quarters: the midpoints of its edges and its centre are their new corners. */
-static double disc_split(const disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], const lens_pt *centre, int depth)
+static double disc_split(disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], const lens_pt *centre, int depth)
 {
     double h = 0.5 * size;
     lens_pt top, left, right, bottom;
@@ -357,30 +369,31 @@ static double bend_px(double f[5][2], int k, double reach, double size)
 /* ∫ vignetting · [the ray is in the disc and the field of view] over the square [x0, x0 + size]²
  * (pixels²); corner: its points at (x0, y0), (x0 + size, y0), (x0, y0 + size), (x0 + size, y0 + size).
  * A ray's angle from the axis's ray is at most bound, so g and h differ from the axis's by at most that. */
-static double disc_square(const disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], int depth)
+static double disc_square(disc_job *j, double x0, double y0, double size, const lens_pt *const corner[4], int depth)
 {
     lens_pt c;
     const lens_pt *pt[5], *axis;
-    double reach, bound, g_ax, h_ax, f[5][2], bend = 0;
-    int i, valid = 1;
+    double reach, bound, g_ax, h_ax, f[5][2], bend = 0, bend_h;
+    int i, valid;
     lens_point(j->cam, x0 + 0.5 * size, y0 + 0.5 * size, &c);
     pt[0] = &c;
-    for (i = 0; i < 4; i++) pt[i + 1] = corner[i];
+    valid = c.valid;
+    for (i = 0; i < 4; i++) { pt[i + 1] = corner[i]; valid &= corner[i]->valid; }
     reach = square_reach(pt, &axis);
     if (reach < 0) return 0; /* the model has no ray here */
     bound = reach * SQUARE_MARGIN;
     g_ax = angle_between(axis->d, j->s->d) - j->s->rad;
     h_ax = axis->th - j->half_fov;
     if (g_ax - bound > 0 || h_ax - bound > 0) return 0;
-    if (g_ax + bound < 0 && h_ax + bound < 0) return size * size * vignetting(j->cam, j->rho90, c.rho);
+    if (valid && g_ax + bound < 0 && h_ax + bound < 0) return size * size * vignetting(j->cam, j->rho90, c.rho);
     for (i = 0; i < 5; i++) {
-        valid &= pt[i]->valid;
         f[i][0] = pt[i]->valid ? angle_between(pt[i]->d, j->s->d) - j->s->rad : DISC_NONE;
         f[i][1] = pt[i]->valid ? pt[i]->th - j->half_fov : DISC_NONE;
     }
     if (g_ax + bound >= 0) bend = bend_px(f, 0, reach, size); /* only the boundaries that may cross count */
-    if (h_ax + bound >= 0 && bend_px(f, 1, reach, size) > bend) bend = bend_px(f, 1, reach, size);
-    if (depth >= DISC_MAX_DEPTH || (valid && depth >= DISC_MIN_DEPTH && bend <= DISC_SHIFT_PX)) return disc_leaf(j, &c, f, size);
+    if (h_ax + bound >= 0 && (bend_h = bend_px(f, 1, reach, size)) > bend) bend = bend_h;
+    if (depth >= DISC_MAX_DEPTH || ++j->pieces > DISC_MAX_PIECES || (valid && depth >= DISC_MIN_DEPTH && bend <= DISC_SHIFT_PX))
+        return disc_leaf(j, &c, f, size);
     return disc_split(j, x0, y0, size, corner, &c, depth);
 }
 
@@ -391,7 +404,7 @@ static double disc_pixel(const view *v, const src_now *s, int x, int y)
     lens_pt p[4];
     const lens_pt *corner[4] = {&p[0], &p[1], &p[2], &p[3]};
     int i;
-    j.cam = v->cam; j.rho90 = v->rho90; j.s = s;
+    j.cam = v->cam; j.rho90 = v->rho90; j.s = s; j.pieces = 0;
     j.half_fov = v->cam->fov_deg * SIM_PI / 360;
     for (i = 0; i < 4; i++) lens_point(v->cam, x - 0.5 + (i & 1), y - 0.5 + (i >> 1), &p[i]);
     return disc_square(&j, x - 0.5, y - 0.5, 1, corner, 0);

@@ -3116,11 +3116,8 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
         if (!lv->marked[mq]) { /* no source near: remember every pixel */
             for (q = p0; q < p0 + mark_px; q += fill_px) {
                 uint32_t qi = q / fill_px;
-                for (c = 0; c < 4; c++) lv->mem[qi][c] = 0;
-                for (i = q; i < q + fill_px; i++) {
-                    for (c = 0; c < 4; c++) lv->mem[qi][c] += PX(m, c, i);
-                    lv->px_mem[i] = mem_encode(PX(m, 3, i));
-                }
+                for (c = 0; c < 4; c++) lv->mem[qi][c] = m->sum[c][q + fill_px] - m->sum[c][q]; /* the block's power: one difference of prefix sums */
+                for (i = q; i < q + fill_px; i++) lv->px_mem[i] = mem_encode(PX(m, 3, i));
                 lv->mem_ok[qi] = 1;
             }
             continue;
@@ -4343,9 +4340,10 @@ EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row,
         r = yy + ((359 * cv + 128) >> 8);
         g = yy - ((88 * cu + 183 * cv + 128) >> 8);
         b = yy + ((454 * cu + 128) >> 8);
-        z[0] = (uint32_t)(r < 0 ? 0 : r > 255 ? 255 : r);
-        z[1] = (uint32_t)(g < 0 ? 0 : g > 255 ? 255 : g);
-        z[2] = (uint32_t)(b < 0 ? 0 : b > 255 ? 255 : b);
+        /* one unsigned test a channel: in range nearly always, the clamp the rare branch */
+        z[0] = (uint32_t)r <= 255 ? (uint32_t)r : r < 0 ? 0 : 255;
+        z[1] = (uint32_t)g <= 255 ? (uint32_t)g : g < 0 ? 0 : 255;
+        z[2] = (uint32_t)b <= 255 ? (uint32_t)b : b < 0 ? 0 : 255;
         return;
     }
     }

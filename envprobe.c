@@ -3891,9 +3891,11 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
 typedef struct { int64_t u0, u1, v0, v1; uint32_t t; } area_box;
 
 /* The rows' top edges as radii on the sensor (Q16 px; the lens's ρ(θ) rises: kept rising), each
- * row's probe pixel in the balancing's units (NULL while only counting), and the unit shift that
- * brings every solid angle below 2^30. */
-typedef struct { uint32_t *edge, *sr; unsigned shift; uint16_t pw, ph; } area_geo;
+ * row's probe pixel in the balancing's units (NULL while only counting), the unit shift that
+ * brings every solid angle below 2^30, and the rows the lens sees whole: rows [0, rows), the
+ * last one's bottom edge within the fov (a lens of less than 180° ends the table there; the
+ * rows past it stay unseen, as the nearest table leaves them). */
+typedef struct { uint32_t *edge, *sr; unsigned shift; uint16_t pw, ph, rows; } area_geo;
 
 /* A probe pixel of row v before the shift: its row share of the sphere (Q31) over pw, Q16 more. */
 static uint64_t area_pixel_q47(const area_geo *g, uint32_t v) { return ((uint64_t)ep_row_share_q31((uint16_t)v, g->ph, EP_HEMISPHERE) << 16) / g->pw; }
@@ -3903,12 +3905,14 @@ static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint
     uint32_t v;
     uint64_t big = 0;
     int64_t e;
-    g->edge = edge; g->sr = sr; g->pw = r->pw; g->ph = r->ph; g->shift = 0;
+    g->edge = edge; g->sr = sr; g->pw = r->pw; g->ph = r->ph; g->rows = r->ph; g->shift = 0;
     for (v = 0; v <= r->ph; v++) { /* ρ at row v's top edge, θ = (π/2) v / ph, Q16 px */
         e = lens_rho(l, (uint32_t)(((uint64_t)v << 30) / r->ph));
+        if (e < 0 && g->rows == r->ph) g->rows = (uint16_t)(v ? v - 1 : 0); /* past the fov */
         edge[v] = e < 0 ? 0xFFFFFFFFu : e > 0xFFFFFFFE ? 0xFFFFFFFEu : (uint32_t)e;
     }
-    for (v = 1; v <= r->ph; v++) if (edge[v] <= edge[v - 1]) edge[v] = edge[v - 1] + 1; /* a lens that folds back: keep it rising */
+    for (v = 1; v <= r->ph; v++) /* a lens that folds back: keep it rising (and never wrap) */
+        if (edge[v] <= edge[v - 1]) edge[v] = edge[v - 1] < 0xFFFFFFFFu ? edge[v - 1] + 1 : 0xFFFFFFFFu;
     for (v = 0; v < r->ph; v++) if (area_pixel_q47(g, v) > big) big = area_pixel_q47(g, v);
     while ((big >> g->shift) >= (1u << 29)) g->shift++; /* sums of a few stay below 2^32 */
     if (sr) for (v = 0; v < r->ph; v++) sr[v] = (uint32_t)(area_pixel_q47(g, v) >> g->shift);
@@ -3918,11 +3922,11 @@ static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint
 static int area_box_of(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t y, area_box *b)
 {
     int64_t dx = ((int64_t)x << 16) - l->cx_q16, dy = ((int64_t)y << 16) - l->cy_q16, de, hu, hv, uc, vc, vce, vis;
-    uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g->ph, reff, theta;
+    uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g->rows, reff, theta;
     uint32_t phi = ep_atan2((int32_t)(dy >> 4), (int32_t)(dx >> 4)) + l->rot; /* >> 4: within atan2's range */
     uint64_t t;
-    if (rho >= g->edge[g->ph] + (1u << 15)) return 0; /* even its inner half is past the horizon */
-    if (rho >= g->edge[g->ph]) { lo = g->ph - 1u; }
+    if (!g->rows || rho >= (uint64_t)g->edge[g->rows] + (1u << 15)) return 0; /* even its inner half is past the horizon (or the fov) */
+    if (rho >= g->edge[g->rows]) { lo = g->rows - 1u; }
     else while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (g->edge[m] <= rho) lo = m; else hi = m; } /* edge[lo] <= ρ < edge[lo + 1] */
     de = (int64_t)g->edge[lo + 1] - g->edge[lo]; /* px a row here, Q16 */
     vc = ((int64_t)lo << 16) + (((int64_t)rho - g->edge[lo]) << 16) / de;
@@ -3935,7 +3939,7 @@ static int area_box_of(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t
     if (b->u0 < 0) { b->u0 += (int64_t)g->pw << 16; b->u1 += (int64_t)g->pw << 16; }
     b->v0 = vc - hv; b->v1 = vc + hv;
     if (b->v0 < 0) b->v0 = 0; /* the pole: the box folds over it, into the same rows */
-    vis = (b->v1 > ((int64_t)g->ph << 16) ? ((int64_t)g->ph << 16) : b->v1) - b->v0; /* the part above the horizon */
+    vis = (b->v1 > ((int64_t)g->rows << 16) ? ((int64_t)g->rows << 16) : b->v1) - b->v0; /* the part above the horizon */
     if (vis <= 0) return 0;
     /* Ω = sinθ / (ρ ρ'(θ)) sr a px², with ρ' = de · 2ph/π a radian; in a probe pixel's units (Ω/4π,
        Q47, as g->sr): sinθ · 2^46 / (ph · ρ · de), ρ and de in Q16, sinθ in Q30; the part above
@@ -3946,7 +3950,7 @@ static int area_box_of(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t
     t /= ((uint64_t)reff * (uint64_t)de) >> 16 ? ((uint64_t)reff * (uint64_t)de) >> 16 : 1;
     t = ((t >> g->shift) * (uint64_t)vis) / (uint64_t)(b->v1 - b->v0);
     b->t = t > 0x3FFFFFFFu ? 0x3FFFFFFFu : (uint32_t)t;
-    if (b->v1 > ((int64_t)g->ph << 16)) b->v1 = (int64_t)g->ph << 16;
+    if (b->v1 > ((int64_t)g->rows << 16)) b->v1 = (int64_t)g->rows << 16;
     return 1;
 }
 
@@ -3964,7 +3968,7 @@ static uint32_t area_shares_of(const area_geo *g, const area_box *b, uint32_t *o
 {
     uint32_t n = 0, v, wv;
     int64_t u;
-    for (v = (uint32_t)(b->v0 >> 16); (int64_t)v << 16 < b->v1 && v < g->ph; v++) {
+    for (v = (uint32_t)(b->v0 >> 16); (int64_t)v << 16 < b->v1 && v < g->rows; v++) {
         uint32_t ov = area_overlap(b->v0, b->v1, v), sr = g->sr[v];
         if (!ov) continue;
         wv = (uint32_t)(((uint64_t)ov * sr) >> 16);
@@ -3984,9 +3988,10 @@ static uint32_t area_shares_of(const area_geo *g, const area_box *b, uint32_t *o
 static void area_span(const area_geo *g, const ep_lens *l, uint32_t sw, uint32_t y, uint32_t *x0, uint32_t *x1)
 {
     int64_t dy = ((int64_t)y << 16) - l->cy_q16;
-    uint64_t lim = (uint64_t)g->edge[g->ph] + (1u << 15), lim2 = lim * lim;
+    uint64_t lim = (uint64_t)g->edge[g->rows] + (1u << 15), lim2 = lim * lim;
     uint32_t x;
     *x0 = sw; *x1 = 0;
+    if (!g->rows) return;
     if (lim > 0xFFFFFFFFu) lim2 = UINT64_MAX;
     for (x = 0; x < sw; x++) {
         int64_t dx = ((int64_t)x << 16) - l->cx_q16;
@@ -4008,9 +4013,9 @@ static size_t area_bound(const ep_remap *r, const ep_lens *l, uint32_t *edge, si
         area_span(&g, l, r->sw, y, &x0, &x1);
         for (x = x0; x < x1; x++) {
             int64_t dx = ((int64_t)x << 16) - l->cx_q16;
-            uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g.ph, reff = rho < (1u << 15) ? 1u << 15 : rho;
+            uint32_t rho = ep_isqrt64((uint64_t)(dx * dx + dy * dy)), lo = 0, hi = g.rows, reff = rho < (1u << 15) ? 1u << 15 : rho;
             uint64_t de, cols, rows;
-            if (rho >= g.edge[g.ph]) lo = g.ph - 1u;
+            if (rho >= g.edge[g.rows]) lo = g.rows - 1u;
             else while (hi - lo > 1) { uint32_t m = (lo + hi) / 2; if (g.edge[m] <= rho) lo = m; else hi = m; }
             de = (uint64_t)g.edge[lo + 1] - g.edge[lo];
             cols = ((((((uint64_t)g.pw << 32) / reff) * 5215) >> 16) >> 15) + 2; /* 2hu, as area_box_of's */

@@ -482,6 +482,43 @@ static void test_fuse_twin(const float *map, int mw, int mh)
         }
 }
 
+/* A lens of less than 180°: the area table ends at the last row it sees whole. The same frames
+ * read as 170° must give the 185° probe on those rows, leave the rows past them unseen, and fuse
+ * no sensor pixel past the fov (they are the dark corners of the frame). */
+static void test_narrow_fov(const float *map, int mw, int mh)
+{
+    TEST("area fusion of a 170° lens: the rows it sees within 0.1% (median) of the 185° probe, the rest unseen, nothing past the fov fused") {
+        capture *c = calloc(1, sizeof *c);
+        double *wide = malloc(sizeof *wide * NPX * 3), *r = malloc(sizeof *r * NPX * 3), med, worst;
+        uint32_t dark_wide, seen = 0, rows = 85; /* row v spans v° to v + 1° from the zenith */
+        int n = 0, i, unseen_zero = 1;
+        sim_default(&c->cam);
+        CHECK(cap_run(c, map, mw, mh, 0) == 0);
+        c->burst = 1; c->taps = EP_TAPS_AREA;
+        CHECK(cap_fuse(c, 0) == EP_OK);
+        for (i = 0; i < NPX * 3; i++) wide[i] = ldexp(c->px[i], c->probe.scale_log2);
+        dark_wide = c->fu.dark;
+        c->cal.lens.fov = (uint32_t)(170.0 / 360 * 4294967296.0);
+        CHECK(cap_fuse(c, 0) == EP_OK);
+        for (i = 0; i < NPX * 3; i++) {
+            double f = ldexp(c->px[i], c->probe.scale_log2);
+            if ((uint32_t)(i / 3 / PW) >= rows) { if (c->px[i]) unseen_zero = 0; continue; }
+            if (c->px[i]) seen++;
+            if (wide[i] > 0) r[n++] = fabs(f - wide[i]) / wide[i];
+        }
+        med = median(r, n);
+        worst = r[n - 1];
+        printf("  %d channels on the %u rows seen: median %.4f%%, worst %.4f%%; dark samples %u (185°: %u)\n", n, rows, 100 * med, 100 * worst, c->fu.dark, dark_wide);
+        CHECK_EQ(seen, rows * PW * 3);
+        CHECK(unseen_zero);
+        CHECK(med <= 0.001);
+        CHECK(worst <= 0.05);
+        CHECK(c->fu.dark <= dark_wide);
+        cap_free(c);
+        free(wide); free(r); free(c);
+    }
+}
+
 static void test_streaming(const float *map, int mw, int mh)
 {
     TEST("fusion: line by line, frames in reverse order, equals whole frames bit for bit") {
@@ -912,6 +949,7 @@ int main(int argc, char **argv)
     test_parser();
     test_lens_twin();
     test_fuse_twin(scene, mw, mh);
+    test_narrow_fov(scene, mw, mh);
     test_streaming(scene, mw, mh);
     test_fallbacks();
     test_motion(scene, mw, mh);

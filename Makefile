@@ -28,7 +28,7 @@ HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
+.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -112,6 +112,9 @@ $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 $(BUILD)/host/serve_clients: tests/serve_clients.c tests/check.h
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_clients.c -o $@
+$(BUILD)/fuzz/fuzz_csv: tests/fuzz_csv.c port/linux/eval.c port/linux/eval.h $(CORE)
+	@mkdir -p $(BUILD)/fuzz
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_csv.c port/linux/eval.c envprobe.c -lm -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -178,11 +181,15 @@ check-stability: $(BUILD)/host/stability | deps-check
 	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
 	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
-FUZZERS := hdr q2 calib http lights resp
+FUZZERS := hdr q2 calib http lights resp csv
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
 check-render: $(BUILD)/envprobe | deps-check
 	@mkdir -p $(LOGS)
 	@sh tests/render.sh $(BUILD)/envprobe $(BUILD)/render > $(LOGS)/render.log 2>&1; s=$$?; cat $(LOGS)/render.log; exit $$s
+# the command line's refusals, table-driven, under ASan and UBSan
+check-cli: $(BUILD)/host/envprobe-san | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/cli.sh $(BUILD)/host/envprobe-san $(BUILD)/cli > $(LOGS)/cli.log 2>&1; s=$$?; cat $(LOGS)/cli.log; exit $$s
 check-v4l2: $(BUILD)/host/v4l2 | deps-check
 	@mkdir -p $(LOGS)
 	@$(BUILD)/host/v4l2 > $(LOGS)/v4l2.log 2>&1; s=$$?; cat $(LOGS)/v4l2.log; exit $$s
@@ -240,10 +247,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

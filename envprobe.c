@@ -1342,7 +1342,7 @@ ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32
     memset(g->cell, 0, (size_t)rows * side * 4 * sizeof *g->cell);
     /* a pixel's power is its value times its row's share of the sphere over w; dividing by
        2^wsh ≥ w instead keeps every sum below 2^63 (the shares add up to at most 2^31) */
-    wsh = bitlen64(w - 1u);
+    wsh = w > 1 ? bitlen64(w - 1u) : 1; /* at least 1: the luminance's shift below, wsh + 8 − (up to 9), stays ≥ 0 */
     for (v = 0; v < h; v++) {
         uint32_t theta = (uint32_t)(((2ull * v + 1) << (im->layout == EP_SPHERE ? 30 : 29)) / h);
         uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, im->layout);
@@ -3175,6 +3175,14 @@ uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { return live_tree_lig
 
 uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(live_tree_lights(n, c)); }
 
+uint32_t ep_live_max_n(const ep_live_cfg *c)
+{
+    uint32_t n = EP_FILTER_MAX_LIGHTS;
+    if (!c) return 0;
+    while (n && live_tree_lights(n, c) > EP_FILTER_MAX_LIGHTS) n--; /* the count rises with n: the first that fits */
+    return n;
+}
+
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg)
 {
@@ -3207,6 +3215,7 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
     if (!lv || !out || !m || !m->sum[0]) return EP_E_ARG;
     if (lv->tree.used && lv->tree.map && lv->tree.map->order != m->order) return EP_E_ARG;
     tree_max = live_tree_lights(n, &lv->cfg);
+    if (tree_max > EP_FILTER_MAX_LIGHTS) return EP_E_RANGE; /* the smoother could not follow the tree once it grew */
     room = tree_max < EP_FILTER_MAX_LIGHTS ? EP_FILTER_MAX_LIGHTS - tree_max : 0; /* the smoother's capacity beside the tree's most */
     live_sources(lv, m, room < EP_LIVE_MAX_SOURCE ? room : EP_LIVE_MAX_SOURCE);
     sources_apply(lv, m, -1);
@@ -3672,7 +3681,10 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
             else { tmp.lens.w = (uint16_t)(v[0] >> 16); tmp.lens.h = (uint16_t)(v[1] >> 16); }
         } else if (tok_is(key, "centre") || tok_is(key, "center")) {
             NEED(2);
-            tmp.lens.cx_q16 = (int32_t)v[0]; tmp.lens.cy_q16 = (int32_t)v[1];
+            /* a centre off the sensor by more than the largest sensor would overflow its squared distances */
+            if (v[0] < -((int64_t)2 * EP_MAX_WIDTH << 16) || v[0] > ((int64_t)2 * EP_MAX_WIDTH << 16) ||
+                v[1] < -((int64_t)2 * EP_MAX_WIDTH << 16) || v[1] > ((int64_t)2 * EP_MAX_WIDTH << 16)) err = "centre wants pixels within ±2 EP_MAX_WIDTH";
+            else { tmp.lens.cx_q16 = (int32_t)v[0]; tmp.lens.cy_q16 = (int32_t)v[1]; }
         } else if (tok_is(key, "focal")) {
             NEED(1);
             if (v[0] <= 0) err = "focal wants a positive length in pixels";

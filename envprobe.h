@@ -607,6 +607,10 @@ void ep_live_defaults(ep_live_cfg *c);
 /* The most lights an update for n gives (the light set's capacity), and the pool entries it needs. */
 uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c);
 uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c);
+/* The largest n the live method serves: its tree's most lights (n and the slack) within the
+ * smoother's EP_FILTER_MAX_LIGHTS (683 with the defaults); ep_live_update refuses more with
+ * EP_E_RANGE from the first frame, not only once the tree has grown into its slack. */
+uint32_t ep_live_max_n(const ep_live_cfg *c);
 /* pool, both heaps and nodes: cap entries each, at least ep_live_nodes(n). */
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg);

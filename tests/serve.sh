@@ -47,6 +47,10 @@ t "a change without the token, or with a wrong one, is 401, and nothing changes"
   '[ "$(c -o /dev/null -w "%{http_code}" -d n=32 $URL/config)" = 401 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer nope" "$URL/config?n=32")" = 401 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "an invalid value is 400 with the reason, and nothing changes (all or nothing)" \
   '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0'
+t "a configuration that cannot run is 400 (live at n 1024: its slack would pass the smoother's limit), and nothing changes" \
+  '[ "$(c -o $OUT/r400b -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=1024" $URL/config)" = 400 ] && grep -q "n for live is 1 to" $OUT/r400b && c $URL/config | cmp -s - $OUT/cfg0'
+t "the whole new configuration is checked, not each key against the old: after n=auto, method=live&n=64 is taken" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=auto" $URL/config)" = 200 ] && [ "$(c -o $OUT/cfgL -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=64" $URL/config)" = 200 ] && grep -q "^{\"method\":\"live\",\"n\":64," $OUT/cfgL && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=64&method=q2tree-centroid" $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "a valid change with the token is taken, and the next frames follow it" \
   '[ "$(c -o $OUT/cfg1 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=30&exposures=0.5%2C0.0625%2C0.0078125" $URL/config)" = 200 ] && grep -q "\"n\":30,.*\"exposures\":\[0.5,0.0625,0.0078125\]" $OUT/cfg1 && i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"count\":30,"; do sleep 0.2; i=$((i + 1)); done && c $URL/status.json | grep -q "\"exposures\":3"'
 t "404 for an unknown path, 405 for PUT, and HTTP/1.0 served" \

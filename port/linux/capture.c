@@ -25,6 +25,31 @@ static int parse_format(const char *s)
     return -1;
 }
 
+/* stb's PNG into memory, then write_file: stb's own file writer does not report a failed write. */
+static void png_sink(void *ctx, void *data, int size)
+{
+    ep_buf *b = ctx;
+    if (b->len == SIZE_MAX) return; /* failed already */
+    if (b->len + (size_t)size > b->cap) {
+        size_t cap = 2 * (b->len + (size_t)size);
+        uint8_t *nb = realloc(b->buf, cap);
+        if (!nb) { b->len = SIZE_MAX; return; }
+        b->buf = nb; b->cap = cap;
+    }
+    memcpy(b->buf + b->len, data, (size_t)size);
+    b->len += (size_t)size;
+}
+
+int write_png(const char *path, int w, int h, const uint8_t *rgb, int stride)
+{
+    ep_buf b = {NULL, 0, 0};
+    int r;
+    if (!stbi_write_png_to_func(png_sink, &b, w, h, 3, rgb, stride) || b.len == SIZE_MAX) { free(b.buf); return fail("%s: cannot encode the PNG (out of memory?)", path); }
+    r = write_file(path, b.buf, b.len);
+    free(b.buf);
+    return r;
+}
+
 /* Exposure times in seconds: "1,0.125,0.015625", or a file holding them. */
 static int parse_times(const char *s, double *t, unsigned *n)
 {
@@ -216,7 +241,10 @@ static int parse_source(const char *s, sim_source *src)
     memset(src, 0, sizeof *src);
     n = sscanf(s, "%lf,%lf,%lf,%lf,%lf,%lf,%15[a-z],%lf,%lf", &src->theta_deg, &src->phi_deg, &src->radius_deg,
                &src->rgb[0], &src->rgb[1], &src->rgb[2], kind, &src->rate_hz, &src->amp);
-    if (n < 6 || src->radius_deg <= 0) return 0;
+    if (n < 6 || !(src->radius_deg > 0 && src->radius_deg <= 90) || !(src->theta_deg >= -180 && src->theta_deg <= 180) ||
+        !(src->phi_deg >= -3600 && src->phi_deg <= 3600)) return 0; /* NaN fails every test */
+    for (n = 0; n < 3; n++) if (!(src->rgb[n] >= 0 && src->rgb[n] <= 1e12)) return 0;
+    if (!(src->rate_hz >= 0 && src->rate_hz <= 1e3) || !(src->amp >= -1e6 && src->amp <= 1e6)) return 0;
     if (!strcmp(kind, "static")) src->kind = SIM_STATIC;
     else if (!strcmp(kind, "move")) src->kind = SIM_MOVE;
     else if (!strcmp(kind, "switch")) src->kind = SIM_SWITCH;
@@ -271,7 +299,7 @@ int cmd_sim(int argc, char **argv)
         } else if (!strcmp(argv[i], "--seed") && i + 1 < argc) { long s; if (!parse_count(argv[++i], 0, 0x7FFFFFFF, &s)) return fail("--seed wants a whole number, not '%s'", argv[i]); cam.seed = (unsigned)s; }
         else if (!strcmp(argv[i], "--format") && i + 1 < argc) { if ((cam.format = parse_format(argv[++i])) < 0) return fail("--format is rgb888, yuyv, uyvy, rgb565 or rgb16, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "--bits") && i + 1 < argc) { long b; if (!parse_count(argv[++i], 8, 10, &b) || b == 9) return fail("--bits is 8 or 10, not '%s'", argv[i]); cam.bits = (int)b; }
-        else if (!strcmp(argv[i], "--time") && i + 1 < argc) { char *e; tsec = strtod(argv[++i], &e); if (*e || tsec < 0) return fail("--time wants seconds, not '%s'", argv[i]); }
+        else if (!strcmp(argv[i], "--time") && i + 1 < argc) { if (!parse_real(argv[++i], 0, 1e6, &tsec)) return fail("--time wants seconds from 0 to 1e6, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "--no-noise")) cam.full_well = 0;
         else if (!strcmp(argv[i], "--curve") && i + 1 < argc) {
             char tail;
@@ -279,7 +307,8 @@ int cmd_sim(int argc, char **argv)
                 return fail("--curve wants P,C for z = (1 + C) x^P / (x^P + C), P in (0, 4], C in (0, 100], not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--noise") && i + 1 < argc) {
             char tail;
-            if (sscanf(argv[++i], "%lf,%lf%c", &cam.full_well, &cam.read_noise, &tail) != 2 || !(cam.full_well >= 10) || cam.read_noise < 0)
+            if (sscanf(argv[++i], "%lf,%lf%c", &cam.full_well, &cam.read_noise, &tail) != 2 || !(cam.full_well >= 10 && cam.full_well <= 1e9) ||
+                !(cam.read_noise >= 0 && cam.read_noise <= 1e6))
                 return fail("--noise wants FULL_WELL,READ_NOISE in electrons (default 20000,4), not '%s'", argv[i]);
         }
         else if (!strcmp(argv[i], "--source") && i + 1 < argc) {
@@ -287,7 +316,7 @@ int cmd_sim(int argc, char **argv)
             if (!parse_source(argv[++i], &cam.src[cam.nsrc])) return fail("--source wants theta,phi,radius,r,g,b[,static|move|switch|swing|flicker,rate,amp], not '%s'", argv[i]);
             cam.nsrc++;
         } else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
-            if (sscanf(argv[++i], "%ldx%ld", &pw, &ph) != 2 || pw < 1 || ph < 1 || pw * ph > EP_MAX_PROBE_PX) return fail("--probe wants WxH of at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
+            if (!parse_size(argv[++i], EP_MAX_PROBE_PX, EP_MAX_PROBE_PX, &pw, &ph) || pw * ph > EP_MAX_PROBE_PX) return fail("--probe wants WxH of at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
         } else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else return fail("sim: unknown argument '%s' (see --help)", argv[i]);
     }
@@ -313,8 +342,8 @@ int cmd_sim(int argc, char **argv)
         int r;
         if (cam.format == EP_PIX_RGB888) {
             snprintf(path, sizeof path, "%s/frame%u.png", out, k);
-            r = !stbi_write_png(path, cam.w, cam.h, 3, frames[k], (int)sim_stride(&cam));
-            if (r) return fail("%s: cannot write (does the directory exist?)", path);
+            r = write_png(path, cam.w, cam.h, frames[k], (int)sim_stride(&cam));
+            if (r) return 1; /* write_png said why */
         } else {
             snprintf(path, sizeof path, "%s/frame%u.%s", out, k, fmt_names[cam.format]);
             if (write_file(path, frames[k], sim_stride(&cam) * cam.h)) return 1;
@@ -371,7 +400,7 @@ int cmd_fuse(int argc, char **argv)
         else if (!strcmp(argv[i], "--response") && i + 1 < argc) resp = argv[++i];
         else if (!strcmp(argv[i], "--times") && i + 1 < argc) { if (parse_times(argv[++i], times, &nt)) return 1; }
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
-            if (sscanf(argv[++i], "%ldx%ld", &pw, &ph) != 2 || pw < 1 || ph < 1 || pw * ph > EP_MAX_PROBE_PX) return fail("--probe wants WxH of at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
+            if (!parse_size(argv[++i], EP_MAX_PROBE_PX, EP_MAX_PROBE_PX, &pw, &ph) || pw * ph > EP_MAX_PROBE_PX) return fail("--probe wants WxH of at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
         } else if (!strcmp(argv[i], "--no-motion")) motion = 0;
         else if (!strcmp(argv[i], "--taps") && i + 1 < argc) {
             i++;
@@ -498,13 +527,15 @@ int cmd_calibrate(int argc, char **argv)
     size_t len = 0;
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--times") && i + 1 < argc) { if (parse_times(argv[++i], times, &nt)) return 1; }
-        else if (!strcmp(argv[i], "--lambda") && i + 1 < argc) { char *e; lambda = strtod(argv[++i], &e); if (*e || !(lambda > 0)) return fail("--lambda wants a positive number"); }
+        else if (!strcmp(argv[i], "--lambda") && i + 1 < argc) { if (!parse_real(argv[++i], 1e-6, 1e6, &lambda)) return fail("--lambda wants a number from 1e-6 to 1e6, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] == '-') return fail("calibrate-response: unknown option '%s'", argv[i]);
         else if (n == EP_MAX_FRAMES) return fail("at most %d frames", EP_MAX_FRAMES);
         else imgs[n++] = argv[i];
     }
     if (n < 2 || n != nt) return fail("calibrate-response needs two or more 8-bit PNG frames and as many --times (got %u and %u)", n, nt);
+    for (k = 1; k < n && times[k] == times[0]; k++) {}
+    if (k == n) return fail("calibrate-response needs frames of different --times: one exposure gives no curve");
     for (k = 0; k < n; k++) {
         int fw, fh, c;
         if (!(frames[k] = stbi_load(imgs[k], &fw, &fh, &c, 3))) return fail("%s: %s", imgs[k], stbi_failure_reason());
@@ -514,6 +545,7 @@ int cmd_calibrate(int argc, char **argv)
     np = calibrate_response(frames, w, h, times, n, lambda, g);
     for (k = 0; k < n; k++) stbi_image_free(frames[k]);
     if (!np) return fail("calibrate-response: too few usable samples (a flat or fully clipped scene?)");
+    for (z = 0; z < 256; z++) if (!isfinite(g[z])) return fail("calibrate-response: the solve did not converge (lambda %g too large for these frames?)", lambda);
     response_linear(g, lin);
     len += (size_t)snprintf(text + len, sizeof text - len, "# Debevec-Malik response from %u frames, %d samples, lambda %g\nbits 8\nresponse", n, np, lambda);
     for (z = 0; z < 256; z++) len += (size_t)snprintf(text + len, sizeof text - len, "%s%.7f", z % 8 ? " " : "\n", lin[z]);

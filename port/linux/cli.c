@@ -4,6 +4,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include "cli.h"
 
@@ -53,12 +55,46 @@ int parse_count(const char *s, long lo, long hi, long *out)
     return 1;
 }
 
+int parse_real(const char *s, double lo, double hi, double *out)
+{
+    char *end;
+    double v;
+    errno = 0;
+    v = strtod(s, &end);
+    if (end == s || *end || !(v >= lo && v <= hi)) return 0; /* NaN fails the comparison */
+    *out = v;
+    return 1;
+}
+
+int parse_size(const char *s, long wmax, long hmax, long *w, long *h)
+{
+    char buf[64];
+    const char *x = strchr(s, 'x');
+    size_t n = x ? (size_t)(x - s) : 0;
+    if (!x || n >= sizeof buf) return 0;
+    memcpy(buf, s, n);
+    buf[n] = 0;
+    return parse_count(buf, 1, wmax, w) && parse_count(x + 1, 1, hmax, h); /* each bounded before any product */
+}
 
 int write_file(const char *path, const void *data, size_t len)
 {
-    FILE *f = fopen(path, "wb");
-    if (!f || fwrite(data, 1, len, f) != len) { if (f) fclose(f); return fail("%s: %s", path, strerror(errno)); }
-    if (fclose(f)) return fail("%s: %s", path, strerror(errno));
+    struct stat st;
+    char tmp[4096];
+    int direct = lstat(path, &st) == 0 && !S_ISREG(st.st_mode), e; /* a device, pipe or link: written in place */
+    FILE *f;
+    if (!direct && snprintf(tmp, sizeof tmp, "%s.tmp%ld", path, (long)getpid()) >= (int)sizeof tmp) return fail("%s: the path is too long", path);
+    if (!(f = fopen(direct ? path : tmp, "wb"))) return fail("%s: %s", path, strerror(errno));
+    errno = 0;
+    if (fwrite(data, 1, len, f) != len || fflush(f) || ferror(f)) {
+        e = errno ? errno : EIO;
+        fclose(f);
+        if (!direct) remove(tmp);
+        return fail("%s: %s", path, strerror(e));
+    }
+    if (fclose(f)) { e = errno; if (!direct) remove(tmp); return fail("%s: %s", path, strerror(e)); }
+    /* the file it replaces stays whole until the new one is: a full disk loses nothing */
+    if (!direct && rename(tmp, path)) { e = errno; remove(tmp); return fail("%s: %s", path, strerror(e)); }
     return 0;
 }
 

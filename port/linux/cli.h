@@ -10,7 +10,8 @@
 int fail(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
 /* Reads a whole file; NULL with errno set on failure. */
 uint8_t *slurp(const char *path, size_t *len);
-/* Writes a whole file; prints why and returns 1 on failure. */
+/* Writes a whole file (a regular one through a temporary file and a rename, so a failure leaves
+ * the old one whole); prints why and returns 1 on failure. */
 int write_file(const char *path, const void *data, size_t len);
 /* Writes im as a Radiance file; prints why and returns 1 on failure. */
 int write_hdr(const char *path, const ep_image *im);
@@ -21,6 +22,13 @@ int load_hdr(const char *path, ep_image *im);
 float *load_map(const char *path, int scene_w, int *w, int *h);
 /* A whole number in [lo, hi]. */
 int parse_count(const char *s, long lo, long hi, long *out);
+/* A finite number in [lo, hi], the whole of s; 0 otherwise (NaN, inf, junk after it). */
+int parse_real(const char *s, double lo, double hi, double *out);
+/* "WxH", whole numbers from 1 to wmax and hmax, nothing after; 0 otherwise. */
+int parse_size(const char *s, long wmax, long hmax, long *w, long *h);
+/* An RGB PNG of w x h (stride bytes a row), written as write_file writes (port/linux/capture.c,
+ * beside the other use of stb). */
+int write_png(const char *path, int w, int h, const uint8_t *rgb, int stride);
 
 /* The preview (render.c). */
 int cmd_render(int argc, char **argv);

@@ -177,6 +177,7 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
         while (end < len && text[end] != '\n') end++;
         line++;
         if (end - pos >= sizeof buf) { snprintf(err, errlen, "line %ld: longer than %zu bytes", line, sizeof buf - 1); free(l); return -1; }
+        if (memchr(text + pos, 0, end - pos)) { snprintf(err, errlen, "line %ld: a NUL byte (not a text file?)", line); free(l); return -1; }
         memcpy(buf, text + pos, end - pos);
         buf[end - pos] = 0;
         if (end - pos && buf[end - pos - 1] == '\r') buf[end - pos - 1] = 0;
@@ -198,6 +199,12 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
             }
             p = q + 1;
         }
+        { /* a light is a unit direction and a power no channel of which is negative or absurd */
+            double norm = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+            if (fabs(norm - 1) > 1e-3) { snprintf(err, errlen, "line %ld: the direction x,y,z has length %g, not 1", line, norm); free(l); return -1; }
+            for (k = 3; k < 6; k++)
+                if (v[k] < 0 || v[k] > 1e30) { snprintf(err, errlen, "line %ld: power %g out of range [0, 1e30]", line, v[k]); free(l); return -1; }
+        }
         if (n == cap) {
             ev_light *nl = realloc(l, sizeof *l * (cap = cap ? cap * 2 : 256));
             if (!nl) { free(l); snprintf(err, errlen, "out of memory"); return -1; }
@@ -207,6 +214,7 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
         n++;
     }
     if (line == 0) { snprintf(err, errlen, "empty file: expected the header x,y,z,r,g,b"); return -1; }
+    if (n == 0) { snprintf(err, errlen, "no lights (the header x,y,z,r,g,b, then a line x,y,z,r,g,b a light)"); free(l); return -1; }
     *out = l;
     return (long)n;
 }

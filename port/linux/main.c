@@ -76,7 +76,7 @@ static const char usage[] =
     "                                live (the default: a Q2-Tree updated in place with hysteresis,\n"
     "                                energy centroids, smoothing that resets on large changes),\n"
     "                                pharr, hemigon (with its two low-pass filters), q2tree-centre\n"
-    "                                (the paper's), q2tree-centroid (or q2tree); -n up to 1024\n"
+    "                                (the paper's), q2tree-centroid (or q2tree); -n up to 1024 (live 683)\n"
     "  stability [--method M]... [--scenario S]... [--hdr FILE] [--no-camera] [--frames N] [-n N] [-o DIR]\n"
     "                                the temporal scenarios (flashlight, swing, onoff, local, flicker,\n"
     "                                noise), each method's error, flicker, lag, movement and tracking,\n"
@@ -151,7 +151,7 @@ static int parse_importance(const char *s, sample_opts *o)
 {
     double a, b;
     char tail;
-    if (sscanf(s, "%lf,%lf%c", &a, &b, &tail) != 2 || a < 0 || b < 0 || a > 4 || b > 4 || (a == 0 && b == 0)) return 0;
+    if (sscanf(s, "%lf,%lf%c", &a, &b, &tail) != 2 || !(a >= 0 && a <= 4) || !(b >= 0 && b <= 4) || (a == 0 && b == 0)) return 0; /* NaN fails */
     o->a_q16 = (int32_t)(a * 65536 + 0.5);
     o->b_q16 = (int32_t)(b * 65536 + 0.5);
     return 1;
@@ -195,7 +195,6 @@ static int cmd_tree(int argc, char **argv)
     ep_err e;
     uint64_t *work;
     ep_q2node *nodes;
-    FILE *f;
     for (i = 0; i < argc; i++) {
         if (!strcmp(argv[i], "--method") && i + 1 < argc) { if (strcmp(argv[++i], "q2tree")) return fail("tree: only --method q2tree has a tree, not '%s'", argv[i]); }
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) { if (!parse_count(argv[++i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants 1 to 65536, not '%s'", argv[i]); }
@@ -222,8 +221,7 @@ static int cmd_tree(int argc, char **argv)
     if (e == EP_OK) e = ep_q2_write(&t, ep_buf_write, &sink);
     free(work); free(nodes); free(im.px);
     if (e != EP_OK) { free(sink.buf); return fail("tree: %s", ep_strerror(e)); }
-    f = fopen(out, "wb");
-    if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
+    if (write_file(out, sink.buf, sink.len)) { free(sink.buf); return 1; }
     fprintf(stderr, "envprobe tree: %u leaves, %zu bytes, nside %ld\n", t.count, sink.len, ns);
     free(sink.buf);
     return 0;
@@ -392,7 +390,6 @@ static int cmd_scene(int argc, char **argv)
     long w = 512, h = 256, variant = 0;
     const char *out = NULL;
     ep_image im;
-    FILE *f;
     ep_buf sink;
     int i;
     ep_err e;
@@ -415,8 +412,7 @@ static int cmd_scene(int argc, char **argv)
     e = ep_hdr_write(&im, ep_buf_write, &sink);
     free(im.px);
     if (e != EP_OK) { free(sink.buf); return fail("writing: %s", ep_strerror(e)); }
-    f = fopen(out, "wb");
-    if (!f || fwrite(sink.buf, 1, sink.len, f) != sink.len || fclose(f)) { free(sink.buf); return fail("%s: %s", out, strerror(errno)); }
+    if (write_file(out, sink.buf, sink.len)) { free(sink.buf); return 1; }
     free(sink.buf);
     return 0;
 }
@@ -452,25 +448,23 @@ static int cmd_demo(int argc, char **argv)
 
 int main(int argc, char **argv)
 {
+    static const struct { const char *name; int (*run)(int, char **); } cmds[] = {
+        {"info", cmd_info}, {"lights", cmd_lights}, {"eval", cmd_eval}, {"scene", cmd_scene}, {"tree", cmd_tree},
+        {"demo", cmd_demo}, {"track", cmd_track}, {"serve", cmd_serve}, {"merge", cmd_merge}, {"multicam", cmd_multicam},
+        {"render", cmd_render}, {"stability", cmd_stability}, {"sim", cmd_sim}, {"fuse", cmd_fuse}, {"calibrate-response", cmd_calibrate}};
     const char *cmd = argc > 1 ? argv[1] : "";
     int i;
+    size_t k;
     for (i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--help") || (!strcmp(argv[i], "-h") && i == 1)) { fputs(usage, stdout); return 0; }
-    if (!strcmp(cmd, "info")) return cmd_info(argc - 2, argv + 2);
-    if (!strcmp(cmd, "lights")) return cmd_lights(argc - 2, argv + 2);
-    if (!strcmp(cmd, "eval")) return cmd_eval(argc - 2, argv + 2);
-    if (!strcmp(cmd, "scene")) return cmd_scene(argc - 2, argv + 2);
-    if (!strcmp(cmd, "tree")) return cmd_tree(argc - 2, argv + 2);
-    if (!strcmp(cmd, "demo")) return cmd_demo(argc - 2, argv + 2);
-    if (!strcmp(cmd, "track")) return cmd_track(argc - 2, argv + 2);
-    if (!strcmp(cmd, "serve")) return cmd_serve(argc - 2, argv + 2);
-    if (!strcmp(cmd, "merge")) return cmd_merge(argc - 2, argv + 2);
-    if (!strcmp(cmd, "multicam")) return cmd_multicam(argc - 2, argv + 2);
-    if (!strcmp(cmd, "render")) return cmd_render(argc - 2, argv + 2);
-    if (!strcmp(cmd, "stability")) return cmd_stability(argc - 2, argv + 2);
-    if (!strcmp(cmd, "sim")) return cmd_sim(argc - 2, argv + 2);
-    if (!strcmp(cmd, "fuse")) return cmd_fuse(argc - 2, argv + 2);
-    if (!strcmp(cmd, "calibrate-response")) return cmd_calibrate(argc - 2, argv + 2);
+    for (k = 0; k < sizeof cmds / sizeof cmds[0]; k++)
+        if (!strcmp(cmd, cmds[k].name)) {
+            int r = cmds[k].run(argc - 2, argv + 2);
+            errno = 0;
+            /* what went to stdout must have arrived: a full disk or a closed pipe is a failure */
+            if ((fflush(stdout) || ferror(stdout)) && !r) r = fail("stdout: %s", strerror(errno ? errno : EIO));
+            return r;
+        }
     fputs(usage, stderr);
     if (argc > 1) fprintf(stderr, "\nenvprobe: unknown command '%s'\n", cmd);
     return 2;

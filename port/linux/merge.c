@@ -799,7 +799,7 @@ static int parse_list(const char *s, double *v, unsigned max, unsigned *n)
         char *end;
         if (*n == max) return 0;
         v[(*n)++] = strtod(s, &end);
-        if (end == s || (*end && *end != ',' && *end != ';')) return 0;
+        if (end == s || (*end && *end != ',' && *end != ';') || !isfinite(v[*n - 1])) return 0;
         s = *end ? end + 1 : end;
     }
     return *n > 0;

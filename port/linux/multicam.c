@@ -139,13 +139,19 @@ int cmd_multicam(int argc, char **argv)
             while (*p && nd < 16) {
                 char *end;
                 dist[nd] = strtod(p, &end);
-                if (end == p || dist[nd] < 0.75 || (*end && *end != ',')) return fail("--distances wants metres from 0.75 up, comma-separated (the corners are 0.71 m from the centre), not '%s'", v);
+                if (end == p || !(dist[nd] >= 0.75 && dist[nd] <= 1e6) || (*end && *end != ',')) /* NaN fails both tests */
+                    return fail("--distances wants metres from 0.75 to 1e6, comma-separated (the corners are 0.71 m from the centre), not '%s'", v);
                 nd++;
                 p = *end ? end + 1 : end;
             }
             i++;
         } else if (!strcmp(a, "--write") && v) { dir = v; i++; }
-        else if (!strcmp(a, "--distance") && v) { write_d = strtod(v, NULL); if (write_d < 0.75) return fail("--distance is at least 0.75 m"); i++; }
+        else if (!strcmp(a, "--distance") && v) {
+            char *end;
+            write_d = strtod(v, &end);
+            if (end == v || *end || !(write_d >= 0.75 && write_d <= 1e6)) return fail("--distance wants metres from 0.75 to 1e6, not '%s'", v);
+            i++;
+        }
         else return fail("multicam: unknown option '%s'\nusage: envprobe multicam [--hdr FILE] [-n N] [--distances D1,D2,...] [--write DIR [--distance D]]", a);
     }
     if (!(map = load_map(hdr, (int)width, &w, &h))) return 1;
@@ -197,7 +203,7 @@ int cmd_multicam(int argc, char **argv)
             for (q = 0; q < (size_t)w * h * 3; q++) avg[q] += m[q] / 4;
             to_image(m, w, h, &cam[j]);
             free(m);
-            mc_tree(&cam[j], 4 * (uint32_t)n, &trees[j], NULL);
+            if (mc_tree(&cam[j], 4 * (uint32_t)n, &trees[j], NULL)) return fail("multicam: camera %u's tree failed", j);
             tp[j] = &trees[j];
             mc_pharr(&cam[j], (uint32_t)n, &pharr[j]);
             sp[j] = &pharr[j];
@@ -210,16 +216,16 @@ int cmd_multicam(int argc, char **argv)
         ls.cap = ep_q2_count((uint32_t)n) + 2 + MG_MAX_POINTS;
         ls.light = malloc(sizeof *ls.light * ls.cap);
         /* the centre's own tree: what a camera at the target would give */
-        mc_tree(&centre, (uint32_t)n, &own, NULL);
+        if (mc_tree(&centre, (uint32_t)n, &own, NULL)) return fail("multicam: the centre's tree failed");
         ep_q2c_lights(&own, EP_PLACE_CENTROID, &ls);
         e[0] = mc_eval(&centre, &ls, &oc[0]);
         mg_merge_q2(tp, wq, 4, (uint32_t)n, EP_PLACE_CENTROID, &ls, NULL, &info);
         e[1] = mc_eval(&centre, &ls, &oc[1]);
-        mc_tree(&avg_im, (uint32_t)n, &single, NULL);
+        if (mc_tree(&avg_im, (uint32_t)n, &single, NULL)) return fail("multicam: the averaged camera's tree failed");
         ep_q2c_lights(&single, EP_PLACE_CENTROID, &ls);
         e[2] = mc_eval(&centre, &ls, &oc[2]);
         free(single.leaf);
-        mc_tree(&cam[0], (uint32_t)n, &single, NULL);
+        if (mc_tree(&cam[0], (uint32_t)n, &single, NULL)) return fail("multicam: camera 0's single tree failed");
         ep_q2c_lights(&single, EP_PLACE_CENTROID, &ls);
         e[3] = mc_eval(&centre, &ls, &oc[3]);
         free(single.leaf);

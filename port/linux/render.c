@@ -14,7 +14,6 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <stb/stb_image_write.h>
 
 #define R_PI 3.14159265358979323846
 #define ALBEDO 0.7
@@ -297,9 +296,9 @@ int cmd_render(int argc, char **argv)
             memcpy(png + (size_t)y * (hdr ? 2 * w : w) * 3, left + (size_t)y * w * 3, (size_t)w * 3);
             if (hdr) memcpy(png + ((size_t)y * 2 * w + w) * 3, right + (size_t)y * w * 3, (size_t)w * 3);
         }
-        ok = stbi_write_png(out, hdr ? 2 * w : w, h, 3, png, (hdr ? 2 * w : w) * 3);
+        ok = !write_png(out, hdr ? 2 * w : w, h, png, (hdr ? 2 * w : w) * 3); /* it says why */
         free(left); free(right);
-        if (!ok) { free(a); free(b); free(png); free(hit); free(l); free(im.px); return fail("%s: cannot write", out); }
+        if (!ok) { free(a); free(b); free(png); free(hit); free(l); free(im.px); return 1; }
     }
     if (hdr) printf("render: %ld lights against the reference (%d samples a pixel): relative RMS error %.2f%% (left: lights, right: reference)\n", n, samples, 100 * err);
     else printf("render: %ld lights\n", n);

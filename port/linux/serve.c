@@ -128,8 +128,19 @@ static const char *cfg_set(srv_cfg *c, const char *name, const char *val, char *
         if (!num(val, 0.1, 60, &v)) return snprintf(why, cap, "fps is 0.1 to 60, not '%s'", val), why;
         c->fps = v;
     } else return snprintf(why, cap, "unknown setting '%s' (method, n, tolerance, exposures, keep, decay, history, fps)", name), why;
+    return NULL;
+}
+
+/* What no one setting shows, checked on the whole new configuration (so the keys' order does not
+ * matter): NULL, or why it cannot run. A configuration taken must run every frame. */
+static const char *cfg_check(const srv_cfg *c, char *why, size_t cap)
+{
+    trk_opts o;
+    cfg_trk(c, &o);
     if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID)
         return snprintf(why, cap, "n auto is for the q2tree methods"), why;
+    if (c->method == TRK_LIVE && c->n > ep_live_max_n(&o.live))
+        return snprintf(why, cap, "n for live is 1 to %u (its tree's slack must fit the smoother's %d lights)", ep_live_max_n(&o.live), EP_FILTER_MAX_LIGHTS), why;
     return NULL;
 }
 
@@ -152,6 +163,7 @@ static const char *cfg_form(srv_cfg *c, const uint8_t *q, size_t len, char *why,
         if (cfg_set(&t, name, val, why, cap)) return why;
         if (i < len) i++;
     }
+    if (cfg_check(&t, why, cap)) return why;
     *c = t;
     return NULL;
 }
@@ -644,7 +656,10 @@ int cmd_serve(int argc, char **argv)
         } else return fail("serve: unknown option '%s'\nusage: envprobe %s", argv[i], serve_usage);
         if (bad) return fail("%s", bad);
     }
-    if (s.cfg.n == 0 && s.cfg.method != TRK_Q2CENTRE && s.cfg.method != TRK_Q2CENTROID) return fail("-n auto is for the q2tree methods (--method q2tree)");
+    {
+        char why[320];
+        if (cfg_check(&s.cfg, why, sizeof why)) return fail("%s", why);
+    }
     if (!http_parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
     /* the camera */
     s.pcfg.pw = (uint16_t)s.pw; s.pcfg.ph = (uint16_t)s.ph;

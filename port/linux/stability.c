@@ -391,7 +391,7 @@ static int method_option(int argc, char **argv, int *i, trk_opts *o)
     if (k == sizeof names / sizeof names[0]) return 0;
     if (*i + 1 >= argc) return fail("%s needs a value", names[k]), -1;
     v = strtod(argv[++*i], &end);
-    if (end == argv[*i] || *end) return fail("%s wants a number, not '%s'", names[k], argv[*i]), -1;
+    if (end == argv[*i] || *end || !isfinite(v)) return fail("%s wants a number, not '%s'", names[k], argv[*i]), -1;
     switch (k) {
     case 0: if (v < 1 || v > EP_FILTER_MAX_HISTORY || v != floor(v)) return fail("--history is 1 to %d frames", EP_FILTER_MAX_HISTORY), -1;
             o->filter.history = (uint8_t)v; break;

@@ -46,6 +46,8 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     if (method < 0 || method >= TRK_COUNT) return fail("unknown method");
     t->method = method; t->n = n; t->o = *o;
     if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID) return fail("%s: -n auto is for the q2tree methods", trk_name[method]);
+    if (method == TRK_LIVE && n > ep_live_max_n(&o->live))
+        return fail("live: -n is 1 to %u (its tree's slack must fit the smoother's %d lights)", ep_live_max_n(&o->live), EP_FILTER_MAX_LIGHTS);
     if (!n && !(t->autow = malloc(sizeof *t->autow))) return fail("out of memory");
     t->ls.cap = n ? ep_live_lights(n < 12 ? 12 : n, &o->live) + 2 : o->auto_max + 3; /* the most any method gives: a Q2-Tree 12 at least and two past n, live a slack more */
     t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);

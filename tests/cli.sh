@@ -1,0 +1,66 @@
+#!/bin/sh
+# The command line refuses bad input clearly and loses nothing: each row runs one command under
+# the sanitizer build and wants its exit status, a word of its message (on stderr), no sanitizer
+# report, and the output file it names left as it was (a sentinel written before).
+# usage: tests/cli.sh ENVPROBE_SAN OUTDIR
+set -u
+bin=$1 d=$2
+rm -rf "$d"; mkdir -p "$d"
+pass=0 fail=0
+export ASAN_OPTIONS=detect_leaks=0:exitcode=99 UBSAN_OPTIONS=halt_on_error=1:exitcode=98
+# the inputs the rows use
+"$bin" scene -w 64 -h 32 -o "$d/map.hdr" 2>/dev/null
+"$bin" scene -w 1 -h 1 -o "$d/one.hdr" 2>/dev/null
+"$bin" lights -n 8 "$d/map.hdr" > "$d/lights.csv" 2>/dev/null
+printf '# envprobe lights\n' > "$d/comment.csv"
+head -n 1 "$d/lights.csv" > "$d/header.csv"
+printf '1 -0.125 0.015625\n' > "$d/times-neg.txt"
+printf 'model equidistant\nsize 64 48\ncentre 1e9 -1e9\nfocal 20\nfov 185\n' > "$d/far-centre.txt"
+# (a full disk is a file size limit, its signal ignored: the write fails with EFBIG)
+# row: name | exit status | a word of the message | output file or - | the command (bin and d are set)
+rows=$(cat <<'ROWS'
+render: a light file with no lights (a comment only) | 1 | no lights | out.png | "$bin" render --lights "$d/comment.csv" -o "$d/out.png"
+render: a light file with its header only | 1 | no lights | out.png | "$bin" render --lights "$d/header.csv" -o "$d/out.png"
+fuse: a times file with a negative time | 1 | positive seconds | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times "$d/times-neg.txt" "$d/map.hdr" -o "$d/out.hdr"
+fuse: a calibration whose centre is 1e9 px off the sensor | 1 | centre | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+multicam: --distances nan | 1 | distances | - | "$bin" multicam --distances nan
+multicam: --distances 1,inf | 1 | distances | - | "$bin" multicam --distances 1,inf
+lights: hemigon on a 1x1 map runs without undefined behaviour | 0 | | - | "$bin" lights --method hemigon -n 4 "$d/one.hdr"
+lights: --importance nan,1 | 1 | importance | - | "$bin" lights --method q2tree --importance nan,1 "$d/map.hdr"
+track: --keep nan | 1 | keep | - | "$bin" track --keep nan "$d/map.hdr"
+track: live at -n 1024, past what its smoother follows | 1 | 1 to 683 | - | "$bin" track --method live -n 1024 "$d/map.hdr"
+sim: --time nan | 1 | time | - | "$bin" sim --time nan -o "$d/sim"
+sim: --noise nan,4 | 1 | noise | - | "$bin" sim --noise nan,4 -o "$d/sim"
+sim: --source nan,0,1,1,1,1 | 1 | source | - | "$bin" sim --source nan,0,1,1,1,1 -o "$d/sim"
+sim: --probe 10x5junk | 1 | probe | - | "$bin" sim --probe 10x5junk -o "$d/sim"
+sim: --probe 288230376151712104x64 | 1 | probe | - | "$bin" sim --probe 288230376151712104x64 -o "$d/sim"
+merge: --positions nan,0,0 | 1 | positions | - | "$bin" merge --positions 'nan,0,0' "$d/map.hdr"
+render: -o /dev/full fails | 1 | /dev/full | - | "$bin" render --lights "$d/lights.csv" --size 32x24 --samples 16 -o /dev/full
+lights: to a full stdout fails | 1 | stdout | - | "$bin" lights -n 8 "$d/map.hdr" > /dev/full
+info: to a full stdout fails | 1 | stdout | - | "$bin" info "$d/map.hdr" > /dev/full
+scene: a write the disk refuses keeps the file it would replace | 1 | out.hdr | out.hdr | (ulimit -f 1; trap '' XFSZ; exec "$bin" scene -w 64 -h 32 -o "$d/out.hdr")
+tree: a write the disk refuses keeps the file it would replace | 1 | out.bin | out.bin | (ulimit -f 1; trap '' XFSZ; exec "$bin" tree --method q2tree -n 255 "$d/map.hdr" -o "$d/out.bin")
+eval: a light with an unnormalised direction | 1 | direction | - | printf 'x,y,z,r,g,b\n0,0,2,1,1,1\n' > "$d/l.csv"; "$bin" eval "$d/map.hdr" "$d/l.csv"
+eval: a light of negative power | 1 | power | - | printf 'x,y,z,r,g,b\n0,0,1,-1,1,1\n' > "$d/l.csv"; "$bin" eval "$d/map.hdr" "$d/l.csv"
+eval: a light of power 1e308 | 1 | power | - | printf 'x,y,z,r,g,b\n0,0,1,1e308,1,1\n' > "$d/l.csv"; "$bin" eval "$d/map.hdr" "$d/l.csv"
+eval: a NUL byte in a line | 1 | NUL | - | printf 'x,y,z,r,g,b\n0,0,1,1\0002,1,1\n' > "$d/l.csv"; "$bin" eval "$d/map.hdr" "$d/l.csv"
+eval: a comment-only light file | 1 | no lights | - | "$bin" eval "$d/map.hdr" "$d/comment.csv"
+calibrate-response: --lambda 1e308 | 1 | lambda | - | "$bin" calibrate-response --lambda 1e308 --times 1,0.5 "$d/a.png" "$d/b.png"
+calibrate-response: equal --times | 1 | different | - | "$bin" sim --times 0.01,0.001 -o "$d/cr" 2>/dev/null; "$bin" calibrate-response --times 1,1 "$d/cr/frame0.png" "$d/cr/frame1.png"
+ROWS
+)
+printf "%s\n" "$rows" | while IFS='|' read -r name want word out cmd; do
+  name=$(echo "$name" | sed 's/ *$//'); want=$(echo "$want" | tr -d ' '); word=$(echo "$word" | sed 's/^ *//; s/ *$//'); out=$(echo "$out" | tr -d ' ')
+  [ "$out" != - ] && printf 'sentinel\n' > "$d/$out"
+  eval "$cmd" > "$d/stdout" 2> "$d/stderr"; got=$?
+  why=""
+  [ "$got" = "$want" ] || why="exit $got, not $want;"
+  [ -z "$word" ] || grep -qi -- "$word" "$d/stderr" || why="$why no '$word' in the message;"
+  ! grep -qE "runtime error|AddressSanitizer|LeakSanitizer" "$d/stderr" || why="$why a sanitizer report;"
+  [ "$out" = - ] || [ "$(cat "$d/$out" 2>/dev/null)" = sentinel ] || why="$why $out changed;"
+  if [ -z "$why" ]; then echo "ok   $name"; echo ok >> "$d/results"
+  else echo "FAIL $name: $why"; sed 's/^/     /' "$d/stderr" | head -n 4; echo fail >> "$d/results"; fi
+done
+pass=$(grep -c '^ok' "$d/results"); fail=$(grep -c '^fail' "$d/results")
+echo "cli: $pass passed, $fail failed"
+[ "$fail" = 0 ]

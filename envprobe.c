@@ -5074,7 +5074,7 @@ static int http_length(const uint8_t *v, size_t n, size_t *out)
 }
 
 /* Connection: a comma-separated list; close and keep-alive are the options that matter. */
-static void http_connection(ep_http_req *r, const uint8_t *v, size_t n)
+static void http_connection(ep_http_req *r, const uint8_t *v, size_t n, int *closing)
 {
     size_t i = 0;
     while (i < n) {
@@ -5084,7 +5084,7 @@ static void http_connection(ep_http_req *r, const uint8_t *v, size_t n)
         while (i < n && v[i] != ',') i++;
         b = i;
         while (b > a && (v[b - 1] == ' ' || v[b - 1] == '\t')) b--;
-        if (http_same(v + a, b - a, "close")) r->keep_alive = 0;
+        if (http_same(v + a, b - a, "close")) *closing = 1;
         else if (http_same(v + a, b - a, "keep-alive")) r->keep_alive = 1;
     }
 }
@@ -5093,7 +5093,7 @@ static void http_connection(ep_http_req *r, const uint8_t *v, size_t n)
 static ep_err http_fields(ep_http_req *r, const uint8_t *buf, size_t len, size_t *pos_io, size_t *cl, int *have_host)
 {
     size_t pos = *pos_io, n;
-    int have_cl = 0, have_te = 0;
+    int have_cl = 0, have_te = 0, closing = 0;
     ep_err e;
     for (;;) {
         const uint8_t *p = buf + pos, *v;
@@ -5121,12 +5121,16 @@ static ep_err http_fields(ep_http_req *r, const uint8_t *buf, size_t len, size_t
             if (!http_length(v, vn, cl)) return http_bad(r, 400, "a Content-Length that is not digits");
             have_cl = 1;
         } else if (http_same(p, i, "transfer-encoding")) have_te = 1;
-        else if (http_same(p, i, "connection")) http_connection(r, v, vn);
-        else if (http_same(p, i, "host")) *have_host = 1;
+        else if (http_same(p, i, "connection")) http_connection(r, v, vn, &closing);
+        else if (http_same(p, i, "host")) {
+            if (*have_host) return http_bad(r, 400, "a second Host field (RFC 9112)");
+            *have_host = 1;
+        }
         if (have_cl && have_te) return http_bad(r, 400, "Content-Length together with Transfer-Encoding");
         pos += n + 2;
     }
     if (have_te) return http_bad(r, 400, "Transfer-Encoding is not accepted: send Content-Length");
+    if (closing) r->keep_alive = 0; /* close wins, wherever it stands among the options */
     *pos_io = pos;
     return EP_OK;
 }

@@ -56,6 +56,9 @@ t "a valid change with the token is taken, and the next frames follow it" \
 t "404 for an unknown path, 405 for PUT, and HTTP/1.0 served" \
   '[ "$(c -o /dev/null -w "%{http_code}" $URL/nothing)" = 404 ] && [ "$(c -o /dev/null -w "%{http_code}" -X PUT $URL/lights.json)" = 405 ] && [ "$(c -o /dev/null -w "%{http_code}" --http1.0 $URL/lights.csv)" = 200 ]'
 
+t "the Authorization scheme is case-insensitive: bearer and BEARER are taken" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: bearer s3cret" -d "fps=2" $URL/config)" = 200 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: BEARER s3cret" -d "fps=3" $URL/config)" = 200 ] && c $URL/config | grep -q "\"fps\":3}"'
+
 # the probe and the lights of one frame: fetch both until their frame ids agree
 i=0; same=0
 c -H "Authorization: Bearer s3cret" -d "n=64&fps=1" $URL/config > /dev/null
@@ -79,6 +82,17 @@ i=0; while [ $i -lt 50 ] && kill -0 $PID 2>/dev/null; do sleep 0.1; i=$((i + 1))
 wait $PID 2>/dev/null; st=$?
 t "SIGTERM stops the server cleanly (exit 0, 'stopping' in its log)" '[ $st = 0 ] && grep -q stopping $OUT/server.log'
 kill -9 $PID 2>/dev/null
+
+# out of descriptors: a server allowed few, its clients using them all
+(ulimit -n 48; exec $BIN serve --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-}) > "$OUT/server-fd.log" 2>&1 &
+PID=$!
+i=0; URL=""
+while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server-fd.log" | head -n 1); i=$((i + 1)); done
+i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.json" 2>/dev/null)" != 200 ]; do sleep 0.2; i=$((i + 1)); done
+"$CLIENTS" "${URL##*:}" emfile 60 > $OUT/clients-fd.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients-fd.log
+t "out of descriptors (ulimit -n 48, 60 idle clients): one more gets 503 at once, the log says why, and it serves after" \
+  '[ $s = 0 ] && grep -q "out of file descriptors" $OUT/server-fd.log'
+kill -TERM $PID; wait $PID 2>/dev/null
 
 # the server on the emulated V4L2 device: MJPEG frames, exposures that show two frames late,
 # EAGAIN now and then, and a device that vanishes after 45 frames and comes back

@@ -110,10 +110,33 @@ static int closed_within(int fd, double timeout_s, char *seen, size_t cap)
     return 0;
 }
 
+/* Against a server started with few descriptors (ulimit -n): n idle clients use them up. */
+static int out_of_descriptors(int n)
+{
+    static char buf[4096];
+    TEST("out of descriptors (ulimit -n), one more client is answered 503 and closed, not left waiting; then all are served again") {
+        static int fd[512];
+        int k, more, answered;
+        for (k = 0; k < n && k < 512; k++) fd[k] = dial();
+        nap_ms(500);
+        more = dial();
+        CHECK(more >= 0);
+        answered = more >= 0 && closed_within(more, 10, buf, sizeof buf);
+        CHECK(answered);
+        CHECK(strncmp(buf, "HTTP/1.1 503", 12) == 0);
+        if (more >= 0) close(more);
+        for (k = 0; k < n && k < 512; k++) if (fd[k] >= 0) close(fd[k]);
+        nap_ms(300);
+        CHECK(frame_now() >= 0);
+    }
+    return check_summary("serve-descriptors");
+}
+
 int main(int argc, char **argv)
 {
     static char buf[1 << 20];
-    if (argc != 2) { fprintf(stderr, "usage: serve_clients PORT\n"); return 2; }
+    if (argc == 4 && !strcmp(argv[2], "emfile")) { port = atoi(argv[1]); return out_of_descriptors(atoi(argv[3])); }
+    if (argc != 2) { fprintf(stderr, "usage: serve_clients PORT [emfile N]\n"); return 2; }
     port = atoi(argv[1]);
     TEST("64 clients connected at once, each served three keep-alive requests") {
         int fd[64], k, round, ok = 0;

@@ -1698,6 +1698,19 @@ static void test_http(void)
         CHECK_EQ(ep_http_parse(&r, (const uint8_t *)two + r.total_len, strlen(two) - r.total_len), EP_OK);
         CHECK(r.path_len == 2 && r.path[1] == 'b');
     }
+    TEST("HTTP: close wins among the Connection options wherever it stands; a second Host is 400 (RFC 9112)") {
+        static const char *const closing[2] = {"GET / HTTP/1.1\r\nHost: x\r\nConnection: close, keep-alive\r\n\r\n",
+                                               "GET / HTTP/1.1\r\nHost: x\r\nConnection: keep-alive\r\nConnection: close\r\n\r\n"};
+        const char *hosts = "GET / HTTP/1.1\r\nHost: a\r\nHost: b\r\n\r\n";
+        ep_http_req r;
+        unsigned k;
+        for (k = 0; k < 2; k++) {
+            CHECK_EQ(ep_http_parse(&r, (const uint8_t *)closing[k], strlen(closing[k])), EP_OK);
+            CHECK_EQ(r.keep_alive, 0);
+        }
+        CHECK(ep_http_parse(&r, (const uint8_t *)hosts, strlen(hosts)) != EP_OK);
+        CHECK_EQ(r.status, 400);
+    }
     TEST("HTTP: malformed requests get their status as soon as the faulty byte arrives, and keep it") {
         static const struct { const char *req; uint16_t status; } bad[] = {
             {"GET / HTTP/1.1\rHost: x\r\n\r\n", 400},              /* bare CR */

@@ -129,7 +129,11 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
 {
     static conn cs[SRV_MAX_CLIENTS];
     struct pollfd pfd[SRV_MAX_CLIENTS + 1];
-    int i, r = 0;
+    int i, r = 0, starved = 0;
+    /* a descriptor held back: when accept() finds none left, it is let go to take the
+       connection, answer 503 and close it, since a connection left in the backlog would wake
+       poll at once, forever (a busy loop), and its client would wait for nothing */
+    int reserve = open("/dev/null", O_RDONLY);
     for (i = 0; i < SRV_MAX_CLIENTS; i++) cs[i].fd = -1;
     while (!*stop) {
         int np = 0, k, nclients = 0;
@@ -160,18 +164,26 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
         if (poll(pfd, (nfds_t)np, 100) < 0) { if (errno == EINTR) continue; r = fail("poll: %s", strerror(errno)); break; }
         if (pfd[0].revents & POLLIN) {
             for (;;) { /* accept all that wait */
-                int fd = accept(lfd, NULL, NULL);
+                int fd = accept(lfd, NULL, NULL), full = 0;
+                if (fd < 0 && (errno == EMFILE || errno == ENFILE) && reserve >= 0) {
+                    close(reserve);
+                    fd = accept(lfd, NULL, NULL);
+                    reserve = fd < 0 ? open("/dev/null", O_RDONLY) : -1; /* else once fd is closed below */
+                    full = 1;
+                    if (!starved++) fprintf(stderr, "envprobe serve: out of file descriptors: new connections get 503 (raise ulimit -n)\n");
+                } else if (fd >= 0) starved = 0;
                 if (fd < 0) break;
                 fcntl(fd, F_SETFL, O_NONBLOCK);
                 for (i = 0; i < SRV_MAX_CLIENTS && cs[i].fd >= 0; i++) {}
-                if (i == SRV_MAX_CLIENTS) { /* full: say so, and close */
+                if (full || i == SRV_MAX_CLIENTS) { /* full: say so, and close */
                     uint8_t busy[512];
                     ep_buf b = {busy, sizeof busy, 0};
-                    if (ep_http_error(503, "too many connections", 0, ep_buf_write, &b) == EP_OK) {
+                    if (ep_http_error(503, full ? "out of file descriptors" : "too many connections", 0, ep_buf_write, &b) == EP_OK) {
                         ssize_t w = send(fd, busy, b.len, MSG_DONTWAIT);
                         (void)w;
                     }
                     close(fd);
+                    if (full) reserve = open("/dev/null", O_RDONLY); /* the descriptor just freed */
                     continue;
                 }
                 memset(&cs[i], 0, sizeof cs[i]);
@@ -206,6 +218,7 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
         }
     }
     for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd >= 0) conn_close(&cs[i]);
+    if (reserve >= 0) close(reserve);
     return r;
 }
 

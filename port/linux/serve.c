@@ -468,7 +468,8 @@ static int token_ok(const ep_http_req *r, const char *token)
     size_t len, i, tl = strlen(token);
     const uint8_t *v = ep_http_field_value(r, "authorization", &len);
     unsigned diff = 0;
-    if (!v || len != 7 + tl || memcmp(v, "Bearer ", 7)) return 0;
+    if (!v || len != 7 + tl || v[6] != ' ') return 0;
+    for (i = 0; i < 6; i++) if ((v[i] | 0x20) != (uint8_t)"bearer"[i]) return 0; /* the scheme is case-insensitive (RFC 9110) */
     for (i = 0; i < tl; i++) diff |= (unsigned)(v[7 + i] ^ (uint8_t)token[i]); /* the same time for any mismatch */
     return diff == 0;
 }

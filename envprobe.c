@@ -3588,11 +3588,18 @@ static int parse_fixed(const char *s, size_t n, unsigned frac, int64_t *out)
     if (!n || !parse_decimal((const uint8_t *)s, n, &b)) return 0;
     sh = b.e + (int)frac;
     if (!b.m) v = 0;
-    else if (sh >= 0) v = sh > 31 ? (uint64_t)INT32_MAX : ((uint64_t)b.m << sh);
+    else if (sh >= 0) v = sh > 31 ? (uint64_t)INT32_MAX + 1 : ((uint64_t)b.m << sh);
     else v = shr_round(b.m, (unsigned)-sh);
-    if (v > INT32_MAX) v = INT32_MAX;
+    if (v > INT32_MAX) return 0; /* past the fixed-point range: refused, not clamped */
     *out = neg ? -(int64_t)v : (int64_t)v;
     return 1;
+}
+
+/* Whether a token that is no fixed-point number at least looks like one (then it is out of range). */
+static int looks_numeric(const char *s, size_t n)
+{
+    if (n && (s[0] == '-' || s[0] == '+')) { s++; n--; }
+    return n && ((s[0] >= '0' && s[0] <= '9') || (s[0] == '.' && n > 1 && s[1] >= '0' && s[1] <= '9'));
 }
 
 /* Degrees (Q16) to a binary angle, rounded: 2^32 / (360 · 2^16) = 2^16 / 360. */
@@ -3661,9 +3668,16 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
         in_resp = 0;
         while (next_tok(buf, &at, end, &t[nt < 6 ? nt : 5])) if (++nt > 5) { err = "too many values"; break; }
         if (err) break;
+        if (!tok_is(key, "model") && !tok_is(key, "size") && !tok_is(key, "centre") && !tok_is(key, "center") && !tok_is(key, "focal") &&
+            !tok_is(key, "fov") && !tok_is(key, "rotation") && !tok_is(key, "scale") && !tok_is(key, "kb") && !tok_is(key, "ocam") &&
+            !tok_is(key, "vignetting") && !tok_is(key, "bits")) { err = "unknown key"; break; } /* before its values: they may be anything */
         if (!tok_is(key, "model"))
             for (k = 0; k < nt; k++)
-                if (!parse_fixed(t[k].s, t[k].n, tok_is(key, "kb") || tok_is(key, "vignetting") ? 24 : 16, &v[k])) { err = "not a number"; break; }
+                if (!parse_fixed(t[k].s, t[k].n, tok_is(key, "kb") || tok_is(key, "vignetting") ? 24 : 16, &v[k])) {
+                    err = !looks_numeric(t[k].s, t[k].n) ? "not a number"
+                        : tok_is(key, "kb") || tok_is(key, "vignetting") ? "a number out of range (|v| below 128)" : "a number out of range (|v| below 32768)";
+                    break;
+                }
         if (err) break;
 #define NEED(n) if (nt != (n)) { err = "wrong number of values"; break; }
         if (tok_is(key, "model")) {
@@ -3723,6 +3737,7 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
 #undef NEED
     }
     if (!err && (in_resp || bits_seen) && resp_n < (1u << tmp.bits)) err = "fewer response values than 2^bits";
+    if (!err && resp_n && !tmp.response[(1u << tmp.bits) - 1]) err = "the response is 0 at every code: no code would carry light";
     if (err) {
         if (line_out) *line_out = line;
         if (why) *why = err;

@@ -15,14 +15,21 @@ export ASAN_OPTIONS=detect_leaks=0:exitcode=99 UBSAN_OPTIONS=halt_on_error=1:exi
 printf '# envprobe lights\n' > "$d/comment.csv"
 head -n 1 "$d/lights.csv" > "$d/header.csv"
 printf '1 -0.125 0.015625\n' > "$d/times-neg.txt"
-printf 'model equidistant\nsize 64 48\ncentre 1e9 -1e9\nfocal 20\nfov 185\n' > "$d/far-centre.txt"
+printf 'model equidistant\nsize 64 48\ncentre 9000 -9000\nfocal 20\nfov 185\n' > "$d/far-centre.txt"
+printf 'model equidistant\nsize 64 48\ncentre 32 24\nfocal 20\nfov 185\n' > "$d/lens.txt"
+printf 'model equidistant\nsize 64 48\nfocal 1e308\n' > "$d/huge-focal.txt"
+printf 'model equidistant\nsize 64 48\nfrobnicate yes\n' > "$d/unknown-key.txt"
+{ printf 'bits 8\nresponse'; i=0; while [ $i -lt 256 ]; do printf ' 0'; i=$((i + 1)); done; printf '\n'; } > "$d/zero-response.txt"
 # (a full disk is a file size limit, its signal ignored: the write fails with EFBIG)
 # row: name | exit status | a word of the message | output file or - | the command (bin and d are set)
 rows=$(cat <<'ROWS'
 render: a light file with no lights (a comment only) | 1 | no lights | out.png | "$bin" render --lights "$d/comment.csv" -o "$d/out.png"
 render: a light file with its header only | 1 | no lights | out.png | "$bin" render --lights "$d/header.csv" -o "$d/out.png"
-fuse: a times file with a negative time | 1 | positive seconds | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times "$d/times-neg.txt" "$d/map.hdr" -o "$d/out.hdr"
-fuse: a calibration whose centre is 1e9 px off the sensor | 1 | centre | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+fuse: a times file with a negative time | 1 | positive seconds | out.hdr | "$bin" fuse --lens "$d/lens.txt" --times "$d/times-neg.txt" "$d/map.hdr" -o "$d/out.hdr"
+fuse: a calibration whose centre is 9000 px off the sensor (its squares would overflow) | 1 | centre wants pixels within | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+fuse: a calibration with focal 1e308 says out of range, not 'not a number' | 1 | out of range | out.hdr | "$bin" fuse --lens "$d/huge-focal.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+fuse: a calibration with an unknown key says so | 1 | unknown key | out.hdr | "$bin" fuse --lens "$d/unknown-key.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+fuse: an all-zero response is refused with why | 1 | response is 0 | out.hdr | "$bin" fuse --lens "$d/lens.txt" --response "$d/zero-response.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
 multicam: --distances nan | 1 | distances | - | "$bin" multicam --distances nan
 multicam: --distances 1,inf | 1 | distances | - | "$bin" multicam --distances 1,inf
 lights: hemigon on a 1x1 map runs without undefined behaviour | 0 | | - | "$bin" lights --method hemigon -n 4 "$d/one.hdr"
@@ -35,6 +42,9 @@ sim: --source nan,0,1,1,1,1 | 1 | source | - | "$bin" sim --source nan,0,1,1,1,1
 sim: --probe 10x5junk | 1 | probe | - | "$bin" sim --probe 10x5junk -o "$d/sim"
 sim: --probe 288230376151712104x64 | 1 | probe | - | "$bin" sim --probe 288230376151712104x64 -o "$d/sim"
 merge: --positions nan,0,0 | 1 | positions | - | "$bin" merge --positions 'nan,0,0' "$d/map.hdr"
+info: /dev/zero, read without end, is refused past 64 MiB | 1 | too large | - | "$bin" info /dev/zero
+info: a directory | 1 | directory | - | "$bin" info "$d"
+info: a FIFO with no writer neither hangs nor passes | 1 | fifo | - | rm -f "$d/fifo"; mkfifo "$d/fifo"; timeout 20 "$bin" info "$d/fifo"
 render: -o /dev/full fails | 1 | /dev/full | - | "$bin" render --lights "$d/lights.csv" --size 32x24 --samples 16 -o /dev/full
 lights: to a full stdout fails | 1 | stdout | - | "$bin" lights -n 8 "$d/map.hdr" > /dev/full
 info: to a full stdout fails | 1 | stdout | - | "$bin" info "$d/map.hdr" > /dev/full

@@ -110,6 +110,21 @@ t "a device that sends truncated trees: refused each time, the last good tree ke
   '[ $fst = 0 ] && [ $(grep -c "live 2 " $OUT/flaky.err) -ge 25 ] && [ "$(grep -o "\"count\":[0-9]*" $OUT/flaky.jsonl | sort -u)" = "\"count\":63" ] &&
    [ "${FAILS:-0}" -ge 5 ] && [ "${FETCHES:-0}" -gt "${FAILS:-0}" ] && ! grep -q "^envprobe: \|ERROR\|runtime error" $OUT/flaky.err'
 
+# ---- the PDF merge with a device that serves another count (Pharr, 32): left out with the reason, the others merged
+$SAN serve --listen 127.0.0.1:0 --method pharr -n 32 --fps 2 > $OUT/odd.log 2>&1 &
+FPID=$!
+wait_for 30 'grep -q "http://" $OUT/odd.log'
+FURL=$(grep -o 'http://127.0.0.1:[0-9]*' $OUT/odd.log | head -n 1)
+$SAN merge --watch --method pdf -n 64 --interval-ms 150 --stale-ms 1000 --timeout-ms 400 --serve 127.0.0.1:0 --truth $OUT/corner1.hdr \
+  $OUT/corner0.hdr $OUT/corner2.hdr $FURL > $OUT/odd.jsonl 2> $OUT/odd.err &
+ZPID=$!
+wait_for 20 'grep -q "serving http" $OUT/odd.err'
+ZURL=$(grep "serving http" $OUT/odd.err | grep -o 'http://127.0.0.1:[0-9]*' | head -n 1)
+wait_for 60 '[ $(grep -c "live 2 " $OUT/odd.err) -ge 10 ] && curl -s -m 5 $ZURL/status.json > $OUT/odd.status && grep -q "left out" $OUT/odd.status'
+kill -TERM $ZPID $FPID 2>/dev/null; wait $ZPID 2>/dev/null; wait $FPID 2>/dev/null
+t "pdf: a device serving another count is left out, with the reason in the log and /status.json; the others are merged (10 merges of two)" \
+  '[ $(grep -c "live 2 " $OUT/odd.err) -ge 10 ] && grep -q "left out: [0-9]* lights" $OUT/odd.err && grep -o "{\"source\":\"$FURL\"[^}]*}" $OUT/odd.status | grep -q "\"live\":false,.*left out" && grep -q "\"live\":2," $OUT/odd.status'
+
 # ---- the fault test: four devices, a watching client, one device killed and restarted
 start_dev() { # start_dev J [PORT]: device J on PORT (0: any), its URL in dev$J.url
   $BIN serve --camera sim:$OUT/corner$1.hdr --method q2tree -n 256 --fps 3 --listen 127.0.0.1:${2:-0} > $OUT/dev$1.log 2>&1 &

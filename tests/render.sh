@@ -16,6 +16,11 @@ t "the error falls from 16 to 256 lights" '[ -n "$e16" ] && [ -n "$e256" ] && aw
 t "256 lights come within 3% of the reference (1.1% seen: its noise and soft shadows included)" 'awk -v b="$e256" "BEGIN {exit !(b < 3)}"'
 t "the PNG is 192x72: the lights' image and the reference's side by side" \
   '[ "$(od -An -tx1 -j12 -N12 "$out/r256.png" | tr -d " \n")" = "49484452000000c000000048" ]'
+"$bin" scene -w 256 -h 128 --variant 1 -o "$out/scene1.hdr" 2>/dev/null
+ea=$("$bin" render --lights "$out/l16.csv" --hdr "$out/scene1.hdr" --size 96x72 --samples 1024 --reference-cache "$out/ref.bin" -o "$out/ra.png" 2>/dev/null | sed -n 's/.*error \([0-9.]*\)%.*/\1/p')
+eb=$("$bin" render --lights "$out/l16.csv" --hdr "$out/scene1.hdr" --size 96x72 --samples 1024 -o "$out/rb.png" 2>/dev/null | sed -n 's/.*error \([0-9.]*\)%.*/\1/p')
+echo "  another map of the same size: $ea% through the cache, $eb% without it"
+t "the reference cache is keyed by the map's content: another map of the same size gets its own reference" '[ -n "$ea" ] && [ "$ea" = "$eb" ]'
 t "a light file that is not CSV is refused with the line and reason" \
   'echo "nonsense" > "$out/bad.csv"; ! "$bin" render --lights "$out/bad.csv" -o "$out/x.png" 2> "$out/bad.err" && grep -q "line 1" "$out/bad.err"'
 echo "render: $pass passed, $fail failed"

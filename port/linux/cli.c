@@ -4,6 +4,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -20,15 +21,24 @@ int fail(const char *fmt, ...)
     return 1;
 }
 
-/* Reads a whole file; NULL with errno set on failure. */
+/* Reads a whole file; NULL with errno set on failure: a directory is EISDIR, more than
+ * SLURP_MAX bytes (a device such as /dev/zero) EFBIG. A FIFO is opened without waiting for a
+ * writer, then read as usual (one without a writer reads as empty). */
+#define SLURP_MAX ((size_t)64 << 20) /* above the largest input: a 4096x2048 RGB16 frame, 50 MB */
 uint8_t *slurp(const char *path, size_t *len)
 {
-    FILE *f = fopen(path, "rb");
+    struct stat st;
+    int fd = open(path, O_RDONLY | O_NONBLOCK), flags;
+    FILE *f;
     uint8_t *buf = NULL;
     size_t cap = 0, n = 0;
-    if (!f) return NULL;
+    if (fd < 0) return NULL;
+    if (fstat(fd, &st)) { int e = errno; close(fd); errno = e; return NULL; }
+    if (S_ISDIR(st.st_mode)) { close(fd); errno = EISDIR; return NULL; }
+    if ((flags = fcntl(fd, F_GETFL)) < 0 || fcntl(fd, F_SETFL, flags & ~O_NONBLOCK) || !(f = fdopen(fd, "rb"))) { int e = errno; close(fd); errno = e; return NULL; }
     for (;;) {
         size_t got;
+        if (n > SLURP_MAX) { free(buf); fclose(f); errno = EFBIG; return NULL; }
         if (n == cap) {
             uint8_t *nb = realloc(buf, cap = cap ? cap * 2 : 1 << 16);
             if (!nb) { free(buf); fclose(f); errno = ENOMEM; return NULL; }

@@ -535,6 +535,8 @@ typedef struct {
     double last_ok_ms, advanced_ms;
     unsigned fetches, failures;
     char state[240];
+    int odd;              /* the PDF merge left it out: its light set is not like the others' */
+    char odd_why[200];
     pthread_t thread;
 } mg_src;
 
@@ -742,8 +744,8 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
             char spec[300], state[1500];
             pthread_mutex_lock(&s->lock);
             n += (size_t)snprintf(text + n, sizeof text - n, "%s{\"source\":\"%s\",\"live\":%s,\"frame\":%u,\"weight\":%g,\"age_ms\":%.0f,\"fetches\":%u,\"failures\":%u,\"state\":\"%s\"}",
-                                  j ? "," : "", json_str(s->spec, spec, sizeof spec), src_live(s, m->stale_ms, t) ? "true" : "false", s->frame, m->w[j],
-                                  s->have ? t - s->advanced_ms : -1.0, s->fetches, s->failures, json_str(s->state, state, sizeof state));
+                                  j ? "," : "", json_str(s->spec, spec, sizeof spec), src_live(s, m->stale_ms, t) && !s->odd ? "true" : "false", s->frame, m->w[j],
+                                  s->have ? t - s->advanced_ms : -1.0, s->fetches, s->failures, json_str(s->odd ? s->odd_why : s->state, state, sizeof state));
             pthread_mutex_unlock(&s->lock);
         }
         pthread_mutex_unlock(&m->lock);
@@ -947,7 +949,7 @@ int cmd_merge(int argc, char **argv)
         static const ep_lightset *sp[EP_MAX_CAMERAS];
         double wl[EP_MAX_CAMERAS], pl[EP_MAX_CAMERAS][3], t0 = now_ms(), t = now_ms();
         mg_point pts[MG_MAX_POINTS];
-        unsigned live = 0, np = 0;
+        unsigned live = 0, np = 0, at_src[EP_MAX_CAMERAS];
         ep_q2compact merged;
         ep_q2merge_info info;
         int bad = 0;
@@ -969,10 +971,42 @@ int cmd_merge(int argc, char **argv)
                 }
                 wl[live] = w[j];
                 if (npos) memcpy(pl[live], pos[j], sizeof pl[live]);
-                live++;
+                at_src[live++] = j;
             }
             pthread_mutex_unlock(&s->lock);
         }
+        if (o.method == MG_PDF && live) { /* the sets must agree in count and method: keep those like most, drop the rest and say why */
+            unsigned a, b, best = 0, most = 0, kept = 0, count, method;
+            for (a = 0; a < live; a++) {
+                unsigned like = 0;
+                for (b = 0; b < live; b++) like += sets[b].count == sets[a].count && sets[b].method == sets[a].method;
+                if (like > most) { most = like; best = a; }
+            }
+            count = sets[best].count; method = sets[best].method; /* in locals: the slots move below */
+            for (a = 0; a < live; a++) {
+                mg_src *s = &src[at_src[a]];
+                int odd = sets[a].count != count || sets[a].method != method;
+                pthread_mutex_lock(&s->lock);
+                if (odd && !s->odd) fprintf(stderr, "envprobe merge: %s left out: %u lights of method %u where the others serve %u of method %u\n",
+                                            s->spec, sets[a].count, sets[a].method, count, method);
+                s->odd = odd;
+                if (odd) snprintf(s->odd_why, sizeof s->odd_why, "left out: %u lights of method %u where the others serve %u of method %u (every device must serve the same method and count)",
+                                  sets[a].count, sets[a].method, count, method);
+                pthread_mutex_unlock(&s->lock);
+                if (odd) continue;
+                if (kept != a) { /* swapped, not copied: each slot keeps a buffer of its own */
+                    ep_lightset tmp = sets[kept];
+                    sets[kept] = sets[a]; sets[a] = tmp;
+                    wl[kept] = wl[a]; memcpy(pl[kept], pl[a], sizeof pl[kept]); at_src[kept] = at_src[a];
+                }
+                sp[kept] = &sets[kept];
+                kept++;
+            }
+            live = kept;
+        }
+        pthread_mutex_lock(&sv.lock);
+        sv.live = live; /* what the status says, merged or not */
+        pthread_mutex_unlock(&sv.lock);
         if (live) {
             ep_lightset ls = sv.ls;
             if (near && live >= 2) np = mg_near(trees, (const double (*)[3])pl, live, &ncfg, pts);

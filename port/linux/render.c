@@ -257,11 +257,14 @@ int cmd_render(int argc, char **argv)
     if (!a || (hdr && !b) || !png || !hit) { free(a); free(b); free(png); free(hit); free(l); free(im.px); return fail("out of memory"); }
     fprintf(stderr, "envprobe render: %ld lights%s, %dx%d\n", n, hdr ? ", and the Monte Carlo reference from the map" : "", w, h);
     render(w, h, l, (size_t)n, hdr ? &im : NULL, NULL, samples, a, hit);
-    if (hdr) { /* the reference, or the one cached for this map, size and sample count */
-        size_t len = 0, want = sizeof *b * (size_t)w * h * 3 + 3 * sizeof(int);
+    if (hdr) { /* the reference, or the one cached for this map (by its content), size and sample count */
+        uint64_t key3[4];
+        size_t len = 0, want = sizeof *b * (size_t)w * h * 3 + sizeof key3, k;
         uint8_t *c = cache ? slurp(cache, &len) : NULL;
-        int key3[3];
-        key3[0] = w; key3[1] = h; key3[2] = samples;
+        key3[0] = (uint64_t)w << 32 | (uint32_t)h; key3[1] = (uint64_t)samples;
+        key3[2] = 14695981039346656037ull; key3[3] = (uint64_t)im.w << 32 | im.h; /* FNV-1a over the map's values */
+        for (k = 0; k < (size_t)im.w * im.h * 3; k++) key3[2] = (key3[2] ^ im.px[k]) * 1099511628211ull;
+        key3[2] = (key3[2] ^ (uint64_t)(int64_t)im.scale_log2) * 1099511628211ull;
         if (c && len == want && !memcmp(c, key3, sizeof key3)) memcpy(b, c + sizeof key3, want - sizeof key3);
         else {
             map_cdf cdf;

@@ -44,7 +44,16 @@ t "the capture tables are built once: frames after the first rebuild none (table
 t "GET /config: the configuration in force" \
   '[ "$(c -o $OUT/cfg0 -w "%{http_code}" $URL/config)" = 200 ] && grep -q "^{\"method\":\"q2tree-centroid\",\"n\":64," $OUT/cfg0'
 t "a change without the token, or with a wrong one, is 401, and nothing changes" \
-  '[ "$(c -o /dev/null -w "%{http_code}" -d n=32 $URL/config)" = 401 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer nope" "$URL/config?n=32")" = 401 ] && c $URL/config | cmp -s - $OUT/cfg0'
+  '[ "$(c -o /dev/null -w "%{http_code}" -d n=32 $URL/config)" = 401 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer nope" -d n=32 $URL/config)" = 401 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "web pages: a GET with a query changes nothing (405, a link or an image could send it), with the token or without" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" "$URL/config?n=32")" = 405 ] && [ "$(c -o /dev/null -w "%{http_code}" "$URL/config?fps=0.1")" = 405 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "web pages: a change from another site (Origin not this device) is 403, this device's own page may change it" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -H "Origin: http://evil.example" -d n=32 $URL/config)" = 403 ] && c $URL/config | cmp -s - $OUT/cfg0 &&
+   [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -H "Origin: $URL" -d n=64 $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "web pages: a Host that does not name this device (DNS rebinding) is 403, for the camera's view too" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Host: evil.example:$PORT" $URL/probe.hdr)" = 403 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Host: localhost:$PORT" $URL/status.json)" = 200 ]'
+t "a listen beyond loopback without --token is refused, naming --token and --insecure" \
+  '! $BIN serve --listen 0.0.0.0:0 2> $OUT/open.err && grep -q -- "--token" $OUT/open.err && grep -q -- "--insecure" $OUT/open.err'
 t "an invalid value is 400 with the reason, and nothing changes (all or nothing)" \
   '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0'
 t "a configuration that cannot run is 400 (live at n 1024: its slack would pass the smoother's limit), and nothing changes" \

@@ -17,6 +17,13 @@
 
 static int port;
 
+/* A GET of path with a Host that names the server (one that does not is refused, 403), into req. */
+static size_t get_req(char *req, size_t cap, const char *path)
+{
+    int n = snprintf(req, cap, "GET %s HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n", path, port);
+    return n > 0 && (size_t)n < cap ? (size_t)n : 0;
+}
+
 static double now_s(void)
 {
     struct timespec ts;
@@ -82,10 +89,11 @@ static int read_response(int fd, char *buf, size_t cap, double timeout_s, size_t
 static long frame_now(void)
 {
     static char buf[8192];
+    char req[128];
     int fd = dial(), st;
     const char *p;
     if (fd < 0) return -1;
-    send_all(fd, "GET /status.json HTTP/1.1\r\nHost: t\r\n\r\n", 38);
+    send_all(fd, req, get_req(req, sizeof req, "/status.json"));
     st = read_response(fd, buf, sizeof buf, 10, NULL);
     close(fd);
     p = strstr(buf, "\"frame\":");
@@ -140,11 +148,13 @@ int main(int argc, char **argv)
     port = atoi(argv[1]);
     TEST("64 clients connected at once, each served three keep-alive requests") {
         int fd[64], k, round, ok = 0;
+        char req[128];
+        size_t rl = get_req(req, sizeof req, "/lights.json");
         for (k = 0; k < 64; k++) fd[k] = dial();
         for (round = 0; round < 3; round++)
             for (k = 0; k < 64; k++) {
                 if (fd[k] < 0) continue;
-                send_all(fd[k], "GET /lights.json HTTP/1.1\r\nHost: t\r\n\r\n", 38);
+                send_all(fd[k], req, rl);
                 if (read_response(fd[k], buf, sizeof buf, 20, NULL) == 200 && strstr(buf, "\"lights\":[")) ok++;
             }
         for (k = 0; k < 64; k++) if (fd[k] >= 0) close(fd[k]);
@@ -173,7 +183,9 @@ int main(int argc, char **argv)
         int fd = dial(), k;
         long f0, f1 = -1;
         double end;
-        for (k = 0; k < 50 && fd >= 0; k++) send_all(fd, "GET /probe.hdr HTTP/1.1\r\nHost: t\r\n\r\n", 36);
+        char req[128];
+        size_t rl = get_req(req, sizeof req, "/probe.hdr");
+        for (k = 0; k < 50 && fd >= 0; k++) send_all(fd, req, rl);
         f0 = frame_now();
         end = now_s() + 20;
         while (now_s() < end && (f1 = frame_now()) < f0 + 3) nap_ms(200);

@@ -239,6 +239,8 @@ typedef struct {
     char state[320];
     int quit;                   /* under cfg_lock: the main thread's word to the loop to stop */
     pthread_t thread;
+    unsigned port;              /* the port it listens on, and whether on loopback alone */
+    int loopback;
 } srv;
 
 static int srv_quit(srv *s)
@@ -496,11 +498,44 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
              s->pw, s->ph, builds);
 }
 
+/* Whether a field value is exactly prefix followed by a host this device answers to on a
+ * loopback listen: 127.0.0.1, localhost or [::1], with its port. */
+static int local_host(const uint8_t *v, size_t len, const char *prefix, unsigned port)
+{
+    static const char *const names[3] = {"127.0.0.1", "localhost", "[::1]"};
+    char want[80];
+    unsigned k;
+    for (k = 0; k < 3; k++) {
+        int n = snprintf(want, sizeof want, "%s%s:%u", prefix, names[k], port);
+        if (n > 0 && (size_t)n == len && !memcmp(v, want, len)) return 1;
+    }
+    return 0;
+}
+
+/* Whether a request may go on, where a web page could have sent it: on a loopback listen its Host
+ * must name this device (a page that rebinds its own name to 127.0.0.1 sends its own), and a
+ * change must come from this device's page (a cross-site form sends its site as Origin). */
+static const char *web_guard(const srv *s, const ep_http_req *r, int change)
+{
+    size_t len;
+    const uint8_t *v = ep_http_field_value(r, "host", &len);
+    if (s->loopback && v && !local_host(v, len, "", s->port)) return "Host does not name this device (127.0.0.1, localhost or [::1] with its port): a rebound name?";
+    if (change && (v = ep_http_field_value(r, "origin", &len)) != NULL) {
+        const uint8_t *h;
+        size_t hl;
+        int same = (h = ep_http_field_value(r, "host", &hl)) != NULL && len == 7 + hl && !memcmp(v, "http://", 7) && !memcmp(v + 7, h, hl);
+        if (!same) return "a change from another site's page (its Origin is not this device)";
+    }
+    return NULL;
+}
+
 /* One complete request: its response appended to c->out. */
 static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token, unsigned clients)
 {
     int keep = r->keep_alive, head = r->method == EP_HTTP_HEAD;
     char text[4096];
+    const char *refused = web_guard(s, r, r->method == EP_HTTP_POST);
+    if (refused) { ep_http_error(403, refused, keep, http_conn_write, c); return; }
     if (r->path_len == 1 && r->path[0] == '/') {
         if (r->method == EP_HTTP_POST) { ep_http_error(405, "the page is read with GET", keep, http_conn_write, c); return; }
         http_send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head);
@@ -515,9 +550,13 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
         return;
     }
     if (r->path_len == 7 && !memcmp(r->path, "/config", 7)) {
-        const uint8_t *form = r->method == EP_HTTP_POST ? r->body : r->query;
-        size_t flen = r->method == EP_HTTP_POST ? r->body_len : r->query_len;
+        const uint8_t *form = r->body;
+        size_t flen = r->method == EP_HTTP_POST ? r->body_len : 0;
         srv_cfg cfg;
+        if (r->method != EP_HTTP_POST && r->query_len) { /* a link or an image could send it */
+            ep_http_error(405, "a change is a POST (form-encoded); GET only reads the configuration", keep, http_conn_write, c);
+            return;
+        }
         if (flen) { /* a change */
             char why[320];
             if (token && !token_ok(r, token)) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, http_conn_write, c); return; }
@@ -616,7 +655,7 @@ static int sim_scene(srv *sv, const char *file, const char *scen, char *what, si
 }
 
 static const char serve_usage[] =
-    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
+    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--insecure] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
 
 int cmd_serve(int argc, char **argv)
 {
@@ -624,7 +663,7 @@ int cmd_serve(int argc, char **argv)
     srv_http hs;
     const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL, *calib = NULL;
     struct sockaddr_in addr;
-    int i, lfd, r = 0;
+    int i, lfd, r = 0, insecure = 0;
     char what[600];
     memset(&s, 0, sizeof s);
     cfg_defaults(&s.cfg);
@@ -638,6 +677,7 @@ int cmd_serve(int argc, char **argv)
         else if (!strcmp(argv[i], "--listen") && i + 1 < argc) listen_at = argv[++i];
         else if (!strcmp(argv[i], "--calib") && i + 1 < argc) calib = argv[++i];
         else if (!strcmp(argv[i], "--token") && i + 1 < argc) { token = argv[++i]; if (!*token) return fail("--token is empty"); }
+        else if (!strcmp(argv[i], "--insecure")) insecure = 1;
         else if (!strcmp(argv[i], "--method") && i + 1 < argc) bad = cfg_set(&s.cfg, "method", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "--fps") && i + 1 < argc) bad = cfg_set(&s.cfg, "fps", argv[++i], why, sizeof why);
@@ -662,6 +702,8 @@ int cmd_serve(int argc, char **argv)
         if (cfg_check(&s.cfg, why, sizeof why)) return fail("%s", why);
     }
     if (!http_parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
+    if ((ntohl(addr.sin_addr.s_addr) >> 24) != 127 && !token && !insecure) /* other machines could change it, and read the camera's view */
+        return fail("--listen %s is reachable from other machines: give --token T (changes then need it), or --insecure to serve without one", listen_at);
     /* the camera */
     s.pcfg.pw = (uint16_t)s.pw; s.pcfg.ph = (uint16_t)s.ph;
     if (!strncmp(camera, "burst:", 6)) {
@@ -749,6 +791,8 @@ int cmd_serve(int argc, char **argv)
     {
         char why[300];
         if ((lfd = http_listen(listen_at, &addr, why, sizeof why)) < 0) { free(s.map); return fail("%s", why); }
+        s.port = ntohs(addr.sin_port);
+        s.loopback = (ntohl(addr.sin_addr.s_addr) >> 24) == 127;
     }
     http_signals(on_signal);
     srv_stop = 0;

@@ -40,7 +40,7 @@ t "/q2tree.bin: the compact tree (EPQ2)" \
 t "/status.json: frame, fps, stage times, camera state, dropped frames, uptime" \
   '[ "$(c -o $OUT/status.json -w "%{http_code}" $URL/status.json)" = 200 ] && grep -q "\"fps\":[0-9.]*,\"stage_ms\":{\"capture\":[0-9.]*,\"fuse\":[0-9.]*,\"sample\":[0-9.]*,\"frame\":[0-9.]*}" $OUT/status.json && grep -q "\"state\":\"running\"" $OUT/status.json && grep -q "\"dropped\":[0-9]*,\"uptime_s\":" $OUT/status.json'
 t "the capture tables are built once: frames after the first rebuild none (tables_built stays 1 over 5 more frames)" \
-  'f0=$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p") && i=0 && while [ $i -lt 300 ] && [ "$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p")" -lt $((f0 + 5)) ]; do sleep 0.1; i=$((i + 1)); done && c $URL/status.json | grep -q "\"tables_built\":1}"'
+  'f0=$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p") && i=0 && while [ $i -lt 300 ] && [ "$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p")" -lt $((f0 + 5)) ]; do sleep 0.1; i=$((i + 1)); done && c $URL/status.json | grep -q "\"tables_built\":1,"'
 t "GET /config: the configuration in force" \
   '[ "$(c -o $OUT/cfg0 -w "%{http_code}" $URL/config)" = 200 ] && grep -q "^{\"method\":\"q2tree-centroid\",\"n\":64," $OUT/cfg0'
 t "a change without the token, or with a wrong one, is 401, and nothing changes" \

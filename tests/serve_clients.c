@@ -85,6 +85,34 @@ static int read_response(int fd, char *buf, size_t cap, double timeout_s, size_t
     return atoi(buf + 9);
 }
 
+/* Reads want pipelined responses from fd, head by head (each with its Content-Length body);
+ * returns how many, and how many of them were 200 OK in *ok. */
+static int read_pipelined(int fd, int want, double timeout_s, int *ok)
+{
+    static char b[1 << 21];
+    size_t len = 0, pos = 0;
+    int got = 0;
+    double end = now_s() + timeout_s;
+    *ok = 0;
+    while (got < want && now_s() < end) {
+        struct pollfd p = {fd, POLLIN, 0};
+        ssize_t n;
+        b[len] = 0;
+        if (len > pos) {
+            const char *h = strstr(b + pos, "\r\n\r\n"), *cl = strstr(b + pos, "Content-Length: ");
+            if (h && cl && cl < h) {
+                size_t need = (size_t)(h + 4 - (b + pos)) + strtoul(cl + 16, NULL, 10);
+                if (len - pos >= need) { *ok += !strncmp(b + pos, "HTTP/1.1 200", 12); got++; pos += need; continue; }
+            }
+        }
+        memmove(b, b + pos, len - pos); len -= pos; pos = 0;
+        if (poll(&p, 1, 100) <= 0 || !(p.revents & POLLIN)) continue;
+        if ((n = recv(fd, b + len, sizeof b - 1 - len, 0)) <= 0) break;
+        len += (size_t)n;
+    }
+    return got;
+}
+
 /* The frame id /status.json reports. */
 static long frame_now(void)
 {
@@ -192,6 +220,30 @@ int main(int argc, char **argv)
         CHECK(f0 >= 0);
         CHECK(f1 >= f0 + 3);
         if (fd >= 0) close(fd);
+    }
+    TEST("200 pipelined GET /probe.hdr read only afterwards: all 200 answered 200 OK, none refused (backpressure, not a growing buffer)") {
+        int fd = dial(), k, ok = 0;
+        char req[128];
+        size_t rl = get_req(req, sizeof req, "/probe.hdr"), all = 0;
+        static char many[200 * 128];
+        for (k = 0; k < 200; k++) { memcpy(many + all, req, rl); all += rl; }
+        CHECK(fd >= 0 && send_all(fd, many, all) == 0);
+        nap_ms(500); /* the server has them all: it answers as the client reads */
+        k = fd >= 0 ? read_pipelined(fd, 200, 60, &ok) : 0;
+        printf("  %d answers, %d of them 200 OK\n", k, ok);
+        CHECK_EQ(ok, 200);
+        if (fd >= 0) close(fd);
+        { /* what it made the server hold: the queue's bound and one answer, not every answer */
+            static char st[8192];
+            int sfd = dial();
+            long q = -1;
+            const char *p;
+            if (sfd >= 0 && send_all(sfd, req, get_req(req, sizeof req, "/status.json")) == 0 && read_response(sfd, st, sizeof st, 20, NULL) == 200 &&
+                (p = strstr(st, "\"queued_max\":"))) q = atol(p + 13);
+            if (sfd >= 0) close(sfd);
+            printf("  the most any connection had queued: %ld bytes\n", q);
+            CHECK(q > 0 && q <= 512 * 1024);
+        }
     }
     TEST("a malformed request gets its status and reason, and the connection closes") {
         int fd = dial();

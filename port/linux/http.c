@@ -17,7 +17,8 @@
 #define SRV_HEAD_MS 5000           /* a request must arrive whole within this of its first byte (slowloris) */
 #define SRV_IDLE_MS 30000          /* a kept-alive connection with nothing to do is closed after this */
 #define SRV_SEND_MS 30000          /* a client that takes nothing of its response for this long is dropped */
-#define SRV_OUT_MAX (16u << 20)    /* bytes a connection may have queued */
+#define SRV_OUT_MAX (16u << 20)    /* bytes a connection may have queued: the largest single response */
+#define SRV_OUT_SOFT (256u << 10)  /* past this queued, its pipelined requests wait until the client reads */
 #define SRV_IN (EP_MAX_HEADER_BYTES + EP_MAX_BODY)
 
 double now_ms(void)
@@ -53,10 +54,16 @@ struct http_conn {
 };
 typedef struct http_conn conn;
 
+static size_t queued_max; /* the HTTP thread's alone */
+
+size_t http_queued_max(void) { return queued_max; }
+
 ep_err http_conn_write(void *ctx, const uint8_t *data, size_t len)
 {
     conn *c = ctx;
-    return buf_append(&c->out, &c->out_len, &c->out_cap, SRV_OUT_MAX, data, len);
+    ep_err e = buf_append(&c->out, &c->out_len, &c->out_cap, SRV_OUT_MAX, data, len);
+    if (c->out_len - c->out_off > queued_max) queued_max = c->out_len - c->out_off;
+    return e;
 }
 
 size_t http_conn_mark(const http_conn *c) { return c->out_len; }
@@ -82,7 +89,9 @@ static void conn_close(conn *c)
 /* Parses and answers what c has received; returns after the first incomplete request. */
 static void conn_process(conn *c, http_handler h, void *ctx, unsigned clients)
 {
-    while (c->in_len && !c->closing) {
+    /* backpressure: a client that pipelines requests without reading their answers holds at
+       most SRV_OUT_SOFT and one answer, and its later requests are answered once it reads */
+    while (c->in_len && !c->closing && c->out_len - c->out_off < SRV_OUT_SOFT) {
         ep_http_req r;
         ep_err e = ep_http_parse(&r, c->in, c->in_len);
         if (e == EP_E_AGAIN) return;

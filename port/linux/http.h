@@ -15,6 +15,8 @@ typedef void (*http_handler)(void *ctx, http_conn *c, const ep_http_req *r, unsi
 
 /* An ep_write_fn into the connection's output. */
 ep_err http_conn_write(void *conn, const uint8_t *data, size_t len);
+/* The most bytes any connection has had queued so far (what a client can make the server hold). */
+size_t http_queued_max(void);
 /* The output written so far, to take back a response that failed half way. */
 size_t http_conn_mark(const http_conn *c);
 void http_conn_rollback(http_conn *c, size_t mark);

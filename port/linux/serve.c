@@ -492,10 +492,10 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
     snprintf(out, cap,
              "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
              "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
-             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u}\n",
+             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u,\"queued_max\":%zu}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
              s->kind == 2 ? "v4l2" : s->kind ? "burst" : "sim", s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
-             s->pw, s->ph, builds);
+             s->pw, s->ph, builds, http_queued_max());
 }
 
 /* Whether a field value is exactly prefix followed by a host this device answers to on a

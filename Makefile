@@ -92,6 +92,10 @@ $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/l
 $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) -pthread -o $@ $(HOST_SRC) -lstb -lm
+# the server's threads (camera, HTTP) under ThreadSanitizer
+$(BUILD)/host/envprobe-tsan: $(HOST_SRC) $(HOST_HDR) | deps-check
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -fsanitize=thread -g -O1 -pthread -o $@ $(HOST_SRC) -lstb -lm
 V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/capture.c port/linux/pipeline.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
 $(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
@@ -193,9 +197,12 @@ check-cli: $(BUILD)/host/envprobe-san | deps-check
 check-v4l2: $(BUILD)/host/v4l2 | deps-check
 	@mkdir -p $(LOGS)
 	@$(BUILD)/host/v4l2 > $(LOGS)/v4l2.log 2>&1; s=$$?; cat $(LOGS)/v4l2.log; exit $$s
-check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
+check-serve: $(BUILD)/host/envprobe-san $(BUILD)/host/envprobe-tsan $(BUILD)/host/serve_check $(BUILD)/host/serve_clients | deps-check
 	@mkdir -p $(LOGS)
-	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; exit $$s
+	@sh tests/serve.sh $(BUILD)/host/envprobe-san $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve > $(LOGS)/serve.log 2>&1; s=$$?; cat $(LOGS)/serve.log; \
+	  echo "serve-tsan: the same suite, the server under ThreadSanitizer (about a minute)"; \
+	  SUITE=serve-tsan TSAN_OPTIONS=halt_on_error=0 sh tests/serve.sh $(BUILD)/host/envprobe-tsan $(BUILD)/host/serve_check $(BUILD)/host/serve_clients $(BUILD)/serve-tsan > $(LOGS)/serve-tsan.log 2>&1; t=$$?; \
+	  cat $(LOGS)/serve-tsan.log; [ $$s = 0 ] && [ $$t = 0 ]
 check-merge: $(BUILD)/envprobe $(BUILD)/host/envprobe-san $(BUILD)/host/merge $(BUILD)/host/frozen_device | deps-check
 	@mkdir -p $(LOGS)
 	@echo "merge: Algorithm 2 and the PDF merge on the maps in $(HDRI), the four-corner scenario on each, the client, and four devices with one killed (about 2 min)"
@@ -250,7 +257,7 @@ check: deps-check
 	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

@@ -121,5 +121,7 @@ i=0; F1=$F0; while [ $i -lt 60 ] && [ "$F1" = "$F0" ]; do sleep 0.5; F1=$(c $URL
 t "V4L2: frames go on after the device came back (frame $F0 to $F1)" '[ -n "$F1" ] && [ "$F1" != "$F0" ]'
 kill -TERM $PID; wait $PID 2>/dev/null; st=$?
 t "V4L2: the server stops cleanly" '[ $st = 0 ]'
-echo "serve: $pass passed, $fail failed"
+t "no sanitizer reported anything in the servers' logs (ASan, UBSan or, under SUITE=serve-tsan, TSan)" \
+  '! grep -l "ThreadSanitizer\|AddressSanitizer\|runtime error" $OUT/server*.log'
+echo "${SUITE:-serve}: $pass passed, $fail failed"
 [ $fail = 0 ]

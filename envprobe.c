@@ -3671,7 +3671,7 @@ ep_err ep_calib_parse(ep_calib *c, const char *buf, size_t len, int keep, unsign
         if (!tok_is(key, "model") && !tok_is(key, "size") && !tok_is(key, "centre") && !tok_is(key, "center") && !tok_is(key, "focal") &&
             !tok_is(key, "fov") && !tok_is(key, "rotation") && !tok_is(key, "scale") && !tok_is(key, "kb") && !tok_is(key, "ocam") &&
             !tok_is(key, "vignetting") && !tok_is(key, "bits")) { err = "unknown key"; break; } /* before its values: they may be anything */
-        if (!tok_is(key, "model"))
+        if (!tok_is(key, "model") && !tok_is(key, "scale") && !tok_is(key, "ocam")) /* those three read their own values */
             for (k = 0; k < nt; k++)
                 if (!parse_fixed(t[k].s, t[k].n, tok_is(key, "kb") || tok_is(key, "vignetting") ? 24 : 16, &v[k])) {
                     err = !looks_numeric(t[k].s, t[k].n) ? "not a number"

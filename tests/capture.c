@@ -926,6 +926,13 @@ static void test_parser(void)
         CHECK_EQ(c.lens.k_q24[0], -167772);
         CHECK_EQ(c.lens.rot, 3u << 30);
         CHECK(fabs(ldexp(c.lens.scale_q16, c.lens.scale_log2 - 16) / 2.5e-4 - 1) < 1e-4);
+        { /* any magnitude of scale (a dim scene's 1/gain), though other values stop at 32768 */
+            const char *big = "scale 100000\n", *huge = "focal 1e308\n";
+            const char *why = NULL;
+            CHECK(ep_calib_parse(&c, big, strlen(big), 0, NULL, NULL) == EP_OK);
+            CHECK(fabs(ldexp(c.lens.scale_q16, c.lens.scale_log2 - 16) / 1e5 - 1) < 1e-4);
+            CHECK(ep_calib_parse(&c, huge, strlen(huge), 0, NULL, &why) == EP_E_FORMAT && why && strstr(why, "out of range"));
+        }
         for (n = 0; n <= strlen(t); n++) { /* a copy of exactly n bytes: ASan catches any read past it */
             char *cp = malloc(n ? n : 1);
             memcpy(cp, t, n);

@@ -44,7 +44,7 @@ sim: --probe 288230376151712104x64 | 1 | probe | - | "$bin" sim --probe 28823037
 merge: --positions nan,0,0 | 1 | positions | - | "$bin" merge --positions 'nan,0,0' "$d/map.hdr"
 info: /dev/zero, read without end, is refused past 64 MiB | 1 | too large | - | "$bin" info /dev/zero
 info: a directory | 1 | directory | - | "$bin" info "$d"
-info: a FIFO with no writer neither hangs nor passes | 1 | fifo | - | rm -f "$d/fifo"; mkfifo "$d/fifo"; timeout 20 "$bin" info "$d/fifo"
+info: a FIFO with no writer neither hangs nor passes | 1 | empty | - | rm -f "$d/fifo"; mkfifo "$d/fifo"; timeout 20 "$bin" info "$d/fifo"
 render: -o /dev/full fails | 1 | /dev/full | - | "$bin" render --lights "$d/lights.csv" --size 32x24 --samples 16 -o /dev/full
 lights: to a full stdout fails | 1 | stdout | - | "$bin" lights -n 8 "$d/map.hdr" > /dev/full
 info: to a full stdout fails | 1 | stdout | - | "$bin" info "$d/map.hdr" > /dev/full
@@ -62,7 +62,7 @@ ROWS
 printf "%s\n" "$rows" | while IFS='|' read -r name want word out cmd; do
   name=$(echo "$name" | sed 's/ *$//'); want=$(echo "$want" | tr -d ' '); word=$(echo "$word" | sed 's/^ *//; s/ *$//'); out=$(echo "$out" | tr -d ' ')
   [ "$out" != - ] && printf 'sentinel\n' > "$d/$out"
-  eval "$cmd" > "$d/stdout" 2> "$d/stderr"; got=$?
+  eval "$cmd" < /dev/null > "$d/stdout" 2> "$d/stderr"; got=$? # stdin apart: a command must not eat the rows
   why=""
   [ "$got" = "$want" ] || why="exit $got, not $want;"
   [ -z "$word" ] || grep -qi -- "$word" "$d/stderr" || why="$why no '$word' in the message;"
@@ -72,5 +72,7 @@ printf "%s\n" "$rows" | while IFS='|' read -r name want word out cmd; do
   else echo "FAIL $name: $why"; sed 's/^/     /' "$d/stderr" | head -n 4; echo fail >> "$d/results"; fi
 done
 pass=$(grep -c '^ok' "$d/results"); fail=$(grep -c '^fail' "$d/results")
+want=$(printf "%s\n" "$rows" | grep -c '|')
+[ $((pass + fail)) = "$want" ] || { echo "FAIL only $((pass + fail)) of the $want rows ran"; fail=$((fail + 1)); }
 echo "cli: $pass passed, $fail failed"
 [ "$fail" = 0 ]

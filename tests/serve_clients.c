@@ -162,7 +162,7 @@ static int out_of_descriptors(int n)
         CHECK(strncmp(buf, "HTTP/1.1 503", 12) == 0);
         if (more >= 0) close(more);
         for (k = 0; k < n && k < 512; k++) if (fd[k] >= 0) close(fd[k]);
-        nap_ms(300);
+        for (k = 0; k < 100 && frame_now() < 0; k++) nap_ms(100); /* until it has closed its ends (a liveness limit) */
         CHECK(frame_now() >= 0);
     }
     return check_summary("serve-descriptors");
@@ -244,6 +244,27 @@ int main(int argc, char **argv)
             printf("  the most any connection had queued: %ld bytes\n", q);
             CHECK(q > 0 && q <= 512 * 1024);
         }
+    }
+    TEST("Connection: close with 60 KB more that the server never reads: the whole answer, then a clean close, no reset") {
+        int fd = dial(), clean = 0, st = -1;
+        char req[160];
+        static char junk[60000];
+        size_t len = 0;
+        int n = snprintf(req, sizeof req, "GET /probe.hdr HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nConnection: close\r\n\r\n", port);
+        memset(junk, 'x', sizeof junk);
+        CHECK(fd >= 0 && n > 0 && send_all(fd, req, (size_t)n) == 0 && send_all(fd, junk, sizeof junk) == 0);
+        nap_ms(300); /* the answer is sent; the junk lies unread at the server */
+        for (;;) {
+            ssize_t got = recv(fd, buf + (len < sizeof buf - 65536 ? len : 0), 65536, 0);
+            if (got == 0) { clean = 1; break; }
+            if (got < 0) { if (errno == EINTR) continue; printf("  recv: %s after %zu bytes\n", strerror(errno), len); break; }
+            if (!len) st = atoi(buf + 9);
+            len += (size_t)got;
+        }
+        printf("  %zu bytes, status %d, %s\n", len, st, clean ? "then EOF" : "then an error");
+        CHECK_EQ(st, 200);
+        CHECK(clean);
+        if (fd >= 0) close(fd);
     }
     TEST("a malformed request gets its status and reason, and the connection closes") {
         int fd = dial();

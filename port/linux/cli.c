@@ -91,10 +91,20 @@ int write_file(const char *path, const void *data, size_t len)
 {
     struct stat st;
     char tmp[4096];
-    int direct = lstat(path, &st) == 0 && !S_ISREG(st.st_mode), e; /* a device, pipe or link: written in place */
+    int exists = lstat(path, &st) == 0, direct = exists && !S_ISREG(st.st_mode), e, fd = -1, k; /* a device, pipe or link: written in place */
+    mode_t mode = exists && !direct ? (mode_t)(st.st_mode & 07777) : 0666;
     FILE *f;
-    if (!direct && snprintf(tmp, sizeof tmp, "%s.tmp%ld", path, (long)getpid()) >= (int)sizeof tmp) return fail("%s: the path is too long", path);
-    if (!(f = fopen(direct ? path : tmp, "wb"))) return fail("%s: %s", path, strerror(errno));
+    if (direct) f = fopen(path, "wb");
+    else {
+        for (k = 0; k < 100 && fd < 0; k++) { /* a name of its own, created anew (no link followed): nothing else is overwritten */
+            if (snprintf(tmp, sizeof tmp, "%s.tmp%ld.%d", path, (long)getpid(), k) >= (int)sizeof tmp) return fail("%s: the path is too long", path);
+            if ((fd = open(tmp, O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW, mode)) < 0 && errno != EEXIST) break;
+        }
+        if (fd < 0) return fail("%s: %s", path, strerror(errno));
+        if (exists && fchmod(fd, mode)) {} /* past the umask: the file keeps the mode it had (best effort) */
+        if (!(f = fdopen(fd, "wb"))) { e = errno; close(fd); remove(tmp); return fail("%s: %s", path, strerror(e)); }
+    }
+    if (!f) return fail("%s: %s", path, strerror(errno));
     errno = 0;
     if (fwrite(data, 1, len, f) != len || fflush(f) || ferror(f)) {
         e = errno ? errno : EIO;

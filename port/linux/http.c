@@ -19,6 +19,8 @@
 #define SRV_SEND_MS 30000          /* a client that takes nothing of its response for this long is dropped */
 #define SRV_OUT_MAX (16u << 20)    /* bytes a connection may have queued: the largest single response */
 #define SRV_OUT_SOFT (256u << 10)  /* past this queued, its pipelined requests wait until the client reads */
+#define SRV_LINGER_MS 1000         /* a closing connection reads and drops what still comes for this long */
+#define SRV_LINGER_MAX (1u << 20)  /* ... or this many bytes, then closes */
 #define SRV_IN (EP_MAX_HEADER_BYTES + EP_MAX_BODY)
 
 double now_ms(void)
@@ -51,6 +53,8 @@ struct http_conn {
     size_t out_len, out_off, out_cap;
     double first_byte_ms, active_ms;
     int closing;                /* close once the output is sent */
+    double linger_ms;           /* when closing: the time it closes at, reading and dropping till then */
+    size_t lingered;            /* bytes dropped so */
 };
 typedef struct http_conn conn;
 
@@ -84,6 +88,16 @@ static void conn_close(conn *c)
     free(c->out);
     memset(c, 0, sizeof *c);
     c->fd = -1;
+}
+
+/* Its answers sent, a closing connection sends FIN and reads until the client closes (or a
+ * second or a megabyte passes): closing at once with unread input would send a reset, and a
+ * reset can destroy answers the client has not read yet. */
+static void conn_linger(conn *c)
+{
+    shutdown(c->fd, SHUT_WR);
+    c->linger_ms = now_ms() + SRV_LINGER_MS;
+    c->in_len = 0;
 }
 
 /* Parses and answers what c has received; returns after the first incomplete request. */
@@ -139,6 +153,7 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
     static conn cs[SRV_MAX_CLIENTS];
     struct pollfd pfd[SRV_MAX_CLIENTS + 1];
     int i, r = 0, starved = 0;
+    double accept_after = 0; /* with no descriptor to spare: the listening socket rests till then */
     /* a descriptor held back: when accept() finds none left, it is let go to take the
        connection, answer 503 and close it, since a connection left in the backlog would wake
        poll at once, forever (a busy loop), and its client would wait for nothing */
@@ -147,11 +162,17 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
     while (!*stop) {
         int np = 0, k, nclients = 0;
         double t = now_ms();
-        pfd[np].fd = lfd; pfd[np].events = POLLIN; np++;
+        if (reserve < 0) reserve = open("/dev/null", O_RDONLY); /* taken back as soon as one is free */
+        pfd[np].fd = lfd; pfd[np].events = t < accept_after ? 0 : POLLIN; np++;
         for (i = 0; i < SRV_MAX_CLIENTS; i++) {
             conn *c = &cs[i];
             if (c->fd < 0) continue;
             nclients++;
+            if (c->linger_ms) { /* closing: only reading, until it is time */
+                if (t > c->linger_ms || c->lingered > SRV_LINGER_MAX) { conn_close(c); continue; }
+                pfd[np].fd = c->fd; pfd[np].events = POLLIN; np++;
+                continue;
+            }
             /* timeouts: a head that dribbles in, an idle keep-alive, a client that reads nothing */
             if ((c->first_byte_ms && t - c->first_byte_ms > SRV_HEAD_MS && c->out_off == c->out_len) ||
                 (!c->in_len && c->out_off == c->out_len && t - c->active_ms > SRV_IDLE_MS) ||
@@ -181,6 +202,7 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
                     full = 1;
                     if (!starved++) fprintf(stderr, "envprobe serve: out of file descriptors: new connections get 503 (raise ulimit -n)\n");
                 } else if (fd >= 0) starved = 0;
+                else if (errno == EMFILE || errno == ENFILE) { accept_after = now_ms() + 100; break; } /* none to spare: rest, not spin */
                 if (fd < 0) break;
                 fcntl(fd, F_SETFL, O_NONBLOCK);
                 for (i = 0; i < SRV_MAX_CLIENTS && cs[i].fd >= 0; i++) {}
@@ -206,6 +228,12 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
             for (i = 0; i < SRV_MAX_CLIENTS; i++) if (cs[i].fd == pfd[k].fd) { c = &cs[i]; break; }
             if (!c || !pfd[k].revents) continue;
             if (pfd[k].revents & (POLLERR | POLLHUP | POLLNVAL) && !(pfd[k].revents & (POLLIN | POLLOUT))) { conn_close(c); continue; }
+            if (c->linger_ms) { /* dropped: the answers are all sent */
+                ssize_t got = recv(c->fd, c->in, sizeof c->in, 0);
+                if (got == 0 || (got < 0 && errno != EAGAIN && errno != EINTR)) conn_close(c);
+                else if (got > 0) c->lingered += (size_t)got;
+                continue;
+            }
             if (pfd[k].revents & POLLIN) {
                 ssize_t got = recv(c->fd, c->in + c->in_len, sizeof c->in - c->in_len, 0);
                 if (got <= 0) { if (got < 0 && (errno == EAGAIN || errno == EINTR)) continue; conn_close(c); continue; }
@@ -220,7 +248,7 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
                 if (w > 0) { c->out_off += (size_t)w; c->active_ms = now_ms(); }
                 if (c->out_off == c->out_len) {
                     c->out_off = c->out_len = 0;
-                    if (c->closing) { conn_close(c); continue; }
+                    if (c->closing) { conn_linger(c); continue; }
                     conn_process(c, h, ctx, (unsigned)nclients); /* requests that came pipelined */
                 }
             }

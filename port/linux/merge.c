@@ -745,7 +745,8 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
             pthread_mutex_lock(&s->lock);
             n += (size_t)snprintf(text + n, sizeof text - n, "%s{\"source\":\"%s\",\"live\":%s,\"frame\":%u,\"weight\":%g,\"age_ms\":%.0f,\"fetches\":%u,\"failures\":%u,\"state\":\"%s\"}",
                                   j ? "," : "", json_str(s->spec, spec, sizeof spec), src_live(s, m->stale_ms, t) && !s->odd ? "true" : "false", s->frame, m->w[j],
-                                  s->have ? t - s->advanced_ms : -1.0, s->fetches, s->failures, json_str(s->odd ? s->odd_why : s->state, state, sizeof state));
+                                  s->have ? t - s->advanced_ms : -1.0, s->fetches, s->failures,
+                                  json_str(s->odd && src_live(s, m->stale_ms, t) ? s->odd_why : s->state, state, sizeof state));
             pthread_mutex_unlock(&s->lock);
         }
         pthread_mutex_unlock(&m->lock);

@@ -504,11 +504,15 @@ static int local_host(const uint8_t *v, size_t len, const char *prefix, unsigned
 {
     static const char *const names[3] = {"127.0.0.1", "localhost", "[::1]"};
     char want[80];
-    unsigned k;
-    for (k = 0; k < 3; k++) {
-        int n = snprintf(want, sizeof want, "%s%s:%u", prefix, names[k], port);
-        if (n > 0 && (size_t)n == len && !memcmp(v, want, len)) return 1;
-    }
+    unsigned k, bare;
+    for (k = 0; k < 3; k++)
+        for (bare = 0; bare <= (port == 80); bare++) { /* on port 80 clients may leave the port out */
+            int n = bare ? snprintf(want, sizeof want, "%s%s", prefix, names[k]) : snprintf(want, sizeof want, "%s%s:%u", prefix, names[k], port);
+            size_t i;
+            if (n <= 0 || (size_t)n != len) continue;
+            for (i = 0; i < len && (v[i] | 0x20) == (uint8_t)(want[i] | 0x20); i++) {} /* host names are case-insensitive */
+            if (i == len) return 1;
+        }
     return 0;
 }
 

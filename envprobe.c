@@ -1565,6 +1565,12 @@ static int64_t log2_q16(uint64_t x)
 
 static uint32_t hpx_npix(unsigned order) { return 12u << (2 * order); }
 
+/* The map's sums: R, G, B, Y and the three moments, npix + 1 words each. */
+static size_t hpx_sums_words(uint32_t npix) { return 7 * ((size_t)npix + 1); }
+
+/* Array c of those: the four sums, then the moments (as unsigned: the same bits). */
+static uint64_t *hpx_array(const ep_hpx_map *m, unsigned c) { return c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4]; }
+
 /* Points per side of a source pixel: enough that a HEALPix pixel gets about four or more
  * from the largest source pixels. The largest pixel is the equator's (or a hemisphere's
  * lowest row); with f its row share, 4·(f/w)/(1/npix) ≤ S² decides S. */
@@ -1579,7 +1585,7 @@ static unsigned hpx_subsamples(const ep_image *src, unsigned order)
 
 size_t ep_hpx_map_words(unsigned order, uint16_t src_w)
 {
-    return 7 * ((size_t)hpx_npix(order) + 1) + (size_t)src_w * 12; /* + φ, cos φ, sin φ of ≤ 8 columns a pixel */
+    return hpx_sums_words(hpx_npix(order)) + (size_t)src_w * 12; /* + φ, cos φ, sin φ of ≤ 8 columns a pixel */
 }
 
 /* φ, cos φ and sin φ of the S columns of points across source pixel u of a w-wide row. */
@@ -1656,12 +1662,12 @@ static void hpx_add(ep_hpx_map *m, const ep_hpx_tap *tap, unsigned S2, const uin
     }
 }
 
-/* What a build does before and after its pixels: the arrays laid out and cleared, the shift
- * ps that keeps every channel's total below 2^63, and mom_shift from the luminance total. */
 static unsigned hpx_mom_shift(uint64_t ytotal) { return bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; } /* Σ (Y >> shift) · |d| < 2^62 */
 
-/* build: the sums cleared for adding, and mom_shift from a pass of its own (an apply, which
- * writes every sum and has the luminance total before its moments, does neither). */
+/* What a map does before its pixels: the arrays laid out, and the shift ps that keeps every
+ * channel's total below 2^63; for a build also the sums cleared for adding and mom_shift from a
+ * pass of its own (an apply, which writes every sum and has the luminance total before its
+ * moments, does neither). */
 static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, int build)
 {
     uint32_t npix = hpx_npix(order), v, u, w = src->w;
@@ -1673,7 +1679,7 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, ui
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
     m->subsamples = (uint8_t)hpx_subsamples(src, order);
     if (!build) return ps;
-    memset(work, 0, 7 * ((size_t)npix + 1) * sizeof *work);
+    memset(work, 0, hpx_sums_words(npix) * sizeof *work);
     for (v = 0; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * w * 3;
@@ -1729,7 +1735,7 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
     w = src->w; h = src->h;
     ps = hpx_begin(m, src, order, work, 1);
     S = m->subsamples;
-    trig = (int32_t *)(work + 7 * ((size_t)m->npix + 1));
+    trig = (int32_t *)(work + hpx_sums_words(m->npix));
     for (u = 0; u < w; u++) hpx_columns(u, w, S, trig + 3 * S * u);
     for (v = 0; v < h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, (uint16_t)h, src->layout);
@@ -1773,13 +1779,12 @@ static size_t hpx_table_walk(unsigned order, uint16_t w, uint16_t h, uint8_t lay
     return n;
 }
 
-/* The subsampling a w x h source gets at this order (hpx_subsamples reads only the size). */
-static unsigned hpx_table_s(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
+/* A w x h source as a table sees it, its size alone (all hpx_check and hpx_subsamples read). */
+static ep_err hpx_table_source(ep_image *im, unsigned order, uint16_t w, uint16_t h, uint8_t layout)
 {
-    ep_image im;
-    memset(&im, 0, sizeof im);
-    im.w = w; im.h = h; im.layout = layout;
-    return hpx_subsamples(&im, order);
+    memset(im, 0, sizeof *im);
+    im->w = w; im->h = h; im->layout = layout;
+    return hpx_check(im, order);
 }
 
 /* Whether tap a goes after tap b: by cell, then by source pixel. */
@@ -1812,16 +1817,14 @@ static void hpx_taps_sort(ep_hpx_tap *t, size_t n)
 size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
 {
     if (order > EP_HPX_MAX_ORDER || !w || !h) return 0;
-    return 7 * ((size_t)hpx_npix(order) + 1) + 5 * (size_t)w * h;
+    return hpx_sums_words(hpx_npix(order)) + 5 * (size_t)w * h;
 }
 
 size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
 {
     ep_image im;
-    memset(&im, 0, sizeof im);
-    im.w = w; im.h = h; im.layout = layout;
-    if (hpx_check(&im, order) != EP_OK) return 0;
-    return hpx_table_walk(order, w, h, layout, hpx_table_s(order, w, h, layout), NULL, 0);
+    if (hpx_table_source(&im, order, w, h, layout) != EP_OK) return 0;
+    return hpx_table_walk(order, w, h, layout, hpx_subsamples(&im, order), NULL, 0);
 }
 
 ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap)
@@ -1830,12 +1833,10 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     size_t n;
     ep_err e;
     if (!t || !taps) return EP_E_ARG;
-    memset(&im, 0, sizeof im);
-    im.w = w; im.h = h; im.layout = layout;
-    if ((e = hpx_check(&im, order)) != EP_OK) return e;
+    if ((e = hpx_table_source(&im, order, w, h, layout)) != EP_OK) return e;
     memset(t, 0, sizeof *t);
     t->order = order; t->w = w; t->h = h; t->layout = layout;
-    t->subsamples = (uint8_t)hpx_table_s(order, w, h, layout);
+    t->subsamples = (uint8_t)hpx_subsamples(&im, order);
     n = hpx_table_walk(order, w, h, layout, t->subsamples, taps, cap);
     if (n > cap) return EP_E_SPACE;
     hpx_taps_sort(taps, n);
@@ -1857,7 +1858,7 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
     ps = hpx_begin(m, src, t->order, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
-    split = work + 7 * ((size_t)m->npix + 1);
+    split = work + hpx_sums_words(m->npix);
     /* each source pixel's power split as hpx_add splits it: a point's share q per channel, and
        the remainders (each below S² ≤ 64) packed in a fifth word, for its first tap */
     for (v = 0, q = split; v < src->h; v++) {
@@ -1877,11 +1878,12 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     s0 = m->sum[0]; s1 = m->sum[1]; s2 = m->sum[2]; s3 = m->sum[3];
     m0 = (uint64_t *)m->mom[0]; m1 = (uint64_t *)m->mom[1]; m2 = (uint64_t *)m->mom[2];
     sh = m->mom_shift;
+#define FILL_TO(last) for (; i <= (last); i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
     for (tap = t->tap, end = tap + t->count; tap < end; tap++) {
-        uint32_t n = tap->points, cell = tap->cell;
+        uint32_t n = tap->points;
         uint64_t y, r;
         int64_t ys;
-        for (; i <= cell; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+        FILL_TO(tap->cell) /* the prefix sums up to this tap's cell: the totals so far */
         q = split + 5 * (size_t)tap->pixel;
         r = tap->first ? q[4] : 0;
         a0 += q[0] * n + (r & 0xFFFF); a1 += q[1] * n + (r >> 16 & 0xFFFF); a2 += q[2] * n + (r >> 32 & 0xFFFF);
@@ -1892,7 +1894,8 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
         b1 += (uint64_t)((ys * tap->d_q30[1] + (1 << 29)) >> 30);
         b2 += (uint64_t)((ys * tap->d_q30[2] + (1 << 29)) >> 30);
     }
-    for (; i <= m->npix; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+    FILL_TO(m->npix) /* and past the last tap, the totals to the end */
+#undef FILL_TO
     return hpx_end(m, src, ps, tot, 0);
 }
 
@@ -1903,7 +1906,7 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
     /* prefix sums, in place, one array at a time; npix is a multiple of 12, so four entries a
        step need no tail (moments are summed as unsigned: the same bits, and no signed overflow) */
     for (c = 0; c < 7; c++) {
-        uint64_t *p = (c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4]) + 1, *end = p + m->npix, acc = 0;
+        uint64_t *p = hpx_array(m, c) + 1, *end = p + m->npix, acc = 0;
         for (; p < end; p += 4) {
             p[0] = acc += p[0];
             p[1] = acc += p[1];
@@ -3149,7 +3152,7 @@ static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
         by[j] = k;
     }
     for (c = 0; c < 7; c++) {
-        uint64_t *a = c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4], d = 0;
+        uint64_t *a = hpx_array(m, c), d = 0;
         for (k = 0; k < n; k++) {
             uint64_t v = c < 4 ? lv->src_sum[by[k]][c] : (uint64_t)lv->src_mom[by[k]][c - 4];
             uint32_t end = k + 1 < n ? lv->src_pix[by[k + 1]] + 1 : m->npix + 1; /* up to the next source's pixel */

@@ -498,16 +498,16 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
              s->pw, s->ph, builds, http_queued_max());
 }
 
-/* Whether a field value is exactly prefix followed by a host this device answers to on a
- * loopback listen: 127.0.0.1, localhost or [::1], with its port. */
-static int local_host(const uint8_t *v, size_t len, const char *prefix, unsigned port)
+/* Whether a Host value names this device on a loopback listen: 127.0.0.1, localhost or [::1],
+ * with its port. */
+static int local_host(const uint8_t *v, size_t len, unsigned port)
 {
     static const char *const names[3] = {"127.0.0.1", "localhost", "[::1]"};
     char want[80];
     unsigned k, bare;
     for (k = 0; k < 3; k++)
         for (bare = 0; bare <= (port == 80); bare++) { /* on port 80 clients may leave the port out */
-            int n = bare ? snprintf(want, sizeof want, "%s%s", prefix, names[k]) : snprintf(want, sizeof want, "%s%s:%u", prefix, names[k], port);
+            int n = bare ? snprintf(want, sizeof want, "%s", names[k]) : snprintf(want, sizeof want, "%s:%u", names[k], port);
             size_t i;
             if (n <= 0 || (size_t)n != len) continue;
             for (i = 0; i < len && (v[i] | 0x20) == (uint8_t)(want[i] | 0x20); i++) {} /* host names are case-insensitive */
@@ -521,15 +521,11 @@ static int local_host(const uint8_t *v, size_t len, const char *prefix, unsigned
  * change must come from this device's page (a cross-site form sends its site as Origin). */
 static const char *web_guard(const srv *s, const ep_http_req *r, int change)
 {
-    size_t len;
-    const uint8_t *v = ep_http_field_value(r, "host", &len);
-    if (s->loopback && v && !local_host(v, len, "", s->port)) return "Host does not name this device (127.0.0.1, localhost or [::1] with its port): a rebound name?";
-    if (change && (v = ep_http_field_value(r, "origin", &len)) != NULL) {
-        const uint8_t *h;
-        size_t hl;
-        int same = (h = ep_http_field_value(r, "host", &hl)) != NULL && len == 7 + hl && !memcmp(v, "http://", 7) && !memcmp(v + 7, h, hl);
-        if (!same) return "a change from another site's page (its Origin is not this device)";
-    }
+    size_t hl, ol;
+    const uint8_t *h = ep_http_field_value(r, "host", &hl), *o;
+    if (s->loopback && h && !local_host(h, hl, s->port)) return "Host does not name this device (127.0.0.1, localhost or [::1] with its port): a rebound name?";
+    if (change && (o = ep_http_field_value(r, "origin", &ol)) != NULL && !(h && ol == 7 + hl && !memcmp(o, "http://", 7) && !memcmp(o + 7, h, hl)))
+        return "a change from another site's page (its Origin is not this device)";
     return NULL;
 }
 

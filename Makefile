@@ -28,7 +28,7 @@ HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
+.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -89,6 +89,10 @@ STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/lin
 $(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all $(STAB_SRC) -lstb -lm -o $@
+BUDGET_SRC := tests/budget.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/scene.c envprobe.c
+$(BUILD)/host/budget: $(BUDGET_SRC) tests/check.h port/linux/track.h port/linux/eval.h port/sim/scene.h $(CORE)
+	@mkdir -p $(BUILD)/host
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=address,undefined -fno-sanitize-recover=all $(BUDGET_SRC) -lm -o $@
 $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) -pthread -o $@ $(HOST_SRC) -lstb -lm
@@ -180,6 +184,10 @@ check-maps: $(BUILD)/host/maps
 	@mkdir -p $(LOGS)
 	@echo "maps: Pharr, the Q2-Tree, its twin, live and automatic counts on the maps in $(HDRI) (about 10 s a map)"
 	@$< $(HDRI) > $(LOGS)/maps.log 2>&1; s=$$?; cat $(LOGS)/maps.log; exit $$s
+check-budget: $(BUILD)/host/budget | deps-check
+	@mkdir -p $(LOGS)
+	@echo "budget: -n is a cap: every method and count on random maps of discs and the four-disc scene (about 1 min)"
+	@$< > $(LOGS)/budget.log 2>&1; s=$$?; cat $(LOGS)/budget.log; exit $$s
 check-stability: $(BUILD)/host/stability | deps-check
 	@mkdir -p $(LOGS)
 	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
@@ -254,10 +262,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/budget.log $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

@@ -1048,6 +1048,43 @@ static ep_err text_end(ep_text *t, size_t *len)
     return EP_OK;
 }
 
+/* Lights a and b as one: powers added (the whole set halved first where a sum would pass 32
+ * bits), at the luminance-weighted mean of their directions; b is left to the caller to drop. */
+static void light_join(ep_lightset *ls, ep_light *a, const ep_light *b)
+{
+    uint64_t ya = ep_luminance(a->rgb), yb = ep_luminance(b->rgb);
+    int64_t v[3];
+    uint32_t i;
+    unsigned c;
+    for (c = 0; c < 3; c++) v[c] = (int64_t)ya * a->dir_q30[c] + (int64_t)yb * b->dir_q30[c]; /* 2 · 2^32 · 2^30 < 2^63 */
+    vec_normalize(v, a->dir_q30); /* opposite directions of equal power keep a's */
+    for (c = 0; c < 3; c++)
+        if ((uint64_t)a->rgb[c] + b->rgb[c] > 0xFFFFFFFFu) { /* one more bit of scale for the whole set, a and b too */
+            unsigned k;
+            for (i = 0; i < ls->count; i++) for (k = 0; k < 3; k++) ls->light[i].rgb[k] >>= 1;
+            ls->rgb_log2++;
+        }
+    for (c = 0; c < 3; c++) a->rgb[c] += b->rgb[c];
+}
+
+ep_err ep_lights_reduce(ep_lightset *ls, uint32_t n)
+{
+    if (!ls || (!ls->light && ls->count) || n == 0) return EP_E_ARG;
+    while (ls->count > n) {
+        uint32_t i, j, bi = 0, bj = 1;
+        int64_t best = INT64_MIN;
+        for (i = 0; i < ls->count; i++)
+            for (j = i + 1; j < ls->count; j++) { /* the smallest angle: the largest dot product */
+                const int32_t *a = ls->light[i].dir_q30, *b = ls->light[j].dir_q30;
+                int64_t d = (int64_t)a[0] * b[0] + (int64_t)a[1] * b[1] + (int64_t)a[2] * b[2];
+                if (d > best) { best = d; bi = i; bj = j; }
+            }
+        light_join(ls, &ls->light[bi], &ls->light[bj]);
+        ls->light[bj] = ls->light[--ls->count]; /* the last light takes the merged one's place */
+    }
+    return EP_OK;
+}
+
 static const char *method_name(uint8_t m)
 {
     static const char *const name[] = {"pharr", "q2tree", "hemigon", "live"};
@@ -2069,7 +2106,7 @@ static ep_err q2_lights_peak(const ep_q2tree *t, uint8_t placement, uint64_t pea
         if (!q2_sum(m, 3, lo, hi)) continue; /* a dark quad (below a hemisphere probe's horizon) gives no light */
         q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[out->count++]);
     }
-    return EP_OK;
+    return t->n && out->count > t->n ? ep_lights_reduce(out, t->n) : EP_OK; /* below the 12 base quads */
 }
 
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out) { return q2_lights_peak(t, placement, 0, out); }
@@ -2155,7 +2192,7 @@ static void auto_start(ep_q2auto *a, const ep_hpx_map *m, uint8_t placement)
 static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2node *nodes, uint32_t cap,
                       ep_q2auto *a, uint32_t tolerance_ppm, uint8_t placement)
 {
-    uint32_t heap = 0, done = 0, lit = 0, i;
+    uint32_t heap = 0, done = 0, lit = 0, i, klit;
     int full = 0;
     if (!t->a_q16 && !t->b_q16) { t->a_q16 = 65536; t->b_q16 = 16384; }
     t->map = m; t->node = nodes; t->cap = cap;
@@ -2169,20 +2206,23 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
     if (a) auto_start(a, m, placement);
     /* the count is of leaves with light: a dark quad (a hemisphere probe's south) costs none */
     while (heap && lit < want && (!a || a->error_ppm > tolerance_ppm)) {
-        ep_q2node top = nodes[0], child;
+        ep_q2node top = nodes[0], kid[4];
         nodes[0] = nodes[--heap];
         q2_sift_down(nodes, heap, 0, q2_before, 0);
         if (top.level >= m->order || top.prio == Q2_DARK) { nodes[cap - 1 - done++] = top; continue; }
         if (heap + done + 4 > cap) { q2_push(nodes, &heap, top); full = 1; break; } /* no room for the children */
+        for (i = 0, klit = 0; i < 4; i++) {
+            kid[i].level = (uint8_t)(top.level + 1);
+            kid[i].idx = top.idx * 4 + i;
+            kid[i].prio = q2_prio(t, &kid[i]);
+            klit += kid[i].prio != Q2_DARK;
+        }
+        if (lit - 1 + klit > want) { q2_push(nodes, &heap, top); break; } /* the split would pass the count: n is a cap */
         if (a) auto_apply(a, m, top.idx, top.level, placement, -1);
-        lit--;
+        lit += klit - 1;
         for (i = 0; i < 4; i++) {
-            child.level = (uint8_t)(top.level + 1);
-            child.idx = top.idx * 4 + i;
-            child.prio = q2_prio(t, &child);
-            lit += child.prio != Q2_DARK;
-            q2_push(nodes, &heap, child);
-            if (a) auto_apply(a, m, child.idx, child.level, placement, 1);
+            q2_push(nodes, &heap, kid[i]);
+            if (a) auto_apply(a, m, kid[i].idx, kid[i].level, placement, 1);
         }
         if (a) a->error_ppm = auto_error(a);
     }
@@ -2207,6 +2247,7 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (cap < ep_q2_count(n)) return EP_E_SPACE;
     if (!m->sum[3][m->npix]) return EP_E_EMPTY;
+    t->n = n;
     return q2_grow(t, m, ep_q2_count(n), nodes, cap, NULL, 0, 0);
 }
 
@@ -2218,6 +2259,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
     if (cap < 12) return EP_E_SPACE;
     if (!m->sum[3][m->npix]) return EP_E_EMPTY;
     limit = ep_q2_count(cap < EP_MAX_LIGHTS ? cap : EP_MAX_LIGHTS);
+    t->n = 0;
     /* aim 2% under the tolerance: the estimate sees the map on its grid, and came within
        0.5% of the full metric on 18 real maps, so the result keeps the tolerance itself */
     return q2_grow(t, m, limit, nodes, cap, a, tolerance_ppm - tolerance_ppm / 50, placement);
@@ -2596,6 +2638,16 @@ static int dyn_fell(const ep_q2dyn *d, uint32_t p)
 
 static int64_t dyn_prio(const ep_q2dyn *d, uint32_t idx, unsigned level) { return q2_importance(d->map, d->a_q16, d->b_q16, idx, level); }
 
+/* Would splitting leaf p keep the lit leaves within limit? Its children are looked at only
+ * near the limit, where dark ones make the gain less than three. */
+static int dyn_fits(const ep_q2dyn *d, uint32_t p, uint32_t limit)
+{
+    uint32_t lit = d->nlit - dyn_lit(d, p), k;
+    if (d->nlit + 3 <= limit) return 1;
+    for (k = 0; k < 4; k++) lit += dyn_prio(d, d->pool[p].idx * 4 + k, d->pool[p].level + 1u) != Q2_DARK;
+    return lit <= limit;
+}
+
 static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
 {
     uint32_t c, k;
@@ -2685,11 +2737,13 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
     }
     /* then to the fewest splits that give the asked count of lit leaves: splitting the best
        leaf or merging the worst interior node keeps the tree the most important for its size */
-    while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE)
+    while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE && dyn_fits(d, p, want))
         if ((e = dyn_split(d, p)) != EP_OK) return e;
     while ((p = dyn_top(d, 1)) != Q2_NONE && (d->nlit > want + d->slack || dyn_fell(d, p)) &&
            d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want)
         dyn_merge(d, p); /* and lights of the slack go back where light fell */
+    while (d->nlit > want + d->slack && (p = dyn_top(d, 1)) != Q2_NONE)
+        dyn_merge(d, p); /* the count and the slack are a cap, even where a merge gains less than a split cost */
     return EP_OK;
 }
 
@@ -2714,6 +2768,7 @@ ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t
     }
     t->map = d->map; t->node = nodes; t->cap = cap; t->count = k; t->lit = d->nlit;
     t->a_q16 = d->a_q16; t->b_q16 = d->b_q16;
+    t->n = 0; /* the update kept the count */
     return EP_OK;
 }
 
@@ -2966,10 +3021,10 @@ static void smooth_light(ep_smooth *s, uint32_t j, uint32_t sigma_q16, uint32_t 
 }
 
 /* Smooths the tree's lights and after them, with lv, the live method's source lights (keyed
- * npix + pixel, after every leaf); then this frame's output becomes the next frame's reference. */
+ * npix + the first pixel of its quad, after every leaf); then this frame's output becomes the next frame's reference. */
 static ep_err smooth_run(ep_smooth *s, const ep_q2tree *t, const ep_live *lv, ep_lightset *ls)
 {
-    uint32_t i, j = 0, k = 0, lo, hi, nsrc = lv ? lv->nsrc : 0, npix;
+    uint32_t i, j = 0, k = 0, lo, hi, nsrc = lv ? lv->ngrp : 0, npix;
     unsigned c;
     if (!s || !t || !t->map || !t->node || !ls || !ls->light) return EP_E_ARG;
     if (ls->count > EP_FILTER_MAX_LIGHTS || t->lit + nsrc != ls->count) return EP_E_ARG;
@@ -2985,10 +3040,10 @@ static ep_err smooth_run(ep_smooth *s, const ep_q2tree *t, const ep_live *lv, ep
             smooth_light(s, j, leaf_noise_q16(t->map, lo, hi, s->cfg.noise_q16), leaf_spread_q30(t->map, lo, hi), ls->rgb_log2, &ls->light[k]);
         k++;
     }
-    for (i = 0; i < nsrc; i++, k++) /* a source pixel's noise is its pixel's, over the share that is its light */
-        if (smooth_find(s, &j, npix + lv->src_pix[i], t->map->order))
-            smooth_light(s, j, sat_u32(muldiv_frac(s->cfg.noise_q16, lv->src_y[i], lv->src_sum[i][3])),
-                         spread_q30(lv->src_sum[i][3] >> t->map->mom_shift, lv->src_mom[i]), ls->rgb_log2, &ls->light[k]);
+    for (i = 0; i < nsrc; i++, k++)
+        if (smooth_find(s, &j, npix + lv->grp_pix[i], lv->grp_level[i]))
+            smooth_light(s, j, lv->grp_noise_q16[i], spread_q30(lv->grp_sum[i][3] >> t->map->mom_shift, lv->grp_mom[i]), ls->rgb_log2,
+                         &ls->light[k]);
     for (i = k = 0; i < t->count; i++) {
         const ep_q2node *q = &t->node[i];
         q2_range(t->map, q, &lo, &hi);
@@ -2996,7 +3051,7 @@ static ep_err smooth_run(ep_smooth *s, const ep_q2tree *t, const ep_live *lv, ep
         s->key[k] = leaf_key(t, q);
         s->level[k++] = q->level;
     }
-    for (i = 0; i < nsrc; i++, k++) { s->key[k] = npix + lv->src_pix[i]; s->level[k] = (uint8_t)t->map->order; }
+    for (i = 0; i < nsrc; i++, k++) { s->key[k] = npix + lv->grp_pix[i]; s->level[k] = lv->grp_level[i]; }
     for (k = 0; k < ls->count; k++)
         for (c = 0; c < 3; c++) { s->dir[k][c] = ls->light[k].dir_q30[c]; s->rgb[k][c] = ls->light[k].rgb[c]; }
     s->n = ls->count;
@@ -3079,11 +3134,15 @@ static void source_first(ep_live *lv, const ep_hpx_map *m, uint32_t qi, uint32_t
     lv->mem_ok[qi] = 1;
 }
 
+/* The level of the quads whose colour is remembered (8 x 8 pixels), and of those a source marks (one up). */
+static unsigned live_fill_level(unsigned order) { return order < 3 ? 0 : order - 3 > EP_LIVE_FILL_LEVEL ? EP_LIVE_FILL_LEVEL : order - 3; }
+static unsigned live_mark_level(unsigned order) { return live_fill_level(order) ? live_fill_level(order) - 1 : 0; }
+
 static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
 {
     uint32_t npix = m->npix, fill_px, mark_px, q, i, p0;
     uint64_t mean, k_mean;
-    unsigned c, fl = m->order < 3 ? 0 : m->order - 3 > EP_LIVE_FILL_LEVEL ? EP_LIVE_FILL_LEVEL : m->order - 3, ml = fl ? fl - 1 : 0;
+    unsigned c, fl = live_fill_level(m->order), ml = live_mark_level(m->order);
     lv->nsrc = 0;
     if (!lv->cfg.source_k || !lv->px_mem || lv->px_cap < npix) return;
     mean = m->sum[3][npix] / npix;
@@ -3137,6 +3196,142 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
     }
 }
 
+/* The most source lights for n: a quarter of it, and none that would take the tree below its
+ * 12 base quads; none without the memory that finds them. */
+static uint32_t live_source_max(const ep_live *lv, uint32_t n)
+{
+    uint32_t c = n < 12 || !lv->cfg.source_k || !lv->px_mem ? 0 : n - 12 < n / 4 ? n - 12 : n / 4;
+    return c < EP_LIVE_MAX_GROUPS ? c : EP_LIVE_MAX_GROUPS;
+}
+
+/* The sources' share of n: up at once to the sources' marked quads this frame (need), down
+ * to them (n/8 at least) only after EP_LIVE_RESERVE_FRAMES frames in a row that needed less. */
+static void live_reserve(ep_live *lv, uint32_t n, uint32_t need)
+{
+    uint32_t cmax = live_source_max(lv, n), floor = n / 8 < cmax ? n / 8 : cmax;
+    if (lv->reserve_n != n) { lv->reserve_n = n; lv->reserve = floor; lv->reserve_calm = 0; }
+    if (need >= lv->reserve) {
+        lv->reserve = need;
+        lv->reserve_calm = 0;
+    } else if (lv->reserve > floor && ++lv->reserve_calm >= EP_LIVE_RESERVE_FRAMES) {
+        lv->reserve = need > floor ? need : floor;
+        lv->reserve_calm = 0;
+    }
+}
+
+/* A run of the source list, lo..hi, whose pixels lie in one quad of 4^(sh/2) pixels. */
+typedef struct { uint32_t lo, hi; unsigned sh; } src_run;
+
+/* Quads of 4^(sh/2) pixels among the run's (the pixels come in nested order). */
+static uint32_t run_quads(const ep_live *lv, const src_run *r, unsigned sh)
+{
+    uint32_t i, q = 0;
+    for (i = r->lo; i < r->hi; i++) q += i == r->lo || lv->src_pix[i] >> sh != lv->src_pix[i - 1] >> sh;
+    return q;
+}
+
+static uint64_t run_power(const ep_live *lv, const src_run *r)
+{
+    uint64_t p = 0;
+    uint32_t i;
+    for (i = r->lo; i < r->hi; i++) p += lv->src_sum[i][3]; /* at most the map's total: no overflow */
+    return p;
+}
+
+/* What one light for the run costs: its power times its angular spread (a compact sun's pixels
+ * cost little however bright, a source as wide as its quad much). */
+static uint64_t run_cost(const ep_live *lv, const ep_hpx_map *m, const src_run *r)
+{
+    int64_t mv[3] = {0, 0, 0};
+    uint64_t p = run_power(lv, r);
+    uint32_t i;
+    unsigned c;
+    for (i = r->lo; i < r->hi; i++) for (c = 0; c < 3; c++) mv[c] += lv->src_mom[i][c];
+    return mulshr_u64(p, spread_q30(p >> m->mom_shift, mv), 30);
+}
+
+/* The source pixels as lights: those of one quad are one light at their centroid. Each marked
+ * quad (15°) starts as one; then, while max lights allow, the light of the most power times
+ * angular spread is split into its child quads, down to single pixels: a source becomes a few lights that
+ * move with it and show its extent (a 3° source as one light flickered 0.24% of the irradiance
+ * as it moved, as 2 x 2 quads 0.03%), and every source pixel is in one. Beyond max marked
+ * quads, the weakest ones' pixels stay in the tree (the strongest, ties to the lower quad). */
+static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
+{
+    uint32_t max = live_source_max(lv, n);
+    unsigned top = 2 * (m->order - live_mark_level(m->order)), c;
+    src_run run[EP_LIVE_MAX_SOURCE];
+    uint64_t power[EP_LIVE_MAX_SOURCE];
+    uint8_t keep[EP_LIVE_MAX_SOURCE];
+    uint32_t runs = 0, nq = 0, i, r, k;
+    for (i = 0; i < lv->nsrc; i++) { /* one run a marked quad */
+        if (!i || lv->src_pix[i] >> top != lv->src_pix[i - 1] >> top) { run[runs].lo = i; run[runs].sh = top; runs++; }
+        run[runs - 1].hi = i + 1;
+    }
+    for (r = 0; r < runs; r++) { power[r] = run_power(lv, &run[r]); keep[r] = runs <= max && power[r]; }
+    for (k = 0; runs > max && k < max; k++) { /* the strongest max quads, one at a time */
+        uint32_t best = runs;
+        for (r = 0; r < runs; r++) if (!keep[r] && power[r] && (best == runs || power[r] > power[best])) best = r;
+        if (best == runs) break;
+        keep[best] = 1;
+    }
+    for (r = k = 0; r < runs; r++) { /* the kept runs' pixels to the front, in order */
+        uint32_t lo = k;
+        if (!keep[r]) continue;
+        for (i = run[r].lo; i < run[r].hi; i++, k++) {
+            if (k == i) continue;
+            lv->src_pix[k] = lv->src_pix[i]; lv->src_y[k] = lv->src_y[i];
+            memcpy(lv->src_sum[k], lv->src_sum[i], sizeof lv->src_sum[k]);
+            memcpy(lv->src_mom[k], lv->src_mom[i], sizeof lv->src_mom[k]);
+        }
+        run[nq].lo = lo; run[nq].hi = k; run[nq].sh = top; nq++;
+    }
+    live_reserve(lv, n, nq);
+    max = lv->reserve; /* the quads split within the reserve: a source coming on takes no light from the tree */
+    for (r = 0; r < nq; r++) power[r] = run_cost(lv, m, &run[r]); /* from here on, what each light costs */
+    lv->nsrc = k; /* the pixels of quads left to the tree are no sources this frame */
+    for (;;) { /* split the light that costs most, while its children fit */
+        uint32_t best = nq, q = 0, j;
+        src_run whole;
+        for (r = 0; r < nq; r++) if (run[r].sh && (best == nq || power[r] > power[best])) best = r;
+        if (best == nq) break;
+        while (run[best].sh && (q = run_quads(lv, &run[best], run[best].sh - 2)) == 1) run[best].sh -= 2; /* one child: free */
+        if (q <= 1) continue; /* down to a pixel; the next */
+        if (nq + q - 1 > max) break;
+        memmove(&run[best + q], &run[best + 1], (nq - best - 1) * sizeof run[0]); /* the children in its place, in order */
+        memmove(&power[best + q], &power[best + 1], (nq - best - 1) * sizeof power[0]);
+        whole = run[best];
+        for (i = whole.lo, j = 0; i < whole.hi; i++) {
+            if (i == whole.lo || lv->src_pix[i] >> (whole.sh - 2) != lv->src_pix[i - 1] >> (whole.sh - 2)) {
+                run[best + j].lo = i; run[best + j].sh = whole.sh - 2; j++;
+            }
+            run[best + j - 1].hi = i + 1;
+        }
+        for (j = 0; j < q; j++) power[best + j] = run_cost(lv, m, &run[best + j]);
+        nq += q - 1;
+    }
+    for (r = 0; r < nq; r++) { /* each run's light: sums, moments, noise, key */
+        uint64_t sq = 0, ysum = 0, *gs = lv->grp_sum[r];
+        int64_t *gm = lv->grp_mom[r];
+        unsigned s2;
+        lv->grp_pix[r] = lv->src_pix[run[r].lo] >> run[r].sh << run[r].sh; /* its quad's first pixel: a key that stays while the source is in it */
+        lv->grp_level[r] = (uint8_t)(m->order - run[r].sh / 2);
+        for (c = 0; c < 4; c++) gs[c] = 0;
+        for (c = 0; c < 3; c++) gm[c] = 0;
+        for (i = run[r].lo; i < run[r].hi; i++) ysum += lv->src_y[i];
+        s2 = bitlen64(ysum) > 31 ? bitlen64(ysum) - 31 : 0; /* Σ (y >> s2)² ≤ (Σ y >> s2)² < 2^62 */
+        for (i = run[r].lo; i < run[r].hi; i++) {
+            uint64_t y = lv->src_y[i] >> s2;
+            sq += y * y;
+            for (c = 0; c < 4; c++) gs[c] += lv->src_sum[i][c];
+            for (c = 0; c < 3; c++) gm[c] += lv->src_mom[i][c];
+        }
+        /* each pixel's noise is its whole pixel's, so the light's is noise · √(Σ y²) / Σ share */
+        lv->grp_noise_q16[r] = sat_u32(muldiv_frac(lv->cfg.smooth.noise_q16, (uint64_t)ep_isqrt64(sq) << s2, gs[3]));
+    }
+    lv->ngrp = nq;
+}
+
 /* The sources' light out of the map (sign −1), or back in (+1: bit for bit as it was). */
 static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
 {
@@ -3165,32 +3360,25 @@ static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
 void ep_live_defaults(ep_live_cfg *c)
 {
     c->hysteresis = 65536; /* a factor of 2 in importance */
-    c->slack_q16 = 32768;  /* half as many lights again */
+    c->slack_q16 = 0;      /* every light of the cap serves the picture */
     c->source_k = 64;     /* a pixel brighter than 64 times the mean: a 3° source holding a twentieth of the sky's light */
     c->source_rim = 3;    /* and round it, pixels 4 times brighter than they were: the rim of a source down to a few % of a pixel */
     ep_smooth_defaults(&c->smooth);
 }
 
-/* The tree's most lights: n and the slack, and a split past the slack adds up to 3. */
-static uint32_t live_tree_lights(uint32_t n, const ep_live_cfg *c) { return ep_q2_count(n) + (uint32_t)(((uint64_t)n * c->slack_q16) >> 16) + 2; }
+uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { (void)c; return n < 12 ? 12 : n; }
 
-uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { return live_tree_lights(n, c) + (c->source_k ? EP_LIVE_MAX_SOURCE : 0); }
+/* A swap splits before it merges: three leaves more for a moment. */
+uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(ep_live_lights(n, c) + 3); }
 
-uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(live_tree_lights(n, c)); }
-
-uint32_t ep_live_max_n(const ep_live_cfg *c)
-{
-    uint32_t n = EP_FILTER_MAX_LIGHTS;
-    if (!c) return 0;
-    while (n && live_tree_lights(n, c) > EP_FILTER_MAX_LIGHTS) n--; /* the count rises with n: the first that fits */
-    return n;
-}
+uint32_t ep_live_max_n(const ep_live_cfg *c) { return c ? EP_FILTER_MAX_LIGHTS : 0; }
 
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg)
 {
     ep_err e;
     if (!lv || !nodes || !cfg || cfg->hysteresis < 0 || cfg->slack_q16 > 65536 || cfg->source_rim > 255) return EP_E_ARG;
+    memset(lv, 0, sizeof *lv); /* no memory, no sources and no reserve yet */
     if ((e = ep_q2dyn_init(&lv->tree, pool, leafheap, mergeheap, cap)) != EP_OK) return e;
     if ((e = ep_smooth_init(&lv->smooth, &cfg->smooth)) != EP_OK) return e;
     lv->cfg = *cfg;
@@ -3213,26 +3401,29 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
 {
     ep_err e;
     uint64_t peak = 0;
-    uint32_t k, tree_max, room;
+    uint32_t k, tree_max, want;
     unsigned c;
-    if (!lv || !out || !m || !m->sum[0]) return EP_E_ARG;
+    if (!lv || !out || !m || !m->sum[0] || !n) return EP_E_ARG;
+    if (n > EP_FILTER_MAX_LIGHTS) return EP_E_RANGE; /* the smoother follows no more */
     if (lv->tree.used && lv->tree.map && lv->tree.map->order != m->order) return EP_E_ARG;
-    tree_max = live_tree_lights(n, &lv->cfg);
-    if (tree_max > EP_FILTER_MAX_LIGHTS) return EP_E_RANGE; /* the smoother could not follow the tree once it grew */
-    room = tree_max < EP_FILTER_MAX_LIGHTS ? EP_FILTER_MAX_LIGHTS - tree_max : 0; /* the smoother's capacity beside the tree's most */
-    live_sources(lv, m, room < EP_LIVE_MAX_SOURCE ? room : EP_LIVE_MAX_SOURCE);
+    live_sources(lv, m, EP_LIVE_MAX_SOURCE);
+    live_groups(lv, m, n);
     sources_apply(lv, m, -1);
-    for (k = 0; k < lv->nsrc; k++) for (c = 0; c < 3; c++) if (lv->src_sum[k][c] > peak) peak = lv->src_sum[k][c];
-    lv->tree.slack = (uint32_t)(((uint64_t)n * lv->cfg.slack_q16) >> 16);
-    e = ep_q2dyn_update(&lv->tree, m, n);
+    for (k = 0; k < lv->ngrp; k++) for (c = 0; c < 3; c++) if (lv->grp_sum[k][c] > peak) peak = lv->grp_sum[k][c];
+    /* the tree holds at most n less the reserve, the count rounded down and the slack below it */
+    tree_max = n < 12 + lv->reserve ? 12 : n - lv->reserve;
+    want = ep_q2_count(tree_max - (uint32_t)(((uint64_t)tree_max * lv->cfg.slack_q16) >> 16));
+    lv->tree.slack = tree_max - want;
+    e = ep_q2dyn_update(&lv->tree, m, want);
     if (e == EP_OK) e = ep_q2dyn_tree(&lv->tree, &lv->view, lv->nodes, lv->cap);
     if (e == EP_OK) e = q2_lights_peak(&lv->view, EP_PLACE_CENTROID, peak, out);
-    if (e == EP_OK && out->count + lv->nsrc > out->cap) e = EP_E_SPACE;
-    for (k = 0; e == EP_OK && k < lv->nsrc; k++) /* at the tree's shift, which fits them */
-        q2_light(lv->src_sum[k], lv->src_mom[k], lv->src_pix[k], m->order, EP_PLACE_CENTROID, m->unit_mant,
+    if (e == EP_OK && out->count + lv->ngrp > out->cap) e = EP_E_SPACE;
+    for (k = 0; e == EP_OK && k < lv->ngrp; k++) /* at the tree's shift, which fits them */
+        q2_light(lv->grp_sum[k], lv->grp_mom[k], lv->grp_pix[k] >> 2 * (m->order - lv->grp_level[k]), lv->grp_level[k], EP_PLACE_CENTROID, m->unit_mant,
                  (unsigned)(out->rgb_log2 - m->unit_log2), &out->light[out->count++]);
     if (e == EP_OK) e = smooth_run(&lv->smooth, &lv->view, lv, out);
     sources_apply(lv, m, 1); /* the tree's leaves then hold all the light again, for a compact tree of the frame */
+    if (e == EP_OK && out->count > n) e = ep_lights_reduce(out, n); /* below the 12 base quads */
     if (e == EP_OK) out->method = EP_METHOD_LIVE;
     return e;
 }
@@ -3248,8 +3439,8 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
  * shares out a camera's power where its tree stopped above the node, in the proportions of the
  * cameras that went deeper. Where every camera holds a node and its children the ratio is 1,
  * and N is exactly the weighted mean of the cameras' sums. Then the least important interior
- * node whose children are all leaves is cut, in the order Algorithm 1 splits in reverse, until
- * one more cut would leave fewer lights than ep_q2_count(n).
+ * node whose children are all leaves is cut, in the order Algorithm 1 splits in reverse, while
+ * more lights than ep_q2_count(n) remain.
  * Values are carried in one common unit, chosen so a camera's whole power is at most 2^59 of
  * it (eight cameras sum within 2^62); moments Σ Y·d likewise. */
 
@@ -3454,11 +3645,11 @@ ep_err ep_q2_merge(const ep_q2compact *const *in, const uint32_t *weight, unsign
     /* step 4: importances, as Algorithm 1 weighs them (a = 1, b = 1/4) */
     for (i = 0; i < count; i++) node[i].prio = q2_key(node[i].sum[3], 65536, 16384, node[i].level);
     for (i = 0; i < count; i++) if (q2m_mergeable(node, i)) hent_push(heap, &nheap, q2m_entry(node, i), hent_after);
-    /* step 5: cut the least important mergeable node while the count allows */
+    /* step 5: cut the least important mergeable node while more lights than the count remain
+       (a build stops before the split that would pass it, so this is the same tree) */
     want = ep_q2_count(n);
-    while (nheap) {
+    while (nheap && lit > want) {
         uint32_t p = heap[0].pool, gain = q2m_gain(node, heap[0].pool), ch;
-        if (lit - gain < want) break;
         heap[0] = heap[--nheap];
         hent_sift_down(heap, nheap, 0, hent_after);
         for (ch = p + 1; ch < node[p].end; ch = node[ch].end) node[ch].state = Q2M_CUT;

@@ -211,6 +211,12 @@ typedef struct {
     uint64_t time_us;   /* capture time, µs on the device's clock (JSON "time_us") */
 } ep_lightset;
 
+/* Merges the two lights of the smallest angle between them (ties: the lower indices) into one,
+ * their powers added and their luminance-weighted mean direction, until at most n remain
+ * (n ≥ 1): the total power stays as it was, to a unit of the set's scale. O(count³): for a
+ * dozen lights, as below the Q2-Tree's 12 base quads. */
+ep_err ep_lights_reduce(ep_lightset *ls, uint32_t n);
+
 /* The light set as CSV (header "x,y,z,r,g,b", one light a line, '\n' endings)
  * or JSON as DESIGN.md gives it, written into buf[0..cap) with a terminating NUL.
  * *len receives the length without the NUL. Numbers carry 6 significant digits,
@@ -376,13 +382,16 @@ typedef struct {
     uint32_t cap, count; /* capacity and leaves in use */
     uint32_t lit;        /* leaves that hold light: the lights ep_q2_lights gives */
     int32_t a_q16, b_q16;/* importance p = L^a · dω^b, a, b ≥ 0; 65536 and 16384 (a = 1, b = 1/4) by default */
+    uint32_t n;          /* the lights asked for (ep_q2_build sets it; 0: as many as the leaves) */
 } ep_q2tree;
 
 enum { EP_PLACE_CENTROID = 0, EP_PLACE_CENTRE = 1 };
 
 /* The lights a request for n gives on a map with light everywhere: counts go 12 + 3k, and n
  * is rounded down (never more lights than asked), with 12 at the least. Where quads are dark,
- * a split may gain one, two or three lights, so the last one can pass this by up to two. */
+ * a split gains one, two or three lights; the build stops before a split that would pass
+ * this, so a tree never holds more. Below 12, ep_q2_lights merges the base quads' lights down
+ * to n. */
 uint32_t ep_q2_count(uint32_t n);
 
 /* Node entries a build of n lights needs: ep_q2_count(n) where the map has light everywhere;
@@ -401,7 +410,8 @@ uint32_t ep_q2_nodes(uint32_t n);
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap);
 
 /* One light per leaf that holds light (luminance), in the leaves' order, so t->lit of them (a
- * hemisphere probe's dark southern quads give none; out->cap must hold t->lit): rgb the quad's integrated
+ * hemisphere probe's dark southern quads give none; out->cap must hold t->lit), merged down to
+ * t->n where that is below them (a request below 12): rgb the quad's integrated
  * power; the direction its energy centroid (the normalised first moment), or its centre moved
  * by a deterministic jitter of up to 1/16 of the quad's side. */
 ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
@@ -458,9 +468,9 @@ typedef struct {
     uint32_t cap, used, free_block, nleaf, nlit, nheap_leaf, nheap_merge;
     int32_t a_q16, b_q16; /* importance exponents (0, 0: a = 1, b = 1/4) */
     int64_t hysteresis;   /* Q16 log2 units; 0 reproduces a rebuild */
-    uint32_t slack;       /* lit leaves beyond ep_q2_count(n) the tree may keep (0: exactly the count, as a
-                             rebuild): within it, splits take lights only from quads whose importance fell
-                             by more than the hysteresis, so a local change moves no light elsewhere */
+    uint32_t slack;       /* lit leaves beyond ep_q2_count(n) the tree may keep, and never more (0: at most the
+                             count, as a rebuild): within it, splits take lights only from quads whose importance
+                             fell by more than the hysteresis, so a local change moves no light elsewhere */
     uint32_t splits, merges; /* done by the last update */
     int64_t unit_prio;    /* what the map's unit adds to an importance: maps differ in scale */
 } ep_q2dyn;
@@ -552,26 +562,38 @@ typedef struct {
 void ep_smooth_defaults(ep_smooth_cfg *c);
 ep_err ep_smooth_init(ep_smooth *s, const ep_smooth_cfg *c);
 /* Smooths ls, the lights ep_q2_lights gave for t, in place: O(n), plus one pass over the pixels
- * of the leaves that were there last frame (their noise). */
+ * of the leaves that were there last frame (their noise). A smoothed light's power is partly
+ * last frame's, so the set's power follows the frame's within the noise it damps. */
 ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
 
 /* ---- The live method (EP_METHOD_LIVE), the default for sequences: a Q2-Tree updated in
- * place (ep_q2dyn) with split/merge hysteresis and a slack of lights, so that a local change
- * splits where it happens without merging elsewhere, a light at each leaf's energy centroid,
+ * place (ep_q2dyn) with split/merge hysteresis, a light at each leaf's energy centroid,
  * per-light smoothing that takes real changes at once (ep_smooth), and compact sources apart:
- * the light a bright source adds to a pixel is a light of its own, and the tree keeps what the
- * pixel held before, so a source that moves leaves the tree as it was. It passes every stability
- * scenario of tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
+ * the light a bright source adds to a pixel leaves the tree, which keeps what the pixel held
+ * before, so a source that moves leaves the tree as it was; a source's pixels in one quad (a
+ * pixel, 2 x 2, ... up to 15°, as small as the reserve allows) are one light, which moves with it. n is a cap on the whole set, every frame: the sources'
+ * lights come out of a reserve (at least n/16, at most n/4 and n − 12), which rises at once
+ * when more sources appear (the tree then merges its least important quads) and gives lights
+ * back to the tree only after EP_LIVE_RESERVE_FRAMES frames with fewer. Below 12 the base
+ * quads' lights are merged down to n (ep_lights_reduce). It passes every stability scenario of
+ * tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
 typedef struct {
     int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 1: a factor of 2 in importance) */
-    uint32_t slack_q16;    /* lights beyond n the tree may hold, as a fraction of n, Q16 (default 0.5) */
+    uint32_t slack_q16;    /* the share of the tree's lights kept free for local changes, Q16 (default 0: with sources
+                              apart, no scenario needed it, and every light of the cap serves the picture) */
     uint32_t source_k;     /* compact sources: a pixel brighter than source_k times the mean starts one (0: none; default 64) */
     uint32_t source_rim;   /* ... and near it, pixels brighter than 1 + source_rim times what they were join it (0..255; default 3) */
     ep_smooth_cfg smooth;
 } ep_live_cfg;
 
 #ifndef EP_LIVE_MAX_SOURCE
-#define EP_LIVE_MAX_SOURCE 256 /* pixels of compact sources, each its own light */
+#define EP_LIVE_MAX_SOURCE 256 /* pixels of compact sources a frame */
+#endif
+#ifndef EP_LIVE_MAX_GROUPS
+#define EP_LIVE_MAX_GROUPS 64  /* source lights a frame at most: one for each quad that holds source pixels */
+#endif
+#ifndef EP_LIVE_RESERVE_FRAMES
+#define EP_LIVE_RESERVE_FRAMES 16 /* frames with fewer source lights before their reserve goes back to the tree */
 #endif
 #ifndef EP_LIVE_FILL_LEVEL
 #define EP_LIVE_FILL_LEVEL 3   /* the coarsest level of the quads whose colour is remembered: 768 of them, 7° */
@@ -592,6 +614,13 @@ typedef struct {
     uint64_t src_y[EP_LIVE_MAX_SOURCE];
     uint64_t src_sum[EP_LIVE_MAX_SOURCE][4];
     int64_t src_mom[EP_LIVE_MAX_SOURCE][3];
+    uint32_t ngrp;     /* ... and their lights: each one's first pixel, power, moments and relative noise (Q16) */
+    uint32_t grp_pix[EP_LIVE_MAX_GROUPS];
+    uint64_t grp_sum[EP_LIVE_MAX_GROUPS][4];
+    int64_t grp_mom[EP_LIVE_MAX_GROUPS][3];
+    uint32_t grp_noise_q16[EP_LIVE_MAX_GROUPS];
+    uint8_t grp_level[EP_LIVE_MAX_GROUPS]; /* ... and the level of its quad */
+    uint32_t reserve, reserve_calm, reserve_n; /* the sources' share of n, frames it has been more than they needed, for which n */
     uint32_t *px_mem;  /* each pixel's remembered luminance, owned by the caller (ep_live_memory) */
     uint32_t px_cap;
     uint64_t mem[12u << (2 * EP_LIVE_FILL_LEVEL)][4]; /* each 8 x 8 quad's remembered power, for the colour of its background */
@@ -604,12 +633,12 @@ typedef struct {
 } ep_live;
 
 void ep_live_defaults(ep_live_cfg *c);
-/* The most lights an update for n gives (the light set's capacity), and the pool entries it needs. */
+/* The light set's capacity an update for n needs (n, and 12 below 12: the base quads before
+ * they are merged), and the pool entries it needs. */
 uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c);
 uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c);
-/* The largest n the live method serves: its tree's most lights (n and the slack) within the
- * smoother's EP_FILTER_MAX_LIGHTS (683 with the defaults); ep_live_update refuses more with
- * EP_E_RANGE from the first frame, not only once the tree has grown into its slack. */
+/* The largest n the live method serves: the smoother's EP_FILTER_MAX_LIGHTS; ep_live_update
+ * refuses more with EP_E_RANGE. */
 uint32_t ep_live_max_n(const ep_live_cfg *c);
 /* pool, both heaps and nodes: cap entries each, at least ep_live_nodes(n). */
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
@@ -617,9 +646,10 @@ ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hen
 /* Compact sources need a word of memory a pixel: npix at the map's order (12 · 4^order). Without
  * it, or with source_k 0, there are none and the map is left as it is. */
 ep_err ep_live_memory(ep_live *lv, uint32_t *px, uint32_t npix);
-/* This frame's lights on map m: from ep_q2_count(n) up to ep_live_lights(n) of them. With
- * compact sources, their light is taken out of m while the tree is updated on what remains,
- * and put back before the call returns (m is then as it was, bit for bit). */
+/* This frame's lights on map m: at most n of them (and fewer only where the tree's counts of
+ * 12 + 3k, dark quads or the sources' reserve leave some unused). With compact sources, their
+ * light is taken out of m while the tree is updated on what remains, and put back before the
+ * call returns (m is then as it was, bit for bit). */
 ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out);
 
 /* ---- The compact tree, to send over the network
@@ -719,7 +749,7 @@ uint32_t ep_q2_merge_nodes(const ep_q2compact *const *in, unsigned k);
 
 /* Merges k ≤ EP_MAX_CAMERAS compact trees with weights (any scale; 0 leaves a camera out, at
  * least one must not be 0) into out (leaf and cap set by the caller: at least
- * ep_q2_nodes(n) entries), whose lights ep_q2c_lights gives: ep_q2_count(n) of them, as a build
+ * ep_q2_nodes(n) entries), whose lights ep_q2c_lights gives: at most ep_q2_count(n) of them, as a build
  * of n. node and heap: cap entries each, at least ep_q2_merge_nodes. The result's unit is
  * common (unit_mant 2^31, a unit_log2 of its own). EP_E_FORMAT when a tree's leaves do not tile
  * the sphere in nested order; EP_E_EMPTY when no weighted camera holds light. */

@@ -1471,6 +1471,7 @@ static void test_live(void)
         ep_q2node before[200];
         uint32_t nb, i, j, lamp_leaf = 0, found = 0;
         ep_live_defaults(&cfg);
+        cfg.slack_q16 = 32768; /* half the tree's share kept free */
         CHECK_EQ(ep_live_init(&live, dpool, dheap_a, dheap_b, scratch.dyn.tree, 280, &cfg), EP_OK);
         small_scene(&im, 64, 32);
         ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
@@ -1588,7 +1589,7 @@ static void test_live_sources(void)
 #endif
         }
     }
-    TEST("live, compact sources: a still scene without a core gives the tree's lights bit for bit") {
+    TEST("live, compact sources: a still scene without a core gives the tree's lights bit for bit, n/16 kept for sources") {
         static uint32_t count[8], sum[8]; /* each frame's light count and a hash of its lights */
         unsigned pass;
         for (pass = 0; pass < 2; pass++) {
@@ -1597,7 +1598,7 @@ static void test_live_sources(void)
             for (f = 0; f < 8; f++) {
                 lamp_scene(&im, 1, 0, 0, 0);
                 ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
-                CHECK_EQ(ep_live_update(&live, &m, 30, &ls), EP_OK);
+                CHECK_EQ(ep_live_update(&live, &m, pass ? 30 : 30 - 30 / 16, &ls), EP_OK); /* the reserve's floor, without sources */
                 CHECK_EQ(live.nsrc, 0);
                 if (!pass) { count[f] = ls.count; sum[f] = hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]); }
                 else { CHECK_EQ(ls.count, count[f]); CHECK_EQ(hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]), sum[f]); }

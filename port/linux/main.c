@@ -88,7 +88,7 @@ static const char usage[] =
     "      --horizon DEG --cluster DEG  hemigon: drop lights below this elevation (-90: none),\n"
     "                                merge lights closer than this (1; 0: none); --side S its cells\n"
     "      --hysteresis H --slack S  live: split/merge hysteresis in log2 of importance (1) and\n"
-    "                                the lights it may hold beyond -n, a fraction of it (0.5)\n"
+    "                                the share of its tree's lights kept free for local changes (0)\n"
     "      --keep K --noise N        live: weight of the last output for a calm light (0.9375; 0:\n"
     "                                no smoothing) and a pixel's relative noise (0.01)\n"
     "      --source K --rim R        live: compact sources, one light a pixel, start at pixels\n"

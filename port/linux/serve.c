@@ -140,7 +140,7 @@ static const char *cfg_check(const srv_cfg *c, char *why, size_t cap)
     if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID)
         return snprintf(why, cap, "n auto is for the q2tree methods"), why;
     if (c->method == TRK_LIVE && c->n > ep_live_max_n(&o.live))
-        return snprintf(why, cap, "n for live is 1 to %u (its tree's slack must fit the smoother's %d lights)", ep_live_max_n(&o.live), EP_FILTER_MAX_LIGHTS), why;
+        return snprintf(why, cap, "n for live is 1 to %u (the most lights its smoother follows)", ep_live_max_n(&o.live)), why;
     return NULL;
 }
 
@@ -582,7 +582,7 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
         ep_http_frame hf;
         ep_err e;
         size_t mark = http_conn_mark(c);
-        static uint8_t scratch[1600 * 160]; /* the text forms: 1024 lights and live's slack; only the HTTP thread uses it */
+        static uint8_t scratch[1600 * 160]; /* the text forms of up to 1024 lights (about 150 bytes a JSON light); only the HTTP thread uses it */
         pthread_rwlock_rdlock(&s->lock);
         {
             const srv_frame *f = &s->fr[s->front];

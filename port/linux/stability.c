@@ -405,7 +405,7 @@ static int method_option(int argc, char **argv, int *i, trk_opts *o)
             o->side = (uint16_t)v; break;
     case 5: if (v < 0 || v > 16) return fail("--hysteresis is 0 to 16 (log2 units of importance)"), -1;
             o->live.hysteresis = (int64_t)(v * 65536 + 0.5); break;
-    case 6: if (v < 0 || v > 1) return fail("--slack is 0 to 1 (a fraction of -n)"), -1;
+    case 6: if (v < 0 || v > 1) return fail("--slack is 0 to 1 (a fraction of the tree's lights)"), -1;
             o->live.slack_q16 = (uint32_t)(v * 65536 + 0.5); break;
     case 7: if (v < 0 || v >= 1) return fail("--keep is 0 (off) to below 1"), -1;
             o->live.smooth.keep_q16 = (uint32_t)(v * 65536 + 0.5); break;

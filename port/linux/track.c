@@ -47,9 +47,9 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     t->method = method; t->n = n; t->o = *o;
     if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID) return fail("%s: -n auto is for the q2tree methods", trk_name[method]);
     if (method == TRK_LIVE && n > ep_live_max_n(&o->live))
-        return fail("live: -n is 1 to %u (its tree's slack must fit the smoother's %d lights)", ep_live_max_n(&o->live), EP_FILTER_MAX_LIGHTS);
+        return fail("live: -n is 1 to %u (the most lights its smoother follows)", ep_live_max_n(&o->live));
     if (!n && !(t->autow = malloc(sizeof *t->autow))) return fail("out of memory");
-    t->ls.cap = n ? ep_live_lights(n < 12 ? 12 : n, &o->live) + 2 : o->auto_max + 3; /* the most any method gives: a Q2-Tree 12 at least and two past n, live a slack more */
+    t->ls.cap = n ? ep_live_lights(n, &o->live) : o->auto_max; /* n, or the 12 base quads a tree merges down to n */
     t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);
     if (!t->ls.light) return fail("out of memory");
     if (method == TRK_HEMIGON && !o->unfiltered) {

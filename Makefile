@@ -190,7 +190,7 @@ check-budget: $(BUILD)/host/budget | deps-check
 	@$< > $(LOGS)/budget.log 2>&1; s=$$?; cat $(LOGS)/budget.log; exit $$s
 check-stability: $(BUILD)/host/stability | deps-check
 	@mkdir -p $(LOGS)
-	@echo "stability: the six scenarios, every method, on the built-in scene (once through the camera) and the maps in $(HDRI) (about 15 s a map)"
+	@echo "stability: the six scenarios, every method, on the built-in scene (through the camera too, about 5 min) and the maps in $(HDRI) (about 15 s a map)"
 	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
 FUZZERS := hdr q2 calib http lights resp csv

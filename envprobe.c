@@ -2251,18 +2251,19 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
     return q2_grow(t, m, ep_q2_count(n), nodes, cap, NULL, 0, 0);
 }
 
-ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_ppm, uint8_t placement,
+ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_ppm, uint32_t max, uint8_t placement,
                         ep_q2node *nodes, uint32_t cap, ep_q2auto *a)
 {
     uint32_t limit;
     if (!t || !m || !nodes || !a || !m->sum[0] || placement > EP_PLACE_CENTRE) return EP_E_ARG;
     if (cap < 12) return EP_E_SPACE;
     if (!m->sum[3][m->npix]) return EP_E_EMPTY;
-    limit = ep_q2_count(cap < EP_MAX_LIGHTS ? cap : EP_MAX_LIGHTS);
+    limit = ep_q2_count(max < cap ? max : cap);
+    if (limit > EP_MAX_LIGHTS) limit = ep_q2_count(EP_MAX_LIGHTS);
     t->n = 0;
-    /* aim 2% under the tolerance: the estimate sees the map on its grid, and came within
-       0.5% of the full metric on 18 real maps, so the result keeps the tolerance itself */
-    return q2_grow(t, m, limit, nodes, cap, a, tolerance_ppm - tolerance_ppm / 50, placement);
+    /* aim 3% under the tolerance: the estimate sees the map on its grid, and came within
+       2.3% of DESIGN.md's metric on the six maps, so the result keeps the tolerance itself */
+    return q2_grow(t, m, limit, nodes, cap, a, (uint32_t)((uint64_t)tolerance_ppm * 97 / 100), placement);
 }
 
 /* ===================================================================== */
@@ -2648,6 +2649,20 @@ static int dyn_fits(const ep_q2dyn *d, uint32_t p, uint32_t limit)
     return lit <= limit;
 }
 
+/* The most important leaf whose split keeps the lit leaves within limit, where the best one's
+ * would not (its children all lit, a dark one's fewer): a scan of the leaf heap, near the end
+ * only. With hysteresis only: at 0 the tree stays a rebuild's, which stops there. */
+static uint32_t dyn_best_fit(const ep_q2dyn *d, uint32_t limit)
+{
+    uint32_t i, best = Q2_NONE;
+    for (i = 0; i < d->nheap_leaf; i++) {
+        const ep_q2hent *h = &d->leafheap[i];
+        if (!dyn_live(d, h, 0) || !dyn_fits(d, h->pool, limit)) continue;
+        if (best == Q2_NONE || hent_before(h, &d->leafheap[best])) best = i;
+    }
+    return best == Q2_NONE ? Q2_NONE : d->leafheap[best].pool;
+}
+
 static ep_err dyn_split(ep_q2dyn *d, uint32_t p)
 {
     uint32_t c, k;
@@ -2737,7 +2752,7 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
     }
     /* then to the fewest splits that give the asked count of lit leaves: splitting the best
        leaf or merging the worst interior node keeps the tree the most important for its size */
-    while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE && dyn_fits(d, p, want))
+    while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE && (dyn_fits(d, p, want) || (d->hysteresis && (p = dyn_best_fit(d, want)) != Q2_NONE)))
         if ((e = dyn_split(d, p)) != EP_OK) return e;
     while ((p = dyn_top(d, 1)) != Q2_NONE && (d->nlit > want + d->slack || dyn_fell(d, p)) &&
            d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want)
@@ -3200,23 +3215,26 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
  * 12 base quads; none without the memory that finds them. */
 static uint32_t live_source_max(const ep_live *lv, uint32_t n)
 {
-    uint32_t c = n < 12 || !lv->cfg.source_k || !lv->px_mem ? 0 : n - 12 < n / 4 ? n - 12 : n / 4;
+    uint32_t c = n < 12 || !lv->cfg.source_k || !lv->px_mem ? 0 : n - 12 < n / 2 ? n - 12 : n / 2;
     return c < EP_LIVE_MAX_GROUPS ? c : EP_LIVE_MAX_GROUPS;
 }
 
-/* The sources' share of n: up at once to the sources' marked quads this frame (need), down
- * to them (n/8 at least) only after EP_LIVE_RESERVE_FRAMES frames in a row that needed less. */
-static void live_reserve(ep_live *lv, uint32_t n, uint32_t need)
+/* The sources' lights and their reserve. The sources may use src_lights, set on the first
+ * frame to want (their share of the power, and a light for each marked quad at least); a source
+ * that comes on takes its quads' lights from n/32 more (one at least) kept idle in the reserve,
+ * so the tree does not move for it, and the tree gives lights only when those run out. src_lights and the
+ * reserve fall back to what is wanted only after EP_LIVE_RESERVE_FRAMES frames in a row that
+ * wanted less, so that a source that moves or flickers leaves the tree as it is. */
+static void live_reserve(ep_live *lv, uint32_t n, uint32_t want, uint32_t quads)
 {
-    uint32_t cmax = live_source_max(lv, n), floor = n / 8 < cmax ? n / 8 : cmax;
-    if (lv->reserve_n != n) { lv->reserve_n = n; lv->reserve = floor; lv->reserve_calm = 0; }
-    if (need >= lv->reserve) {
-        lv->reserve = need;
-        lv->reserve_calm = 0;
-    } else if (lv->reserve > floor && ++lv->reserve_calm >= EP_LIVE_RESERVE_FRAMES) {
-        lv->reserve = need > floor ? need : floor;
-        lv->reserve_calm = 0;
-    }
+    uint32_t cmax = live_source_max(lv, n), idle = !cmax ? 0 : n < 64 ? 1 : n / 32;
+    if (want < quads) want = quads;
+    if (lv->reserve_n != n) { lv->reserve_n = n; lv->reserve_calm = 0; lv->src_lights = want; lv->reserve = want + idle; }
+    if (quads > lv->src_lights) lv->src_lights = quads; /* from the idle lights */
+    if (want >= lv->src_lights) lv->reserve_calm = 0;
+    else if (++lv->reserve_calm >= EP_LIVE_RESERVE_FRAMES) { lv->src_lights = want; lv->reserve = want + idle; lv->reserve_calm = 0; }
+    if (lv->reserve < lv->src_lights) lv->reserve = lv->src_lights; /* beyond them: the tree gives some */
+    if (lv->reserve > cmax) lv->reserve = cmax;
 }
 
 /* A run of the source list, lo..hi, whose pixels lie in one quad of 4^(sh/2) pixels. */
@@ -3258,7 +3276,8 @@ static uint64_t run_cost(const ep_live *lv, const ep_hpx_map *m, const src_run *
  * quads, the weakest ones' pixels stay in the tree (the strongest, ties to the lower quad). */
 static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
 {
-    uint32_t max = live_source_max(lv, n);
+    uint32_t max = live_source_max(lv, n), share;
+    uint64_t total;
     unsigned top = 2 * (m->order - live_mark_level(m->order)), c;
     src_run run[EP_LIVE_MAX_SOURCE];
     uint64_t power[EP_LIVE_MAX_SOURCE];
@@ -3286,8 +3305,11 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
         }
         run[nq].lo = lo; run[nq].hi = k; run[nq].sh = top; nq++;
     }
-    live_reserve(lv, n, nq);
-    max = lv->reserve; /* the quads split within the reserve: a source coming on takes no light from the tree */
+    for (r = 0, total = 0; r < nq; r++) total += power[r];
+    share = (uint32_t)muldiv_frac(n, total, m->sum[3][m->npix]); /* the sources' share of the lights, as of the power */
+    if (share > 2 * k) share = 2 * k; /* a light a pixel, and as many again for a rim that grows */
+    live_reserve(lv, n, share > max ? max : share, nq);
+    max = lv->src_lights; /* the quads split within what the sources may use, which moves slowly */
     for (r = 0; r < nq; r++) power[r] = run_cost(lv, m, &run[r]); /* from here on, what each light costs */
     lv->nsrc = k; /* the pixels of quads left to the tree are no sources this frame */
     for (;;) { /* split the light that costs most, while its children fit */

@@ -420,10 +420,11 @@ ep_err ep_q2_lights(const ep_q2tree *t, uint8_t placement, ep_lightset *out);
  * The tree grows split by split in Algorithm 1's order; after each split the lights'
  * irradiance on a fixed set of Fibonacci normals is updated (one light out, four in), and the
  * first count whose estimated diffuse error (DESIGN.md's relative RMS, on its own 1024
- * Fibonacci normals) is at most 98% of the tolerance is kept. The truth is the map at its full
- * order, each pixel as a point light at its energy centroid; on 18 real maps this estimate
- * came within 0.5% of the full metric on the source map, which the 2% margin covers (the
- * tests hold the estimate to 2% of the metric, and the result to the tolerance). */
+ * Fibonacci normals) is at most 97% of the tolerance is kept. The truth is the map at its full
+ * order, each pixel as a point light at its energy centroid; on the six maps this estimate
+ * came within 2.3% of DESIGN.md's metric (whose truth is the source map reduced to 256 wide),
+ * which the 3% margin covers (the tests hold the estimate to 3% of the metric, and the result
+ * to the tolerance). */
 #ifndef EP_AUTO_NORMALS
 #define EP_AUTO_NORMALS 1024 /* DESIGN.md's own normal set; at most 1024 (the error sum's headroom) */
 #endif
@@ -435,10 +436,11 @@ typedef struct {
     uint8_t met;         /* 1 when the tolerance was met, 0 when the limit came first */
 } ep_q2auto;
 
-/* Like ep_q2_build, but with the fewest leaves (at most cap, and at most 12 · 4^order) whose
- * estimated diffuse error for this placement is at most 98% of tolerance_ppm. a->error_ppm
+/* Like ep_q2_build, but with the fewest leaves (at most cap, at most 12 · 4^order, and lights
+ * at most ep_q2_count(max)) whose estimated diffuse error for this placement is at most 97% of
+ * tolerance_ppm. a->error_ppm
  * and a->met (the tolerance itself was met) report the outcome. a is caller-owned work (28 bytes a normal: 28 KB at 1024). */
-ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_ppm, uint8_t placement,
+ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_ppm, uint32_t max, uint8_t placement,
                         ep_q2node *nodes, uint32_t cap, ep_q2auto *a);
 
 /* ---- Q2-Tree for live sequences: updated in place from frame to frame
@@ -482,9 +484,11 @@ uint32_t ep_q2dyn_nodes(uint32_t n);
 /* Sets up an empty tree over caller memory: pool and both heaps of cap entries. */
 ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap);
 
-/* Brings the tree to ep_q2_count(n) lit leaves on map m (which may change between calls, at
- * the same order), as ep_q2_build would. The first call builds it from the 12 base quads. O(n) to re-evaluate, plus
- * O(log n) for each split or merge. */
+/* Brings the tree to at most ep_q2_count(n) lit leaves (and the slack) on map m (which may
+ * change between calls, at the same order), as ep_q2_build would; with hysteresis, where the
+ * best leaf's split would pass the count, the best one whose split does not is split instead.
+ * The first call builds it from the 12 base quads. O(n) to re-evaluate, plus O(log n) for each
+ * split or merge. */
 ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n);
 
 /* The leaves in nested order, as an ep_q2tree for ep_q2_lights and ep_q2_write. */
@@ -571,12 +575,15 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
  * per-light smoothing that takes real changes at once (ep_smooth), and compact sources apart:
  * the light a bright source adds to a pixel leaves the tree, which keeps what the pixel held
  * before, so a source that moves leaves the tree as it was; a source's pixels in one quad (a
- * pixel, 2 x 2, ... up to 15°, as small as the reserve allows) are one light, which moves with it. n is a cap on the whole set, every frame: the sources'
- * lights come out of a reserve (at least n/16, at most n/4 and n − 12), which rises at once
- * when more sources appear (the tree then merges its least important quads) and gives lights
- * back to the tree only after EP_LIVE_RESERVE_FRAMES frames with fewer. Below 12 the base
- * quads' lights are merged down to n (ep_lights_reduce). It passes every stability scenario of
- * tests/stability.c, where Pharr, Hemigon and the paper's Q2-Tree each fail one. */
+ * pixel, 2 x 2, ... up to 15°) are one light, which moves with it. n is a cap on the whole set,
+ * every frame. The sources take their share of n as of their share of the power (at most n/2,
+ * and n − 12, and a light a pixel), set when they are first seen, with n/32 more (one at least)
+ * kept idle for a source that comes on; the tree holds the rest, so a source that moves or
+ * comes on moves no tree light. Where sources need more than that, the tree merges its least
+ * important quads; where they need less for EP_LIVE_RESERVE_FRAMES frames, the tree gets the
+ * lights back. Below 12 the base quads' lights are merged down to n (ep_lights_reduce). At
+ * n = 64 it passes every stability scenario of tests/stability.c, where Pharr, Hemigon and the
+ * paper's Q2-Tree each fail one. */
 typedef struct {
     int64_t hysteresis;    /* ep_q2dyn's, Q16 log2 units (default 1: a factor of 2 in importance) */
     uint32_t slack_q16;    /* the share of the tree's lights kept free for local changes, Q16 (default 0: with sources
@@ -620,7 +627,8 @@ typedef struct {
     int64_t grp_mom[EP_LIVE_MAX_GROUPS][3];
     uint32_t grp_noise_q16[EP_LIVE_MAX_GROUPS];
     uint8_t grp_level[EP_LIVE_MAX_GROUPS]; /* ... and the level of its quad */
-    uint32_t reserve, reserve_calm, reserve_n; /* the sources' share of n, frames it has been more than they needed, for which n */
+    uint32_t src_lights, reserve, reserve_calm, reserve_n; /* the sources' lights, with the idle ones their share of n,
+                                                              frames they have wanted less, and for which n */
     uint32_t *px_mem;  /* each pixel's remembered luminance, owned by the caller (ep_live_memory) */
     uint32_t px_cap;
     uint64_t mem[12u << (2 * EP_LIVE_FILL_LEVEL)][4]; /* each 8 x 8 quad's remembered power, for the colour of its background */

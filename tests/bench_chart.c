@@ -85,7 +85,7 @@ static ep_err frame(const ep_image *im, int m, unsigned n, ep_lightset *ls, uint
         ep_q2tree t = {0};
         uint8_t place = m == 2 ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
         e = ep_hpx_map_build(&map, im, 6, hw, ep_hpx_map_words(6, im->w));
-        if (e == EP_OK) e = n == AUTO ? ep_q2_build_auto(&t, &map, 10000, place, nodes, ncap, au) : ep_q2_build(&t, &map, n, nodes, ncap);
+        if (e == EP_OK) e = n == AUTO ? ep_q2_build_auto(&t, &map, 10000, ncap, place, nodes, ncap, au) : ep_q2_build(&t, &map, n, nodes, ncap);
         return e == EP_OK ? ep_q2_lights(&t, place, ls) : e;
     }
 }

@@ -35,7 +35,12 @@ multicam: --distances 1,inf | 1 | distances | - | "$bin" multicam --distances 1,
 lights: hemigon on a 1x1 map runs without undefined behaviour | 0 | | - | "$bin" lights --method hemigon -n 4 "$d/one.hdr"
 lights: --importance nan,1 | 1 | importance | - | "$bin" lights --method q2tree --importance nan,1 "$d/map.hdr"
 track: --keep nan | 1 | keep | - | "$bin" track --keep nan "$d/map.hdr"
-track: live at -n 1024, past what its smoother follows | 1 | 1 to 683 | - | "$bin" track --method live -n 1024 "$d/map.hdr"
+track: live at -n 1025, past what its smoother follows | 1 | 1 to 1024 | - | "$bin" track --method live -n 1025 "$d/map.hdr"
+track: -n 0 names the range | 1 | from 1 to 1024, or auto | - | "$bin" track -n 0 "$d/map.hdr"
+track: -n auto with --max below the tree's 12 | 1 | from 12 | - | "$bin" track -n auto --max 8 "$d/map.hdr"
+track: pharr with -n auto is refused, naming who has it | 1 | q2tree methods and live | - | "$bin" track --method pharr -n auto "$d/map.hdr"
+track: live with -n auto gives 12 to --max 40 lights | 0 | | - | "$bin" track -n auto --max 40 "$d/map.hdr" > "$d/t.json" && n=$(sed -n 's/.*"count":\([0-9]*\),.*/\1/p' "$d/t.json") && [ "$n" -ge 12 ] && [ "$n" -le 40 ]
+lights: q2tree at -n 8, below the 12 base quads, gives at most 8 | 0 | | - | "$bin" lights --method q2tree -n 8 "$d/map.hdr" > "$d/l8.csv" && n=$(($(wc -l < "$d/l8.csv") - 1)) && [ "$n" -ge 1 ] && [ "$n" -le 8 ]
 sim: --time nan | 1 | time | - | "$bin" sim --time nan -o "$d/sim"
 sim: --noise nan,4 | 1 | noise | - | "$bin" sim --noise nan,4 -o "$d/sim"
 sim: --source nan,0,1,1,1,1 | 1 | source | - | "$bin" sim --source nan,0,1,1,1,1 -o "$d/sim"

@@ -7,7 +7,48 @@
 #include "../envprobe.h"
 #include "../port/linux/eval.h"
 #include "check.h"
+#include "twin.h"
 #include "twin_q2.h"
+
+/* DESIGN.md's float reference rows on the six maps: diffuse median and max, occluded median
+ * and max. Scoring the float twins' light sets, the metric reproduces the 63-light Q2-Tree rows
+ * to 2% (asserted: every number of both, 1.1% at worst when measured). The other rows are
+ * reported: there the twins are not the reference's implementations (Pharr's maxima and the
+ * 255-light maxima differ by 4 to 37% while the medians agree to 2.4%, and no Halton offset or
+ * order of bases, nor nside 128 for the tree, brought them closer). */
+typedef struct { const char *name; int pharr, centre; unsigned n; double ref[4]; } ref_row;
+static const ref_row refs[] = {
+    {"Pharr (Halton + CDF, equal power)", 1, 0, 64, {0.0528, 0.1125, 0.0620, 0.1182}},
+    {"Pharr", 1, 0, 256, {0.0116, 0.0122, 0.0147, 0.0165}},
+    {"Q2-Tree, light at quad centre", 0, 1, 63, {0.0149, 0.0316, 0.0340, 0.0426}},
+    {"Q2-Tree, light at energy centroid", 0, 0, 63, {0.0066, 0.0076, 0.0218, 0.0236}},
+    {"Q2-Tree, quad centre", 0, 1, 255, {0.0041, 0.0061, 0.0091, 0.0113}},
+    {"Q2-Tree, energy centroid", 0, 0, 255, {0.0012, 0.0014, 0.0071, 0.0080}},
+};
+#define NREF (sizeof refs / sizeof refs[0])
+#define REF_TOL 0.02
+
+/* The twin's lights for a reference row, scored. */
+static int score_twin(const ep_image *im, const ref_row *rr, ev_result *r)
+{
+    ev_light *el = malloc(sizeof *el * (rr->n + 3));
+    size_t k, n;
+    int e;
+    if (!el) return -1;
+    if (rr->pharr) {
+        twin_light *tl = malloc(sizeof *tl * rr->n);
+        if (!tl) { free(el); return -1; }
+        twin_pharr(im, rr->n, tl);
+        for (k = 0; k < rr->n; k++) { memcpy(el[k].dir, tl[k].dir, sizeof el[k].dir); el[k].rgb[0] = el[k].rgb[1] = el[k].rgb[2] = tl[k].y; }
+        n = rr->n;
+        free(tl);
+    } else n = twin_q2_placed(im, 6, rr->n, 1.0, 0.25, rr->centre, el);
+    e = ev_evaluate(im, el, n, r);
+    free(el);
+    return e;
+}
+
+static double max_of(const double *v, int n) { double m = v[0]; int i; for (i = 1; i < n; i++) if (v[i] > m) m = v[i]; return m; }
 
 #define MAXMAPS 64
 
@@ -21,16 +62,26 @@ typedef struct {
 
 static const config configs[] = {
     /* Pharr: 1.2 times DESIGN.md's float medians (5.28% and 1.16%) */
+    {"pharr", EP_METHOD_PHARR, 0, 16, 0, 0},
     {"pharr", EP_METHOD_PHARR, 0, 64, 1.2 * 0.0528, 0},
     {"pharr", EP_METHOD_PHARR, 0, 256, 1.2 * 0.0116, 0},
-    /* Q2-Tree, energy centroids: the issue's targets (0.66% / 2.2% and 0.15% / 0.75%); the
-       occluded 2.2% at 63 lights is not met yet on the six maps (see the README), so it is
-       reported, not asserted */
-    {"q2tree-centroid", EP_METHOD_Q2TREE, EP_PLACE_CENTROID, 63, 0.0066, 0},
+    /* Q2-Tree, energy centroids: the issue's targets (0.66% / 2.2% and 0.15% / 0.75%), under
+       DESIGN.md's metric with its turned caps; 16 lights (15 for the tree) are reported */
+    {"q2tree-centroid", EP_METHOD_Q2TREE, EP_PLACE_CENTROID, 15, 0, 0},
+    {"q2tree-centroid", EP_METHOD_Q2TREE, EP_PLACE_CENTROID, 63, 0.0066, 0.022},
     {"q2tree-centroid", EP_METHOD_Q2TREE, EP_PLACE_CENTROID, 255, 0.0015, 0.0075},
+    {"q2tree-centre", EP_METHOD_Q2TREE, EP_PLACE_CENTRE, 15, 0, 0},
     {"q2tree-centre", EP_METHOD_Q2TREE, EP_PLACE_CENTRE, 63, 0, 0},
 };
 #define NCONF (sizeof configs / sizeof configs[0])
+
+/* The centroid tree's configuration of n lights. */
+static unsigned conf_index(int placement, unsigned n)
+{
+    unsigned c;
+    for (c = 0; c < NCONF; c++) if (configs[c].method == EP_METHOD_Q2TREE && configs[c].placement == placement && configs[c].n == n) break;
+    return c;
+}
 
 static int cmp_double(const void *a, const void *b)
 {
@@ -81,6 +132,7 @@ int main(int argc, char **argv)
 {
     const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
     double diff[NCONF][MAXMAPS], occ[NCONF][MAXMAPS], twin_ratio[2][MAXMAPS], auto_count[2][MAXMAPS];
+    static double ref_d[NREF][MAXMAPS], ref_o[NREF][MAXMAPS];
     int nmaps = 0;
     unsigned c;
     DIR *d = opendir(dir);
@@ -140,14 +192,14 @@ int main(int argc, char **argv)
                 CHECK_EQ(ep_hpx_map_build(&m, &im, 6, work, words), EP_OK);
                 for (c = 0; c < 2; c++) {
                     double est;
-                    CHECK_EQ(ep_q2_build_auto(&t, &m, (uint32_t)(tols[c] * 1e6), EP_PLACE_CENTROID, nodes, ep_q2_nodes(4095), &au), EP_OK);
+                    CHECK_EQ(ep_q2_build_auto(&t, &m, (uint32_t)(tols[c] * 1e6), 4095, EP_PLACE_CENTROID, nodes, ep_q2_nodes(4095), &au), EP_OK);
                     CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
                     CHECK_EQ(ev_evaluate(&im, el, ev_from_lightset(&ls, el), &r), 0);
                     est = au.error_ppm / 1e6;
-                    printf("  %-14s %-16s %6u %9.3f%%  auto at %.2f%%: estimated %.4f%%, measured/estimated %.4f (bound 0.98..1.02)\n",
+                    printf("  %-14s %-16s %6u %9.3f%%  auto at %.2f%%: estimated %.4f%%, measured/estimated %.4f (bound 0.97..1.03)\n",
                            de->d_name, "q2tree-auto", ls.count, 100 * r.diffuse, 100 * tols[c], 100 * est, r.diffuse / est);
                     CHECK(au.met);
-                    CHECK(r.diffuse / est < 1.02 && r.diffuse / est > 0.98);
+                    CHECK(r.diffuse / est < 1.03 && r.diffuse / est > 0.97);
                     CHECK(r.diffuse <= tols[c]); /* the tolerance holds by the full metric */
                     auto_count[c][nmaps] = ls.count;
                 }
@@ -188,6 +240,12 @@ int main(int argc, char **argv)
                 CHECK(same);
                 free(work); free(pool); free(ha); free(hb); free(a); free(b); free(fr.px);
             }
+            for (c = 0; c < NREF; c++) { /* the float twins, for DESIGN.md's reference rows */
+                ev_result r;
+                CHECK_EQ(score_twin(&im, &refs[c], &r), 0);
+                ref_d[c][nmaps] = r.diffuse;
+                ref_o[c][nmaps] = r.occluded;
+            }
             /* the fixed-point tree against its float twin: diffuse error within 10% */
             for (c = 0; c < 2; c++) {
                 unsigned n2 = c ? 255 : 63;
@@ -196,7 +254,7 @@ int main(int argc, char **argv)
                 size_t k = twin_q2(&im, 6, n2, 1.0, 0.25, tl);
                 CHECK(k >= n2 && k <= n2 + 2); /* a split adds up to three lit leaves */
                 CHECK_EQ(ev_evaluate(&im, tl, k, &r), 0);
-                twin_ratio[c][nmaps] = diff[2 + c][nmaps] / r.diffuse;
+                twin_ratio[c][nmaps] = diff[conf_index(EP_PLACE_CENTROID, n2)][nmaps] / r.diffuse;
                 printf("  %-14s %-16s %6u %9.3f%% %9.3f%% %+9.4f%%  (integer/float %.3f, bound 0.9..1.1)\n", de->d_name,
                        "q2tree-float", n2, 100 * r.diffuse, 100 * r.occluded, 100 * r.power, twin_ratio[c][nmaps]);
                 CHECK(twin_ratio[c][nmaps] < 1.1 && twin_ratio[c][nmaps] > 0.9);
@@ -229,9 +287,26 @@ int main(int argc, char **argv)
             if (configs[c].max_diffuse) CHECK(md <= configs[c].max_diffuse);
             if (configs[c].max_occluded) CHECK(mo <= configs[c].max_occluded);
         }
-        if (configs[c].method == EP_METHOD_Q2TREE && configs[c].n == 63)
-            printf("  %s 63 lights: median occluded %.3f%% against the issue's 2.2%% target (reported)\n", configs[c].name, 100 * mo);
     }
     printf("  auto light counts, median over %d maps: %.0f at 0.5%%, %.0f at 0.25%%\n", nmaps, median(auto_count[0], nmaps), median(auto_count[1], nmaps));
+    /* DESIGN.md's float reference table, from the float twins' lights under this metric */
+    printf("  %-36s %6s %22s %22s %22s %22s\n", "float reference row (twin)", "lights", "diffuse median", "diffuse max", "occluded median", "occluded max");
+    for (c = 0; c < NREF; c++) {
+        double got[4], worst = 0;
+        unsigned q;
+        char title[200];
+        got[1] = max_of(ref_d[c], nmaps); got[3] = max_of(ref_o[c], nmaps);
+        got[0] = median(ref_d[c], nmaps); got[2] = median(ref_o[c], nmaps);
+        printf("  %-36s %6u", refs[c].name, refs[c].n);
+        for (q = 0; q < 4; q++) {
+            double rel = got[q] / refs[c].ref[q] - 1;
+            printf("   %6.3f%% (ref %5.2f%%)", 100 * got[q], 100 * refs[c].ref[q]);
+            if (fabs(rel) > worst) worst = fabs(rel);
+        }
+        printf("\n");
+        if (nmaps != 6 || refs[c].pharr || refs[c].n != 63) continue; /* the rows are of the six maps */
+        snprintf(title, sizeof title, "eval reproduces DESIGN.md's row \"%s, %u\" within %.0f%% (worst %.1f%%)", refs[c].name, refs[c].n, 100 * REF_TOL, 100 * worst);
+        TEST(title) CHECK(worst <= REF_TOL);
+    }
     return check_summary("maps");
 }

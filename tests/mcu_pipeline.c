@@ -114,7 +114,7 @@ int main(void)
             memset(&ls, 0, sizeof ls);
             ls.light = lights; ls.cap = sizeof lights / sizeof lights[0];
             CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
-            CHECK(ls.count >= LIGHTS && ls.count <= LIGHTS + 2); /* a split among dark quads may gain up to two (envprobe.h) */
+            CHECK(ls.count >= LIGHTS - 2 && ls.count <= LIGHTS); /* n is a cap; a split among dark quads gains one or two less */
             CHECK_EQ(ep_lights_csv(&ls, (char *)text, sizeof text, &n), EP_OK);
             printf("%s", (char *)text);
             power[r] = total_power(&ls); power_log2[r] = ls.rgb_log2;

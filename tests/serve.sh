@@ -56,10 +56,16 @@ t "a listen beyond loopback without --token is refused, naming --token and --ins
   '! $BIN serve --listen 0.0.0.0:0 2> $OUT/open.err && grep -q -- "--token" $OUT/open.err && grep -q -- "--insecure" $OUT/open.err'
 t "an invalid value is 400 with the reason, and nothing changes (all or nothing)" \
   '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0'
-t "a configuration that cannot run is 400 (live at n 1024: its slack would pass the smoother's limit), and nothing changes" \
-  '[ "$(c -o $OUT/r400b -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=1024" $URL/config)" = 400 ] && grep -q "n for live is 1 to" $OUT/r400b && c $URL/config | cmp -s - $OUT/cfg0'
-t "the whole new configuration is checked, not each key against the old: after n=auto, method=live&n=64 is taken" \
-  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=auto" $URL/config)" = 200 ] && [ "$(c -o $OUT/cfgL -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=64" $URL/config)" = 200 ] && grep -q "^{\"method\":\"live\",\"n\":64," $OUT/cfgL && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=64&method=q2tree-centroid" $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "a configuration that cannot run is 400 (Pharr with n auto: an automatic count is the trees'), and nothing changes" \
+  '[ "$(c -o $OUT/r400b -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=pharr&n=auto" $URL/config)" = 400 ] && grep -q "n auto is for the q2tree methods and live" $OUT/r400b && c $URL/config | cmp -s - $OUT/cfg0'
+t "the whole new configuration is checked, not each key against the old: after n=auto, method=pharr&n=64 is taken" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=auto" $URL/config)" = 200 ] && [ "$(c -o $OUT/cfgL -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=pharr&n=64" $URL/config)" = 200 ] && grep -q "^{\"method\":\"pharr\",\"n\":64," $OUT/cfgL && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=64&method=q2tree-centroid" $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "live with n auto follows the scene within max: max below the tree's 12 is 400; with max 40, every frame serves 12 to 40 lights" \
+  '[ "$(c -o $OUT/r400m -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=auto&max=8" $URL/config)" = 400 ] && grep -q "max (for n auto) is a whole number from 12" $OUT/r400m &&
+   [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=live&n=auto&max=40" $URL/config)" = 200 ] &&
+   i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"method\":\"live\""; do sleep 0.2; i=$((i + 1)); done &&
+   k=0 && ok=1 && while [ $k -lt 5 ]; do n=$(c $URL/lights.json | sed -n "s/.*\"count\":\([0-9]*\),.*/\1/p"); [ -n "$n" ] && [ $n -ge 12 ] && [ $n -le 40 ] || ok=0; sleep 0.3; k=$((k + 1)); done && [ $ok = 1 ] &&
+   [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=q2tree-centroid&n=64&max=255" $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "a valid change with the token is taken, and the next frames follow it" \
   '[ "$(c -o $OUT/cfg1 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=30&exposures=0.5%2C0.0625%2C0.0078125" $URL/config)" = 200 ] && grep -q "\"n\":30,.*\"exposures\":\[0.5,0.0625,0.0078125\]" $OUT/cfg1 && i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"count\":30,"; do sleep 0.2; i=$((i + 1)); done && c $URL/status.json | grep -q "\"exposures\":3"'
 t "404 for an unknown path, 405 for PUT, and HTTP/1.0 served" \

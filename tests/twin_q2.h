@@ -23,8 +23,9 @@ static inline int tq_before(const tq_node *a, const tq_node *b)
 }
 
 /* n lights (rounded down to 12 + 3k; leaves without light neither count nor split) from im at
- * nside 2^order, centroid placement; returns the lights written (at most n + 2). */
-static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, double a, double b, ev_light *out)
+ * nside 2^order, each at its leaf's energy centroid, or with centre, at the leaf's centre (no
+ * jitter: the paper's placement); returns the lights written (at most n + 2). */
+static inline size_t twin_q2_placed(const ep_image *im, unsigned order, unsigned n, double a, double b, int centre, ev_light *out)
 {
     long nside = 1L << order, npix = 12 * nside * nside, i;
     unsigned w = im->w, h = im->h, u, v, S = 4, si, sj, c;
@@ -74,7 +75,7 @@ static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, dou
         ev_light *o = &out[out_n];
         if (!(leaf[k].p > 0)) continue;
         for (c = 0; c < 3; c++) o->rgb[c] = TQ_SUM(leaf[k], c);
-        if (len > 0) { o->dir[0] = mx / len; o->dir[1] = my / len; o->dir[2] = mz / len; }
+        if (len > 0 && !centre) { o->dir[0] = mx / len; o->dir[1] = my / len; o->dir[2] = mz / len; }
         else { /* the quad's centre */
             double th, ph;
             pix2ang_nest(1L << leaf[k].level, leaf[k].idx, &th, &ph);
@@ -86,5 +87,10 @@ static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, dou
 #undef TQ_PRIO
     free(acc); free(pre); free(leaf);
     return out_n;
+}
+
+static inline size_t twin_q2(const ep_image *im, unsigned order, unsigned n, double a, double b, ev_light *out)
+{
+    return twin_q2_placed(im, order, n, a, b, 0, out);
 }
 #endif

@@ -944,7 +944,7 @@ static void test_q2auto(void)
         ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
         for (k = 0; k < 5; k++) {
             t.a_q16 = t.b_q16 = 0;
-            CHECK_EQ(ep_q2_build_auto(&t, &m, tol[k], EP_PLACE_CENTROID, q2nodes, 256, &a), EP_OK);
+            CHECK_EQ(ep_q2_build_auto(&t, &m, tol[k], 256, EP_PLACE_CENTROID, q2nodes, 256, &a), EP_OK);
             printf("  tolerance %lu ppm: %u lights, estimate %lu ppm%s\n", (unsigned long)tol[k], (unsigned)t.count,
                    (unsigned long)a.error_ppm, a.met ? "" : " (not met)");
             CHECK(!a.met || a.error_ppm <= tol[k]);
@@ -957,7 +957,7 @@ static void test_q2auto(void)
         }
         CHECK(a.met || t.count == 192);
         t.a_q16 = t.b_q16 = 0;
-        CHECK_EQ(ep_q2_build_auto(&t, &m, 1, EP_PLACE_CENTROID, q2nodes, 30, &a), EP_OK); /* unreachable: stops at the limit */
+        CHECK_EQ(ep_q2_build_auto(&t, &m, 1, 30, EP_PLACE_CENTROID, q2nodes, 256, &a), EP_OK); /* unreachable: stops at the limit, max 30 */
         CHECK_EQ(t.count, 30);
         CHECK_EQ(a.met, 0);
     }
@@ -1589,7 +1589,7 @@ static void test_live_sources(void)
 #endif
         }
     }
-    TEST("live, compact sources: a still scene without a core gives the tree's lights bit for bit, n/16 kept for sources") {
+    TEST("live, compact sources: a still scene without a core gives the tree's lights bit for bit, one light kept idle for sources") {
         static uint32_t count[8], sum[8]; /* each frame's light count and a hash of its lights */
         unsigned pass;
         for (pass = 0; pass < 2; pass++) {
@@ -1598,7 +1598,7 @@ static void test_live_sources(void)
             for (f = 0; f < 8; f++) {
                 lamp_scene(&im, 1, 0, 0, 0);
                 ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]);
-                CHECK_EQ(ep_live_update(&live, &m, pass ? 30 : 30 - 30 / 16, &ls), EP_OK); /* the reserve's floor, without sources */
+                CHECK_EQ(ep_live_update(&live, &m, pass ? 30 : 29, &ls), EP_OK); /* the idle light, without sources */
                 CHECK_EQ(live.nsrc, 0);
                 if (!pass) { count[f] = ls.count; sum[f] = hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]); }
                 else { CHECK_EQ(ls.count, count[f]); CHECK_EQ(hash32(2166136261u, ls.light, ls.count * sizeof ls.light[0]), sum[f]); }

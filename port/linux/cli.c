@@ -76,6 +76,16 @@ int parse_real(const char *s, double lo, double hi, double *out)
     return 1;
 }
 
+int parse_tolerance(const char *s, long *ppm)
+{
+    char *end;
+    double t = strtod(s, &end);
+    if (*end == '%') { t /= 100; end++; }
+    if (end == s || *end || !(t > 0) || t >= 1) return 0;
+    *ppm = (long)(t * 1e6 + 0.5);
+    return 1;
+}
+
 int parse_size(const char *s, long wmax, long hmax, long *w, long *h)
 {
     char buf[64];

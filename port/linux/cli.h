@@ -24,6 +24,8 @@ float *load_map(const char *path, int scene_w, int *w, int *h);
 int parse_count(const char *s, long lo, long hi, long *out);
 /* A finite number in [lo, hi], the whole of s; 0 otherwise (NaN, inf, junk after it). */
 int parse_real(const char *s, double lo, double hi, double *out);
+/* A tolerance: a fraction (0.005) or a percentage (0.5%), above 0 and below 1, in parts per million. */
+int parse_tolerance(const char *s, long *ppm);
 /* "WxH", whole numbers from 1 to wmax and hmax, nothing after; 0 otherwise. */
 int parse_size(const char *s, long wmax, long hmax, long *w, long *h);
 /* An RGB PNG of w x h (stride bytes a row), written as write_file writes (port/linux/capture.c,

@@ -1,4 +1,6 @@
-/* DESIGN.md's metrics, exactly as specified: ground truth is the exact sum over all pixels. */
+/* DESIGN.md's metrics, exactly as specified: the truth is the sum over the map's pixels, reduced
+ * to at most 256 wide as the reference reduces it (each block's power exact), and the caps are
+ * its Fibonacci directions turned by its rotation. */
 #include "eval.h"
 
 #include <math.h>
@@ -24,38 +26,63 @@ void ev_fibonacci(unsigned i, unsigned n, double d[3])
 
 static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
-/* The map's pixels as directions at their centres and luminance weights Y·dω (exact row solid
- * angles), with the channel and luminance totals; malloc'ed. 0, or -1 without memory. */
-static int pixel_table(const ep_image *im, double (**dir_out)[3], double **y_out, double total[4])
+/* DESIGN.md's truth: the map reduced to at most EV_TRUTH_W pixels wide by a solid-angle-weighted
+ * block mean (f x f blocks, f = ⌈w / EV_TRUTH_W⌉; each block's power exact), each block a point
+ * at its centre with its luminance weight Y·dω; the channel and luminance totals of the whole
+ * map. *np receives the blocks; malloc'ed. 0, or -1 without memory. */
+#define EV_TRUTH_W 256
+static int pixel_table(const ep_image *im, double (**dir_out)[3], double **y_out, size_t *np, double total[4])
 {
-    size_t w = im->w, h = im->h, i, k;
+    size_t w = im->w, h = im->h, f = (w + EV_TRUTH_W - 1) / EV_TRUTH_W, ow = (w + f - 1) / f, oh = (h + f - 1) / f, i, k;
     double tm = im->layout == EP_HEMISPHERE ? EV_PI / 2 : EV_PI;
-    double (*dir)[3] = malloc(sizeof *dir * w * h), *y = malloc(sizeof *y * w * h);
+    double (*dir)[3] = malloc(sizeof *dir * ow * oh), *y = calloc(ow * oh, sizeof *y), (*rgb)[3] = calloc(ow * oh, sizeof *rgb);
     unsigned c;
-    if (!dir || !y) { free(dir); free(y); return -1; }
+    if (!dir || !y || !rgb) { free(dir); free(y); free(rgb); return -1; }
     total[0] = total[1] = total[2] = total[3] = 0;
     for (i = 0; i < h; i++) {
-        double t0 = tm * i / h, t1 = tm * (i + 1) / h, th = tm * (i + 0.5) / h;
-        double domega = 2 * EV_PI / w * (cos(t0) - cos(t1));
-        for (k = 0; k < w; k++) {
-            size_t p = i * w + k;
-            double ph = 2 * EV_PI * (k + 0.5) / w, rgb[3];
-            for (c = 0; c < 3; c++) { rgb[c] = ev_px(im, p, c) * domega; total[c] += rgb[c]; }
-            dir[p][0] = sin(th) * cos(ph); dir[p][1] = sin(th) * sin(ph); dir[p][2] = cos(th);
-            y[p] = lum(rgb[0], rgb[1], rgb[2]);
-            total[3] += y[p];
+        double domega = 2 * EV_PI / w * (cos(tm * i / h) - cos(tm * (i + 1) / h));
+        for (k = 0; k < w; k++)
+            for (c = 0; c < 3; c++) {
+                double p = ev_px(im, i * w + k, c) * domega;
+                rgb[(i / f) * ow + k / f][c] += p;
+                total[c] += p;
+            }
+    }
+    for (i = 0; i < oh; i++) { /* each block at the centre of its rows and columns */
+        size_t r1 = (i + 1) * f < h ? (i + 1) * f : h;
+        double th = tm * (i * f + r1) / 2 / h;
+        for (k = 0; k < ow; k++) {
+            size_t c1 = (k + 1) * f < w ? (k + 1) * f : w, b = i * ow + k;
+            double ph = 2 * EV_PI * (k * f + c1) / 2 / w;
+            dir[b][0] = sin(th) * cos(ph); dir[b][1] = sin(th) * sin(ph); dir[b][2] = cos(th);
+            y[b] = lum(rgb[b][0], rgb[b][1], rgb[b][2]);
+            total[3] += y[b];
         }
     }
-    *dir_out = dir; *y_out = y;
+    free(rgb);
+    *dir_out = dir; *y_out = y; *np = ow * oh;
     return 0;
+}
+
+/* DESIGN.md's 32 cap centres: the Fibonacci directions turned by its rotation Q (a row vector
+ * times Q), so that no cap sits on a pole or on a HEALPix base-quad boundary. */
+static void cap_centre(unsigned i, double d[3])
+{
+    static const double Q[3][3] = {{-0.00137813595596192, -0.22237012134732187, -0.9749613478868091},
+                                   {0.9977265254060803, -0.0659974553845098, 0.01364244786977198},
+                                   {-0.06737864084705693, -0.9727259968843984, 0.22195552199225965}};
+    double f[3];
+    unsigned j;
+    ev_fibonacci(i, EV_CAPS, f);
+    for (j = 0; j < 3; j++) d[j] = f[0] * Q[0][j] + f[1] * Q[1][j] + f[2] * Q[2][j];
 }
 
 int ev_diffuse_of(const ep_image *im, void (*irradiance)(void *ctx, const double n[3], double *e), void *ctx, double *diffuse)
 {
-    size_t np = (size_t)im->w * im->h, i;
+    size_t np, i;
     double (*dir)[3], *y, total[4], se = 0, me = 0;
     unsigned j;
-    if (pixel_table(im, &dir, &y, total)) return -1;
+    if (pixel_table(im, &dir, &y, &np, total)) return -1;
     for (j = 0; j < EV_NORMALS; j++) {
         double n[3], e = 0, el;
         ev_fibonacci(j, EV_NORMALS, n);
@@ -85,7 +112,7 @@ static uint64_t map_key(const ep_image *im)
 
 int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result *out)
 {
-    size_t np = (size_t)im->w * im->h, i, k;
+    size_t np, i, k;
     double cap_cos = cos(30 * EV_PI / 180), (*dir)[3] = NULL, *y = NULL;
     double (*nrm)[3] = malloc(sizeof *nrm * EV_NORMALS), (*cap)[3] = malloc(sizeof *cap * EV_CAPS);
     double *e_true = ev_truth.e_true, *e_cap = ev_truth.e_cap, *total = ev_truth.total, lsum[4] = {0, 0, 0, 0};
@@ -94,10 +121,10 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
     unsigned j, c;
     if (!nrm || !cap) { free(nrm); free(cap); return -1; }
     for (j = 0; j < EV_NORMALS; j++) ev_fibonacci(j, EV_NORMALS, nrm[j]);
-    for (j = 0; j < EV_CAPS; j++) ev_fibonacci(j, EV_CAPS, cap[j]);
+    for (j = 0; j < EV_CAPS; j++) cap_centre(j, cap[j]);
     if (ev_truth.valid && ev_truth.key == key) goto lights;
     ev_truth.valid = 0;
-    if (pixel_table(im, &dir, &y, total)) { free(nrm); free(cap); return -1; }
+    if (pixel_table(im, &dir, &y, &np, total)) { free(nrm); free(cap); return -1; }
     /* exact irradiance for every normal, then subtract each cap's pixels */
     for (j = 0; j < EV_NORMALS; j++) {
         double e = 0;
@@ -108,7 +135,7 @@ int ev_evaluate(const ep_image *im, const ev_light *lights, size_t n, ev_result 
     for (i = 0; i < np; i++) {
         if (y[i] == 0) continue;
         for (c = 0; c < EV_CAPS; c++) {
-            if (dot(cap[c], dir[i]) <= cap_cos) continue;
+            if (dot(cap[c], dir[i]) < cap_cos) continue; /* kept where dot < cos 30°: blocked from it up */
             for (j = 0; j < EV_NORMALS; j++) {
                 double d = dot(nrm[j], dir[i]);
                 if (d > 0) e_cap[(size_t)c * EV_NORMALS + j] -= d * y[i];
@@ -132,7 +159,7 @@ lights:
             ly = d * lum(lights[k].rgb[0], lights[k].rgb[1], lights[k].rgb[2]);
             el += ly;
             for (c = 0; c < EV_CAPS; c++)
-                if (dot(cap[c], lights[k].dir) <= cap_cos) elc[c] += ly;
+                if (dot(cap[c], lights[k].dir) < cap_cos) elc[c] += ly;
         }
         se += (el - e_true[j]) * (el - e_true[j]);
         me += e_true[j];

@@ -42,12 +42,12 @@ static const char usage[] =
     "      --burst DIR               sample a captured burst: fuse DIR's frames (as sim\n"
     "                                writes them) into the polar probe first\n"
     "  serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T]\n"
-    "        [--method M] [-n N|auto] [--tolerance T] [--fps F] [--probe WxH] [--sensor WxH] [--calib FILE]\n"
+    "        [--method M] [-n N|auto] [--tolerance T] [--max M] [--fps F] [--probe WxH] [--sensor WxH] [--calib FILE]\n"
     "                                the device: a camera loop (default: the simulated camera in a\n"
     "                                built-in room with a moving flashlight) and an HTTP server on\n"
     "                                127.0.0.1:8080 (port 0: any free one): / (live page),\n"
     "                                /lights.json .csv .bin, /probe.hdr, /q2tree.bin, /status.json,\n"
-    "                                /config (GET reads; a POST sets method, n, tolerance,\n"
+    "                                /config (GET reads; a POST sets method, n, tolerance, max,\n"
     "                                exposures, keep, decay, history, fps; with --token they need\n"
     "                                Authorization: Bearer T; a --listen beyond loopback needs\n"
     "                                --token, or --insecure). Method live by default, 64 lights.\n"
@@ -71,13 +71,16 @@ static const char usage[] =
     "                                lights with hard shadows, beside a Monte Carlo reference from\n"
     "                                FILE's full map (the error between them printed; the cache F\n"
     "                                keeps the reference for the next call on the same map)\n"
-    "  track [--method M] [-n N] FILE.hdr...   (or --burst DIR...)\n"
+    "  track [--method M] [-n N|auto] [--max M] [--tolerance T] FILE.hdr...   (or --burst DIR...)\n"
     "                                lights frame after frame, keeping the method's temporal state:\n"
     "                                one JSON light set a line, with its frame number. Methods:\n"
     "                                live (the default: a Q2-Tree updated in place with hysteresis,\n"
     "                                energy centroids, smoothing that resets on large changes),\n"
     "                                pharr, hemigon (with its two low-pass filters), q2tree-centre\n"
-    "                                (the paper's), q2tree-centroid (or q2tree); -n up to 1024 (live 683)\n"
+    "                                (the paper's), q2tree-centroid (or q2tree); -n up to 1024, a cap\n"
+    "                                on every frame; -n auto (live, q2tree): the count for the\n"
+    "                                tolerance (0.5%), at most --max (255), re-estimated once every\n"
+    "                                15 frames and changed only when it needs more or 20% fewer do\n"
     "  stability [--method M]... [--scenario S]... [--hdr FILE] [--no-camera] [--frames N] [-n N] [-o DIR]\n"
     "                                the temporal scenarios (flashlight, swing, onoff, local, flicker,\n"
     "                                noise), each method's error, flicker, lag, movement and tracking,\n"
@@ -301,11 +304,7 @@ static int cmd_lights(int argc, char **argv)
             if (!strcmp(argv[++i], "auto")) n_auto = 1;
             else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
-            char *end;
-            double t = strtod(argv[++i], &end);
-            if (*end == '%') { t /= 100; end++; }
-            if (end == argv[i] || *end || !(t > 0) || t >= 1) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
-            o.tolerance_ppm = (long)(t * 1e6 + 0.5);
+            if (!parse_tolerance(argv[++i], &o.tolerance_ppm)) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
             i++;
             if (!strcmp(argv[i], "json")) json = 1;

@@ -41,8 +41,9 @@ static uint64_t wall_us(void)
 
 typedef struct {
     int method;              /* TRK_* */
-    uint32_t n;              /* lights; 0: auto (the q2tree methods) */
+    uint32_t n;              /* lights; 0: auto (the q2tree methods and live) */
     uint32_t tolerance_ppm;  /* for auto */
+    uint32_t max;            /* ... and the most lights it may choose */
     unsigned nexp;           /* 0: auto-bracketing */
     double times[EP_MAX_FRAMES];
     double keep;             /* live: smoothing weight */
@@ -59,6 +60,7 @@ static void cfg_defaults(srv_cfg *c)
     c->method = TRK_LIVE;
     c->n = 64;
     c->tolerance_ppm = o.tolerance_ppm;
+    c->max = 255;
     c->keep = o.live.smooth.keep_q16 / 65536.0;
     c->decay = o.filter.energy_decay_q16 / 65536.0;
     c->history = o.filter.history;
@@ -69,6 +71,8 @@ static void cfg_trk(const srv_cfg *c, trk_opts *o)
 {
     trk_defaults(o);
     o->tolerance_ppm = c->tolerance_ppm;
+    o->auto_max = c->max;
+    o->auto_period = c->fps >= 1 ? (uint32_t)(c->fps + 0.5) : 1; /* live's count: re-estimated once a second */
     o->live.smooth.keep_q16 = (uint32_t)(c->keep * 65536 + 0.5);
     o->filter.energy_decay_q16 = o->filter.motion_decay_q16 = (uint32_t)(c->decay * 65536 + 0.5);
     o->filter.history = (uint8_t)c->history;
@@ -124,10 +128,13 @@ static const char *cfg_set(srv_cfg *c, const char *name, const char *val, char *
     } else if (!strcmp(name, "history")) {
         if (!num(val, 1, EP_FILTER_MAX_HISTORY, &v) || v != floor(v)) return snprintf(why, cap, "history (hemigon filters) is 1 to %d frames, not '%s'", EP_FILTER_MAX_HISTORY, val), why;
         c->history = (unsigned)v;
+    } else if (!strcmp(name, "max")) {
+        if (!num(val, 12, 1024, &v) || v != floor(v)) return snprintf(why, cap, "max (for n auto) is a whole number from 12 (the tree's base quads) to 1024, not '%s'", val), why;
+        c->max = (uint32_t)v;
     } else if (!strcmp(name, "fps")) {
         if (!num(val, 0.1, 60, &v)) return snprintf(why, cap, "fps is 0.1 to 60, not '%s'", val), why;
         c->fps = v;
-    } else return snprintf(why, cap, "unknown setting '%s' (method, n, tolerance, exposures, keep, decay, history, fps)", name), why;
+    } else return snprintf(why, cap, "unknown setting '%s' (method, n, tolerance, max, exposures, keep, decay, history, fps)", name), why;
     return NULL;
 }
 
@@ -137,9 +144,9 @@ static const char *cfg_check(const srv_cfg *c, char *why, size_t cap)
 {
     trk_opts o;
     cfg_trk(c, &o);
-    if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID)
-        return snprintf(why, cap, "n auto is for the q2tree methods"), why;
-    if (c->method == TRK_LIVE && c->n > ep_live_max_n(&o.live))
+    if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID && c->method != TRK_LIVE)
+        return snprintf(why, cap, "n auto is for the q2tree methods and live"), why;
+    if (c->method == TRK_LIVE && (c->n ? c->n : c->max) > ep_live_max_n(&o.live))
         return snprintf(why, cap, "n for live is 1 to %u (the most lights its smoother follows)", ep_live_max_n(&o.live)), why;
     return NULL;
 }
@@ -174,7 +181,7 @@ static size_t cfg_json(const srv_cfg *c, char *s, size_t cap)
     unsigned k;
     if (c->n) n += (size_t)snprintf(s + n, cap - n, "%u", c->n);
     else n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
-    n += (size_t)snprintf(s + n, cap - n, ",\"tolerance\":%g,\"exposures\":", c->tolerance_ppm / 1e6);
+    n += (size_t)snprintf(s + n, cap - n, ",\"tolerance\":%g,\"max\":%u,\"exposures\":", c->tolerance_ppm / 1e6, c->max);
     if (!c->nexp) n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
     else for (k = 0; k < c->nexp; k++) n += (size_t)snprintf(s + n, cap - n, "%s%g%s", k ? "," : "[", c->times[k], k + 1 == c->nexp ? "]" : "");
     n += (size_t)snprintf(s + n, cap - n, ",\"keep\":%g,\"decay\":%g,\"history\":%u,\"fps\":%g}\n", c->keep, c->decay, c->history, c->fps);
@@ -682,6 +689,7 @@ int cmd_serve(int argc, char **argv)
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "--fps") && i + 1 < argc) bad = cfg_set(&s.cfg, "fps", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) bad = cfg_set(&s.cfg, "tolerance", argv[++i], why, sizeof why);
+        else if (!strcmp(argv[i], "--max") && i + 1 < argc) bad = cfg_set(&s.cfg, "max", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
             unsigned w, h;
             char extra;

@@ -200,6 +200,8 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     double *e_base = calloc(ST_NORMALS, sizeof *e_base), *e_true = malloc(sizeof *e_true * ST_NORMALS);
     double *e_prev_true = malloc(sizeof *e_true * ST_NORMALS), *e_l = malloc(sizeof *e_l * ST_NORMALS);
     double *e_prev = calloc((size_t)nm * ST_NORMALS, sizeof *e_prev), *fsum = calloc(nm, sizeof *fsum), *lsum = calloc(nm, sizeof *lsum), esum = 0;
+    double *e_probe = calloc(2 * ST_NORMALS, sizeof *e_probe), psum = 0; /* the seen probe's irradiance, this frame and the last */
+    float *seen_px = malloc(sizeof *seen_px * npx * 3);
     size_t lcap = ep_live_lights(o->n, &o->trk.live); /* the most lights any method gives */
     ev_light **prev = calloc(nm, sizeof *prev), *cur = malloc(sizeof *cur * lcap);
     size_t *nprev = calloc(nm, sizeof *nprev);
@@ -212,7 +214,7 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
     uint8_t *frame[EP_MAX_FRAMES] = {0};
     geom g = {0, 0, NULL, NULL, NULL};
     int k, r = 1, j;
-    if (!base || !truth || !tmp || !e_base || !e_true || !e_prev_true || !e_l || !e_prev || !fsum || !lsum || !prev || !cur || !nprev || !t ||
+    if (!base || !truth || !tmp || !e_base || !e_true || !e_prev_true || !e_l || !e_prev || !fsum || !lsum || !prev || !cur || !nprev || !t || !e_probe || !seen_px ||
         geom_init(&g, o->pw, o->ph)) { fail("out of memory"); goto done; }
     memset(&pl, 0, sizeof pl);
     if (frames > 100000) { fail("too many frames"); goto done; }
@@ -253,6 +255,19 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         mean /= ST_NORMALS;
         esum += mean;
         if (observe(s, map, mw, mh, truth, f, o, &cal, &pl, frame, tmp, &probe, &seen, &seen_map)) goto done;
+        if (o->camera) { /* the fused probe's own flicker, as the lights' is measured */
+            size_t i;
+            double sp = 0;
+            for (i = 0; i < npx * 3; i++) seen_px[i] = (float)ev_px(seen, i / 3, (unsigned)(i % 3));
+            memset(e_probe, 0, sizeof *e_probe * ST_NORMALS);
+            irradiance_px(&g, seen_px, NULL, e_probe);
+            for (j = 0; f && j < ST_NORMALS; j++) {
+                double df = (e_probe[j] - e_probe[ST_NORMALS + j]) - (e_true[j] - e_prev_true[j]);
+                sp += df * df;
+            }
+            psum += sp / ST_NORMALS;
+            memcpy(e_probe + ST_NORMALS, e_probe, sizeof *e_probe * ST_NORMALS);
+        }
         if (s->tracked >= 0) sim_source_at(&s->cam.src[s->tracked], t_s, src, &gain);
         if (s->region >= 0) sim_source_at(&s->cam.src[s->region], t_s, region, &gain);
         for (k = 0; k < nm; k++) {
@@ -290,6 +305,7 @@ int stab_run(const scn *s_in, const float *map, int mw, int mh, const int *metho
         series_stats(q->track_t, frames, &q->track_mean, &q->track_max);
         series_stats(q->move_t, frames, &q->move_mean, &q->move_max);
         q->flicker = frames > 1 ? sqrt(fsum[k] / (frames - 1)) / (esum / frames) : 0;
+        q->probe_flicker = frames > 1 && o->camera ? sqrt(psum / (frames - 1)) / (esum / frames) : 0;
         q->lights_mean = lsum[k] / frames;
         q->lag = s->nsteps ? lag_frames(s, q->err_t, frames) : -1;
     }
@@ -298,7 +314,7 @@ done:
     if (o->progress && r) fprintf(stderr, "\n");
     for (k = 0; k < nm && t; k++) { trk_free(&t[k]); if (prev) free(prev[k]); }
     free(base); free(truth); free(tmp); free(e_base); free(e_true); free(e_prev_true); free(e_l); free(e_prev); free(fsum); free(lsum);
-    free(prev); free(cur); free(nprev); free(t); free(probe.px);
+    free(prev); free(cur); free(nprev); free(t); free(probe.px); free(e_probe); free(seen_px);
     for (k = 0; k < EP_MAX_FRAMES; k++) free(frame[k]);
     pipeline_free(&pl);
     if (g.dir || g.dw || g.nrm) geom_free(&g);
@@ -435,15 +451,25 @@ int cmd_track(int argc, char **argv)
             if ((method = trk_find(argv[++i])) < 0)
                 return fail("--method is pharr, hemigon, q2tree-centre, q2tree-centroid (or q2tree) or live, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
-            if (!parse_count(argv[++i], 1, EP_FILTER_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to %d, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
+            if (!strcmp(argv[++i], "auto")) n = 0;
+            else if (!parse_count(argv[i], 1, EP_FILTER_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to %d, or auto, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
+        } else if (!strcmp(argv[i], "--max") && i + 1 < argc) {
+            long m;
+            if (!parse_count(argv[++i], 12, EP_FILTER_MAX_LIGHTS, &m)) return fail("--max wants a whole number from 12 (the tree's base quads) to %d, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
+            o.auto_max = (uint32_t)m;
+        } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
+            long ppm;
+            if (!parse_tolerance(argv[++i], &ppm)) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
+            o.tolerance_ppm = (uint32_t)ppm;
         } else if (!strcmp(argv[i], "--burst")) burst = 1;
         else if ((k = method_option(argc, argv, &i, &o)) != 0) { if (k < 0) return 1; }
         else if (argv[i][0] == '-' && argv[i][1]) return fail("track: unknown option '%s' (see --help)", argv[i]);
         else argv[nfiles++] = argv[i];
     }
     if (!nfiles) return fail("track needs FILE.hdr... or --burst DIR... (see --help)");
+    if (!n && o.auto_max == TRK_AUTO_MAX) o.auto_max = 255; /* -n auto without --max */
     if (trk_init(&t, method, (uint32_t)n, &o)) { trk_free(&t); return 1; }
-    cap = 256 + (size_t)(n + 16) * 120;
+    cap = 256 + (size_t)((n ? n : o.auto_max) + 16) * 120;
     if (!(text = malloc(cap))) { trk_free(&t); return fail("out of memory"); }
     memset(&pl, 0, sizeof pl);
     pipeline_cfg_default(&cfg); /* one pipeline for every burst: its tables are built for the first */

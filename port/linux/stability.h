@@ -17,6 +17,7 @@ typedef struct {
     unsigned frames;
     double err_mean, err_max; /* diffuse error against each frame's truth */
     double flicker;           /* RMS of ΔE_lights − ΔE_true over frames and normals, over mean E */
+    double probe_flicker;     /* the same for the probe itself, as the method saw it (through the camera; 0 without) */
     int lag;                  /* frames until the error is within 1.5x of the steady state after a step; -1: no step */
     double move_mean, move_max; /* degrees: mean movement of lights in the unchanged region (local, noise); -1 n/a */
     double track_mean, track_max; /* degrees: dominant-light tracking error (flashlight, swing); -1 n/a */

@@ -15,6 +15,7 @@ void trk_defaults(trk_opts *o)
     ep_live_defaults(&o->live);
     o->tolerance_ppm = 5000;
     o->auto_max = TRK_AUTO_MAX;
+    o->auto_period = 15;
     o->a_q16 = o->b_q16 = 0;
     o->unfiltered = 0;
 }
@@ -45,18 +46,21 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
     memset(t, 0, sizeof *t);
     if (method < 0 || method >= TRK_COUNT) return fail("unknown method");
     t->method = method; t->n = n; t->o = *o;
-    if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID) return fail("%s: -n auto is for the q2tree methods", trk_name[method]);
-    if (method == TRK_LIVE && n > ep_live_max_n(&o->live))
-        return fail("live: -n is 1 to %u (the most lights its smoother follows)", ep_live_max_n(&o->live));
+    if (!n && method != TRK_Q2CENTRE && method != TRK_Q2CENTROID && method != TRK_LIVE)
+        return fail("%s: -n auto is for the q2tree methods and live", trk_name[method]);
+    if (!n && (o->auto_max < 12 || o->auto_max > EP_MAX_LIGHTS)) return fail("%s: --max is 12 to %d (the tree's 12 base quads at least)", trk_name[method], EP_MAX_LIGHTS);
+    if (method == TRK_LIVE && (n ? n : o->auto_max) > ep_live_max_n(&o->live))
+        return fail("live: %s is 1 to %u (the most lights its smoother follows)", n ? "-n" : "--max", ep_live_max_n(&o->live));
+    if (!n && !o->auto_period) return fail("live: the count's period is at least a frame");
     if (!n && !(t->autow = malloc(sizeof *t->autow))) return fail("out of memory");
-    t->ls.cap = n ? ep_live_lights(n, &o->live) : o->auto_max; /* n, or the 12 base quads a tree merges down to n */
+    t->ls.cap = ep_live_lights(n ? n : o->auto_max, &o->live); /* n, or the 12 base quads a tree merges down to n */
     t->ls.light = malloc(t->ls.cap * sizeof *t->ls.light);
     if (!t->ls.light) return fail("out of memory");
     if (method == TRK_HEMIGON && !o->unfiltered) {
         if (!(t->filter = malloc(sizeof *t->filter))) return fail("out of memory");
         if ((e = ep_filter_init(t->filter, &o->filter)) != EP_OK) return fail("hemigon filters: %s", ep_strerror(e));
     } else if (method == TRK_LIVE) {
-        uint32_t cap = ep_live_nodes(n, &o->live);
+        uint32_t cap = ep_live_nodes(n ? n : o->auto_max, &o->live);
         ep_q2dnode *pool = grow(t, 2, cap * sizeof *pool);
         ep_q2hent *lh = grow(t, 3, cap * sizeof *lh), *mh = grow(t, 4, cap * sizeof *mh);
         ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
@@ -69,6 +73,25 @@ int trk_init(trk *t, int method, uint32_t n, const trk_opts *o)
 }
 
 int trk_frame(trk *t, const ep_image *im) { return trk_frame_map(t, im, NULL); }
+
+/* Live with -n auto: once a period, the count the tree's estimate gives for the tolerance (at
+ * most --max); the count in force moves to it when it needs more, or 20% fewer would do, so it
+ * changes at most once a period and only past that band. */
+static ep_err live_count(trk *t, const ep_hpx_map *map)
+{
+    uint32_t cap = ep_q2_nodes(t->o.auto_max), c;
+    ep_q2node *nodes;
+    ep_q2tree est;
+    ep_err e;
+    if (t->frames++ % t->o.auto_period && t->live_n) return EP_OK;
+    if (!(nodes = grow(t, 7, cap * sizeof *nodes))) return EP_E_SPACE;
+    memset(&est, 0, sizeof est);
+    est.a_q16 = t->o.a_q16; est.b_q16 = t->o.b_q16;
+    if ((e = ep_q2_build_auto(&est, map, t->o.tolerance_ppm, t->o.auto_max, EP_PLACE_CENTROID, nodes, cap, t->autow)) != EP_OK) return e;
+    c = est.lit < 12 ? 12 : est.lit;
+    if (!t->live_n || c > t->live_n || 5 * c < 4 * t->live_n) t->live_n = c;
+    return EP_OK;
+}
 
 int trk_frame_map(trk *t, const ep_image *im, const ep_hpx_map *given)
 {
@@ -99,7 +122,8 @@ int trk_frame_map(trk *t, const ep_image *im, const ep_hpx_map *given)
         }
         t->has_tree = 0;
         if (e == EP_OK && t->method == TRK_LIVE) {
-            e = ep_live_update(t->live, map, t->n, &t->ls);
+            if (!t->n) e = live_count(t, map);
+            if (e == EP_OK) e = ep_live_update(t->live, map, t->n ? t->n : t->live_n, &t->ls);
             t->tree = t->live->view;
         } else if (e == EP_OK) {
             uint8_t place = t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
@@ -108,7 +132,7 @@ int trk_frame_map(trk *t, const ep_image *im, const ep_hpx_map *given)
             if (!nodes) return fail("out of memory");
             t->tree.a_q16 = t->o.a_q16; t->tree.b_q16 = t->o.b_q16;
             e = t->n ? ep_q2_build(&t->tree, map, t->n, nodes, cap)
-                     : ep_q2_build_auto(&t->tree, map, t->o.tolerance_ppm, place, nodes, cap, t->autow);
+                     : ep_q2_build_auto(&t->tree, map, t->o.tolerance_ppm, t->o.auto_max, place, nodes, cap, t->autow);
             if (e == EP_OK) e = ep_q2_lights(&t->tree, place, &t->ls);
         }
         t->has_tree = e == EP_OK;
@@ -124,6 +148,6 @@ void trk_free(trk *t)
     free(t->filter);
     free(t->live);
     free(t->autow);
-    for (k = 0; k < 7; k++) free(t->mem[k]);
+    for (k = 0; k < 8; k++) free(t->mem[k]);
     memset(t, 0, sizeof *t);
 }

@@ -14,7 +14,8 @@ typedef struct {
     ep_filter_cfg filter;   /* Hemigon's filters */
     ep_live_cfg live;       /* live: hysteresis, slack and smoothing */
     uint32_t tolerance_ppm; /* the Q2-Tree methods with n = 0 (auto): the diffuse error asked for (5000: 0.5%) */
-    uint32_t auto_max;      /* and the most lights it may choose (TRK_AUTO_MAX) */
+    uint32_t auto_max;      /* and the most lights it may choose (TRK_AUTO_MAX; live: --max) */
+    uint32_t auto_period;   /* live with n = 0: frames between estimates of the count (15: a second at 15 fps) */
     int32_t a_q16, b_q16;   /* the Q2-Tree's importance L^a · dω^b; 0, 0 for the defaults (1, 1/4) */
     int unfiltered;         /* hemigon without its temporal filters: one map, not a sequence */
 } trk_opts;
@@ -32,8 +33,9 @@ typedef struct {
     ep_q2tree tree;         /* their last tree (live: its leaves), for the compact form */
     int has_tree;
     ep_q2auto *autow;       /* the automatic count's work */
-    void *mem[7];           /* work memory, grown as maps need */
-    size_t mem_size[7];
+    uint32_t live_n, frames; /* live with n = 0: the count in force, and frames seen */
+    void *mem[8];           /* work memory, grown as maps need */
+    size_t mem_size[8];
 } trk;
 
 void trk_defaults(trk_opts *o);

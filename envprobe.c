@@ -2210,7 +2210,6 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
         nodes[0] = nodes[--heap];
         q2_sift_down(nodes, heap, 0, q2_before, 0);
         if (top.level >= m->order || top.prio == Q2_DARK) { nodes[cap - 1 - done++] = top; continue; }
-        if (heap + done + 4 > cap) { q2_push(nodes, &heap, top); full = 1; break; } /* no room for the children */
         for (i = 0, klit = 0; i < 4; i++) {
             kid[i].level = (uint8_t)(top.level + 1);
             kid[i].idx = top.idx * 4 + i;
@@ -2218,6 +2217,7 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
             klit += kid[i].prio != Q2_DARK;
         }
         if (lit - 1 + klit > want) { q2_push(nodes, &heap, top); break; } /* the split would pass the count: n is a cap */
+        if (heap + done + 4 > cap) { q2_push(nodes, &heap, top); full = 1; break; } /* no room for the children */
         if (a) auto_apply(a, m, top.idx, top.level, placement, -1);
         lit += klit - 1;
         for (i = 0; i < 4; i++) {
@@ -2707,7 +2707,7 @@ static void dyn_merge(ep_q2dyn *d, uint32_t p)
 ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
 {
     uint32_t want, p, i;
-    ep_err e;
+    int full = 0;
     if (!d || !d->pool || !m || !m->sum[0]) return EP_E_ARG;
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
@@ -2746,20 +2746,20 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
         a = dyn_entry(d, leaf); b = dyn_entry(d, in);
         if (d->hysteresis ? a.key.prio <= b.key.prio + d->hysteresis : !hent_before(&a, &b)) break;
         if (d->pool[leaf].parent == in) break; /* only with negative exponents, where importance can grow downwards */
-        if ((e = dyn_split(d, leaf)) != EP_OK) return e;
+        if (dyn_split(d, leaf) != EP_OK) { full = 1; break; } /* no room in the pool (dark quads): the tree stays whole */
         /* within the slack, a split takes no light from a quad whose light did not fall */
         if (d->nlit > want + d->slack || dyn_fell(d, in)) dyn_merge(d, in);
     }
     /* then to the fewest splits that give the asked count of lit leaves: splitting the best
        leaf or merging the worst interior node keeps the tree the most important for its size */
     while (d->nlit < want && (p = dyn_top(d, 0)) != Q2_NONE && (dyn_fits(d, p, want) || (d->hysteresis && (p = dyn_best_fit(d, want)) != Q2_NONE)))
-        if ((e = dyn_split(d, p)) != EP_OK) return e;
+        if (dyn_split(d, p) != EP_OK) { full = 1; break; } /* no room: whole, with fewer lights */
     while ((p = dyn_top(d, 1)) != Q2_NONE && (d->nlit > want + d->slack || dyn_fell(d, p)) &&
            d->nlit - dyn_lit_children(d, p) + dyn_lit(d, p) >= want)
         dyn_merge(d, p); /* and lights of the slack go back where light fell */
     while (d->nlit > want + d->slack && (p = dyn_top(d, 1)) != Q2_NONE)
         dyn_merge(d, p); /* the count and the slack are a cap, even where a merge gains less than a split cost */
-    return EP_OK;
+    return full ? EP_E_SPACE : EP_OK;
 }
 
 ep_err ep_q2dyn_tree(const ep_q2dyn *d, ep_q2tree *t, ep_q2node *nodes, uint32_t cap)
@@ -3211,8 +3211,8 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
     }
 }
 
-/* The most source lights for n: a quarter of it, and none that would take the tree below its
- * 12 base quads; none without the memory that finds them. */
+/* The most source lights for n: half of it, and none that would take the tree below its 12
+ * base quads; none without the memory that finds them. */
 static uint32_t live_source_max(const ep_live *lv, uint32_t n)
 {
     uint32_t c = n < 12 || !lv->cfg.source_k || !lv->px_mem ? 0 : n - 12 < n / 2 ? n - 12 : n / 2;
@@ -3303,7 +3303,7 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
             memcpy(lv->src_sum[k], lv->src_sum[i], sizeof lv->src_sum[k]);
             memcpy(lv->src_mom[k], lv->src_mom[i], sizeof lv->src_mom[k]);
         }
-        run[nq].lo = lo; run[nq].hi = k; run[nq].sh = top; nq++;
+        run[nq].lo = lo; run[nq].hi = k; run[nq].sh = top; power[nq++] = power[r]; /* power follows its run */
     }
     for (r = 0, total = 0; r < nq; r++) total += power[r];
     share = (uint32_t)muldiv_frac(n, total, m->sum[3][m->npix]); /* the sources' share of the lights, as of the power */
@@ -3431,12 +3431,14 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
     live_sources(lv, m, EP_LIVE_MAX_SOURCE);
     live_groups(lv, m, n);
     sources_apply(lv, m, -1);
+    if (lv->nsrc && !m->sum[3][m->npix]) { sources_apply(lv, m, 1); lv->nsrc = lv->ngrp = 0; } /* all of it sources: the tree takes it */
     for (k = 0; k < lv->ngrp; k++) for (c = 0; c < 3; c++) if (lv->grp_sum[k][c] > peak) peak = lv->grp_sum[k][c];
     /* the tree holds at most n less the reserve, the count rounded down and the slack below it */
     tree_max = n < 12 + lv->reserve ? 12 : n - lv->reserve;
     want = ep_q2_count(tree_max - (uint32_t)(((uint64_t)tree_max * lv->cfg.slack_q16) >> 16));
     lv->tree.slack = tree_max - want;
     e = ep_q2dyn_update(&lv->tree, m, want);
+    if (e == EP_E_SPACE) e = EP_OK; /* the pool ran out among dark quads: a whole tree of fewer lights */
     if (e == EP_OK) e = ep_q2dyn_tree(&lv->tree, &lv->view, lv->nodes, lv->cap);
     if (e == EP_OK) e = q2_lights_peak(&lv->view, EP_PLACE_CENTROID, peak, out);
     if (e == EP_OK && out->count + lv->ngrp > out->cap) e = EP_E_SPACE;

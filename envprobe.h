@@ -400,8 +400,8 @@ uint32_t ep_q2_count(uint32_t n);
 uint32_t ep_q2_nodes(uint32_t n);
 
 /* Builds the tree over m: from the 12 base quads, splits the leaf of highest importance into
- * its four children until ep_q2_count(n) leaves hold light (dark leaves do not count, and are
- * never split); a leaf at the map's order is never split (so a request beyond 12 · 4^order
+ * its four children until ep_q2_count(n) leaves hold light, or the next split would pass that
+ * (dark leaves do not count, and are never split: a split gains one to three lights); a leaf at the map's order is never split (so a request beyond 12 · 4^order
  * stops there). Ties go to the lower level, then the lower index, so the result is one and the
  * same everywhere. O(n log n) with a heap in nodes (cap entries, at least ep_q2_count(n);
  * EP_E_SPACE, with a whole tree of fewer lights, where dark leaves need more: ep_q2_nodes).
@@ -488,7 +488,8 @@ ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2he
  * change between calls, at the same order), as ep_q2_build would; with hysteresis, where the
  * best leaf's split would pass the count, the best one whose split does not is split instead.
  * The first call builds it from the 12 base quads. O(n) to re-evaluate, plus O(log n) for each
- * split or merge. */
+ * split or merge. EP_E_SPACE when the pool ran out (dark quads need more: ep_q2dyn_nodes), the
+ * tree then whole with fewer lights. */
 ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n);
 
 /* The leaves in nested order, as an ep_q2tree for ep_q2_lights and ep_q2_write. */
@@ -576,12 +577,13 @@ ep_err ep_smooth_apply(ep_smooth *s, const ep_q2tree *t, ep_lightset *ls);
  * the light a bright source adds to a pixel leaves the tree, which keeps what the pixel held
  * before, so a source that moves leaves the tree as it was; a source's pixels in one quad (a
  * pixel, 2 x 2, ... up to 15°) are one light, which moves with it. n is a cap on the whole set,
- * every frame. The sources take their share of n as of their share of the power (at most n/2,
- * and n − 12, and a light a pixel), set when they are first seen, with n/32 more (one at least)
- * kept idle for a source that comes on; the tree holds the rest, so a source that moves or
- * comes on moves no tree light. Where sources need more than that, the tree merges its least
- * important quads; where they need less for EP_LIVE_RESERVE_FRAMES frames, the tree gets the
- * lights back. Below 12 the base quads' lights are merged down to n (ep_lights_reduce). At
+ * every frame. On the first frame the sources take their share of n as of their share of the
+ * power (at most n/2, and n − 12, and two lights a source pixel, for a rim that grows), with n/32
+ * more (one at least) kept idle; the tree holds the rest. A source that comes on later takes a
+ * light for each of its quads from the idle ones, so the tree does not move for it (it is not
+ * given its power share: that would take lights from the tree); where those run out the tree
+ * merges its least important quads; where the sources want less for EP_LIVE_RESERVE_FRAMES
+ * frames, the tree gets the lights back. Below 12 the base quads' lights are merged down to n (ep_lights_reduce). At
  * n = 64 it passes every stability scenario of tests/stability.c, where Pharr, Hemigon and the
  * paper's Q2-Tree each fail one. */
 typedef struct {

@@ -36,6 +36,11 @@ static double urand(void) /* xorshift64*, uniform in [0, 1) */
 
 typedef struct { double theta, phi, radius, rgb[3], dtheta, dphi; } disc;
 
+/* Maps that once made a method fail, each a frame f of its own: a single lit pixel on black, a
+ * pixel 1e10 over a uniform 1, a lit horizon row on black, and a map black every other frame. */
+enum { SPECIAL_NONE, SPECIAL_PIXEL, SPECIAL_SPIKE, SPECIAL_ROW, SPECIAL_BLINK };
+static int special;
+
 static void dir_of(double theta, double phi, double d[3]) { d[0] = sin(theta) * cos(phi); d[1] = sin(theta) * sin(phi); d[2] = cos(theta); }
 
 /* The map at frame f: a background and the discs, each pixel from 2 x 2 samples, and a disc
@@ -50,7 +55,11 @@ static void render(float *map, double bg, const disc *d, unsigned nd, unsigned f
                 for (s = 0; s < 4; s++)
                     dir_of(BG_PI * (v + 0.25 + 0.5 * (s >> 1)) / MAP_H, 2 * BG_PI * (u + 0.25 + 0.5 * (s & 1)) / MAP_W, sample[((size_t)v * MAP_W + u) * 4 + s]);
     if (!sample) { fprintf(stderr, "out of memory\n"); exit(1); }
-    for (k = 0; k < (unsigned)MAP_W * MAP_H * 3; k++) map[k] = (float)bg;
+    for (k = 0; k < (unsigned)MAP_W * MAP_H * 3; k++) map[k] = (float)(special == SPECIAL_SPIKE ? 1 : special ? 0 : bg);
+    if (special == SPECIAL_PIXEL || special == SPECIAL_SPIKE) /* a pixel that walks along a row */
+        for (c = 0; c < 3; c++) map[((size_t)(MAP_H / 5) * MAP_W + 7 * f % MAP_W) * 3 + c] = special == SPECIAL_PIXEL ? 1000.0f : 1e10f;
+    if (special == SPECIAL_ROW) for (u = 0; u < MAP_W * 3; u++) map[(size_t)(MAP_H / 2) * MAP_W * 3 + u] = 1000.0f;
+    if (special == SPECIAL_BLINK && f % 2) return;
     for (k = 0; k < nd; k++) {
         double th = d[k].theta + f * d[k].dtheta, ph = d[k].phi + f * d[k].dphi, cd[3], cr = cos(d[k].radius * BG_PI / 180);
         unsigned hit = 0;
@@ -139,6 +148,10 @@ static void run_scene(const char *what, double bg, const disc *d, unsigned nd, u
                     snprintf(w[m].why, sizeof w[m].why, "%s, frame %u: %u lights for n %u", what, f, t[m][k].ls.count, counts[k]);
                 }
                 if (m == TRK_HEMIGON && frames > 1) continue; /* its filters drop and blend samples, power too, by design */
+                if (truth == 0) { /* a black frame: no lights, and no error */
+                    if (t[m][k].ls.count && !w[m].errors++) snprintf(w[m].why, sizeof w[m].why, "%s, frame %u: lights on a black map", what, f);
+                    continue;
+                }
                 pe = fabs(lights_power(&t[m][k].ls) / truth - 1);
                 if (pe > w[m].power) w[m].power = pe;
             }
@@ -212,5 +225,28 @@ int main(void)
         run_scene(what, bg, d, nd, SEQ_FRAMES, w);
     }
     report("random sequences of moving discs: every frame at most n lights, power within 1e-5 (live's 1e-3), no error", w, 1);
+    memset(w, 0, sizeof w);
+    for (i = 0; i < MAPS / 2; i++) { /* on black: the lights are all in a few small quads, and dark quads abound */
+        char what[32];
+        unsigned k;
+        nd = 1 + random_scene(&bg, d, i % 2) % 5;
+        for (k = 0; k < nd; k++) d[k].radius = 0.5 + 2.5 * urand();
+        snprintf(what, sizeof what, "dark %u (%u discs)", i, nd);
+        run_scene(what, 0, d, nd, i % 2 ? SEQ_FRAMES : 1, w);
+    }
+    report("small discs on black, single frames and sequences: at most n lights, no error (power as above)", w, 1);
+    {
+        static const char *const name[] = {"", "a lit pixel walking on black", "a pixel 1e10 over a uniform 1", "a lit horizon row on black",
+                                           "discs on black, every other frame black"};
+        for (special = SPECIAL_PIXEL; special <= SPECIAL_BLINK; special++) {
+            char title[160];
+            memset(w, 0, sizeof w);
+            nd = random_scene(&bg, d, 1) % 4 + 1;
+            run_scene(name[special], 0, d, nd, SEQ_FRAMES, w);
+            snprintf(title, sizeof title, "%s: every method, every count, every frame within n, and no error", name[special]);
+            report(title, w, 1);
+        }
+        special = SPECIAL_NONE;
+    }
     return check_summary("budget");
 }

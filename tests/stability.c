@@ -110,7 +110,7 @@ static void run_camera(const float *map, int mw, int mh)
     }
     TEST("built-in scene through the camera: every scenario runs") for (k = 0; k < SCN_COUNT; k++) CHECK_EQ(r[k], 0);
     TEST("built-in scene through the camera: live follows the main light at once (lag 0), Hemigon lags 2 or more")
-        if (!r[SCN_ONOFF]) {
+        if (!r[SCN_ONOFF] && !r[SCN_LOCAL]) {
             CHECK(res[SCN_ONOFF][1].lag >= 2);
             CHECK_LE(res[SCN_ONOFF][2].lag, LAG_MAX);
             CHECK_LE(res[SCN_LOCAL][2].lag, LAG_MAX);
@@ -125,8 +125,9 @@ static void run_camera(const float *map, int mw, int mh)
     TEST("built-in scene through the camera: every frame at most n lights, the flashlight and the bulb tracked within 0.6 degree")
         for (k = 0; k < SCN_COUNT; k++)
             if (!r[k]) {
-                CHECK_LE(res[k][2].lights_max, o.n);
                 CHECK_LE(res[k][0].lights_max, o.n);
+                CHECK_LE(res[k][1].lights_max, o.n);
+                CHECK_LE(res[k][2].lights_max, o.n);
                 if (k == SCN_FLASHLIGHT || k == SCN_SWING) CHECK(res[k][2].track_mean < TRACK_MAX);
             }
     for (k = 0; k < SCN_COUNT; k++)

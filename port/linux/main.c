@@ -24,7 +24,8 @@ static const char usage[] =
     "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
     "  lights [options] FILE.hdr     directional lights to stdout\n"
     "      --method pharr|hemigon|q2tree  the sampler (default pharr)\n"
-    "      -n N|auto                 number of lights, 1..65536 (default 64); auto (q2tree):\n"
+    "      -n N|auto                 number of lights, 1..65536 (default 64), never more; auto (q2tree,\n"
+    "                                at most --max, 4095 by default):\n"
     "                                the fewest whose estimated diffuse error is within\n"
     "      --tolerance T             T, a fraction or a percentage (default 0.5%)\n"
     "      --format csv|json         output form (default csv)\n"
@@ -178,8 +179,8 @@ static int sample(const ep_image *im, const ep_hpx_map *map, const sample_opts *
     if (o->tolerance_ppm >= 0) { to.tolerance_ppm = (uint32_t)o->tolerance_ppm; to.auto_max = (uint32_t)n; }
     if (trk_init(t, method, o->tolerance_ppm >= 0 ? 0 : (uint32_t)n, &to) || trk_frame_map(t, im, map)) return 1;
     if (t->autow)
-        fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t->tree.count,
-                t->autow->error_ppm / 1e4, o->tolerance_ppm / 1e4, t->autow->met ? "" : ", NOT met: the limit came first (raise -n or --nside)");
+        fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t->ls.count,
+                t->autow->error_ppm / 1e4, o->tolerance_ppm / 1e4, t->autow->met ? "" : ", NOT met: the limit came first (raise --max or --nside)");
     t->ls.frame = 0;
     return 0;
 }
@@ -275,6 +276,7 @@ static int cmd_lights(int argc, char **argv)
     sample_opts o = {"pharr", EP_PLACE_CENTROID, 6, -1, 0, 0, 64};
     long n = 64, pw = 360, ph = 90;
     int n_auto = 0;
+    long max = 4095; /* the most lights -n auto may choose: 12 + 3k */
     int json = 0, hemi = 0, i, r;
     ep_image im = {0};
     trk t;
@@ -303,6 +305,8 @@ static int cmd_lights(int argc, char **argv)
         } else if (!strcmp(argv[i], "-n") && i + 1 < argc) {
             if (!strcmp(argv[++i], "auto")) n_auto = 1;
             else if (!parse_count(argv[i], 1, EP_MAX_LIGHTS, &n)) return fail("-n wants a whole number from 1 to 65536 or auto, not '%s'", argv[i]);
+        } else if (!strcmp(argv[i], "--max") && i + 1 < argc) {
+            if (!parse_count(argv[++i], 12, EP_MAX_LIGHTS, &max)) return fail("--max wants a whole number from 12 (the tree's base quads) to 65536, not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
             if (!parse_tolerance(argv[++i], &o.tolerance_ppm)) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
         } else if (!strcmp(argv[i], "--format") && i + 1 < argc) {
@@ -323,7 +327,7 @@ static int cmd_lights(int argc, char **argv)
     if (n_auto) {
         if (strcmp(o.method, "q2tree")) return fail("-n auto needs --method q2tree");
         if (o.tolerance_ppm < 0) o.tolerance_ppm = 5000; /* 0.5% by default */
-        n = 4095; /* the most lights auto may choose: 12 + 3k */
+        n = max;
     } else if (o.tolerance_ppm >= 0) return fail("--tolerance goes with -n auto");
     memset(&pl, 0, sizeof pl);
     memset(&t, 0, sizeof t);

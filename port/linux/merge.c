@@ -382,42 +382,6 @@ static void weights_q16(const double *w, unsigned k, uint32_t *q)
     for (j = 0; j < k; j++) q[j] = top > 0 ? (uint32_t)(w[j] / top * 65536 + 0.5) : 0;
 }
 
-/* Down to exactly want lights: where dark quads (a hemisphere's south) let the count pass it by
- * one or two, the faintest light is folded into its nearest neighbour (power added, direction
- * power-weighted), so the count does not change from frame to frame. */
-static void fold_to(ep_lightset *ls, uint32_t want)
-{
-    while (ls->count > want) {
-        uint32_t i, f = 0, near = 0;
-        uint64_t pf = UINT64_MAX;
-        int64_t best = INT64_MIN;
-        unsigned c;
-        ep_light *a, *b;
-        for (i = 0; i < ls->count; i++) {
-            uint64_t p = (uint64_t)ls->light[i].rgb[0] + ls->light[i].rgb[1] + ls->light[i].rgb[2];
-            if (p < pf) { pf = p; f = i; }
-        }
-        for (i = 0; i < ls->count; i++) {
-            int64_t d = 0;
-            if (i == f) continue;
-            for (c = 0; c < 3; c++) d += (int64_t)ls->light[i].dir_q30[c] * ls->light[f].dir_q30[c];
-            if (d > best) { best = d; near = i; }
-        }
-        a = &ls->light[near]; b = &ls->light[f];
-        {
-            double pa = (double)a->rgb[0] + a->rgb[1] + a->rgb[2], pb = (double)pf, v[3], len = 0;
-            for (c = 0; c < 3; c++) { v[c] = pa * a->dir_q30[c] + pb * b->dir_q30[c]; len += v[c] * v[c]; }
-            len = sqrt(len);
-            for (c = 0; c < 3; c++) {
-                uint64_t sum = (uint64_t)a->rgb[c] + b->rgb[c];
-                if (len > 0) a->dir_q30[c] = (int32_t)lround(v[c] / len * 1073741824.0);
-                a->rgb[c] = sum > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)sum;
-            }
-        }
-        ls->light[f] = ls->light[--ls->count];
-    }
-}
-
 int mg_merge_q2(const ep_q2compact *const *tree, const double *w, unsigned k, uint32_t n, uint8_t placement, ep_lightset *out,
                 ep_q2compact *merged, ep_q2merge_info *info)
 {
@@ -434,7 +398,7 @@ int mg_merge_q2(const ep_q2compact *const *tree, const double *w, unsigned k, ui
     }
     e = (!node || !heap || !merged->leaf) ? EP_E_SPACE : ep_q2_merge(tree, wq, k, n, node, heap, cap, merged, info);
     if (e == EP_OK) e = ep_q2c_lights(merged, placement, out);
-    if (e == EP_OK) fold_to(out, ep_q2_count(n));
+    if (e == EP_OK && out->count > n) e = ep_lights_reduce(out, n); /* below the 12 base quads: n is a cap */
     free(node); free(heap);
     if (merged == &local) free(local.leaf);
     if (e != EP_OK) return fail("merge: %s", ep_strerror(e));

@@ -442,7 +442,7 @@ int cmd_track(int argc, char **argv)
     pipeline pl;
     ep_capture_cfg cfg;
     long n = 64;
-    int method = TRK_LIVE, burst = 0, i, k, nfiles = 0, r = 0;
+    int method = TRK_LIVE, burst = 0, i, k, nfiles = 0, r = 0, max_given = 0;
     char *text = NULL;
     size_t cap = 0;
     trk_defaults(&o);
@@ -457,6 +457,7 @@ int cmd_track(int argc, char **argv)
             long m;
             if (!parse_count(argv[++i], 12, EP_FILTER_MAX_LIGHTS, &m)) return fail("--max wants a whole number from 12 (the tree's base quads) to %d, not '%s'", EP_FILTER_MAX_LIGHTS, argv[i]);
             o.auto_max = (uint32_t)m;
+            max_given = 1;
         } else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) {
             long ppm;
             if (!parse_tolerance(argv[++i], &ppm)) return fail("--tolerance wants a fraction (0.005) or a percentage (0.5%%), not '%s'", argv[i]);
@@ -467,7 +468,8 @@ int cmd_track(int argc, char **argv)
         else argv[nfiles++] = argv[i];
     }
     if (!nfiles) return fail("track needs FILE.hdr... or --burst DIR... (see --help)");
-    if (!n && o.auto_max == TRK_AUTO_MAX) o.auto_max = 255; /* -n auto without --max */
+    if (!n && !max_given) o.auto_max = 255; /* -n auto without --max */
+    if (n && max_given) return fail("--max is for -n auto (with -n %ld the count is fixed)", n);
     if (trk_init(&t, method, (uint32_t)n, &o)) { trk_free(&t); return 1; }
     cap = 256 + (size_t)((n ? n : o.auto_max) + 16) * 120;
     if (!(text = malloc(cap))) { trk_free(&t); return fail("out of memory"); }

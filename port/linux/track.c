@@ -85,6 +85,7 @@ static ep_err live_count(trk *t, const ep_hpx_map *map)
     ep_err e;
     if (t->frames++ % t->o.auto_period && t->live_n) return EP_OK;
     if (!(nodes = grow(t, 7, cap * sizeof *nodes))) return EP_E_SPACE;
+    if (!map->sum[3][map->npix]) return EP_OK; /* a black frame: the count stays */
     memset(&est, 0, sizeof est);
     est.a_q16 = t->o.a_q16; est.b_q16 = t->o.b_q16;
     if ((e = ep_q2_build_auto(&est, map, t->o.tolerance_ppm, t->o.auto_max, EP_PLACE_CENTROID, nodes, cap, t->autow)) != EP_OK) return e;
@@ -123,20 +124,22 @@ int trk_frame_map(trk *t, const ep_image *im, const ep_hpx_map *given)
         t->has_tree = 0;
         if (e == EP_OK && t->method == TRK_LIVE) {
             if (!t->n) e = live_count(t, map);
-            if (e == EP_OK) e = ep_live_update(t->live, map, t->n ? t->n : t->live_n, &t->ls);
+            if (e == EP_OK) e = ep_live_update(t->live, map, t->n ? t->n : t->live_n ? t->live_n : 12, &t->ls); /* 12 until a lit frame counts */
             t->tree = t->live->view;
         } else if (e == EP_OK) {
             uint8_t place = t->method == TRK_Q2CENTRE ? EP_PLACE_CENTRE : EP_PLACE_CENTROID;
-            uint32_t cap = ep_q2_nodes(t->n ? t->n : t->o.auto_max);
+            uint32_t cap = 4 * ep_q2_nodes(t->n ? t->n : t->o.auto_max); /* room for dark leaves: a light on black splits deep */
             ep_q2node *nodes = grow(t, 5, cap * sizeof *nodes);
             if (!nodes) return fail("out of memory");
             t->tree.a_q16 = t->o.a_q16; t->tree.b_q16 = t->o.b_q16;
             e = t->n ? ep_q2_build(&t->tree, map, t->n, nodes, cap)
                      : ep_q2_build_auto(&t->tree, map, t->o.tolerance_ppm, t->o.auto_max, place, nodes, cap, t->autow);
+            if (e == EP_E_SPACE) e = EP_OK; /* out of room for dark leaves: a whole tree of fewer lights */
             if (e == EP_OK) e = ep_q2_lights(&t->tree, place, &t->ls);
         }
         t->has_tree = e == EP_OK;
     }
+    if (e == EP_E_EMPTY) { t->ls.count = 0; t->has_tree = 0; return 0; } /* a black frame: no lights, and the sequence goes on */
     if (e != EP_OK) return fail("%s: %s", trk_name[t->method], ep_strerror(e));
     return 0;
 }

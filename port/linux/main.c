@@ -95,7 +95,7 @@ static const char usage[] =
     "                                the share of its tree's lights kept free for local changes (0)\n"
     "      --keep K --noise N        live: weight of the last output for a calm light (0.9375; 0:\n"
     "                                no smoothing) and a pixel's relative noise (0.01)\n"
-    "      --source K --rim R        live: compact sources, one light a pixel, start at pixels\n"
+    "      --source K --rim R        live: compact sources, lights of their own within -n, at pixels\n"
     "                                above K times the mean (64; 0: none) and take in their\n"
     "                                pixels above 1 + R times what was there before (3)\n"
     "  sim [--hdr FILE] [--lens L] [--times T1,T2,..|auto] [--seed S] [--format F] [--bits 8|10]\n"
@@ -178,6 +178,7 @@ static int sample(const ep_image *im, const ep_hpx_map *map, const sample_opts *
     else return fail("unknown method '%s' (available: pharr, hemigon, q2tree)", o->method);
     if (o->tolerance_ppm >= 0) { to.tolerance_ppm = (uint32_t)o->tolerance_ppm; to.auto_max = (uint32_t)n; }
     if (trk_init(t, method, o->tolerance_ppm >= 0 ? 0 : (uint32_t)n, &to) || trk_frame_map(t, im, map)) return 1;
+    if (!t->ls.count) fprintf(stderr, "envprobe: the map holds no light: no lights\n");
     if (t->autow)
         fprintf(stderr, "envprobe: auto: %u lights, estimated diffuse error %.4f%% (tolerance %.4f%%)%s\n", t->ls.count,
                 t->autow->error_ppm / 1e4, o->tolerance_ppm / 1e4, t->autow->met ? "" : ", NOT met: the limit came first (raise --max or --nside)");

@@ -471,7 +471,7 @@ int cmd_track(int argc, char **argv)
     if (!n && !max_given) o.auto_max = 255; /* -n auto without --max */
     if (n && max_given) return fail("--max is for -n auto (with -n %ld the count is fixed)", n);
     if (trk_init(&t, method, (uint32_t)n, &o)) { trk_free(&t); return 1; }
-    cap = 256 + (size_t)((n ? n : o.auto_max) + 16) * 120;
+    cap = 256 + ((n ? (size_t)n : (size_t)o.auto_max) + 16) * 120;
     if (!(text = malloc(cap))) { trk_free(&t); return fail("out of memory"); }
     memset(&pl, 0, sizeof pl);
     pipeline_cfg_default(&cfg); /* one pipeline for every burst: its tables are built for the first */

@@ -3240,11 +3240,18 @@ static void live_reserve(ep_live *lv, uint32_t n, uint32_t want, uint32_t quads)
 /* A run of the source list, lo..hi, whose pixels lie in one quad of 4^(sh/2) pixels. */
 typedef struct { uint32_t lo, hi; unsigned sh; } src_run;
 
-/* Quads of 4^(sh/2) pixels among the run's (the pixels come in nested order). */
-static uint32_t run_quads(const ep_live *lv, const src_run *r, unsigned sh)
+/* The source list's pixels lo..hi (in nested order) as runs, one for each quad of 4^(sh/2)
+ * pixels that holds some, into out (NULL: only counted); returns how many. */
+static uint32_t source_runs(const ep_live *lv, uint32_t lo, uint32_t hi, unsigned sh, src_run *out)
 {
     uint32_t i, q = 0;
-    for (i = r->lo; i < r->hi; i++) q += i == r->lo || lv->src_pix[i] >> sh != lv->src_pix[i - 1] >> sh;
+    for (i = lo; i < hi; i++) {
+        if (i == lo || lv->src_pix[i] >> sh != lv->src_pix[i - 1] >> sh) {
+            if (out) { out[q].lo = i; out[q].sh = sh; }
+            q++;
+        }
+        if (out) out[q - 1].hi = i + 1;
+    }
     return q;
 }
 
@@ -3282,11 +3289,7 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
     src_run run[EP_LIVE_MAX_SOURCE];
     uint64_t power[EP_LIVE_MAX_SOURCE];
     uint8_t keep[EP_LIVE_MAX_SOURCE];
-    uint32_t runs = 0, nq = 0, i, r, k;
-    for (i = 0; i < lv->nsrc; i++) { /* one run a marked quad */
-        if (!i || lv->src_pix[i] >> top != lv->src_pix[i - 1] >> top) { run[runs].lo = i; run[runs].sh = top; runs++; }
-        run[runs - 1].hi = i + 1;
-    }
+    uint32_t runs = source_runs(lv, 0, lv->nsrc, top, run), nq = 0, i, r, k; /* one run a marked quad */
     for (r = 0; r < runs; r++) { power[r] = run_power(lv, &run[r]); keep[r] = runs <= max && power[r]; }
     for (k = 0; runs > max && k < max; k++) { /* the strongest max quads, one at a time */
         uint32_t best = runs;
@@ -3317,18 +3320,13 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
         src_run whole;
         for (r = 0; r < nq; r++) if (run[r].sh && (best == nq || power[r] > power[best])) best = r;
         if (best == nq) break;
-        while (run[best].sh && (q = run_quads(lv, &run[best], run[best].sh - 2)) == 1) run[best].sh -= 2; /* one child: free */
+        while (run[best].sh && (q = source_runs(lv, run[best].lo, run[best].hi, run[best].sh - 2, NULL)) == 1) run[best].sh -= 2; /* one child: free */
         if (q <= 1) continue; /* down to a pixel; the next */
         if (nq + q - 1 > max) break;
         memmove(&run[best + q], &run[best + 1], (nq - best - 1) * sizeof run[0]); /* the children in its place, in order */
         memmove(&power[best + q], &power[best + 1], (nq - best - 1) * sizeof power[0]);
         whole = run[best];
-        for (i = whole.lo, j = 0; i < whole.hi; i++) {
-            if (i == whole.lo || lv->src_pix[i] >> (whole.sh - 2) != lv->src_pix[i - 1] >> (whole.sh - 2)) {
-                run[best + j].lo = i; run[best + j].sh = whole.sh - 2; j++;
-            }
-            run[best + j - 1].hi = i + 1;
-        }
+        source_runs(lv, whole.lo, whole.hi, whole.sh - 2, &run[best]);
         for (j = 0; j < q; j++) power[best + j] = run_cost(lv, m, &run[best + j]);
         nq += q - 1;
     }

@@ -22,9 +22,9 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/pipeline.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
+HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/config.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/pipeline.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
               port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/config.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
@@ -123,6 +123,12 @@ $(BUILD)/host/serve_clients: tests/serve_clients.c tests/check.h
 $(BUILD)/fuzz/fuzz_csv: tests/fuzz_csv.c port/linux/eval.c port/linux/eval.h $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_csv.c port/linux/eval.c envprobe.c -lm -o $@
+$(BUILD)/fuzz/fuzz_config: tests/fuzz_config.c port/linux/config.c port/linux/config.h port/linux/track.c port/linux/cli.c $(CORE)
+	@mkdir -p $(BUILD)/fuzz
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_config.c port/linux/config.c port/linux/track.c port/linux/cli.c envprobe.c -lm -o $@
+$(BUILD)/fuzz/fuzz_times: tests/fuzz_times.c port/linux/cli.c port/linux/cli.h $(CORE)
+	@mkdir -p $(BUILD)/fuzz
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_times.c port/linux/cli.c envprobe.c -lm -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -193,7 +199,7 @@ check-stability: $(BUILD)/host/stability | deps-check
 	@echo "stability: the six scenarios, every method, on the built-in scene (through the camera too, about 5 min) and the maps in $(HDRI) (about 15 s a map)"
 	@$< $(HDRI) > $(LOGS)/stability.log 2>&1; s=$$?; cat $(LOGS)/stability.log; exit $$s
 # each parser's fuzzer for FUZZ_SECONDS from its seed corpus tests/corpus/NAME
-FUZZERS := hdr q2 calib http lights resp csv
+FUZZERS := hdr q2 calib http lights resp csv config times
 FUZZ_DICT = $$([ -f tests/$$t.dict ] && echo -dict=tests/$$t.dict)
 check-render: $(BUILD)/envprobe | deps-check
 	@mkdir -p $(LOGS)

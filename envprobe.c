@@ -5282,7 +5282,8 @@ static ep_err http_request_line(ep_http_req *r, const uint8_t *p, size_t n)
     if (m == 3 && !memcmp(p, "GET", 3)) r->method = EP_HTTP_GET;
     else if (m == 4 && !memcmp(p, "HEAD", 4)) r->method = EP_HTTP_HEAD;
     else if (m == 4 && !memcmp(p, "POST", 4)) r->method = EP_HTTP_POST;
-    else return http_bad(r, 405, "the method is not GET, HEAD or POST");
+    else if (m == 7 && !memcmp(p, "OPTIONS", 7)) r->method = EP_HTTP_OPTIONS;
+    else return http_bad(r, 405, "the method is not GET, HEAD, POST or OPTIONS");
     r->path = p + t0;
     for (i = t0; i < t1 && p[i] != '?'; i++) {}
     r->path_len = i - t0;
@@ -5483,11 +5484,13 @@ const char *ep_http_reason(uint16_t status)
     case 204: return "No Content";
     case 400: return "Bad Request";
     case 401: return "Unauthorized";
+    case 403: return "Forbidden";
     case 404: return "Not Found";
     case 405: return "Method Not Allowed";
     case 408: return "Request Timeout";
     case 413: return "Content Too Large";
     case 414: return "URI Too Long";
+    case 429: return "Too Many Requests";
     case 431: return "Request Header Fields Too Large";
     case 500: return "Internal Server Error";
     case 503: return "Service Unavailable";
@@ -5508,7 +5511,7 @@ static void http_head(ep_out *o, const ep_http_resp *h)
     out_num(o, h->status);
     out_str(o, " ");
     out_str(o, ep_http_reason(h->status));
-    out_str(o, "\r\nServer: envprobe\r\nCache-Control: no-store\r\nAccess-Control-Allow-Origin: *\r\nContent-Type: ");
+    out_str(o, "\r\nServer: envprobe\r\nCache-Control: no-store\r\nContent-Type: ");
     out_str(o, h->content_type ? h->content_type : "text/plain; charset=utf-8");
     out_str(o, "\r\nContent-Length: ");
     out_num(o, h->content_length);
@@ -5518,7 +5521,7 @@ static void http_head(ep_out *o, const ep_http_resp *h)
         out_str(o, "\r\nX-Capture-Time-Us: "); out_num(o, h->time_us);
         out_str(o, "\r\n");
     }
-    if (h->status == 405) out_str(o, "Allow: GET, HEAD, POST\r\n");
+    if (h->status == 405) out_str(o, "Allow: GET, HEAD, POST, OPTIONS\r\n");
     if (h->status == 401) out_str(o, "WWW-Authenticate: Bearer\r\n");
     if (h->extra) out_str(o, h->extra);
     out_str(o, "\r\n");
@@ -5634,6 +5637,45 @@ static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls,
     }
 }
 
+/* The JSON or CSV form of the frame's lights into f->text, its length in *text_len; other
+ * bodies need none. */
+static ep_err http_text(int kind, const ep_http_frame *f, const ep_lightset *ls, size_t *text_len)
+{
+    char *t = (char *)f->text;
+    size_t n = 0;
+    ep_err e;
+    if (kind != BODY_JSON && kind != BODY_CSV) return EP_OK;
+    if (!t || f->text_cap < 64) return EP_E_SPACE;
+    if (kind == BODY_CSV) { /* the frame and time as a comment line above the header */
+        memcpy(t, "# frame ", 8); n = 8;
+        n += utoa10(t + n, f->frame);
+        memcpy(t + n, " time_us ", 9); n += 9;
+        n += utoa10(t + n, f->time_us);
+        t[n++] = '\n';
+        e = ep_lights_csv(ls, t + n, f->text_cap - n, text_len);
+    } else e = ep_lights_json(ls, t, f->text_cap, text_len);
+    *text_len += n;
+    return e;
+}
+
+/* Body k of the frame into its cache if it is not there yet (the cache forgets another frame's);
+ * whether it is there now. */
+static int http_cached(ep_http_cache *c, unsigned k, int kind, const ep_http_frame *f, const ep_lightset *ls, size_t *text_len, int *texted)
+{
+    ep_buf b;
+    if (c->frame != f->frame || c->time_us != f->time_us) { c->frame = f->frame; c->time_us = f->time_us; c->have = 0; c->used = 0; }
+    if (c->have >> k & 1) return 1;
+    if (!c->buf || c->used > c->cap || http_text(kind, f, ls, text_len) != EP_OK) return 0;
+    *texted = 1;
+    b.buf = c->buf + c->used; b.cap = c->cap - c->used; b.len = 0;
+    if (http_body(kind, f, ls, *text_len, ep_buf_write, &b) != EP_OK) return 0; /* too big for it: streamed */
+    c->off[k] = c->used; c->len[k] = b.len;
+    c->used += b.len;
+    c->have |= (uint8_t)(1u << k);
+    c->encoded++;
+    return 1;
+}
+
 ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive, ep_write_fn fn, void *ctx)
 {
     static const struct { const char *path, *type; int kind; } ep[] = {
@@ -5643,37 +5685,31 @@ ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive
     ep_http_resp h;
     ep_lightset ls;
     size_t k, text_len = 0, len = 0;
+    int cached = 0, texted = 0;
     ep_err e = EP_OK;
     if (!r || !f || !fn) return EP_E_ARG;
     for (k = 0; k < sizeof ep / sizeof ep[0]; k++)
         if (r->path_len == strlen(ep[k].path) && !memcmp(r->path, ep[k].path, r->path_len)) break;
     if (k == sizeof ep / sizeof ep[0]) return EP_E_EMPTY;
-    if (r->method == EP_HTTP_POST) return ep_http_error(405, "the data endpoints are read with GET or HEAD", keep_alive, fn, ctx);
+    if (r->method == EP_HTTP_POST || r->method == EP_HTTP_OPTIONS) return ep_http_error(405, "the data endpoints are read with GET or HEAD", keep_alive, fn, ctx);
     if (!f->lights || (ep[k].kind == BODY_HDR && !f->probe))
         return ep_http_error(503, "no frame yet: the camera has not delivered one", keep_alive, fn, ctx);
     if (ep[k].kind == BODY_TREE && !f->tree && !f->tree_bin) return ep_http_error(404, "the method in force builds no Q2-Tree", keep_alive, fn, ctx);
     ls = *f->lights; /* the frame's id and time, whatever the set carried */
     ls.frame = f->frame;
     ls.time_us = f->time_us;
-    if (ep[k].kind == BODY_JSON || ep[k].kind == BODY_CSV) {
-        char *t = (char *)f->text;
-        size_t n = 0;
-        if (!t || f->text_cap < 64) return ep_http_error(500, "no text buffer", keep_alive, fn, ctx);
-        if (ep[k].kind == BODY_CSV) { /* the frame and time as a comment line above the header */
-            memcpy(t, "# frame ", 8); n = 8;
-            n += utoa10(t + n, f->frame);
-            memcpy(t + n, " time_us ", 9); n += 9;
-            n += utoa10(t + n, f->time_us);
-            t[n++] = '\n';
-            e = ep_lights_csv(&ls, t + n, f->text_cap - n, &text_len);
-        } else e = ep_lights_json(&ls, t, f->text_cap, &text_len);
-        if (e != EP_OK) return ep_http_error(500, "the light set does not fit the text buffer", keep_alive, fn, ctx);
-        text_len += n;
+    if (f->cache) cached = http_cached(f->cache, (unsigned)k, ep[k].kind, f, &ls, &text_len, &texted);
+    if (cached) len = f->cache->len[k];
+    else {
+        if (!texted && http_text(ep[k].kind, f, &ls, &text_len) != EP_OK)
+            return ep_http_error(500, "the light set does not fit the text buffer", keep_alive, fn, ctx);
+        if ((e = http_body(ep[k].kind, f, &ls, text_len, http_count, &len)) != EP_OK) return e; /* the length first */
     }
-    if ((e = http_body(ep[k].kind, f, &ls, text_len, http_count, &len)) != EP_OK) return e; /* the length first */
     memset(&h, 0, sizeof h);
     h.status = 200; h.content_type = ep[k].type; h.content_length = len; h.keep_alive = (uint8_t)keep_alive;
     h.has_frame = 1; h.frame = f->frame; h.time_us = f->time_us;
+    h.extra = ep[k].kind == BODY_JSON || ep[k].kind == BODY_CSV || ep[k].kind == BODY_BIN ? "Access-Control-Allow-Origin: *\r\n" : f->extra;
     if ((e = ep_http_head_write(&h, fn, ctx)) != EP_OK || r->method == EP_HTTP_HEAD) return e;
+    if (cached) { f->cache->served++; return fn(ctx, f->cache->buf + f->cache->off[k], len); }
     return http_body(ep[k].kind, f, &ls, text_len, fn, ctx);
 }

@@ -1031,7 +1031,7 @@ ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stri
 #error "EP_MAX_HEADER_BYTES must fit ep_http_field's 16-bit lengths"
 #endif
 
-enum { EP_HTTP_GET = 0, EP_HTTP_HEAD, EP_HTTP_POST };
+enum { EP_HTTP_GET = 0, EP_HTTP_HEAD, EP_HTTP_POST, EP_HTTP_OPTIONS }; /* OPTIONS: a CORS preflight, the port's to answer */
 
 typedef struct {
     const uint8_t *name, *value; /* into the request buffer; the value without surrounding blanks */
@@ -1086,7 +1086,8 @@ typedef struct {
     const char *extra;          /* more header lines, each ending in CRLF, or NULL */
 } ep_http_resp;
 
-/* The status line and headers (Content-Length always; Allow on 405; WWW-Authenticate on 401). */
+/* The status line and headers (Content-Length always; Allow on 405; WWW-Authenticate on 401;
+ * no Access-Control-Allow-Origin unless extra has it). */
 ep_err ep_http_head_write(const ep_http_resp *h, ep_write_fn fn, void *ctx);
 /* A whole error response: the head and the body "STATUS Reason: why\n". */
 ep_err ep_http_error(uint16_t status, const char *why, int keep_alive, ep_write_fn fn, void *ctx);
@@ -1099,6 +1100,19 @@ ep_err ep_lights_bin_write(const ep_lightset *ls, ep_write_fn fn, void *ctx);
  * byte, an unknown method, a direction component beyond ±1, or bytes after the last light). */
 ep_err ep_lights_bin_parse(const uint8_t *buf, size_t len, ep_lightset *out);
 
+/* Each frame's bodies kept once written, so a body is encoded once a frame however many clients
+ * ask for it (caller memory, zeroed to start; a body that does not fit is streamed as before).
+ * Its fields are ep_http_data's: read encoded to count the bodies written. */
+typedef struct {
+    uint8_t *buf;
+    size_t cap, used;
+    uint32_t frame;             /* whose bodies buf holds, with time_us */
+    uint64_t time_us;
+    size_t off[5], len[5];      /* by endpoint, in the order of ep_http_data's list */
+    uint8_t have;               /* bit k: body k is in buf */
+    uint32_t encoded, served;   /* bodies written into buf, and answered from it */
+} ep_http_cache;
+
 /* What the data endpoints serve: one frame's results, read-only while a response is written. */
 typedef struct {
     const ep_lightset *lights;  /* NULL until the first frame: 503 */
@@ -1110,11 +1124,15 @@ typedef struct {
     uint64_t time_us;
     uint8_t *text;              /* scratch for the JSON and CSV forms, owned by the caller */
     size_t text_cap;
+    ep_http_cache *cache;       /* NULL: every answer encodes its body again */
+    const char *extra;          /* more header lines for each answer (CRLF each), or NULL */
 } ep_http_frame;
 
 /* Answers GET or HEAD of /lights.json, /lights.csv, /lights.bin, /probe.hdr and /q2tree.bin
- * (POST: 405), with the frame id and capture time in the headers and the body; bodies are
- * streamed from the frame (each written twice: once to count its length). EP_E_EMPTY, with
+ * (POST, OPTIONS: 405); the light sets carry Access-Control-Allow-Origin: * (any page may read
+ * them), the probe and the tree, the camera's view, only what f->extra adds, with the frame id and capture time in the headers and the body; bodies come
+ * from f->cache, written there at the frame's first request, or else are streamed from the
+ * frame (each written twice: once to count its length). EP_E_EMPTY, with
  * nothing written, for any other path: the port answers those. */
 ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive, ep_write_fn fn, void *ctx);
 

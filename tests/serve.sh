@@ -13,7 +13,7 @@ bad()  { fail=$((fail + 1)); echo "FAIL $1"; }
 t()    { if eval "$2"; then ok "$1"; else bad "$1"; fi; }
 hdr()  { grep -i "^$1:" "$2" | head -n 1 | cut -d' ' -f2- | tr -d '\r'; }
 
-$BIN serve --listen 127.0.0.1:0 --method q2tree -n 64 --token s3cret --fps 4 ${SERVE_ARGS:-} > "$OUT/server.log" 2>&1 &
+$BIN serve --listen 127.0.0.1:0 --method q2tree -n 64 --token s3cret --allow-origin http://studio.example:3000 --fps 4 ${SERVE_ARGS:-} > "$OUT/server.log" 2>&1 &
 PID=$!
 i=0; URL=""
 while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server.log" | head -n 1); i=$((i + 1)); done
@@ -52,10 +52,30 @@ t "web pages: a change from another site (Origin not this device) is 403, this d
    [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -H "Origin: $URL" -d n=64 $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "web pages: a Host that does not name this device (DNS rebinding) is 403, for the camera's view too" \
   '[ "$(c -o /dev/null -w "%{http_code}" -H "Host: evil.example:$PORT" $URL/probe.hdr)" = 403 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Host: localhost:$PORT" $URL/status.json)" = 200 ]'
+STUDIO=http://studio.example:3000
+t "CORS: any page may read the light sets (Allow-Origin *); the camera's view carries none, for a page elsewhere neither" \
+  'c -D $OUT/hc1 -o /dev/null $URL/lights.json && [ "$(hdr access-control-allow-origin $OUT/hc1)" = "*" ] &&
+   c -D $OUT/hc2 -o /dev/null $URL/probe.hdr && ! grep -qi "^access-control-allow-origin" $OUT/hc2 &&
+   c -D $OUT/hc3 -o /dev/null -H "Origin: http://evil.example" $URL/probe.hdr && ! grep -qi "^access-control-allow-origin" $OUT/hc3 &&
+   c -D $OUT/hc4 -o /dev/null -H "Origin: http://evil.example" $URL/q2tree.bin && ! grep -qi "^access-control-allow-origin" $OUT/hc4'
+t "CORS: an --allow-origin page may read the camera's view and the status, its preflight is answered (Authorization allowed), another's is 403" \
+  'c -D $OUT/hc5 -o /dev/null -H "Origin: $STUDIO" $URL/probe.hdr && [ "$(hdr access-control-allow-origin $OUT/hc5)" = "$STUDIO" ] &&
+   c -D $OUT/hc6 -o /dev/null -H "Origin: $STUDIO" $URL/status.json && [ "$(hdr access-control-allow-origin $OUT/hc6)" = "$STUDIO" ] &&
+   [ "$(c -X OPTIONS -D $OUT/hc7 -o /dev/null -w "%{http_code}" -H "Origin: $STUDIO" -H "Access-Control-Request-Method: POST" -H "Access-Control-Request-Headers: authorization" $URL/config)" = 200 ] &&
+   hdr access-control-allow-headers $OUT/hc7 | grep -q Authorization && [ "$(hdr access-control-allow-origin $OUT/hc7)" = "$STUDIO" ] &&
+   [ "$(c -X OPTIONS -o /dev/null -w "%{http_code}" -H "Origin: http://evil.example" -H "Access-Control-Request-Method: POST" $URL/config)" = 403 ]'
+t "CORS: a change from the --allow-origin page with the token is taken (and may be read), from it without the token 401" \
+  '[ "$(c -D $OUT/hc8 -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -H "Origin: $STUDIO" -d n=64 $URL/config)" = 200 ] && [ "$(hdr access-control-allow-origin $OUT/hc8)" = "$STUDIO" ] &&
+   [ "$(c -o /dev/null -w "%{http_code}" -H "Origin: $STUDIO" -d n=32 $URL/config)" = 401 ] && c $URL/config | cmp -s - $OUT/cfg0'
+t "bad --allow-origin and --allow-host values are refused with the form wanted" \
+  '! $BIN serve --allow-origin studio.example 2> $OUT/ao.err && grep -q "such as http://studio.example:3000" $OUT/ao.err &&
+   ! $BIN serve --allow-origin http://x/path 2> $OUT/ao2.err && grep -q "no path" $OUT/ao2.err &&
+   ! $BIN serve --allow-host probe.local:80 2> $OUT/ah.err && grep -q "without a port" $OUT/ah.err'
 t "a listen beyond loopback without --token is refused, naming --token and --insecure" \
   '! $BIN serve --listen 0.0.0.0:0 2> $OUT/open.err && grep -q -- "--token" $OUT/open.err && grep -q -- "--insecure" $OUT/open.err'
-t "an invalid value is 400 with the reason, and nothing changes (all or nothing)" \
-  '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0'
+t "an invalid value is 400 with the reason, and nothing changes (all or nothing); numbers are read as on the command line (n=0x10, n=1e3: 400)" \
+  '[ "$(c -o $OUT/r400 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=16&method=nonsense" $URL/config)" = 400 ] && grep -q "method is pharr" $OUT/r400 && c $URL/config | cmp -s - $OUT/cfg0 &&
+   [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=0x10" $URL/config)" = 400 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=1e3" $URL/config)" = 400 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "a configuration that cannot run is 400 (Pharr with n auto: an automatic count is the trees'), and nothing changes" \
   '[ "$(c -o $OUT/r400b -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=pharr&n=auto" $URL/config)" = 400 ] && grep -q "n auto is for the q2tree methods and live" $OUT/r400b && c $URL/config | cmp -s - $OUT/cfg0'
 t "the whole new configuration is checked, not each key against the old: after n=auto, method=pharr&n=64 is taken" \
@@ -66,6 +86,19 @@ t "live with n auto follows the scene within max: max below the tree's 12 is 400
    i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"method\":\"live\""; do sleep 0.2; i=$((i + 1)); done &&
    k=0 && ok=1 && while [ $k -lt 5 ]; do n=$(c $URL/lights.json | sed -n "s/.*\"count\":\([0-9]*\),.*/\1/p"); [ -n "$n" ] && [ $n -ge 12 ] && [ $n -le 40 ] || ok=0; sleep 0.3; k=$((k + 1)); done && [ $ok = 1 ] &&
    [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=q2tree-centroid&n=64&max=255" $URL/config)" = 200 ] && c $URL/config | cmp -s - $OUT/cfg0'
+# every method at its documented extremes (n 1 and 1024) for a sustained run: each frame within n, the loop running
+ext_ok=1; ext_bad=""
+for m in pharr hemigon q2tree q2tree-centre q2tree-centroid live; do
+  for n in 1 1024; do
+    if [ "$(c -o /dev/null -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "method=$m&n=$n&fps=10" $URL/config)" != 200 ]; then ext_ok=0; ext_bad="$ext_bad $m/$n:refused"; continue; fi
+    f0=$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p"); i=0
+    while [ $i -lt 600 ] && [ "$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p")" -lt $((f0 + 4)) ]; do sleep 0.1; i=$((i + 1)); done
+    k=$(c $URL/lights.json | sed -n "s/.*\"count\":\([0-9]*\),.*/\1/p")
+    if [ $i -ge 600 ] || [ -z "$k" ] || [ "$k" -gt $n ] || [ "$k" -lt 1 ] || ! c $URL/status.json | grep -q "\"state\":\"running\""; then ext_ok=0; ext_bad="$ext_bad $m/$n:count=$k,waited=$i"; fi
+  done
+done
+c -H "Authorization: Bearer s3cret" -d "method=q2tree-centroid&n=64&fps=4" $URL/config > /dev/null
+t "every method at n 1 and 1024 runs on: 4 more frames each, 1 to n lights, the camera loop running${ext_bad:+ (failed:$ext_bad)}" '[ $ext_ok = 1 ] && c $URL/config | cmp -s - $OUT/cfg0'
 t "a valid change with the token is taken, and the next frames follow it" \
   '[ "$(c -o $OUT/cfg1 -w "%{http_code}" -H "Authorization: Bearer s3cret" -d "n=30&exposures=0.5%2C0.0625%2C0.0078125" $URL/config)" = 200 ] && grep -q "\"n\":30,.*\"exposures\":\[0.5,0.0625,0.0078125\]" $OUT/cfg1 && i=0 && while [ $i -lt 100 ] && ! c $URL/lights.json | grep -q "\"count\":30,"; do sleep 0.2; i=$((i + 1)); done && c $URL/status.json | grep -q "\"exposures\":3"'
 t "404 for an unknown path, 405 for PUT, and HTTP/1.0 served" \
@@ -91,6 +124,7 @@ t "serve_check: stb_image loads /probe.hdr, the lights come again from it, /q2tr
 c -H "Authorization: Bearer s3cret" -d "fps=4" $URL/config > /dev/null
 "$CLIENTS" "$PORT" > $OUT/clients.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients.log
 t "serve_clients: many, slow, silent and bad clients" '[ $s = 0 ]'
+t "the server logs an address guessing the token" 'grep -q "127.0.0.1: 3 wrong tokens; its token checks now wait their turn (one every 250 ms)" $OUT/server.log'
 
 kill -TERM $PID
 i=0; while [ $i -lt 50 ] && kill -0 $PID 2>/dev/null; do sleep 0.1; i=$((i + 1)); done
@@ -111,11 +145,16 @@ kill -TERM $PID; wait $PID 2>/dev/null
 
 # the server on the emulated V4L2 device: MJPEG frames, exposures that show two frames late,
 # EAGAIN now and then, and a device that vanishes after 45 frames and comes back
-$BIN serve --camera v4l2-emu:mjpeg:unplug=45 --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-} > "$OUT/server-v4l2.log" 2>&1 &
+# (listening on every address, as on a device: the Host must name the address reached or --allow-host)
+$BIN serve --camera v4l2-emu:mjpeg:unplug=45 --listen 0.0.0.0:0 --token t0ken --allow-host probe.example --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-} > "$OUT/server-v4l2.log" 2>&1 &
 PID=$!
 i=0; URL=""
-while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server-v4l2.log" | head -n 1); i=$((i + 1)); done
+while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://0.0.0.0:[0-9]*' "$OUT/server-v4l2.log" | head -n 1 | sed 's/0.0.0.0/127.0.0.1/'); i=$((i + 1)); done
 i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.json" 2>/dev/null)" != 200 ]; do sleep 0.2; i=$((i + 1)); done
+P=${URL##*:}
+t "a listen on every address: a Host that names neither the address reached nor an --allow-host is 403 (DNS rebinding); those two are served" \
+  '[ "$(c -o /dev/null -w "%{http_code}" -H "Host: evil.example:$P" $URL/status.json)" = 403 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Host: probe.example:$P" $URL/status.json)" = 200 ] &&
+   [ "$(c -o /dev/null -w "%{http_code}" $URL/status.json)" = 200 ] && [ "$(c -o /dev/null -w "%{http_code}" -H "Host: probe.example:1" $URL/status.json)" = 403 ]'
 t "V4L2 (emulated, MJPEG): the server serves lights from the device" \
   '[ -n "$URL" ] && c $URL/lights.json | grep -q "\"count\":6[0-9]," && c $URL/status.json | grep -q "\"kind\":\"v4l2\""'
 i=0; while [ $i -lt 240 ] && ! c $URL/status.json | tee -a $OUT/status-history | grep -q "\"reopens\":[1-9]"; do sleep 0.25; i=$((i + 1)); done

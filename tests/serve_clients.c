@@ -37,16 +37,42 @@ static void nap_ms(int ms)
     nanosleep(&ts, NULL);
 }
 
-static int dial(void)
+/* A connection to the server from loopback address src (host order; 0: any). */
+static int dial_from(uint32_t src)
 {
     struct sockaddr_in a;
     int fd = socket(AF_INET, SOCK_STREAM, 0);
     memset(&a, 0, sizeof a);
+    if (fd >= 0 && src) {
+        a.sin_family = AF_INET;
+        a.sin_addr.s_addr = htonl(src);
+        if (bind(fd, (struct sockaddr *)&a, sizeof a)) { close(fd); return -1; }
+        memset(&a, 0, sizeof a);
+    }
     a.sin_family = AF_INET;
     a.sin_port = htons((uint16_t)port);
     a.sin_addr.s_addr = htonl(0x7F000001);
     if (fd < 0 || connect(fd, (struct sockaddr *)&a, sizeof a)) { if (fd >= 0) close(fd); return -1; }
     return fd;
+}
+
+static int dial(void) { return dial_from(0); }
+
+/* A POST /config of body with the bearer token tok, into req. */
+static size_t post_req(char *req, size_t cap, const char *tok, const char *body)
+{
+    int n = snprintf(req, cap, "POST /config HTTP/1.1\r\nHost: 127.0.0.1:%d\r\nAuthorization: Bearer %s\r\n"
+                     "Content-Type: application/x-www-form-urlencoded\r\nContent-Length: %zu\r\n\r\n%s", port, tok, strlen(body), body);
+    return n > 0 && (size_t)n < cap ? (size_t)n : 0;
+}
+
+/* How many times s occurs in b[0..len). */
+static int count_in(const char *b, size_t len, const char *s)
+{
+    size_t k, n = strlen(s);
+    int c = 0;
+    for (k = 0; k + n <= len; k++) if (!memcmp(b + k, s, n)) c++;
+    return c;
 }
 
 static int send_all(int fd, const char *s, size_t n)
@@ -113,8 +139,8 @@ static int read_pipelined(int fd, int want, double timeout_s, int *ok)
     return got;
 }
 
-/* The frame id /status.json reports. */
-static long frame_now(void)
+/* The number /status.json reports for key (such as "\"frame\":"), or -1. */
+static long status_num(const char *key)
 {
     static char buf[8192];
     char req[128];
@@ -124,9 +150,11 @@ static long frame_now(void)
     send_all(fd, req, get_req(req, sizeof req, "/status.json"));
     st = read_response(fd, buf, sizeof buf, 10, NULL);
     close(fd);
-    p = strstr(buf, "\"frame\":");
-    return st == 200 && p ? atol(p + 8) : -1;
+    p = strstr(buf, key);
+    return st == 200 && p ? atol(p + strlen(key)) : -1;
 }
+
+static long frame_now(void) { return status_num("\"frame\":"); }
 
 /* Whether the server closes fd within timeout_s (reading and dropping what it sends). */
 static int closed_within(int fd, double timeout_s, char *seen, size_t cap)
@@ -221,11 +249,12 @@ int main(int argc, char **argv)
         CHECK(f1 >= f0 + 3);
         if (fd >= 0) close(fd);
     }
-    TEST("200 pipelined GET /probe.hdr read only afterwards: all 200 answered 200 OK, none refused (backpressure, not a growing buffer)") {
+    TEST("200 pipelined GET /probe.hdr read only afterwards: all 200 answered 200 OK, none refused (backpressure, not a growing buffer), the body encoded once a frame") {
         int fd = dial(), k, ok = 0;
         char req[128];
         size_t rl = get_req(req, sizeof req, "/probe.hdr"), all = 0;
         static char many[200 * 128];
+        long f0 = frame_now(), e0 = status_num("\"bodies_encoded\":"), s0 = status_num("\"bodies_served\":"), f1, e1, s1;
         for (k = 0; k < 200; k++) { memcpy(many + all, req, rl); all += rl; }
         CHECK(fd >= 0 && send_all(fd, many, all) == 0);
         nap_ms(500); /* the server has them all: it answers as the client reads */
@@ -233,6 +262,10 @@ int main(int argc, char **argv)
         printf("  %d answers, %d of them 200 OK\n", k, ok);
         CHECK_EQ(ok, 200);
         if (fd >= 0) close(fd);
+        f1 = frame_now(); e1 = status_num("\"bodies_encoded\":"); s1 = status_num("\"bodies_served\":");
+        printf("  bodies encoded %ld, answered from the frame's cache %ld, over %ld frames\n", e1 - e0, s1 - s0, f1 - f0);
+        CHECK_LE(200, s1 - s0); /* every answer a copy of its frame's body */
+        CHECK_LE(e1 - e0, f1 - f0 + 1); /* the probe encoded at most once a frame, not once an answer */
         { /* what it made the server hold: the queue's bound and one answer, not every answer */
             static char st[8192];
             int sfd = dial();
@@ -265,6 +298,81 @@ int main(int argc, char **argv)
         CHECK_EQ(st, 200);
         CHECK(clean);
         if (fd >= 0) close(fd);
+    }
+    TEST("guessing the token: past 3 wrong ones an address gets at most 4 answers a second (below 10); another address with the right token is answered at once") {
+        int fd = dial(), k, got = 0, over = 0, legit = -1, legit_after = -1;
+        char req[256];
+        static char many[24 * 256], in[24 * 512];
+        size_t rl = post_req(req, sizeof req, "wrong-guess", "fps=4"), all = 0, len = 0;
+        long fails0 = status_num("\"token_failures\":"), fails1;
+        double t0, e;
+        for (k = 0; k < 24; k++) { memcpy(many + all, req, rl); all += rl; }
+        CHECK(fd >= 0 && send_all(fd, many, all) == 0);
+        t0 = now_s();
+        while (got < 24 && (e = now_s() - t0) < 60) {
+            struct pollfd p = {fd, POLLIN, 0};
+            ssize_t n = 0;
+            if (got > 3 + 1 + 10 * e) over = 1; /* 3 free, then fewer than 10 a second (a busy machine only slows it) */
+            if (got >= 8 && legit < 0) { /* another address, the right token: not queued behind the guesser */
+                int lf = dial_from(0x7F000002);
+                if (lf >= 0 && send_all(lf, req, post_req(req, sizeof req, "s3cret", "fps=4")) == 0) legit = read_response(lf, buf, sizeof buf, 20, NULL);
+                else legit = 0;
+                if (lf >= 0) close(lf);
+                while ((n = recv(fd, in + len, sizeof in - len, MSG_DONTWAIT)) > 0) len += (size_t)n; /* the guesser's answers meanwhile */
+                legit_after = got = count_in(in, len, "HTTP/1.1 401");
+            }
+            if (poll(&p, 1, 100) <= 0 || !(p.revents & POLLIN)) continue;
+            if ((n = recv(fd, in + len, sizeof in - len, 0)) <= 0) break;
+            len += (size_t)n;
+            got = count_in(in, len, "HTTP/1.1 401");
+        }
+        e = now_s() - t0;
+        fails1 = status_num("\"token_failures\":");
+        printf("  24 wrong tokens answered 401 in %.2f s (%.1f a second after the first 3); the right one from 127.0.0.2: %d, after %d of them; token_failures +%ld\n",
+               e, (got - 3) / (e > 0 ? e : 1), legit, legit_after, fails1 - fails0);
+        CHECK_EQ(got, 24);
+        CHECK(!over);
+        CHECK_EQ(legit, 200);
+        CHECK(legit_after >= 8 && legit_after < 24);
+        CHECK_EQ(fails1 - fails0, 24);
+        if (fd >= 0) close(fd);
+    }
+    TEST("guessing: the right token from the guessing address waits only for the turns before it; 68 addresses together get no more than 4 queued checks a second") {
+        int fd = dial(), k, got = 0, legit = -1, during = -1;
+        char req[256];
+        static char in[64 * 512];
+        size_t rl = post_req(req, sizeof req, "wrong-guess", "fps=4"), len = 0;
+        double t0, e;
+        CHECK(fd >= 0);
+        for (k = 0; k < 8 && fd >= 0; k++) send_all(fd, req, rl); /* 127.0.0.1 is past its 3 already: these queue */
+        nap_ms(300);
+        { /* the right token from 127.0.0.1 itself, on its own connection */
+            int lf = dial();
+            ssize_t n;
+            while ((n = recv(fd, in + len, sizeof in - len, MSG_DONTWAIT)) > 0) len += (size_t)n;
+            got = count_in(in, len, "HTTP/1.1 401");
+            if (lf >= 0 && send_all(lf, req, post_req(req, sizeof req, "s3cret", "fps=4")) == 0) legit = read_response(lf, buf, sizeof buf, 20, NULL);
+            if (lf >= 0) close(lf);
+            while ((n = recv(fd, in + len, sizeof in - len, MSG_DONTWAIT)) > 0) len += (size_t)n;
+            during = count_in(in, len, "HTTP/1.1 401") - got;
+        }
+        printf("  the right token from the guessing address: %d, with %d of its guesses answered meanwhile\n", legit, during);
+        CHECK_EQ(legit, 200);
+        CHECK_LE(during, 3); /* the turns queued before it, not the 8 behind */
+        if (fd >= 0) close(fd);
+        /* 68 fresh addresses, 3 wrong tokens each, one request at a time: 64 are remembered with
+           3 free each, the 4 others share one record, whose checks past its 3 take turns */
+        t0 = now_s(); got = 0;
+        for (k = 0; k < 68 * 3; k++) {
+            int af = dial_from(0x7F010000u + 1 + (uint32_t)(k / 3));
+            rl = post_req(req, sizeof req, "wrong-guess", "fps=4");
+            if (af >= 0 && send_all(af, req, rl) == 0 && read_response(af, buf, sizeof buf, 20, NULL) == 401) got++;
+            if (af >= 0) close(af);
+        }
+        e = now_s() - t0;
+        printf("  68 addresses x 3 wrong tokens: %d answered 401 in %.2f s (the last 9 took turns)\n", got, e);
+        CHECK_EQ(got, 68 * 3);
+        CHECK(e >= 8 * 0.25); /* the 9 past the shared record's 3 free: at most 4 a second */
     }
     TEST("a malformed request gets its status and reason, and the connection closes") {
         int fd = dial();

@@ -1841,7 +1841,7 @@ static void test_http(void)
         CHECK_EQ(b.len, 0);
         CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"POST /lights.json HTTP/1.0\r\n\r\n", 30), EP_OK);
         CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_OK);
-        CHECK(strncmp((char *)out, "HTTP/1.1 405 Method Not Allowed\r\n", 33) == 0 && strstr((char *)out, "Allow: GET, HEAD, POST\r\n"));
+        CHECK(strncmp((char *)out, "HTTP/1.1 405 Method Not Allowed\r\n", 33) == 0 && strstr((char *)out, "Allow: GET, HEAD, POST, OPTIONS\r\n"));
         f.lights = NULL;
         CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"GET /lights.csv HTTP/1.0\r\n\r\n", 28), EP_OK);
         b.len = 0;
@@ -1850,6 +1850,52 @@ static void test_http(void)
         b.cap = 40; b.len = 0; /* a sink that fills up: its error comes back, not a partial success */
         f.lights = &ls;
         CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_E_SPACE);
+    }
+    TEST("HTTP: bodies from the frame's cache are the bytes streamed, each encoded once a frame; a new frame encodes again; too big streams") {
+        uint8_t *out = scratch.http.out, *text = scratch.http.text, *again = scratch.http.big, *room = scratch.http.big + 4096;
+        uint32_t *px = scratch.http.px;
+        ep_light l[2] = {{{0, 0, 1 << 30}, {100, 200, 300}}, {{1 << 30, 0, 0}, {5, 5, 5}}};
+        static const char *const paths[] = {"/lights.json", "/lights.csv", "/lights.bin", "/probe.hdr"};
+        ep_lightset ls;
+        ep_image im;
+        ep_http_frame f;
+        ep_http_cache cache;
+        ep_http_req r;
+        ep_buf b, b2;
+        unsigned k, i, round;
+        memset(&ls, 0, sizeof ls);
+        ls.light = l; ls.cap = 2; ls.count = 2; ls.rgb_log2 = -4;
+        for (i = 0; i < 16 * 4 * 3; i++) px[i] = 3000 + 7 * i;
+        ep_image_init(&im, px, 64, 16, 4, EP_HEMISPHERE);
+        memset(&f, 0, sizeof f);
+        memset(&cache, 0, sizeof cache);
+        cache.buf = room; cache.cap = 2048;
+        f.lights = &ls; f.probe = &im; f.frame = 7; f.time_us = 99; f.text = text; f.text_cap = sizeof scratch.http.text;
+        for (round = 0; round < 3; round++) { /* the frame, the frame again, then the next frame */
+            if (round == 2) f.frame = 8;
+            for (k = 0; k < 4; k++) {
+                char req[64];
+                join(req, "GET ", paths[k], " HTTP/1.1\r\nHost: x\r\n\r\n");
+                CHECK_EQ(ep_http_parse(&r, (const uint8_t *)req, strlen(req)), EP_OK);
+                f.cache = NULL; /* streamed */
+                b.buf = out; b.cap = sizeof scratch.http.out; b.len = 0;
+                CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);
+                f.cache = &cache;
+                b2.buf = again; b2.cap = 4096; b2.len = 0;
+                CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b2), EP_OK);
+                CHECK(b.len == b2.len && !memcmp(out, again, b.len));
+            }
+            CHECK_EQ(cache.encoded, round < 2 ? 4u : 8u); /* once a body a frame */
+            CHECK_EQ(cache.served, 4 * (round + 1));
+        }
+        cache.cap = 64; cache.have = 0; cache.frame = 0; /* too small for the probe: streamed, the same bytes */
+        CHECK_EQ(ep_http_parse(&r, (const uint8_t *)"GET /probe.hdr HTTP/1.1\r\nHost: x\r\n\r\n", 41), EP_OK);
+        f.cache = NULL; b.len = 0;
+        CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b), EP_OK);
+        f.cache = &cache; b2.len = 0;
+        CHECK_EQ(ep_http_data(&r, &f, 1, ep_buf_write, &b2), EP_OK);
+        CHECK(b.len == b2.len && !memcmp(out, again, b.len));
+        CHECK_EQ(cache.served, 12u);
     }
 }
 

@@ -55,28 +55,14 @@ static int parse_times(const char *s, double *t, unsigned *n)
 {
     size_t len;
     uint8_t *text = NULL;
-    const char *p = s;
-    char *end;
+    char *end, why[160];
     int r = 0;
-    *n = 0;
     if (!strchr(s, ',') && (strtod(s, &end), end == s || *end)) { /* not one number: a file */
         if (!(text = slurp(s, &len))) return fail("--times: cannot open %s: %s", s, strerror(errno));
-        if (!(p = (const char *)(text = realloc(text, len + 1)))) return fail("out of memory");
-        text[len] = 0;
-    }
-    for (;;) {
-        double v;
-        while (*p == ' ' || *p == ',' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-        if (!*p) break;
-        v = strtod(p, &end);
-        if (end == p || !(v > 0) || v > 4000) { r = fail("--times wants positive seconds up to 4000, comma-separated or in a file, at '%.20s'", p); break; }
-        if (*n == EP_MAX_FRAMES) { r = fail("--times: at most %d exposures", EP_MAX_FRAMES); break; }
-        t[(*n)++] = v;
-        p = end;
-    }
-    free(text); /* after the messages, which quote it */
-    if (!r && !*n) r = fail("--times holds no exposure times");
-    return r;
+        r = times_parse((const char *)text, len, t, n, why, sizeof why);
+        free(text);
+    } else r = times_parse(s, strlen(s), t, n, why, sizeof why);
+    return r ? fail("%s", why) : 0;
 }
 
 static int load_text_calib(const char *path, ep_calib *c, int keep)

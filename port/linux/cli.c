@@ -76,6 +76,30 @@ int parse_real(const char *s, double lo, double hi, double *out)
     return 1;
 }
 
+int times_parse(const char *text, size_t len, double *t, unsigned *n, char *why, size_t cap)
+{
+    size_t i = 0;
+    *n = 0;
+    for (;;) {
+        char num[64], *end;
+        size_t a;
+        double v;
+        while (i < len && (text[i] == ' ' || text[i] == ',' || text[i] == '\n' || text[i] == '\t' || text[i] == '\r')) i++;
+        if (i == len) break;
+        for (a = i; i < len && !strchr(" ,\n\t\r", text[i]) && text[i]; i++) {} /* one token, copied: strtod needs a NUL */
+        if (i < len && !text[i]) return snprintf(why, cap, "--times: a NUL byte in the times"), 1;
+        if (i - a >= sizeof num) return snprintf(why, cap, "--times: a value over 63 bytes at '%.20s'", text + a), 1;
+        memcpy(num, text + a, i - a);
+        num[i - a] = 0;
+        v = strtod(num, &end);
+        if (end == num || *end || !(v > 0) || v > 4000) return snprintf(why, cap, "--times wants positive seconds up to 4000, comma-separated or in a file, not '%s'", num), 1;
+        if (*n == EP_MAX_FRAMES) return snprintf(why, cap, "--times: at most %d exposures", EP_MAX_FRAMES), 1;
+        t[(*n)++] = v;
+    }
+    if (!*n) return snprintf(why, cap, "--times holds no exposure times"), 1;
+    return 0;
+}
+
 int parse_tolerance(const char *s, long *ppm)
 {
     char *end;

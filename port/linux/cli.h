@@ -24,6 +24,9 @@ float *load_map(const char *path, int scene_w, int *w, int *h);
 int parse_count(const char *s, long lo, long hi, long *out);
 /* A finite number in [lo, hi], the whole of s; 0 otherwise (NaN, inf, junk after it). */
 int parse_real(const char *s, double lo, double hi, double *out);
+/* Exposure times in seconds from text[0..len) (separated by commas or blanks), never reading past
+ * len: 0, or 1 with the reason in why[cap]. At most EP_MAX_FRAMES, each above 0 and up to 4000. */
+int times_parse(const char *text, size_t len, double *t, unsigned *n, char *why, size_t cap);
 /* A tolerance: a fraction (0.005) or a percentage (0.5%), above 0 and below 1, in parts per million. */
 int parse_tolerance(const char *s, long *ppm);
 /* "WxH", whole numbers from 1 to wmax and hmax, nothing after; 0 otherwise. */

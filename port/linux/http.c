@@ -55,6 +55,12 @@ struct http_conn {
     int closing;                /* close once the output is sent */
     double linger_ms;           /* when closing: the time it closes at, reading and dropping till then */
     size_t lingered;            /* bytes dropped so */
+    uint32_t peer;              /* the client's IPv4 address, host order */
+    uint32_t local;             /* the address and port it reached (host order) */
+    unsigned local_port;
+    double hold_ms;             /* a deferred request: nothing read or answered till then */
+    int deferred;               /* the handler deferred the request it was given */
+    int resumed;                /* the request now given was deferred before */
 };
 typedef struct http_conn conn;
 
@@ -73,12 +79,16 @@ ep_err http_conn_write(void *ctx, const uint8_t *data, size_t len)
 size_t http_conn_mark(const http_conn *c) { return c->out_len; }
 void http_conn_rollback(http_conn *c, size_t mark) { c->out_len = mark; }
 void http_conn_close_after(http_conn *c) { c->closing = 1; }
+uint32_t http_conn_peer(const http_conn *c) { return c->peer; }
+uint32_t http_conn_local(const http_conn *c, unsigned *port) { *port = c->local_port; return c->local; }
+void http_conn_defer(http_conn *c, double until_ms) { c->hold_ms = until_ms; c->deferred = 1; }
+int http_conn_resumed(const http_conn *c) { return c->resumed; }
 
-void http_send_text(http_conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only)
+void http_send_text(http_conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only, const char *extra)
 {
     ep_http_resp h;
     memset(&h, 0, sizeof h);
-    h.status = status; h.content_type = type; h.content_length = len; h.keep_alive = (uint8_t)keep;
+    h.status = status; h.content_type = type; h.content_length = len; h.keep_alive = (uint8_t)keep; h.extra = extra;
     if (ep_http_head_write(&h, http_conn_write, c) == EP_OK && !head_only) http_conn_write(c, (const uint8_t *)body, len);
 }
 
@@ -105,12 +115,14 @@ static void conn_process(conn *c, http_handler h, void *ctx, unsigned clients)
 {
     /* backpressure: a client that pipelines requests without reading their answers holds at
        most SRV_OUT_SOFT and one answer, and its later requests are answered once it reads */
-    while (c->in_len && !c->closing && c->out_len - c->out_off < SRV_OUT_SOFT) {
+    while (c->in_len && !c->closing && !c->hold_ms && c->out_len - c->out_off < SRV_OUT_SOFT) {
         ep_http_req r;
         ep_err e = ep_http_parse(&r, c->in, c->in_len);
         if (e == EP_E_AGAIN) return;
         if (e != EP_OK) { ep_http_error(r.status ? r.status : 400, r.why, 0, http_conn_write, c); c->closing = 1; return; }
         h(ctx, c, &r, clients);
+        if (c->deferred) { c->deferred = 0; c->resumed = 1; return; } /* given again, whole, when its hold ends */
+        c->resumed = 0;
         if (!r.keep_alive) c->closing = 1;
         memmove(c->in, c->in + r.total_len, c->in_len - r.total_len);
         c->in_len -= r.total_len;
@@ -173,6 +185,12 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
                 pfd[np].fd = c->fd; pfd[np].events = POLLIN; np++;
                 continue;
             }
+            if (c->hold_ms) { /* a deferred request: given to the handler again when its time comes */
+                if (t < c->hold_ms) continue;
+                c->hold_ms = 0;
+                c->first_byte_ms = t; /* its head's timeout starts again */
+                if (c->out_off == c->out_len) conn_process(c, h, ctx, (unsigned)nclients);
+            }
             /* timeouts: a head that dribbles in, an idle keep-alive, a client that reads nothing */
             if ((c->first_byte_ms && t - c->first_byte_ms > SRV_HEAD_MS && c->out_off == c->out_len) ||
                 (!c->in_len && c->out_off == c->out_len && t - c->active_ms > SRV_IDLE_MS) ||
@@ -194,10 +212,12 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
         if (poll(pfd, (nfds_t)np, 100) < 0) { if (errno == EINTR) continue; r = fail("poll: %s", strerror(errno)); break; }
         if (pfd[0].revents & POLLIN) {
             for (;;) { /* accept all that wait */
-                int fd = accept(lfd, NULL, NULL), full = 0;
+                struct sockaddr_in pa;
+                socklen_t pl = sizeof pa;
+                int fd = accept(lfd, (struct sockaddr *)&pa, &pl), full = 0;
                 if (fd < 0 && (errno == EMFILE || errno == ENFILE) && reserve >= 0) {
                     close(reserve);
-                    fd = accept(lfd, NULL, NULL);
+                    fd = accept(lfd, (struct sockaddr *)&pa, &pl);
                     reserve = fd < 0 ? open("/dev/null", O_RDONLY) : -1; /* else once fd is closed below */
                     full = 1;
                     if (!starved++) fprintf(stderr, "envprobe serve: out of file descriptors: new connections get 503 (raise ulimit -n)\n");
@@ -219,6 +239,12 @@ int http_run(int lfd, volatile sig_atomic_t *stop, http_handler h, void *ctx)
                 }
                 memset(&cs[i], 0, sizeof cs[i]);
                 cs[i].fd = fd;
+                cs[i].peer = pa.sin_family == AF_INET ? ntohl(pa.sin_addr.s_addr) : 0;
+                pl = sizeof pa;
+                if (!getsockname(fd, (struct sockaddr *)&pa, &pl) && pa.sin_family == AF_INET) { /* the address the client reached */
+                    cs[i].local = ntohl(pa.sin_addr.s_addr);
+                    cs[i].local_port = ntohs(pa.sin_port);
+                }
                 cs[i].active_ms = now_ms();
                 nclients++;
             }

@@ -22,7 +22,17 @@ size_t http_conn_mark(const http_conn *c);
 void http_conn_rollback(http_conn *c, size_t mark);
 /* Close once the output is sent. */
 void http_conn_close_after(http_conn *c);
-void http_send_text(http_conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only);
+/* The client's IPv4 address (host order). */
+uint32_t http_conn_peer(const http_conn *c);
+/* The IPv4 address (host order) and port the client connected to. */
+uint32_t http_conn_local(const http_conn *c, unsigned *port);
+/* From a handler that answers nothing: the request is given to it again, whole, at until_ms
+ * (now_ms's clock), and until then nothing more is read from c or answered on it. */
+void http_conn_defer(http_conn *c, double until_ms);
+/* Whether the request a handler is given now is one it deferred. */
+int http_conn_resumed(const http_conn *c);
+/* A whole 200-style answer; extra: more header lines (CRLF each), or NULL. */
+void http_send_text(http_conn *c, uint16_t status, const char *type, const char *body, size_t len, int keep, int head_only, const char *extra);
 
 /* IPv4 ADDR:PORT; 1 when it parses. */
 int http_parse_listen(const char *s, struct sockaddr_in *a);

@@ -690,10 +690,10 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
     static char text[1 << 16];
     static uint8_t scratch[1600 * 160];
     (void)clients;
-    if (r->method == EP_HTTP_POST) { ep_http_error(405, "the merging client is read with GET", keep, http_conn_write, c); return; }
+    if (r->method == EP_HTTP_POST || r->method == EP_HTTP_OPTIONS) { ep_http_error(405, "the merging client is read with GET", keep, http_conn_write, c); return; }
     if (r->path_len == 1 && r->path[0] == '/') {
         static const char idx[] = "envprobe merge: /lights.json (with \"points\"), /lights.csv, /lights.bin, /q2tree.bin (q2tree), /status.json\n";
-        http_send_text(c, 200, "text/plain; charset=utf-8", idx, strlen(idx), keep, head);
+        http_send_text(c, 200, "text/plain; charset=utf-8", idx, strlen(idx), keep, head, NULL);
         return;
     }
     if (r->path_len == 12 && !memcmp(r->path, "/status.json", 12)) {
@@ -715,7 +715,7 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
         }
         pthread_mutex_unlock(&m->lock);
         n += (size_t)snprintf(text + n, sizeof text - n, "]}\n");
-        http_send_text(c, 200, "application/json", text, n, keep, head);
+        http_send_text(c, 200, "application/json", text, n, keep, head, NULL);
         return;
     }
     if (r->path_len == 10 && !memcmp(r->path, "/probe.hdr", 10)) { ep_http_error(404, "a merge has no probe: read /lights.json", keep, http_conn_write, c); return; }
@@ -725,6 +725,7 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
         memset(&h, 0, sizeof h);
         h.status = 200; h.content_type = "application/json"; h.content_length = m->json_len; h.keep_alive = (uint8_t)keep;
         h.has_frame = 1; h.frame = m->frame; h.time_us = m->time_us;
+        h.extra = "Access-Control-Allow-Origin: *\r\n"; /* a light set, as the core serves one: any page may read it */
         if (ep_http_head_write(&h, http_conn_write, c) == EP_OK && !head) http_conn_write(c, (const uint8_t *)m->json, m->json_len);
     } else {
         ep_http_frame hf;

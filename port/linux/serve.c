@@ -6,6 +6,7 @@
 #include "cli.h"
 #include "http.h"
 #include "track.h"
+#include "config.h"
 #include "../sim/camera.h"
 #include "../sim/scene.h"
 #include "../sim/scenario.h"
@@ -37,157 +38,6 @@ static uint64_t wall_us(void)
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
-/* ---- The configuration in force, and parsing a change to it */
-
-typedef struct {
-    int method;              /* TRK_* */
-    uint32_t n;              /* lights; 0: auto (the q2tree methods and live) */
-    uint32_t tolerance_ppm;  /* for auto */
-    uint32_t max;            /* ... and the most lights it may choose */
-    unsigned nexp;           /* 0: auto-bracketing */
-    double times[EP_MAX_FRAMES];
-    double keep;             /* live: smoothing weight */
-    double decay;            /* hemigon: the filters' decay */
-    unsigned history;        /* hemigon: frames the filters span */
-    double fps;              /* the most frames a second the loop runs */
-} srv_cfg;
-
-static void cfg_defaults(srv_cfg *c)
-{
-    trk_opts o;
-    trk_defaults(&o);
-    memset(c, 0, sizeof *c);
-    c->method = TRK_LIVE;
-    c->n = 64;
-    c->tolerance_ppm = o.tolerance_ppm;
-    c->max = 255;
-    c->keep = o.live.smooth.keep_q16 / 65536.0;
-    c->decay = o.filter.energy_decay_q16 / 65536.0;
-    c->history = o.filter.history;
-    c->fps = 10; /* the simulated camera renders what moves alone: a frame takes about 45 ms on a 2-core host */
-}
-
-static void cfg_trk(const srv_cfg *c, trk_opts *o)
-{
-    trk_defaults(o);
-    o->tolerance_ppm = c->tolerance_ppm;
-    o->auto_max = c->max;
-    o->auto_period = c->fps >= 1 ? (uint32_t)(c->fps + 0.5) : 1; /* live's count: re-estimated once a second */
-    o->live.smooth.keep_q16 = (uint32_t)(c->keep * 65536 + 0.5);
-    o->filter.energy_decay_q16 = o->filter.motion_decay_q16 = (uint32_t)(c->decay * 65536 + 0.5);
-    o->filter.history = (uint8_t)c->history;
-}
-
-static int num(const char *s, double lo, double hi, double *v)
-{
-    char *end;
-    *v = strtod(s, &end);
-    return end != s && !*end && *v >= lo && *v <= hi;
-}
-
-/* Applies one setting to c; returns NULL or the reason it is refused (into why). */
-static const char *cfg_set(srv_cfg *c, const char *name, const char *val, char *why, size_t cap)
-{
-    double v;
-    if (!strcmp(name, "method")) {
-        int m = trk_find(val);
-        if (m < 0) return snprintf(why, cap, "method is pharr, hemigon, q2tree, q2tree-centre, q2tree-centroid or live, not '%s'", val), why;
-        c->method = m;
-    } else if (!strcmp(name, "n")) {
-        if (!strcmp(val, "auto")) c->n = 0;
-        else if (!num(val, 1, 1024, &v) || v != floor(v)) return snprintf(why, cap, "n is a whole number from 1 to 1024, or auto, not '%s'", val), why;
-        else c->n = (uint32_t)v;
-    } else if (!strcmp(name, "tolerance")) {
-        char t[64];
-        size_t l = strlen(val);
-        int pct = l && val[l - 1] == '%';
-        snprintf(t, sizeof t, "%.*s", (int)(l - pct), val);
-        if (l >= sizeof t || !num(t, 1e-6, pct ? 99 : 0.99, &v)) return snprintf(why, cap, "tolerance is a fraction (0.005) or a percentage (0.5%%), not '%s'", val), why;
-        c->tolerance_ppm = (uint32_t)((pct ? v / 100 : v) * 1e6 + 0.5);
-    } else if (!strcmp(name, "exposures")) {
-        const char *p = val;
-        unsigned k = 0;
-        if (!strcmp(val, "auto")) { c->nexp = 0; return NULL; }
-        while (*p) {
-            char *end;
-            double t = strtod(p, &end);
-            if (end == p || !(t >= 1e-6 && t <= 10) || k == EP_MAX_FRAMES || (*end && *end != ','))
-                return snprintf(why, cap, "exposures is auto or 1 to %d times in seconds (1e-6 to 10), comma-separated, longest first, not '%s'", EP_MAX_FRAMES, val), why;
-            if (k && t >= c->times[k - 1]) return snprintf(why, cap, "exposures go from the longest to the shortest: '%s'", val), why;
-            c->times[k++] = t;
-            p = *end ? end + 1 : end;
-        }
-        if (!k) return snprintf(why, cap, "exposures is empty"), why;
-        c->nexp = k;
-    } else if (!strcmp(name, "keep")) {
-        if (!num(val, 0, 0.999, &v)) return snprintf(why, cap, "keep (live smoothing) is 0 to 0.999, not '%s'", val), why;
-        c->keep = v;
-    } else if (!strcmp(name, "decay")) {
-        if (!num(val, 0, 1, &v)) return snprintf(why, cap, "decay (hemigon filters) is 0 to 1, not '%s'", val), why;
-        c->decay = v;
-    } else if (!strcmp(name, "history")) {
-        if (!num(val, 1, EP_FILTER_MAX_HISTORY, &v) || v != floor(v)) return snprintf(why, cap, "history (hemigon filters) is 1 to %d frames, not '%s'", EP_FILTER_MAX_HISTORY, val), why;
-        c->history = (unsigned)v;
-    } else if (!strcmp(name, "max")) {
-        if (!num(val, 12, 1024, &v) || v != floor(v)) return snprintf(why, cap, "max (for n auto) is a whole number from 12 (the tree's base quads) to 1024, not '%s'", val), why;
-        c->max = (uint32_t)v;
-    } else if (!strcmp(name, "fps")) {
-        if (!num(val, 0.1, 60, &v)) return snprintf(why, cap, "fps is 0.1 to 60, not '%s'", val), why;
-        c->fps = v;
-    } else return snprintf(why, cap, "unknown setting '%s' (method, n, tolerance, max, exposures, keep, decay, history, fps)", name), why;
-    return NULL;
-}
-
-/* What no one setting shows, checked on the whole new configuration (so the keys' order does not
- * matter): NULL, or why it cannot run. A configuration taken must run every frame. */
-static const char *cfg_check(const srv_cfg *c, char *why, size_t cap)
-{
-    trk_opts o;
-    cfg_trk(c, &o);
-    if (c->n == 0 && c->method != TRK_Q2CENTRE && c->method != TRK_Q2CENTROID && c->method != TRK_LIVE)
-        return snprintf(why, cap, "n auto is for the q2tree methods and live"), why;
-    if (c->method == TRK_LIVE && (c->n ? c->n : c->max) > ep_live_max_n(&o.live))
-        return snprintf(why, cap, "n for live is 1 to %u (the most lights its smoother follows)", ep_live_max_n(&o.live)), why;
-    return NULL;
-}
-
-/* Every name=value of a form or query onto a copy of c; all or nothing. */
-static const char *cfg_form(srv_cfg *c, const uint8_t *q, size_t len, char *why, size_t cap)
-{
-    srv_cfg t = *c;
-    size_t i = 0;
-    while (i < len) {
-        char name[32], val[256];
-        size_t a = i, eq;
-        ep_err e;
-        while (i < len && q[i] != '&') i++;
-        for (eq = a; eq < i && q[eq] != '='; eq++) {}
-        if (eq - a == 0 || eq - a >= sizeof name) return snprintf(why, cap, "a setting without a name, or with a name over 31 bytes"), why;
-        memcpy(name, q + a, eq - a);
-        name[eq - a] = 0;
-        e = ep_http_param(q + a, i - a, name, val, sizeof val, NULL);
-        if (e != EP_OK) return snprintf(why, cap, "%s: %s", name, e == EP_E_SPACE ? "value over 255 bytes" : "a bad %XX escape or a control byte"), why;
-        if (cfg_set(&t, name, val, why, cap)) return why;
-        if (i < len) i++;
-    }
-    if (cfg_check(&t, why, cap)) return why;
-    *c = t;
-    return NULL;
-}
-
-static size_t cfg_json(const srv_cfg *c, char *s, size_t cap)
-{
-    size_t n = (size_t)snprintf(s, cap, "{\"method\":\"%s\",\"n\":", trk_name[c->method]);
-    unsigned k;
-    if (c->n) n += (size_t)snprintf(s + n, cap - n, "%u", c->n);
-    else n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
-    n += (size_t)snprintf(s + n, cap - n, ",\"tolerance\":%g,\"max\":%u,\"exposures\":", c->tolerance_ppm / 1e6, c->max);
-    if (!c->nexp) n += (size_t)snprintf(s + n, cap - n, "\"auto\"");
-    else for (k = 0; k < c->nexp; k++) n += (size_t)snprintf(s + n, cap - n, "%s%g%s", k ? "," : "[", c->times[k], k + 1 == c->nexp ? "]" : "");
-    n += (size_t)snprintf(s + n, cap - n, ",\"keep\":%g,\"decay\":%g,\"history\":%u,\"fps\":%g}\n", c->keep, c->decay, c->history, c->fps);
-    return n < cap ? n : cap - 1;
-}
-
 /* ---- The camera loop */
 
 typedef struct {                /* one frame's results: a half of the double buffer */
@@ -201,6 +51,19 @@ typedef struct {                /* one frame's results: a half of the double buf
     unsigned nexp;
     int valid;
 } srv_frame;
+
+/* Guessing the token: an address that has sent a few wrong tokens has each further check wait
+ * for a turn in one queue shared by all such addresses, a turn every 250 ms and first come first
+ * served, so all of them together guess at most 4 times a second whatever connections they open,
+ * and a right token waits only for the turns queued before it. Past 64 addresses with wrong
+ * tokens, the others share one record; a wait past 5 s is refused (429) rather than held. */
+#define SRV_GUESS_FREE 3            /* wrong tokens an address may send before its checks queue */
+#define SRV_GUESS_MS 250            /* one queued check per this, for all such addresses together */
+#define SRV_GUESS_WAIT_MS 5000      /* a longer wait is refused with 429 and the connection closed */
+#define SRV_GUESS_FORGET_MS 60000   /* an address without a wrong token for this long starts afresh */
+#define SRV_GUESS_ADDRS 64          /* addresses remembered at once; beyond, the others share one */
+typedef struct { uint32_t addr; unsigned fails; double last_ms; } srv_guess;
+#define SRV_MAX_ALLOW 8             /* --allow-origin and --allow-host entries, each */
 
 typedef struct {
     /* the camera */
@@ -246,8 +109,14 @@ typedef struct {
     char state[320];
     int quit;                   /* under cfg_lock: the main thread's word to the loop to stop */
     pthread_t thread;
-    unsigned port;              /* the port it listens on, and whether on loopback alone */
-    int loopback;
+    unsigned port;              /* the port it listens on */
+    const char *allow_origin[SRV_MAX_ALLOW]; /* --allow-origin: pages elsewhere that may read the camera's view and change the device */
+    const char *allow_host[SRV_MAX_ALLOW];   /* --allow-host: names the device is reached by, besides its address */
+    unsigned n_origins, n_hosts;
+    ep_http_cache bodies;       /* the HTTP thread's alone: each body encoded once a frame */
+    srv_guess guess[SRV_GUESS_ADDRS + 1]; /* the HTTP thread's alone: wrong tokens by address, the last the others' */
+    double guess_turn;          /* the HTTP thread's alone: the next free turn of the guessers' queue */
+    unsigned token_failures;    /* the HTTP thread's alone */
 } srv;
 
 static int srv_quit(srv *s)
@@ -483,6 +352,52 @@ static int token_ok(const ep_http_req *r, const char *token)
     return diff == 0;
 }
 
+/* Address a's record of wrong tokens: its own, a free one with take, or the others' shared one. */
+static srv_guess *guess_of(srv *s, uint32_t a, double t, int take)
+{
+    srv_guess *g = s->guess, *free_one = NULL;
+    unsigned k;
+    for (k = 0; k <= SRV_GUESS_ADDRS; k++) /* the last is the others' */
+        if (g[k].fails && t - g[k].last_ms > SRV_GUESS_FORGET_MS) g[k].fails = 0;
+    for (k = 0; k < SRV_GUESS_ADDRS; k++) {
+        if (g[k].fails && g[k].addr == a) return &g[k];
+        if (!g[k].fails && !free_one) free_one = &g[k];
+    }
+    if (take && free_one) { free_one->addr = a; return free_one; }
+    return &g[SRV_GUESS_ADDRS];
+}
+
+/* Whether a change's token is right (in *ok); 1 when the request waits for its turn instead (or
+ * was refused, 429): the check of an address past SRV_GUESS_FREE wrong tokens takes the next turn
+ * of the queue, and is made when the deferred request comes back. */
+static int token_check(srv *s, http_conn *c, const ep_http_req *r, const char *token, int *ok)
+{
+    double t = now_ms();
+    uint32_t a = http_conn_peer(c);
+    srv_guess *g = guess_of(s, a, t, 0);
+    if (g->fails >= SRV_GUESS_FREE && !http_conn_resumed(c)) {
+        double turn = s->guess_turn > t ? s->guess_turn : t;
+        if (turn - t > SRV_GUESS_WAIT_MS) {
+            ep_http_error(429, "too many wrong tokens from here: wait a few seconds", 0, http_conn_write, c);
+            http_conn_close_after(c);
+            return 1;
+        }
+        s->guess_turn = turn + SRV_GUESS_MS;
+        if (turn > t) { http_conn_defer(c, turn); return 1; }
+    }
+    if ((*ok = token_ok(r, token)) != 0) return 0;
+    g = guess_of(s, a, t, 1);
+    if (g == &s->guess[SRV_GUESS_ADDRS]) g->addr = 0;
+    g->fails++; g->last_ms = t; s->token_failures++;
+    if (g->fails != SRV_GUESS_FREE) return 0;
+    if (g->addr)
+        fprintf(stderr, "envprobe serve: %u.%u.%u.%u: %d wrong tokens; its token checks now wait their turn (one every %d ms)\n",
+                a >> 24, a >> 16 & 255, a >> 8 & 255, a & 255, SRV_GUESS_FREE, SRV_GUESS_MS);
+    else fprintf(stderr, "envprobe serve: more than %d addresses sent wrong tokens: the others' checks now wait their turn (one every %d ms)\n",
+                 SRV_GUESS_ADDRS, SRV_GUESS_MS);
+    return 0;
+}
+
 static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsigned clients)
 {
     srv_cfg c;
@@ -499,40 +414,72 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
     snprintf(out, cap,
              "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
              "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
-             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u,\"queued_max\":%zu}\n",
+             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u,\"queued_max\":%zu,\"bodies_encoded\":%u,\"bodies_served\":%u,\"token_failures\":%u}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
              s->kind == 2 ? "v4l2" : s->kind ? "burst" : "sim", s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
-             s->pw, s->ph, builds, http_queued_max());
+             s->pw, s->ph, builds, http_queued_max(), s->bodies.encoded, s->bodies.served, s->token_failures);
 }
 
-/* Whether a Host value names this device on a loopback listen: 127.0.0.1, localhost or [::1],
- * with its port. */
-static int local_host(const uint8_t *v, size_t len, unsigned port)
+/* Whether two bytes are equal but for the case of a letter (A-Z only). */
+static int same_letter(uint8_t a, uint8_t b) { return a == b || ((a | 0x20) == (b | 0x20) && (a | 0x20) >= 'a' && (a | 0x20) <= 'z'); }
+
+/* Whether Host value v names name with port (or name alone on port 80), without regard to case. */
+static int host_is(const uint8_t *v, size_t len, const char *name, unsigned port)
 {
-    static const char *const names[3] = {"127.0.0.1", "localhost", "[::1]"};
-    char want[80];
-    unsigned k, bare;
-    for (k = 0; k < 3; k++)
-        for (bare = 0; bare <= (port == 80); bare++) { /* on port 80 clients may leave the port out */
-            int n = bare ? snprintf(want, sizeof want, "%s", names[k]) : snprintf(want, sizeof want, "%s:%u", names[k], port);
-            size_t i;
-            if (n <= 0 || (size_t)n != len) continue;
-            for (i = 0; i < len && (v[i] | 0x20) == (uint8_t)(want[i] | 0x20); i++) {} /* host names are case-insensitive */
-            if (i == len) return 1;
-        }
+    char want[300];
+    unsigned bare;
+    for (bare = 0; bare <= (port == 80); bare++) { /* on port 80 clients may leave the port out */
+        int n = bare ? snprintf(want, sizeof want, "%s", name) : snprintf(want, sizeof want, "%s:%u", name, port);
+        size_t i;
+        if (n <= 0 || (size_t)n != len) continue;
+        for (i = 0; i < len && same_letter(v[i], (uint8_t)want[i]); i++) {}
+        if (i == len) return 1;
+    }
     return 0;
 }
 
-/* Whether a request may go on, where a web page could have sent it: on a loopback listen its Host
- * must name this device (a page that rebinds its own name to 127.0.0.1 sends its own), and a
- * change must come from this device's page (a cross-site form sends its site as Origin). */
-static const char *web_guard(const srv *s, const ep_http_req *r, int change)
+/* Whether a Host value names this device as c reached it: the address it connected to, on
+ * loopback also localhost and [::1], or an --allow-host name, each with the port. */
+static int host_ok(const srv *s, http_conn *c, const uint8_t *v, size_t len)
+{
+    static const char *const loop[2] = {"localhost", "[::1]"};
+    unsigned port, k;
+    uint32_t a = http_conn_local(c, &port);
+    char ip[20];
+    if (!port) port = s->port;
+    snprintf(ip, sizeof ip, "%u.%u.%u.%u", a >> 24, a >> 16 & 255, a >> 8 & 255, a & 255);
+    if (host_is(v, len, ip, port)) return 1;
+    for (k = 0; k < 2 && a >> 24 == 127; k++) if (host_is(v, len, loop[k], port)) return 1;
+    for (k = 0; k < s->n_hosts; k++) if (host_is(v, len, s->allow_host[k], port)) return 1;
+    return 0;
+}
+
+/* The --allow-origin entry that is the request's Origin, or NULL. */
+static const char *origin_allowed(const srv *s, const ep_http_req *r)
+{
+    size_t ol, i;
+    const uint8_t *o = ep_http_field_value(r, "origin", &ol);
+    unsigned k;
+    for (k = 0; o && k < s->n_origins; k++) {
+        const char *a = s->allow_origin[k];
+        if (strlen(a) != ol) continue;
+        for (i = 0; i < ol && same_letter(o[i], (uint8_t)a[i]); i++) {}
+        if (i == ol) return a;
+    }
+    return NULL;
+}
+
+/* Whether a request may go on, where a web page could have sent it: its Host must name this
+ * device (a page that rebinds its own name to the device's address sends its own), and a change
+ * must come from this device's page or an --allow-origin one (a cross-site form sends its site
+ * as Origin). */
+static const char *web_guard(const srv *s, http_conn *c, const ep_http_req *r, int change)
 {
     size_t hl, ol;
     const uint8_t *h = ep_http_field_value(r, "host", &hl), *o;
-    if (s->loopback && h && !local_host(h, hl, s->port)) return "Host does not name this device (127.0.0.1, localhost or [::1] with its port): a rebound name?";
-    if (change && (o = ep_http_field_value(r, "origin", &ol)) != NULL && !(h && ol == 7 + hl && !memcmp(o, "http://", 7) && !memcmp(o + 7, h, hl)))
-        return "a change from another site's page (its Origin is not this device)";
+    if (h && !host_ok(s, c, h, hl)) return "Host does not name this device (the address it was reached at, localhost on loopback, or an --allow-host name, with its port): a rebound name?";
+    if (change && (o = ep_http_field_value(r, "origin", &ol)) != NULL && !(h && ol == 7 + hl && !memcmp(o, "http://", 7) && !memcmp(o + 7, h, hl)) && !origin_allowed(s, r))
+        return "a change from another site's page (its Origin is neither this device nor given by --allow-origin)";
     return NULL;
 }
 
@@ -540,12 +487,20 @@ static const char *web_guard(const srv *s, const ep_http_req *r, int change)
 static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token, unsigned clients)
 {
     int keep = r->keep_alive, head = r->method == EP_HTTP_HEAD;
-    char text[4096];
-    const char *refused = web_guard(s, r, r->method == EP_HTTP_POST);
+    char text[4096], cors[300];
+    const char *refused = web_guard(s, c, r, r->method == EP_HTTP_POST), *origin = origin_allowed(s, r);
     if (refused) { ep_http_error(403, refused, keep, http_conn_write, c); return; }
+    /* a page at an --allow-origin may read what this device serves: the answers say so */
+    if (origin) snprintf(cors, sizeof cors, "Access-Control-Allow-Origin: %s\r\nVary: Origin\r\n", origin);
+    if (r->method == EP_HTTP_OPTIONS) { /* a CORS preflight: such a page may send the token and a form */
+        if (!origin) { ep_http_error(403, "a preflight from an origin not given by --allow-origin", keep, http_conn_write, c); return; }
+        snprintf(cors + strlen(cors), sizeof cors - strlen(cors), "Access-Control-Allow-Methods: GET, HEAD, POST\r\nAccess-Control-Allow-Headers: Authorization, Content-Type\r\nAccess-Control-Max-Age: 600\r\n");
+        http_send_text(c, 200, NULL, "", 0, keep, 0, cors);
+        return;
+    }
     if (r->path_len == 1 && r->path[0] == '/') {
         if (r->method == EP_HTTP_POST) { ep_http_error(405, "the page is read with GET", keep, http_conn_write, c); return; }
-        http_send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head);
+        http_send_text(c, 200, "text/html; charset=utf-8", srv_page, strlen(srv_page), keep, head, NULL);
         return;
     }
     if (r->path_len == 12 && !memcmp(r->path, "/status.json", 12)) {
@@ -553,7 +508,7 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
         pthread_rwlock_rdlock(&s->lock);
         status_json(s, &s->fr[s->front], text, sizeof text, clients);
         pthread_rwlock_unlock(&s->lock);
-        http_send_text(c, 200, "application/json", text, strlen(text), keep, head);
+        http_send_text(c, 200, "application/json", text, strlen(text), keep, head, origin ? cors : NULL);
         return;
     }
     if (r->path_len == 7 && !memcmp(r->path, "/config", 7)) {
@@ -566,7 +521,9 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
         }
         if (flen) { /* a change */
             char why[320];
-            if (token && !token_ok(r, token)) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, http_conn_write, c); return; }
+            int ok = 1;
+            if (token && token_check(s, c, r, token, &ok)) return; /* deferred: this address guessed wrong too often */
+            if (!ok) { ep_http_error(401, "a configuration change needs Authorization: Bearer TOKEN", keep, http_conn_write, c); return; }
             pthread_mutex_lock(&s->cfg_lock);
             cfg = s->cfg;
             if (cfg_form(&cfg, form, flen, why, sizeof why)) {
@@ -582,7 +539,7 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
             cfg = s->cfg;
             pthread_mutex_unlock(&s->cfg_lock);
         }
-        http_send_text(c, 200, "application/json", text, cfg_json(&cfg, text, sizeof text), keep, head);
+        http_send_text(c, 200, "application/json", text, cfg_json(&cfg, text, sizeof text), keep, head, origin ? cors : NULL);
         return;
     }
     {
@@ -600,6 +557,8 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
                 hf.frame = f->frame; hf.time_us = f->time_us;
             }
             hf.text = scratch; hf.text_cap = sizeof scratch;
+            hf.cache = &s->bodies;
+            hf.extra = origin ? cors : NULL;
             e = ep_http_data(r, &hf, keep, http_conn_write, c);
         }
         pthread_rwlock_unlock(&s->lock);
@@ -662,7 +621,7 @@ static int sim_scene(srv *sv, const char *file, const char *scen, char *what, si
 }
 
 static const char serve_usage[] =
-    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--insecure] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
+    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--insecure] [--allow-origin URL] [--allow-host NAME] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
 
 int cmd_serve(int argc, char **argv)
 {
@@ -685,6 +644,18 @@ int cmd_serve(int argc, char **argv)
         else if (!strcmp(argv[i], "--calib") && i + 1 < argc) calib = argv[++i];
         else if (!strcmp(argv[i], "--token") && i + 1 < argc) { token = argv[++i]; if (!*token) return fail("--token is empty"); }
         else if (!strcmp(argv[i], "--insecure")) insecure = 1;
+        else if (!strcmp(argv[i], "--allow-origin") && i + 1 < argc) {
+            const char *o = argv[++i], *rest = !strncmp(o, "http://", 7) ? o + 7 : !strncmp(o, "https://", 8) ? o + 8 : NULL;
+            if (!rest || !*rest || strpbrk(rest, "/?# ") || strlen(o) > 200)
+                return fail("--allow-origin is a page's origin, scheme and host with any port and no path, such as http://studio.example:3000, not '%s'", o);
+            if (s.n_origins == SRV_MAX_ALLOW) return fail("--allow-origin: at most %d", SRV_MAX_ALLOW);
+            s.allow_origin[s.n_origins++] = o;
+        } else if (!strcmp(argv[i], "--allow-host") && i + 1 < argc) {
+            const char *h = argv[++i];
+            if (!*h || strpbrk(h, ":/?# ") || strlen(h) > 200) return fail("--allow-host is a name the device is reached by, without a port, such as probe.local, not '%s'", h);
+            if (s.n_hosts == SRV_MAX_ALLOW) return fail("--allow-host: at most %d", SRV_MAX_ALLOW);
+            s.allow_host[s.n_hosts++] = h;
+        }
         else if (!strcmp(argv[i], "--method") && i + 1 < argc) bad = cfg_set(&s.cfg, "method", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
         else if (!strcmp(argv[i], "--fps") && i + 1 < argc) bad = cfg_set(&s.cfg, "fps", argv[++i], why, sizeof why);
@@ -800,7 +771,6 @@ int cmd_serve(int argc, char **argv)
         char why[300];
         if ((lfd = http_listen(listen_at, &addr, why, sizeof why)) < 0) { free(s.map); return fail("%s", why); }
         s.port = ntohs(addr.sin_port);
-        s.loopback = (ntohl(addr.sin_addr.s_addr) >> 24) == 127;
     }
     http_signals(on_signal);
     srv_stop = 0;
@@ -819,6 +789,11 @@ int cmd_serve(int argc, char **argv)
         fflush(stdout);
     }
     hs.s = &s; hs.token = token;
+    /* room for a frame's five bodies: the probe's RGBE at 4 bytes a pixel, the two text forms,
+       the binary lights and a tree (a larger one is streamed) */
+    s.bodies.cap = (size_t)4 * s.pw * s.ph + (512u << 10);
+    s.bodies.buf = malloc(s.bodies.cap);
+    if (!s.bodies.buf) s.bodies.cap = 0;
     r = http_run(lfd, &srv_stop, srv_handle, &hs);
     printf("envprobe serve: stopping\n");
     fflush(stdout);
@@ -830,6 +805,7 @@ int cmd_serve(int argc, char **argv)
     for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
     for (i = 0; i < EP_MAX_FRAMES; i++) free(s.frames[i]);
     pipeline_free(&s.pl);
+    free(s.bodies.buf);
     burst_free(&s.bst);
     sim_renderer_free(&s.rend);
     if (s.kind == 2 && s.v4l2_up) v4l2_close(&s.v4l2);

@@ -1668,53 +1668,53 @@ static unsigned hpx_pixel_taps(const hpx_ring *ring, const int32_t *st, const in
         }
     for (g = 0; g < n; g++) {
         for (c = 0; c < 3; c++) out[g].d_q30[c] = (int32_t)(sum[g][c] / out[g].points); /* the live method's one-pixel lights sit here: keep it fine */
-        out[g].first = g == 0;
         out[g].last = g + 1 == n;
     }
     return n;
 }
 
-/* Adds a source pixel's power pw (R, G, B, Y) through its taps: each takes its points' share,
- * the first also the remainder, so the shares add up to pw exactly; the moments take each
+/* Adds a source pixel's power pw (R, G, B, Y) through its taps: each takes pw times its points,
+ * so the map counts in units of 1/S² of a pixel's (the unit says so) and a pixel's taps add up
+ * to it exactly with no division (a library call on 32-bit cores); the moments take each
  * tap's luminance times its mean direction. */
-static void hpx_add(ep_hpx_map *m, const ep_hpx_tap *tap, unsigned S2, const uint64_t pw[4])
+static void hpx_add(ep_hpx_map *m, const ep_hpx_tap *tap, const uint64_t pw[4])
 {
-    /* the arrays and the pixel's share of a point in locals: a store through a sum cannot then
-     * make the compiler read them again */
+    /* the arrays and the pixel's power in locals: a store through a sum cannot then make the
+     * compiler read them again */
     uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
     int64_t *m0 = m->mom[0], *m1 = m->mom[1], *m2 = m->mom[2];
-    uint64_t q0 = pw[0] / S2, q1 = pw[1] / S2, q2 = pw[2] / S2, q3 = pw[3] / S2;
-    uint64_t r0 = pw[0] - q0 * S2, r1 = pw[1] - q1 * S2, r2 = pw[2] - q2 * S2, r3 = pw[3] - q3 * S2;
+    uint64_t p0 = pw[0], p1 = pw[1], p2 = pw[2], p3 = pw[3];
     unsigned sh = m->mom_shift;
     for (;; tap++) {
         uint32_t pix = tap->cell + 1, n = tap->points;
-        uint64_t y = q3 * n + r3;
+        uint64_t y = p3 * n;
         int64_t ys = (int64_t)(y >> sh);
-        s0[pix] += q0 * n + r0; s1[pix] += q1 * n + r1; s2[pix] += q2 * n + r2; s3[pix] += y;
+        s0[pix] += p0 * n; s1[pix] += p1 * n; s2[pix] += p2 * n; s3[pix] += y;
         m0[pix] += (ys * tap->d_q30[0] + (1 << 29)) >> 30;
         m1[pix] += (ys * tap->d_q30[1] + (1 << 29)) >> 30;
         m2[pix] += (ys * tap->d_q30[2] + (1 << 29)) >> 30;
         if (tap->last) break;
-        r0 = r1 = r2 = r3 = 0; /* the first tap took the remainders */
     }
 }
 
 static unsigned hpx_mom_shift(uint64_t ytotal) { return bitlen64(ytotal) > 32 ? bitlen64(ytotal) - 32 : 0; } /* Σ (Y >> shift) · |d| < 2^62 */
 
 /* What a map does before its pixels: the arrays laid out, and the shift ps that keeps every
- * channel's total below 2^63; for a build also the sums cleared for adding and mom_shift from a
+ * channel's total times S² below 2^63; for a build also the sums cleared for adding and mom_shift from a
  * pass of its own (an apply, which writes every sum and has the luminance total before its
  * moments, does neither). */
 static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, int build)
 {
     uint32_t npix = hpx_npix(order), v, u, w = src->w;
-    unsigned ps = bitlen64(w) + 1, c;
+    unsigned ps, c, S2;
     uint64_t ytotal = 0;
     m->order = order;
     m->npix = npix;
     for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
     m->subsamples = (uint8_t)hpx_subsamples(src, order);
+    S2 = (unsigned)m->subsamples * m->subsamples;
+    ps = bitlen64(w) + 1 + bitlen64(S2 - 1); /* S² ≤ 2^bitlen(S² − 1): room for the points' counts */
     if (!build) return ps;
     memset(work, 0, hpx_sums_words(npix) * sizeof *work);
     for (v = 0; v < src->h; v++) {
@@ -1722,13 +1722,13 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, ui
         const uint32_t *row = src->px + (size_t)v * w * 3;
         for (u = 0; u < w; u++) ytotal += mulshr_u64(luma_q24(row + u * 3), share, 24 + ps);
     }
-    m->mom_shift = hpx_mom_shift(ytotal);
+    m->mom_shift = hpx_mom_shift(ytotal * S2);
     return ps;
 }
 
 /* Pixel p's power in the map's units (row share `share`), added to the totals tot; 0 when it
  * holds none. The caller keeps tot in locals, where the sums' stores cannot touch them. */
-static int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4])
+static inline int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4])
 {
     pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
     pw[1] = ((uint64_t)p[1] * share) >> ps;
@@ -1739,13 +1739,16 @@ static int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw
     return 1;
 }
 
-/* The totals and the unit; the prefix sums too where the pixels were added in place. */
+/* The totals (in the map's units: S² times the pixels') and the unit; the prefix sums too where
+ * the pixels were added in place. */
 static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps, const uint64_t tot[4], int finish)
 {
+    uint32_t S2 = (uint32_t)m->subsamples * m->subsamples;
+    unsigned c;
     int e;
-    memcpy(m->source_sum, tot, sizeof m->source_sum);
-    /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / w = (π/w) · 2^(scale + ps − 29) */
-    m->unit_mant = muldiv_norm(PI_Q30, 1, src->w, 32, &e);
+    for (c = 0; c < 4; c++) m->source_sum[c] = tot[c] * S2;
+    /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / (w S²) = (π/(w S²)) · 2^(scale + ps − 29) */
+    m->unit_mant = muldiv_norm(PI_Q30, 1, (uint64_t)src->w * S2, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
     return finish ? ep_hpx_map_finish(m) : EP_OK;
 }
@@ -1785,7 +1788,7 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
             uint64_t pw[4];
             if (!hpx_power(row + u * 3, share, ps, pw, tot)) continue;
             hpx_pixel_taps(ring, st, trig + 3 * S * u, S, tap);
-            hpx_add(m, tap, S * S, pw);
+            hpx_add(m, tap, pw);
         }
     }
     return hpx_end(m, src, ps, tot, 1);
@@ -1854,7 +1857,7 @@ static void hpx_taps_sort(ep_hpx_tap *t, size_t n)
 size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
 {
     if (order > EP_HPX_MAX_ORDER || !w || !h) return 0;
-    return hpx_sums_words(hpx_npix(order)) + 5 * (size_t)w * h;
+    return hpx_sums_words(hpx_npix(order)) + 4 * (size_t)w * h;
 }
 
 size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
@@ -1896,35 +1899,27 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     ps = hpx_begin(m, src, t->order, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
     split = work + hpx_sums_words(m->npix);
-    /* each source pixel's power split as hpx_add splits it: a point's share q per channel, and
-       the remainders (each below S² ≤ 64) packed in a fifth word, for its first tap */
+    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points) */
     for (v = 0, q = split; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * src->w * 3;
-        for (u = 0; u < src->w; u++, q += 5) {
-            uint64_t pw[4];
-            unsigned c;
-            q[4] = 0;
-            if (!hpx_power(row + u * 3, share, ps, pw, tot)) { q[0] = q[1] = q[2] = q[3] = 0; continue; }
-            for (c = 0; c < 4; c++) { q[c] = pw[c] / S2; q[4] |= (pw[c] - q[c] * S2) << (16 * c); }
-        }
+        for (u = 0; u < src->w; u++, q += 4) (void)hpx_power(row + u * 3, share, ps, q, tot); /* all 0 for a dark pixel */
     }
     /* then the cells in order: each prefix sum is the total of the taps before it, so nothing
        is cleared first; tot[3] is the build's luminance total, the moments' shift */
-    m->mom_shift = hpx_mom_shift(tot[3]);
+    m->mom_shift = hpx_mom_shift(tot[3] * S2);
     s0 = m->sum[0]; s1 = m->sum[1]; s2 = m->sum[2]; s3 = m->sum[3];
     m0 = (uint64_t *)m->mom[0]; m1 = (uint64_t *)m->mom[1]; m2 = (uint64_t *)m->mom[2];
     sh = m->mom_shift;
 #define FILL_TO(last) for (; i <= (last); i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
     for (tap = t->tap, end = tap + t->count; tap < end; tap++) {
         uint32_t n = tap->points;
-        uint64_t y, r;
+        uint64_t y;
         int64_t ys;
         FILL_TO(tap->cell) /* the prefix sums up to this tap's cell: the totals so far */
-        q = split + 5 * (size_t)tap->pixel;
-        r = tap->first ? q[4] : 0;
-        a0 += q[0] * n + (r & 0xFFFF); a1 += q[1] * n + (r >> 16 & 0xFFFF); a2 += q[2] * n + (r >> 32 & 0xFFFF);
-        y = q[3] * n + (r >> 48);
+        q = split + 4 * (size_t)tap->pixel;
+        a0 += q[0] * n; a1 += q[1] * n; a2 += q[2] * n;
+        y = q[3] * n;
         a3 += y;
         ys = (int64_t)(y >> sh);
         b0 += (uint64_t)((ys * tap->d_q30[0] + (1 << 29)) >> 30);

@@ -335,7 +335,6 @@ typedef struct {
     uint32_t pixel;     /* the source pixel, v · w + u */
     int32_t d_q30[3];   /* the mean direction of its points, Q2.30 */
     uint8_t points;     /* how many of the source pixel's S² points fall in the cell */
-    uint8_t first;      /* 1 on a source pixel's first tap (it takes the remainder of the split) */
     uint8_t last;       /* 1 on a source pixel's last tap */
 } ep_hpx_tap;
 
@@ -355,8 +354,8 @@ size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
  * cap is below ep_hpx_table_taps. Once per source size and order. */
 ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap);
 
-/* Words of work ep_hpx_map_apply needs: the map's 7·(npix + 1) and each source pixel's split
- * (5 words); 0 for a size or order out of range. */
+/* Words of work ep_hpx_map_apply needs: the map's 7·(npix + 1) and each source pixel's power
+ * (4 words); 0 for a size or order out of range. */
 size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h);
 
 /* ep_hpx_map_build through a table: the same map (each tap's share and moments as the build

@@ -4368,17 +4368,34 @@ static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *
     vcap = r->ph / 9 ? r->ph / 9 : 1;
     nrun = area_cap_runs(r, l, pair, soff, (uint64_t)edge[vcap] + (2u << 16), run);
     for (round = 0; round < AREA_CAP_ROUNDS; round++) area_balance(pair, run, nrun, t, col, sum, vcap * r->pw);
-    /* each share as a fraction of its probe pixel's total, Q15, in place */
+    /* each share as a fraction of its probe pixel's total, Q15, in place; col[p] gathers the
+       pixel's shares (bits 0..16) and its largest (from bit 17) */
     area_totals(pair, &all, 1, sum, npx);
     memset(r->area_w, 0, sizeof *r->area_w * npx);
+    memset(col, 0, sizeof *col * npx);
     for (i = 0; i < n; i++) {
         uint32_t last = pair[2 * i] >> 31, w;
         p = pair[2 * i] & 0xFFFFu;
         w = sum[p] ? (uint32_t)((((uint64_t)pair[2 * i + 1] << 15) + sum[p] / 2) / sum[p]) : 0;
         if (w > AREA_W_MAX) w = AREA_W_MAX;
-        if (w) r->area_w[p] = 1;
+        if (w > col[p] >> 17) col[p] = (col[p] & 0x1FFFFu) | w << 17;
+        col[p] += w; /* below 2^17: the shares of a pixel add up to about 2^15 */
         r->area_idx[i] = p << 16 | (last ? AREA_LAST : 0) | w;
     }
+    /* then the rounding's residual to each pixel's largest share, so its shares add up to 2^15
+       (to 2^15 - 1 where one share is the whole pixel): a uniform scene fuses uniform */
+    for (i = 0; i < n; i++) {
+        uint32_t e = r->area_idx[i], w = e & AREA_W_MAX, c;
+        int32_t fixed;
+        p = e >> 16;
+        c = col[p];
+        if (!w || w != c >> 17) continue;
+        fixed = (int32_t)w + (int32_t)(1u << 15) - (int32_t)(c & 0x1FFFFu);
+        w = fixed < 1 ? 1 : fixed > (int32_t)AREA_W_MAX ? AREA_W_MAX : (uint32_t)fixed;
+        r->area_idx[i] = (e & ~AREA_W_MAX) | w;
+        col[p] = c & 0x1FFFFu; /* its largest share: taken (0 is no share's) */
+    }
+    for (i = 0; i < n; i++) if (r->area_idx[i] & AREA_W_MAX) r->area_w[r->area_idx[i] >> 16] = 1;
     r->count = (uint32_t)n;
 }
 

@@ -745,6 +745,17 @@ static void test_energy_sweep(void)
                    100 * worst_in[0], 100 * worst_in[1], 100 * worst_in[2], 100 * worst_in[3]);
             CHECK(worst_in[0] <= 0.03 && worst_in[1] <= 0.01 && worst_in[2] <= 0.01 && worst_in[3] <= 0.01); /* the balance comes slowest at the pole */
         }
+        { /* each probe pixel's shares add up to 2^15 (2^15 - 1 where one share is the whole pixel): a uniform scene fuses uniform */
+            static uint32_t sumw[NPX];
+            unsigned off = 0, shared = 0;
+            uint32_t ii;
+            memset(sumw, 0, sizeof sumw);
+            for (ii = 0; ii < c->map.count; ii++) sumw[c->map.area_idx[ii] >> 16] += c->map.area_idx[ii] & 0x7FFF;
+            for (ii = 0; ii < NPX; ii++) if (sumw[ii]) { shared++; off += sumw[ii] != 32768 && sumw[ii] != 32767; }
+            printf("  %u probe pixels shared into, %u of them with shares that do not add up to 2^15\n", shared, off);
+            CHECK(shared > NPX / 2);
+            CHECK_EQ(off, 0);
+        }
         printf("  fused / true energy of the sun [what the sensor saw / true], by its angle from the zenith, at azimuths 0, 17, 45, 100°:\n");
         for (pass = 0; pass < 1 + sizeof th / sizeof th[0]; pass++) {
             uint32_t t_us[EP_MAX_FRAMES];

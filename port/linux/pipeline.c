@@ -57,7 +57,7 @@ int pipeline_times(const double *times_s, unsigned n, uint32_t *units, int *unit
         if (times_s[k] > hi) hi = times_s[k];
     }
     if (hi / lo > 65536) return fail("exposures %g s and %g s are more than 65536:1 apart", hi, lo);
-    l = (int)ceil(log2(hi * 1e6)) - 31; /* the longest below 2^31 units, so the shortest holds 2^15 or more */
+    l = (int)ceil(log2(hi * 1e6)) - 31; /* the longest in [2^30, 2^31) units, so the shortest (at most 65536 times shorter) holds 2^14 or more */
     if (l < -30 || l > 30) return fail("exposure times of %g to %g s are outside what fusion counts", lo, hi);
     for (k = 0; k < n; k++) units[k] = (uint32_t)llround(ldexp(times_s[k] * 1e6, -l));
     *units_log2 = l;

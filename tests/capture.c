@@ -1055,11 +1055,11 @@ int main(int argc, char **argv)
         memcpy(v, ratio[i], sizeof v);
         med = median(v, nmaps);
         for (k = 0; k < nmaps; k++) met += ratio[i][k] <= 1.2;
-        snprintf(name, sizeof name, "target: %s lights from the captured probe within 1.2x of those from the truth (median over maps)", lc[i].name);
+        snprintf(name, sizeof name, "target: %s lights from the captured probe within 1.2x of those from the truth, on every map", lc[i].name);
         if (nmaps) TEST(name) {
             printf("  median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
             print_misses(ratio[i], labels, nmaps, 1.2, 1);
-            CHECK(med <= 1.2);
+            CHECK_EQ(met, nmaps); /* issue 19: on every map of the suite, not as a median */
         }
     }
     /* the fast path (nearest pixel, the frame step within 3M instructions) samples one sensor pixel

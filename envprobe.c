@@ -5670,17 +5670,20 @@ static ep_err http_text(int kind, const ep_http_frame *f, const ep_lightset *ls,
     return e;
 }
 
-/* Body k of the frame into its cache if it is not there yet (the cache forgets another frame's);
- * whether it is there now. */
-static int http_cached(ep_http_cache *c, unsigned k, int kind, const ep_http_frame *f, const ep_lightset *ls, size_t *text_len, int *texted)
+/* Whether body k of the frame is in its cache (which forgets another frame's). */
+static int http_cached(ep_http_cache *c, unsigned k, const ep_http_frame *f)
+{
+    if (c->frame != f->frame || c->time_us != f->time_us) { c->frame = f->frame; c->time_us = f->time_us; c->have = 0; c->used = 0; }
+    return c->have >> k & 1;
+}
+
+/* Body k written into the cache; whether it fit (if not, it is streamed). */
+static int http_cache_put(ep_http_cache *c, unsigned k, int kind, const ep_http_frame *f, const ep_lightset *ls, size_t text_len)
 {
     ep_buf b;
-    if (c->frame != f->frame || c->time_us != f->time_us) { c->frame = f->frame; c->time_us = f->time_us; c->have = 0; c->used = 0; }
-    if (c->have >> k & 1) return 1;
-    if (!c->buf || c->used > c->cap || http_text(kind, f, ls, text_len) != EP_OK) return 0;
-    *texted = 1;
+    if (!c->buf) return 0;
     b.buf = c->buf + c->used; b.cap = c->cap - c->used; b.len = 0;
-    if (http_body(kind, f, ls, *text_len, ep_buf_write, &b) != EP_OK) return 0; /* too big for it: streamed */
+    if (http_body(kind, f, ls, text_len, ep_buf_write, &b) != EP_OK) return 0;
     c->off[k] = c->used; c->len[k] = b.len;
     c->used += b.len;
     c->have |= (uint8_t)(1u << k);
@@ -5697,7 +5700,7 @@ ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive
     ep_http_resp h;
     ep_lightset ls;
     size_t k, text_len = 0, len = 0;
-    int cached = 0, texted = 0;
+    int cached = 0;
     ep_err e = EP_OK;
     if (!r || !f || !fn) return EP_E_ARG;
     for (k = 0; k < sizeof ep / sizeof ep[0]; k++)
@@ -5710,13 +5713,14 @@ ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive
     ls = *f->lights; /* the frame's id and time, whatever the set carried */
     ls.frame = f->frame;
     ls.time_us = f->time_us;
-    if (f->cache) cached = http_cached(f->cache, (unsigned)k, ep[k].kind, f, &ls, &text_len, &texted);
-    if (cached) len = f->cache->len[k];
-    else {
-        if (!texted && http_text(ep[k].kind, f, &ls, &text_len) != EP_OK)
+    if (f->cache) cached = http_cached(f->cache, (unsigned)k, f);
+    if (!cached) {
+        if (http_text(ep[k].kind, f, &ls, &text_len) != EP_OK)
             return ep_http_error(500, "the light set does not fit the text buffer", keep_alive, fn, ctx);
-        if ((e = http_body(ep[k].kind, f, &ls, text_len, http_count, &len)) != EP_OK) return e; /* the length first */
+        if (f->cache) cached = http_cache_put(f->cache, (unsigned)k, ep[k].kind, f, &ls, text_len);
     }
+    if (cached) len = f->cache->len[k];
+    else if ((e = http_body(ep[k].kind, f, &ls, text_len, http_count, &len)) != EP_OK) return e; /* the length first */
     memset(&h, 0, sizeof h);
     h.status = 200; h.content_type = ep[k].type; h.content_length = len; h.keep_alive = (uint8_t)keep_alive;
     h.has_frame = 1; h.frame = f->frame; h.time_us = f->time_us;

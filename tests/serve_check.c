@@ -1,6 +1,9 @@
 /* The served probe against the served lights of the same frame: /probe.hdr must load in
  * stb_image with the pixels the core reads from it, and the Q2-Tree the server ran (centroids,
- * order 6) must give the served lights again from it, up to the RGBE rounding of the file.
+ * order 6) must give the served lights again from it, up to the RGBE rounding of the file. That
+ * rounding may tip one near-tied split the other way (about one frame in 50 of the built-in scene):
+ * then one leaf stands where the other tree has four, so the sets are matched light to light and
+ * the lights of one such split, 5, may be unmatched.
  * Usage: serve_check PROBE.hdr LIGHTS.csv N [TREE.bin FRAME] */
 #include <stb/stb_image.h>
 
@@ -14,6 +17,7 @@
 
 #define DIR_DEG_MAX 0.25  /* a light's direction, recomputed from the RGBE file (0.06° seen) */
 #define POWER_REL_MAX 0.01 /* its luminance, relative (0.09% seen): RGBE keeps 8 bits of mantissa, and a leaf sums many */
+#define UNMATCHED_MAX 5    /* one split tipped by the rounding: a leaf against four (5 seen in 5 of 262 frames, else 0) */
 
 static uint8_t *slurp(const char *path, size_t *len)
 {
@@ -64,8 +68,9 @@ int main(int argc, char **argv)
         ep_q2tree t;
         ep_lightset ls;
         const char *p = strstr((char *)csv, "x,y,z,r,g,b\n");
-        unsigned n = (unsigned)atoi(argv[3]), k = 0, bad = 0;
-        double worst_deg = 0, worst_pow = 0;
+        static uint8_t used[1100];
+        unsigned n = (unsigned)atoi(argv[3]), k = 0, bad = 0, unmatched = 0, j;
+        double worst_deg = 0, worst_pow = 0, sum0 = 0, sum1 = 0;
         memset(&t, 0, sizeof t);
         memset(&ls, 0, sizeof ls);
         ls.light = l; ls.cap = 1100;
@@ -74,22 +79,36 @@ int main(int argc, char **argv)
         CHECK_EQ(ep_q2_build(&t, &m, n, nodes, sizeof nodes / sizeof nodes[0]), EP_OK);
         CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
         for (p = p ? strchr(p, '\n') + 1 : NULL; p && *p; p = strchr(p, '\n') + 1, k++) {
-            double v[6], d[3], y0, y1, dot = 0;
-            int c;
-            if (sscanf(p, "%lf,%lf,%lf,%lf,%lf,%lf", v, v + 1, v + 2, v + 3, v + 4, v + 5) != 6 || k >= ls.count) { bad++; break; }
-            for (c = 0; c < 3; c++) { d[c] = ls.light[k].dir_q30[c] / 1073741824.0; dot += d[c] * v[c]; }
+            double v[6], y0, best_deg = 1e9, best_pow = 0;
+            unsigned best = ls.count;
+            if (sscanf(p, "%lf,%lf,%lf,%lf,%lf,%lf", v, v + 1, v + 2, v + 3, v + 4, v + 5) != 6 || k >= 1100) { bad++; break; }
             y0 = 0.2126 * v[3] + 0.7152 * v[4] + 0.0722 * v[5];
-            y1 = ldexp(0.2126 * ls.light[k].rgb[0] + 0.7152 * ls.light[k].rgb[1] + 0.0722 * ls.light[k].rgb[2], ls.rgb_log2);
-            dot = acos(dot > 1 ? 1 : dot) * 180 / 3.14159265358979;
-            if (dot > worst_deg) worst_deg = dot;
-            if (fabs(y1 - y0) / y0 > worst_pow) worst_pow = fabs(y1 - y0) / y0;
-            if (!strchr(p, '\n')) break;
+            sum0 += y0;
+            for (j = 0; j < ls.count; j++) { /* the nearest recomputed light not yet taken */
+                double dot = 0, y1, deg;
+                int c;
+                if (used[j]) continue;
+                for (c = 0; c < 3; c++) dot += ls.light[j].dir_q30[c] / 1073741824.0 * v[c];
+                deg = acos(dot > 1 ? 1 : dot) * 180 / 3.14159265358979;
+                y1 = ldexp(0.2126 * ls.light[j].rgb[0] + 0.7152 * ls.light[j].rgb[1] + 0.0722 * ls.light[j].rgb[2], ls.rgb_log2);
+                if (deg < best_deg && fabs(y1 - y0) <= POWER_REL_MAX * y0) { best = j; best_deg = deg; best_pow = fabs(y1 - y0) / y0; }
+            }
+            if (best < ls.count && best_deg <= DIR_DEG_MAX) {
+                used[best] = 1;
+                if (best_deg > worst_deg) worst_deg = best_deg;
+                if (best_pow > worst_pow) worst_pow = best_pow;
+            } else unmatched++;
+            if (!strchr(p, '\n')) { k++; break; }
         }
-        printf("  %u lights served, %u recomputed; largest differences %.4f° and %.3f%% of power\n", k, ls.count, worst_deg, 100 * worst_pow);
+        for (j = 0; j < ls.count; j++) sum1 += ldexp(0.2126 * ls.light[j].rgb[0] + 0.7152 * ls.light[j].rgb[1] + 0.0722 * ls.light[j].rgb[2], ls.rgb_log2);
+        printf("  %u lights served, %u recomputed, %u of them unmatched; matched within %.4f° and %.3f%% of power; total power %.3f%% apart\n",
+               k, ls.count, unmatched, worst_deg, 100 * worst_pow, 100 * fabs(sum1 - sum0) / sum1);
         CHECK_EQ(bad, 0);
         CHECK_EQ(k, ls.count);
+        CHECK(unmatched <= UNMATCHED_MAX);
         CHECK(worst_deg <= DIR_DEG_MAX);
         CHECK(worst_pow <= POWER_REL_MAX);
+        CHECK(fabs(sum1 - sum0) <= POWER_REL_MAX * sum1);
     }
     if (argc == 6) TEST("/q2tree.bin parses (version 2), with the frame id of its X-Frame-Id header") {
         static ep_q2leaf leaf[4096];

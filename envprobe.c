@@ -4113,7 +4113,10 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
  * over its area and a small source keeps its energy L·Ω wherever it falls. The footprint is a
  * box one pixel wide in each direction, radially and around the centre, in probe coordinates
  * (so near the zenith, where a sensor pixel covers many probe columns, it spans them all).
- * Boxes do not tile the sphere exactly, so the overlaps are balanced (Sinkhorn's matrix
+ * At the pole a box fits a square pixel worst (a pixel whose corner is the centre spans a
+ * quarter turn, its box less), so there the overlaps are measured instead: each cell of the
+ * first rows is cut into points, and each point's solid angle goes to the pixel whose square
+ * holds it. Boxes do not tile the sphere exactly, so the overlaps are balanced (Sinkhorn's matrix
  * scaling, AREA_ROUNDS rounds at build time): every sensor pixel's shares add up to its solid
  * angle sinθ / (ρ · dρ/dθ), and every probe pixel's to its own. What is stored is each share
  * as a fraction of its probe pixel (Q15): a frame then needs no division, and a uniform scene
@@ -4123,6 +4126,10 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
 #define AREA_RELAX_Q8 128        /* each factor over-relaxed to f^1.5: as close in half the rounds */
 #define AREA_LAST 0x8000u        /* an entry's bit: the last one of its sensor pixel */
 #define AREA_W_MAX 0x7FFFu       /* a whole probe pixel, less a 32768th */
+#define AREA_POLE_PX 8           /* the polar rows, those that begin within 8 px of the centre: shared by points */
+#define AREA_POLE_ROWS 8         /* at most so many (a fine probe's rows are thinner than a pixel; 2 KB of stack) */
+#define AREA_PT_R 32             /* points a polar cell holds along its row's height (a cell is long and thin) */
+#define AREA_PT_A 2              /* and across */
 
 /* The footprint of one sensor pixel: columns [u0, u1) and rows [v0, v1) in probe units (Q16,
  * u may run past pw: it wraps), and its solid angle t (the balancing's units). */
@@ -4132,8 +4139,14 @@ typedef struct { int64_t u0, u1, v0, v1; uint32_t t; } area_box;
  * row's probe pixel in the balancing's units (NULL while only counting), the unit shift that
  * brings every solid angle below 2^30, and the rows the lens sees whole: rows [0, rows), the
  * last one's bottom edge within the fov (a lens of less than 180° ends the table there; the
- * rows past it stay unseen, as the nearest table leaves them). */
-typedef struct { uint32_t *edge, *sr; unsigned shift; uint16_t pw, ph, rows; } area_geo;
+ * rows past it stay unseen, as the nearest table leaves them). Near the pole a box fits a square
+ * pixel worst, so the polar rows [0, pole) are shared by points instead: AREA_PT_R radii a row
+ * (pt_rho, Q16 px) and each point's share of its cell (pt_w, the balancing's units). */
+typedef struct {
+    uint32_t *edge, *sr; unsigned shift; uint16_t pw, ph, rows, pole;
+    uint32_t pt_rho[AREA_POLE_ROWS * AREA_PT_R];
+    uint32_t pt_w[AREA_POLE_ROWS * AREA_PT_R];
+} area_geo;
 
 /* A probe pixel of row v before the shift: its row share of the sphere (Q31) over pw, Q16 more. */
 static uint64_t area_pixel_q47(const area_geo *g, uint32_t v) { return ((uint64_t)ep_row_share_q31((uint16_t)v, g->ph, EP_HEMISPHERE) << 16) / g->pw; }
@@ -4154,6 +4167,73 @@ static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint
     for (v = 0; v < r->ph; v++) if (area_pixel_q47(g, v) > big) big = area_pixel_q47(g, v);
     while ((big >> g->shift) >= (1u << 29)) g->shift++; /* sums of a few stay below 2^32 */
     if (sr) for (v = 0; v < r->ph; v++) sr[v] = (uint32_t)(area_pixel_q47(g, v) >> g->shift);
+    for (g->pole = 0; g->pole < AREA_POLE_ROWS && g->pole < g->rows && g->edge[g->pole] < (uint32_t)AREA_POLE_PX << 16; g->pole++) {
+        uint64_t sum = 0, sn[AREA_PT_R];
+        unsigned k;
+        for (k = 0; k < AREA_PT_R; k++) { /* θ at the point's centre, Q30 a quarter turn: (v + (k + 1/2) / R) / ph */
+            uint32_t th = (uint32_t)((((uint64_t)g->pole * 2 * AREA_PT_R + 2 * k + 1) << 29) / ((uint64_t)AREA_PT_R * g->ph));
+            int64_t rho = lens_rho(l, th);
+            g->pt_rho[g->pole * AREA_PT_R + k] = rho < 0 ? 0 : (uint32_t)rho; /* within 8 px and a row */
+            sum += sn[k] = (uint32_t)ep_sin_q30(th); /* a point's solid angle goes with sinθ */
+        }
+        for (k = 0; k < AREA_PT_R; k++)
+            g->pt_w[g->pole * AREA_PT_R + k] = sr && sum ? (uint32_t)(((uint64_t)sr[g->pole] * sn[k]) / (sum * AREA_PT_A)) : 0;
+    }
+}
+
+/* The polar cells sensor pixel (x, y) may overlap: rows [*v0, *v1) and *nu columns from *u0
+ * (they wrap); 0 when it reaches no polar row. */
+static int area_pole_cells(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t y, uint32_t *v0, uint32_t *v1, uint32_t *u0, uint32_t *nu)
+{
+    int64_t dx = ((int64_t)x << 16) - l->cx_q16, dy = ((int64_t)y << 16) - l->cy_q16, h = 1 << 15;
+    int64_t nx = dx > h ? dx - h : dx < -h ? -dx - h : 0, ny = dy > h ? dy - h : dy < -h ? -dy - h : 0; /* the nearest point's offsets */
+    int64_t fx = (dx < 0 ? -dx : dx) + h, fy = (dy < 0 ? -dy : dy) + h;                              /* the farthest corner's */
+    uint32_t rmin = ep_isqrt64((uint64_t)(nx * nx + ny * ny)), rmax = ep_isqrt64((uint64_t)(fx * fx + fy * fy)), v, c;
+    if (!g->pole || rmin >= g->edge[g->pole]) return 0;
+    for (v = 0; v + 1 < g->pole && g->edge[v + 1] <= rmin; v++) {}
+    *v0 = v;
+    for (; v < g->pole && g->edge[v] <= rmax; v++) {}
+    *v1 = v;
+    if (!nx && !ny) { *u0 = 0; *nu = g->pw; return 1; } /* the pixel holds the centre: every azimuth */
+    { /* else it spans less than half a turn: its corners' azimuths about its centre's */
+        uint32_t ac = ep_atan2((int32_t)(dy >> 4), (int32_t)(dx >> 4)) + l->rot;
+        int32_t lo = 0, hi = 0;
+        for (c = 0; c < 4; c++) {
+            int64_t cx = dx + (c & 1 ? h : -h), cy = dy + (c & 2 ? h : -h);
+            int32_t d = (int32_t)(ep_atan2((int32_t)(cy >> 4), (int32_t)(cx >> 4)) + l->rot - ac);
+            if (d < lo) lo = d;
+            if (d > hi) hi = d;
+        }
+        *u0 = (uint32_t)(((uint64_t)(ac + (uint32_t)lo) * g->pw) >> 32);
+        *nu = (uint32_t)(((uint64_t)(ac + (uint32_t)hi) * g->pw) >> 32) + g->pw - *u0;
+        *nu = *nu % g->pw + 1;
+    }
+    return 1;
+}
+
+/* Sensor pixel (x, y)'s shares of the polar cells, as area_shares_of's pairs (out NULL: the
+ * candidates counted): each cell's points that fall in the pixel's square, by their solid angle. */
+static uint32_t area_pole_shares(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t y, uint32_t *out)
+{
+    int64_t x0 = ((int64_t)x << 16) - l->cx_q16 - (1 << 15), y0 = ((int64_t)y << 16) - l->cy_q16 - (1 << 15);
+    uint32_t v0, v1, u0, nu, v, i, n = 0;
+    if (!area_pole_cells(g, l, x, y, &v0, &v1, &u0, &nu)) return 0;
+    if (!out) return (v1 - v0) * nu;
+    for (v = v0; v < v1; v++)
+        for (i = 0; i < nu; i++) {
+            uint32_t u = (u0 + i) % g->pw, j, k;
+            uint64_t w = 0;
+            for (j = 0; j < AREA_PT_A; j++) {
+                uint32_t a = (uint32_t)((((uint64_t)u * 2 * AREA_PT_A + 2 * j + 1) << 31) / ((uint64_t)AREA_PT_A * g->pw)) - l->rot;
+                int64_t ca = ep_cos_q30(a), sa = ep_sin_q30(a);
+                for (k = 0; k < AREA_PT_R; k++) {
+                    int64_t rho = (int64_t)g->pt_rho[v * AREA_PT_R + k], px = (rho * ca) >> 30, py = (rho * sa) >> 30;
+                    if (px >= x0 && px < x0 + 65536 && py >= y0 && py < y0 + 65536) w += g->pt_w[v * AREA_PT_R + k];
+                }
+            }
+            if (w) { out[2 * n] = v * g->pw + u; out[2 * n + 1] = sat_u32(w); n++; }
+        }
+    return n;
 }
 
 /* Sensor pixel (x, y)'s box; 0 when it lies wholly past the horizon. */
@@ -4199,14 +4279,14 @@ static uint32_t area_overlap(int64_t a0, int64_t a1, int64_t c)
     return hi > lo ? (uint32_t)(hi - lo) : 0;
 }
 
-/* Box b's shares, W = (overlap of each probe pixel) · its solid angle, into out as pairs
- * (p | last, W), or only counted (out NULL); returns how many (at least one: a pixel always
- * has an entry, perhaps of weight 0). */
-static uint32_t area_shares_of(const area_geo *g, const area_box *b, uint32_t *out)
+/* Sensor pixel (x, y)'s shares into out as pairs (p | last, W): its points' in the polar rows,
+ * then box b's below them, W = (overlap of each probe pixel) · its solid angle; returns how many
+ * (at least one: a pixel always has an entry, perhaps of weight 0). */
+static uint32_t area_shares_of(const area_geo *g, const ep_lens *l, uint32_t x, uint32_t y, const area_box *b, uint32_t *out)
 {
-    uint32_t n = 0, v, wv;
+    uint32_t n = area_pole_shares(g, l, x, y, out), v, wv;
     int64_t u;
-    for (v = (uint32_t)(b->v0 >> 16); (int64_t)v << 16 < b->v1 && v < g->rows; v++) {
+    for (v = (uint32_t)(b->v0 >> 16) > g->pole ? (uint32_t)(b->v0 >> 16) : g->pole; (int64_t)v << 16 < b->v1 && v < g->rows; v++) {
         uint32_t ov = area_overlap(b->v0, b->v1, v), sr = g->sr[v];
         if (!ov) continue;
         wv = (uint32_t)(((uint64_t)ov * sr) >> 16);
@@ -4258,7 +4338,7 @@ static size_t area_bound(const ep_remap *r, const ep_lens *l, uint32_t *edge, si
             de = (uint64_t)g.edge[lo + 1] - g.edge[lo];
             cols = ((((((uint64_t)g.pw << 32) / reff) * 5215) >> 16) >> 15) + 2; /* 2hu, as area_box_of's */
             rows = (((uint64_t)1 << 32) / de >> 16) + 2;                       /* 2hv */
-            n += (cols > g.pw + 1u ? g.pw + 1u : cols) * (rows > g.ph ? g.ph : rows);
+            n += (cols > g.pw + 1u ? g.pw + 1u : cols) * (rows > g.ph ? g.ph : rows) + area_pole_shares(&g, l, x, y, NULL);
             (*pixels)++;
         }
     }
@@ -4353,7 +4433,7 @@ static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *
         soff[y] = (uint32_t)s;
         for (x = x0; x < x1; x++) {
             area_box b;
-            if (area_box_of(&g, l, x, y, &b)) { n += area_shares_of(&g, &b, pair + 2 * n); t[s] = b.t; }
+            if (area_box_of(&g, l, x, y, &b)) { n += area_shares_of(&g, l, x, y, &b, pair + 2 * n); t[s] = b.t; }
             else { pair[2 * n] = 1u << 31; pair[2 * n + 1] = 0; n++; t[s] = 0; }
             tt += t[s++];
         }

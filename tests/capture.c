@@ -703,12 +703,12 @@ static void disc_stats(const float *rgb, double scale, double th0, double ph0, d
  * the probe against the disc's L·Ω, on a uniform sky, noise off; the table built once. */
 static void test_energy_sweep(void)
 {
-    TEST("area fusion keeps a 0.5° sun's energy within 2% of the truth at every angle from the zenith (0° to 89°, four azimuths), 1% from 2° on") {
+    TEST("area fusion keeps a 0.5° sun's energy within 1% of the truth at every angle from the zenith (0° to 89°, four azimuths)") {
         static const double th[] = {0, 0.5, 1, 2, 3, 6, 9, 20, 45, 70, 85, 89}, az[] = {0, 17, 45, 100};
         enum { MW = 64, MH = 32 };
         const double lbg = 0.05, lsun = 2000, rad = 0.25, truth = (lsun - lbg) * 2 * M_PI * (1 - cos(rad * M_PI / 180));
         float *map = malloc(sizeof *map * MW * MH * 3);
-        double *bg = malloc(sizeof *bg * NPX), worst = 0, worst_off = 0, worst_seen = 0, worst_sim = 0, sr[PH];
+        double *bg = malloc(sizeof *bg * NPX), worst = 0, worst_seen = 0, worst_sim = 0, sr[PH];
         capture *c = calloc(1, sizeof *c);
         unsigned i, j, k, pass;
         int v, u;
@@ -743,7 +743,7 @@ static void test_energy_sweep(void)
                 }
             printf("  the table: a sensor pixel's shares against its solid angle, worst within 26 px of the centre %.2f%%, 26-60 px %.2f%%, to 220 px %.2f%%, to the horizon %.2f%%\n",
                    100 * worst_in[0], 100 * worst_in[1], 100 * worst_in[2], 100 * worst_in[3]);
-            CHECK(worst_in[0] <= 0.03 && worst_in[1] <= 0.01 && worst_in[2] <= 0.01 && worst_in[3] <= 0.01); /* the balance comes slowest at the pole */
+            CHECK(worst_in[0] <= 0.01 && worst_in[1] <= 0.01 && worst_in[2] <= 0.01 && worst_in[3] <= 0.01); /* the pole's points as well as the boxes */
         }
         { /* each probe pixel's shares add up to 2^15 (2^15 - 1 where one share is the whole pixel): a uniform scene fuses uniform */
             static uint32_t sumw[NPX];
@@ -810,14 +810,13 @@ static void test_energy_sweep(void)
                 }
                 if (c->fu.saturated) printf(" (%u saturated)", c->fu.saturated);
                 if (fabs(e / truth - 1) > worst) worst = fabs(e / truth - 1);
-                if (th[pass - 1] >= 2 && fabs(e / truth - 1) > worst_off) worst_off = fabs(e / truth - 1); /* away from the pole's slowest balance */
             }
             if (pass) printf("\n");
             free(bw);
         }
-        printf("  worst: fused %.2f%% from the truth (%.2f%% from 2° on), %.2f%% from what the sensor saw (the simulated sensor's own: %.2f%%)\n",
-               100 * worst, 100 * worst_off, 100 * worst_seen, 100 * worst_sim);
-        CHECK(worst <= 0.02 && worst_off <= 0.01 && worst_sim <= 0.002);
+        printf("  worst: fused %.2f%% from the truth, %.2f%% from what the sensor saw (the simulated sensor's own: %.2f%%)\n",
+               100 * worst, 100 * worst_seen, 100 * worst_sim);
+        CHECK(worst <= 0.01 && worst_sim <= 0.002);
         cap_free(c);
         free(c); free(map); free(bg);
     }
@@ -956,14 +955,23 @@ static void test_parser(void)
 int main(int argc, char **argv)
 {
     const char *dir = argc > 1 ? argv[1] : "../shared/hdri";
-    int mw, mh, nmaps = 0, i;
+    int mw, mh, nmaps = 0, nreal = 0, i, sun = -1;
     float *scene = load_map(NULL, 512, &mw, &mh);
+    /* the sun-overhead scenes: a 0.25° sun holding 65% of the power over a uniform sky of 0.05,
+     * at these angles from the zenith, where fusion has the hardest time keeping its energy;
+     * shown, not yet a target (the truth's lights are within 0.4-1.1% there, so 1.2x asks for
+     * the sun's energy within about 0.3%, finer than the shot noise of the few sensor pixels it
+     * fills in its one unsaturated exposure) */
+    static const double sun_deg[] = {0, 0.5, 2, 9, 30};
+    enum { SUN_MW = 64, SUN_MH = 32 };
+    static float sky[SUN_MW * SUN_MH * 3];
+    static char sun_energy[128];
     double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS], nerr[MAXMAPS], nratio[MAXMAPS];
     char labels[MAXMAPS][32];
     static const struct { int method; unsigned n; const char *name; } lc[3] = {
         {EP_METHOD_PHARR, 64, "pharr 64"}, {EP_METHOD_Q2TREE, 63, "q2tree 63"}, {EP_METHOD_Q2TREE, 255, "q2tree 255"}};
     DIR *d;
-    struct dirent *de;
+    struct dirent *de = NULL;
     test_parser();
     test_lens_twin();
     test_fuse_twin(scene, mw, mh);
@@ -991,9 +999,15 @@ int main(int argc, char **argv)
         uint32_t *tpx;
         double share, et63 = 1;
         int j, w, h;
-        if (i >= 0) {
+        if (i >= 0 && sun < 0 && (!d || !(de = readdir(d)))) sun = 0; /* the maps done: then the sun scenes */
+        if (sun >= (int)(sizeof sun_deg / sizeof sun_deg[0])) break;
+        if (sun >= 0) {
+            static char sl[32];
+            for (j = 0; j < SUN_MW * SUN_MH * 3; j++) sky[j] = 0.05f;
+            snprintf(sl, sizeof sl, "sun at %g deg", sun_deg[sun]);
+            label = sl; map = sky; w = SUN_MW; h = SUN_MH;
+        } else if (i >= 0) {
             size_t len;
-            if (!d || !(de = readdir(d))) break;
             len = strlen(de->d_name);
             if (len < 5 || strcmp(de->d_name + len - 4, ".hdr")) { i--; continue; }
             snprintf(path, sizeof path, "%s/%s", dir, de->d_name);
@@ -1002,6 +1016,11 @@ int main(int argc, char **argv)
         } else { map = scene; w = mw; h = mh; }
         c = calloc(1, sizeof *c);
         sim_default(&c->cam);
+        if (sun >= 0) {
+            c->cam.nsrc = 1;
+            c->cam.src[0].theta_deg = sun_deg[sun]; c->cam.src[0].phi_deg = 17; c->cam.src[0].radius_deg = 0.25;
+            c->cam.src[0].rgb[0] = c->cam.src[0].rgb[1] = c->cam.src[0].rgb[2] = 9750;
+        }
         sim_auto_bracket(&c->cam, map, w, h);
         c->burst = 1; c->taps = EP_TAPS_AREA; /* what the Linux port runs: the burst is in memory */
         if (cap_run(c, map, w, h, 0)) { printf("  %s: capture failed\n", label); check_failed++; free(c); continue; }
@@ -1010,6 +1029,15 @@ int main(int argc, char **argv)
         tpx = malloc(sizeof *tpx * NPX * 3);
         ep_image_init(&truth, tpx, NPX, PW, PH, EP_HEMISPHERE);
         scene_store(&truth, c->truth);
+        if (sun >= 0) { /* the sun's fused energy against the truth's: the probe's power less the sky's */
+            double ef = 0, et = 0;
+            int q;
+            for (q = 0; q < NPX; q++) {
+                double om = cos(q / PW * M_PI / 2 / PH) - cos((q / PW + 1) * M_PI / 2 / PH);
+                ef += om * (ldexp(c->px[3 * q + 1], c->probe.scale_log2) - 0.05); et += om * (c->truth[3 * q + 1] - 0.05);
+            }
+            snprintf(sun_energy + strlen(sun_energy), sizeof sun_energy - strlen(sun_energy), " %.4f", ef / et);
+        }
         printf("  %-14.14s %3u %9.3f%% (%5.2f%%) %7.1f%% |", label, c->cam.nexp, 100 * perr[nmaps], 100 * merr[nmaps], 100 * share);
         for (j = 0; j < 3; j++) {
             double ec = lights_error(&truth, &c->probe, lc[j].method, lc[j].n), et = lights_error(&truth, &truth, lc[j].method, lc[j].n);
@@ -1026,10 +1054,12 @@ int main(int argc, char **argv)
             printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
         }
         if (i >= 0) snprintf(labels[nmaps++], sizeof labels[0], "%.31s", label); /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */
+        if (sun < 0 && i >= 0) nreal = nmaps; /* the probe's targets are the real maps'; the lights' count the sun scenes too */
         free(tpx);
         cap_free(c);
         free(c);
-        if (map != scene) free(map);
+        if (map != scene && map != sky) free(map);
+        if (sun >= 0) sun++;
     }
     if (d) closedir(d);
     /* the issue's targets hold per map; the median over maps is asserted, and each map that
@@ -1039,12 +1069,12 @@ int main(int argc, char **argv)
         double v[MAXMAPS], med;
         int met = 0;
         memcpy(v, perr, sizeof v);
-        med = median(v, nmaps);
-        for (i = 0; i < nmaps; i++) met += perr[i] <= 0.02;
-        if (!nmaps) printf("  no real maps in %s (pass a directory): the targets are not measured\n", dir);
+        med = median(v, nreal);
+        for (i = 0; i < nreal; i++) met += perr[i] <= 0.02;
+        if (!nreal) printf("  no real maps in %s (pass a directory): the probe's targets are not measured\n", dir);
         else TEST("target: fused probes within 2% median relative error over well-exposed pixels (median over maps)") {
-            printf("  median over %d maps %.3f%%; the 2%% holds on %d of %d maps\n", nmaps, 100 * med, met, nmaps);
-            print_misses(perr, labels, nmaps, 0.02, 100);
+            printf("  median over %d maps %.3f%%; the 2%% holds on %d of %d maps\n", nreal, 100 * med, met, nreal);
+            print_misses(perr, labels, nreal, 0.02, 100);
             CHECK(med <= 0.02);
         }
     }
@@ -1053,33 +1083,36 @@ int main(int argc, char **argv)
         double v[MAXMAPS], med;
         int k, met = 0;
         memcpy(v, ratio[i], sizeof v);
-        med = median(v, nmaps);
-        for (k = 0; k < nmaps; k++) met += ratio[i][k] <= 1.2;
+        med = median(v, nreal);
+        for (k = 0; k < nreal; k++) met += ratio[i][k] <= 1.2;
         snprintf(name, sizeof name, "target: %s lights from the captured probe within 1.2x of those from the truth, on every map", lc[i].name);
-        if (nmaps) TEST(name) {
-            printf("  median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
-            print_misses(ratio[i], labels, nmaps, 1.2, 1);
-            CHECK_EQ(met, nmaps); /* issue 19: on every map of the suite, not as a median */
+        if (nreal) TEST(name) {
+            printf("  median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nreal - 1], met, nreal);
+            print_misses(ratio[i], labels, nreal, 1.2, 1);
+            CHECK_EQ(met, nreal); /* issue 19: on every map of the suite, not as a median */
         }
+        for (k = nreal, met = 0; k < nmaps; k++) met += ratio[i][k] <= 1.2;
+        if (nmaps > nreal) printf("  sun scenes (shown, not yet a target): %s within 1.2x on %d of %d\n", lc[i].name, met, nmaps - nreal);
+        if (nmaps > nreal && i == 1) printf("  the sun's fused / true energy at 0, 0.5, 2, 9 and 30 deg:%s\n", sun_energy);
     }
     /* the fast path (nearest pixel, the frame step within 3M instructions) samples one sensor pixel
      * of the ~10 a horizon pixel covers, so texture and small suns alias: its probe is held to the
      * README's stated 3% (not the issue's 2%, which the area path meets); its lights are shown,
      * not asserted, since a sun one sensor pixel wide is hit or missed whole */
-    if (nmaps) {
+    if (nreal) {
         double v[MAXMAPS], med;
         int k, met = 0;
         memcpy(v, nerr, sizeof v);
-        med = median(v, nmaps);
-        for (k = 0; k < nmaps; k++) met += v[k] <= 0.02;
+        med = median(v, nreal);
+        for (k = 0; k < nreal; k++) met += v[k] <= 0.02;
         TEST("fast path (nearest pixel): fused probes within 3% median relative error (median over maps)") {
-            printf("  median over %d maps %.3f%%; the issue's 2%% holds on %d of %d maps\n", nmaps, 100 * med, met, nmaps);
+            printf("  median over %d maps %.3f%%; the issue's 2%% holds on %d of %d maps\n", nreal, 100 * med, met, nreal);
             CHECK(med <= 0.03);
         }
         memcpy(v, nratio, sizeof v);
-        med = median(v, nmaps);
-        for (k = met = 0; k < nmaps; k++) met += v[k] <= 1.2;
-        printf("  fast path, q2tree 63 (reported, not a target): median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nmaps - 1], met, nmaps);
+        med = median(v, nreal);
+        for (k = met = 0; k < nreal; k++) met += v[k] <= 1.2;
+        printf("  fast path, q2tree 63 (reported, not a target): median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nreal - 1], met, nreal);
     }
     {
         double v[MAXMAPS], med;

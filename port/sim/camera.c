@@ -561,11 +561,11 @@ void sim_auto_bracket(sim_camera *c, const float *map, int mw, int mh)
     peak = sensor_quantile(c, e, 1);
     dark = sensor_quantile(c, e, 0.02);
     free(e);
-    /* the shortest exposure holds the peak at 0.9 of full well; longer ones, 8 times each,
+    /* the shortest exposure holds the peak at SIM_PEAK_WELL; longer ones, 8 times each,
      * until the darkest 2% reach 1/16 of full well in the longest (or EP_MAX_FRAMES) */
     c->nexp = 1;
     c->times[0] = 1.0 / 64;
-    c->gain = peak > 0 ? 0.9 / (peak * c->times[0]) : 1;
+    c->gain = peak > 0 ? SIM_PEAK_WELL / (peak * c->times[0]) : 1;
     while (c->nexp < EP_MAX_FRAMES && c->nexp < 6 /* 8^5: the core fuses up to 65536 : 1 */ &&
            (c->nexp < 3 || dark * c->gain * c->times[c->nexp - 1] < 1.0 / 16)) {
         c->times[c->nexp] = c->times[c->nexp - 1] * 8;
@@ -842,6 +842,7 @@ void sim_truth(const sim_camera *c, const float *map, int mw, int mh, double t, 
     size_t i, n = (size_t)mw * mh;
     int u, v, j, ch;
     unsigned s;
+    double *cover;
     /* the map's part exactly: the core's area-weighted resampler (energy-conserving) */
     src.px = malloc(n * 3 * sizeof *src.px);
     dst.px = malloc((size_t)pw * ph * 3 * sizeof *dst.px);
@@ -853,26 +854,35 @@ void sim_truth(const sim_camera *c, const float *map, int mw, int mh, double t, 
     for (i = 0; i < (size_t)pw * ph * 3; i++) out[i] = (float)ldexp(dst.px[i], dst.scale_log2);
     free(src.px); free(dst.px);
     if (!c->nsrc) return;
-    /* the sources on top, 8 x 8 points a pixel weighted by solid angle */
-    for (v = 0; v < ph; v++)
-        for (u = 0; u < pw; u++) {
-            double acc[3] = {0, 0, 0}, wsum = 0;
-            for (j = 0; j < 64; j++) {
-                double th = (SIM_PI / 2) * (v + (j / 8 + 0.5) / 8) / ph, phi = 2 * SIM_PI * (u + (j % 8 + 0.5) / 8) / pw;
-                double d[3], w = sin(th);
-                sim_camera only = *c;
-                d[0] = sin(th) * cos(phi); d[1] = sin(th) * sin(phi); d[2] = cos(th);
-                for (s = 0; s < c->nsrc; s++) { /* the sources' radiance alone: on a black map */
-                    double rgb[3];
-                    static const float black[3] = {0, 0, 0};
-                    only.nsrc = 1; only.src[0] = c->src[s];
-                    sim_radiance(&only, black, 1, 1, d, t, rgb);
-                    for (ch = 0; ch < 3; ch++) acc[ch] += w * rgb[ch];
+    /* the sources on top, one at a time: the share of each pixel the disc covers, by solid angle,
+     * from 32 x 32 points in each pixel it can reach; then a disc wholly above the horizon is
+     * scaled to its exact solid angle (points alone miss a 0.25° sun's energy by up to 10%) */
+    cover = malloc((size_t)pw * ph * sizeof *cover);
+    if (!cover) return;
+    for (s = 0; s < c->nsrc; s++) {
+        double d0[3], gain, r = c->src[s].radius_deg * SIM_PI / 180, cr = cos(r), dth = SIM_PI / 2 / ph, dph = 2 * SIM_PI / pw;
+        double reach = cos(fmin(SIM_PI, r + hypot(dth, dph))), got = 0, scale = 1;
+        sim_source_at(&c->src[s], t, d0, &gain);
+        for (v = 0; v < ph; v++)
+            for (u = 0; u < pw; u++) {
+                double thc = dth * (v + 0.5), phc = dph * (u + 0.5), in = 0, wsum = 0;
+                double *f = &cover[(size_t)v * pw + u];
+                *f = 0;
+                if (sin(thc) * cos(phc) * d0[0] + sin(thc) * sin(phc) * d0[1] + cos(thc) * d0[2] < reach) continue;
+                for (j = 0; j < 32 * 32; j++) {
+                    double th = dth * (v + (j / 32 + 0.5) / 32), phi = dph * (u + (j % 32 + 0.5) / 32), w = sin(th);
+                    in += sin(th) * cos(phi) * d0[0] + sin(th) * sin(phi) * d0[1] + cos(th) * d0[2] >= cr ? w : 0;
+                    wsum += w;
                 }
-                wsum += w;
+                *f = in / wsum;
+                got += *f * (cos(dth * v) - cos(dth * (v + 1))) * dph;
             }
-            for (ch = 0; ch < 3; ch++) out[((size_t)v * pw + u) * 3 + ch] += (float)(acc[ch] / wsum);
-        }
+        if (acos(d0[2] > 1 ? 1 : d0[2]) + r <= SIM_PI / 2 && got > 0) scale = 2 * SIM_PI * (1 - cr) / got;
+        for (i = 0; i < (size_t)pw * ph; i++)
+            if (cover[i] > 0)
+                for (ch = 0; ch < 3; ch++) out[i * 3 + ch] += (float)(scale * cover[i] * gain * c->src[s].rgb[ch]);
+    }
+    free(cover);
 }
 
 size_t sim_calib_text(const sim_camera *c, char *buf, size_t cap, int with_response)

@@ -48,11 +48,15 @@ typedef struct {
 void sim_default(sim_camera *cam);
 
 /* Sets cam->gain so the shortest exposure brings the given quantile of the sensor's values to
- * 0.9 of full well: 1 is a light probe's auto-exposure (no light clips; what lies below the
- * burst's range is flagged dark). map: full sphere, float RGB, mw x mh. */
+ * 0.9 of full well (the times are the caller's: the top 1/32 of codes, which fusion does not
+ * weigh, begins at 0.84 under the default response). map: full sphere, float RGB, mw x mh. */
 void sim_auto_gain(sim_camera *cam, const float *map, int mw, int mh, double quantile);
 
-/* Auto-bracketing: the shortest exposure (1/64 s) holds the peak, and longer ones, 8x apart,
+/* Where auto-bracketing puts the peak in the shortest exposure, as a share of full well: below
+ * the codes fusion does not weigh (the top 1/32, from 0.84 under the default response). */
+#define SIM_PEAK_WELL 0.5
+
+/* Auto-bracketing: the shortest exposure (1/64 s) holds the peak at SIM_PEAK_WELL, and longer ones, 8x apart,
  * follow until the darkest 2% of the sensor reach 1/16 of full well, 3 to EP_MAX_FRAMES
  * exposures. Sets times (longest first), nexp and gain. */
 void sim_auto_bracket(sim_camera *cam, const float *map, int mw, int mh);

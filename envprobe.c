@@ -4188,8 +4188,9 @@ static int area_pole_cells(const area_geo *g, const ep_lens *l, uint32_t x, uint
     int64_t dx = ((int64_t)x << 16) - l->cx_q16, dy = ((int64_t)y << 16) - l->cy_q16, h = 1 << 15;
     int64_t nx = dx > h ? dx - h : dx < -h ? -dx - h : 0, ny = dy > h ? dy - h : dy < -h ? -dy - h : 0; /* the nearest point's offsets */
     int64_t fx = (dx < 0 ? -dx : dx) + h, fy = (dy < 0 ? -dy : dy) + h;                              /* the farthest corner's */
-    uint32_t rmin = ep_isqrt64((uint64_t)(nx * nx + ny * ny)), rmax = ep_isqrt64((uint64_t)(fx * fx + fy * fy)), v, c;
-    if (!g->pole || rmin >= g->edge[g->pole]) return 0;
+    uint32_t rmin, rmax, v, c;
+    if (!g->pole || (uint64_t)(nx * nx + ny * ny) >= (uint64_t)g->edge[g->pole] * g->edge[g->pole]) return 0; /* most pixels: no root taken */
+    rmin = ep_isqrt64((uint64_t)(nx * nx + ny * ny)); rmax = ep_isqrt64((uint64_t)(fx * fx + fy * fy));
     for (v = 0; v + 1 < g->pole && g->edge[v + 1] <= rmin; v++) {}
     *v0 = v;
     for (; v < g->pole && g->edge[v] <= rmax; v++) {}

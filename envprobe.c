@@ -4126,7 +4126,7 @@ static void remap_nearest(ep_remap *r, const ep_lens *l)
 #define AREA_RELAX_Q8 128        /* each factor over-relaxed to f^1.5: as close in half the rounds */
 #define AREA_LAST 0x8000u        /* an entry's bit: the last one of its sensor pixel */
 #define AREA_W_MAX 0x7FFFu       /* a whole probe pixel, less a 32768th */
-#define AREA_POLE_PX 8           /* the polar rows, those that begin within 8 px of the centre: shared by points */
+#define AREA_POLE_PX 8           /* the polar rows, those that end within 8 px of the centre: shared by points */
 #define AREA_POLE_ROWS 8         /* at most so many (a fine probe's rows are thinner than a pixel; 2 KB of stack) */
 #define AREA_PT_R 32             /* points a polar cell holds along its row's height (a cell is long and thin) */
 #define AREA_PT_A 2              /* and across */
@@ -4154,7 +4154,7 @@ static uint64_t area_pixel_q47(const area_geo *g, uint32_t v) { return ((uint64_
 static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint32_t *edge, uint32_t *sr)
 {
     uint32_t v;
-    uint64_t big = 0;
+    uint64_t big = 0, lim;
     int64_t e;
     g->edge = edge; g->sr = sr; g->pw = r->pw; g->ph = r->ph; g->rows = r->ph; g->shift = 0;
     for (v = 0; v <= r->ph; v++) { /* ρ at row v's top edge, θ = (π/2) v / ph, Q16 px */
@@ -4167,7 +4167,11 @@ static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint
     for (v = 0; v < r->ph; v++) if (area_pixel_q47(g, v) > big) big = area_pixel_q47(g, v);
     while ((big >> g->shift) >= (1u << 29)) g->shift++; /* sums of a few stay below 2^32 */
     if (sr) for (v = 0; v < r->ph; v++) sr[v] = (uint32_t)(area_pixel_q47(g, v) >> g->shift);
-    for (g->pole = 0; g->pole < AREA_POLE_ROWS && g->pole < g->rows && g->edge[g->pole] < (uint32_t)AREA_POLE_PX << 16; g->pole++) {
+    /* a row is polar while its points stay finer than a pixel: within AREA_POLE_PX radially (a row's height
+       over AREA_PT_R), and 0.3 px apart across, ρ · 2π / (pw · AREA_PT_A) ≤ 0.3 (3129 = 2^16 · 0.3 / 2π) */
+    lim = (uint64_t)g->pw * AREA_PT_A * 3129;
+    if (lim > (uint64_t)AREA_POLE_PX << 16) lim = (uint64_t)AREA_POLE_PX << 16;
+    for (g->pole = 0; g->pole < AREA_POLE_ROWS && g->pole < g->rows && g->edge[g->pole + 1] < lim; g->pole++) {
         uint64_t sum = 0, sn[AREA_PT_R];
         unsigned k;
         for (k = 0; k < AREA_PT_R; k++) { /* θ at the point's centre, Q30 a quarter turn: (v + (k + 1/2) / R) / ph */

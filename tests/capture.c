@@ -1023,17 +1023,26 @@ int main(int argc, char **argv)
         }
         sim_auto_bracket(&c->cam, map, w, h);
         c->burst = 1; c->taps = EP_TAPS_AREA; /* what the Linux port runs: the burst is in memory */
-        if (cap_run(c, map, w, h, 0)) { printf("  %s: capture failed\n", label); check_failed++; free(c); continue; }
+        if (cap_run(c, map, w, h, 0)) {
+            printf("  %s: capture failed\n", label);
+            check_failed++;
+            free(c);
+            if (sun >= 0) sun++; /* on to the next scene */
+            continue;
+        }
         merr[nmaps] = probe_error(c, &share); /* against what the sensor resolves */
         perr[nmaps] = probe_error_vs(c, &share, 1); /* against the map's own probe: the target */
         tpx = malloc(sizeof *tpx * NPX * 3);
         ep_image_init(&truth, tpx, NPX, PW, PH, EP_HEMISPHERE);
         scene_store(&truth, c->truth);
-        if (sun >= 0) { /* the sun's fused energy against the truth's: the probe's power less the sky's */
-            double ef = 0, et = 0;
+        if (sun >= 0) { /* the sun's fused energy against the truth's: the power above the sky within 3° of it */
+            double ef = 0, et = 0, sd[3], st = sin(sun_deg[sun] * M_PI / 180);
             int q;
+            sd[0] = st * cos(17 * M_PI / 180); sd[1] = st * sin(17 * M_PI / 180); sd[2] = cos(sun_deg[sun] * M_PI / 180);
             for (q = 0; q < NPX; q++) {
+                double th = (q / PW + 0.5) * M_PI / 2 / PH, ph = (q % PW + 0.5) * 2 * M_PI / PW;
                 double om = cos(q / PW * M_PI / 2 / PH) - cos((q / PW + 1) * M_PI / 2 / PH);
+                if (sin(th) * cos(ph) * sd[0] + sin(th) * sin(ph) * sd[1] + cos(th) * sd[2] < cos(3 * M_PI / 180)) continue;
                 ef += om * (ldexp(c->px[3 * q + 1], c->probe.scale_log2) - 0.05); et += om * (c->truth[3 * q + 1] - 0.05);
             }
             snprintf(sun_energy + strlen(sun_energy), sizeof sun_energy - strlen(sun_energy), " %.4f", ef / et);
@@ -1117,9 +1126,9 @@ int main(int argc, char **argv)
     {
         double v[MAXMAPS], med;
         memcpy(v, ratio[2], sizeof v);
-        med = median(v, nmaps);
-        if (nmaps) printf("  q2tree 255 (reported, not a target): median ratio %.3f, worst %.3f; the capture's own floor shows once the truth's error is 0.1%%\n",
-                          med, v[nmaps - 1]);
+        med = median(v, nreal);
+        if (nreal) printf("  q2tree 255 (reported, not a target): median ratio %.3f, worst %.3f; the capture's own floor shows once the truth's error is 0.1%%\n",
+                          med, v[nreal - 1]);
     }
     free(scene);
     return check_summary("capture");

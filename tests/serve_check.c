@@ -3,7 +3,8 @@
  * order 6) must give the served lights again from it, up to the RGBE rounding of the file. That
  * rounding may tip one near-tied split the other way (about one frame in 50 of the built-in scene):
  * then one leaf stands where the other tree has four, so the sets are matched light to light and
- * the lights of one such split, 5, may be unmatched.
+ * the lights of one such split, 5, may be unmatched; those on each side must then hold the same
+ * light: their power and their power-weighted direction (Σ Y d) alike.
  * Usage: serve_check PROBE.hdr LIGHTS.csv N [TREE.bin FRAME] */
 #include <stb/stb_image.h>
 
@@ -18,6 +19,8 @@
 #define DIR_DEG_MAX 0.25  /* a light's direction, recomputed from the RGBE file (0.06° seen) */
 #define POWER_REL_MAX 0.01 /* its luminance, relative (0.09% seen): RGBE keeps 8 bits of mantissa, and a leaf sums many */
 #define UNMATCHED_MAX 5    /* one split tipped by the rounding: a leaf against four (5 seen in 5 of 262 frames, else 0) */
+#define UNMATCHED_VEC 0.01 /* |Σ Y d| of the unmatched lights, served against recomputed, over their power: a leaf's
+                              four children hold its light (a tenth of this seen) */
 
 static uint8_t *slurp(const char *path, size_t *len)
 {
@@ -70,7 +73,7 @@ int main(int argc, char **argv)
         const char *p = strstr((char *)csv, "x,y,z,r,g,b\n");
         static uint8_t used[1100];
         unsigned n = (unsigned)atoi(argv[3]), k = 0, bad = 0, unmatched = 0, j;
-        double worst_deg = 0, worst_pow = 0, sum0 = 0, sum1 = 0;
+        double worst_deg = 0, worst_pow = 0, sum0 = 0, sum1 = 0, un0[4] = {0, 0, 0, 0}, un1[4] = {0, 0, 0, 0}, dv;
         memset(&t, 0, sizeof t);
         memset(&ls, 0, sizeof ls);
         ls.light = l; ls.cap = 1100;
@@ -97,15 +100,29 @@ int main(int argc, char **argv)
                 used[best] = 1;
                 if (best_deg > worst_deg) worst_deg = best_deg;
                 if (best_pow > worst_pow) worst_pow = best_pow;
-            } else unmatched++;
+            } else {
+                unmatched++;
+                for (j = 0; j < 3; j++) un0[j] += y0 * v[j];
+                un0[3] += y0;
+            }
             if (!strchr(p, '\n')) { k++; break; }
         }
-        for (j = 0; j < ls.count; j++) sum1 += ldexp(0.2126 * ls.light[j].rgb[0] + 0.7152 * ls.light[j].rgb[1] + 0.0722 * ls.light[j].rgb[2], ls.rgb_log2);
-        printf("  %u lights served, %u recomputed, %u of them unmatched; matched within %.4f° and %.3f%% of power; total power %.3f%% apart\n",
-               k, ls.count, unmatched, worst_deg, 100 * worst_pow, 100 * fabs(sum1 - sum0) / sum1);
+        for (j = 0; j < ls.count; j++) {
+            double y1 = ldexp(0.2126 * ls.light[j].rgb[0] + 0.7152 * ls.light[j].rgb[1] + 0.0722 * ls.light[j].rgb[2], ls.rgb_log2);
+            int c;
+            sum1 += y1;
+            if (used[j]) continue;
+            for (c = 0; c < 3; c++) un1[c] += y1 * ls.light[j].dir_q30[c] / 1073741824.0;
+            un1[3] += y1;
+        }
+        dv = sqrt((un0[0] - un1[0]) * (un0[0] - un1[0]) + (un0[1] - un1[1]) * (un0[1] - un1[1]) + (un0[2] - un1[2]) * (un0[2] - un1[2]));
+        dv = un0[3] + un1[3] > 0 ? 2 * dv / (un0[3] + un1[3]) : 0;
+        printf("  %u lights served, %u recomputed, %u of them unmatched (their light %.4f apart); matched within %.4f° and %.3f%% of power; total power %.3f%% apart\n",
+               k, ls.count, unmatched, dv, worst_deg, 100 * worst_pow, 100 * fabs(sum1 - sum0) / sum1);
         CHECK_EQ(bad, 0);
         CHECK_EQ(k, ls.count);
         CHECK(unmatched <= UNMATCHED_MAX);
+        CHECK(dv <= UNMATCHED_VEC);
         CHECK(worst_deg <= DIR_DEG_MAX);
         CHECK(worst_pow <= POWER_REL_MAX);
         CHECK(fabs(sum1 - sum0) <= POWER_REL_MAX * sum1);

@@ -877,7 +877,16 @@ void sim_truth(const sim_camera *c, const float *map, int mw, int mh, double t, 
                 *f = in / wsum;
                 got += *f * (cos(dth * v) - cos(dth * (v + 1))) * dph;
             }
-        if (acos(d0[2] > 1 ? 1 : d0[2]) + r <= SIM_PI / 2 && got > 0) scale = 2 * SIM_PI * (1 - cr) / got;
+        if (acos(d0[2] > 1 ? 1 : d0[2]) + r <= SIM_PI / 2) { /* wholly above the horizon: its exact solid angle */
+            if (got <= 0) { /* so small it fell between the points: all of it in the pixel of its centre */
+                double th = acos(d0[2] > 1 ? 1 : d0[2]), phi = atan2(d0[1], d0[0]);
+                int cv = (int)(th / dth), cu = (int)((phi < 0 ? phi + 2 * SIM_PI : phi) / dph);
+                cv = cv < ph ? cv : ph - 1; cu = cu < pw ? cu : pw - 1;
+                cover[(size_t)cv * pw + cu] = 1;
+                got = (cos(dth * cv) - cos(dth * (cv + 1))) * dph;
+            }
+            scale = 2 * SIM_PI * (1 - cr) / got;
+        }
         for (i = 0; i < (size_t)pw * ph; i++)
             if (cover[i] > 0)
                 for (ch = 0; ch < 3; ch++) out[i * 3 + ch] += (float)(scale * cover[i] * gain * c->src[s].rgb[ch]);

@@ -4177,7 +4177,7 @@ static void area_geo_init(area_geo *g, const ep_remap *r, const ep_lens *l, uint
         for (k = 0; k < AREA_PT_R; k++) { /* θ at the point's centre, Q30 a quarter turn: (v + (k + 1/2) / R) / ph */
             uint32_t th = (uint32_t)((((uint64_t)g->pole * 2 * AREA_PT_R + 2 * k + 1) << 29) / ((uint64_t)AREA_PT_R * g->ph));
             int64_t rho = lens_rho(l, th);
-            g->pt_rho[g->pole * AREA_PT_R + k] = rho < 0 ? 0 : (uint32_t)rho; /* within 8 px and a row */
+            g->pt_rho[g->pole * AREA_PT_R + k] = rho < 0 ? 0 : (uint32_t)rho; /* within 8 px of the centre */
             sum += sn[k] = (uint32_t)ep_sin_q30(th); /* a point's solid angle goes with sinθ */
         }
         for (k = 0; k < AREA_PT_R; k++)

@@ -56,9 +56,9 @@ void sim_auto_gain(sim_camera *cam, const float *map, int mw, int mh, double qua
  * the codes fusion does not weigh (the top 1/32, from 0.84 under the default response). */
 #define SIM_PEAK_WELL 0.5
 
-/* Auto-bracketing: the shortest exposure (1/64 s) holds the peak at SIM_PEAK_WELL, and longer ones, 8x apart,
- * follow until the darkest 2% of the sensor reach 1/16 of full well, 3 to EP_MAX_FRAMES
- * exposures. Sets times (longest first), nexp and gain. */
+/* Auto-bracketing: the shortest exposure (1/64 s) holds the peak at SIM_PEAK_WELL, and longer
+ * ones, 8x apart, follow until the darkest 2% of the sensor reach 1/16 of full well, 3 to
+ * EP_MAX_FRAMES exposures. Sets times (longest first), nexp and gain. */
 void sim_auto_bracket(sim_camera *cam, const float *map, int mw, int mh);
 
 /* Where source s is at time t (its centre, a unit vector) and its gain (0 when switched off). */

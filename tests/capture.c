@@ -964,6 +964,7 @@ int main(int argc, char **argv)
      * fills in its one unsaturated exposure) */
     static const double sun_deg[] = {0, 0.5, 2, 9, 30};
     enum { SUN_MW = 64, SUN_MH = 32 };
+    const double sun_sky = 0.05, sun_phi = 17;
     static float sky[SUN_MW * SUN_MH * 3];
     static char sun_energy[128];
     double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS], nerr[MAXMAPS], nratio[MAXMAPS];
@@ -1003,7 +1004,7 @@ int main(int argc, char **argv)
         if (sun >= (int)(sizeof sun_deg / sizeof sun_deg[0])) break;
         if (sun >= 0) {
             static char sl[32];
-            for (j = 0; j < SUN_MW * SUN_MH * 3; j++) sky[j] = 0.05f;
+            for (j = 0; j < SUN_MW * SUN_MH * 3; j++) sky[j] = (float)sun_sky;
             snprintf(sl, sizeof sl, "sun at %g deg", sun_deg[sun]);
             label = sl; map = sky; w = SUN_MW; h = SUN_MH;
         } else if (i >= 0) {
@@ -1018,7 +1019,7 @@ int main(int argc, char **argv)
         sim_default(&c->cam);
         if (sun >= 0) {
             c->cam.nsrc = 1;
-            c->cam.src[0].theta_deg = sun_deg[sun]; c->cam.src[0].phi_deg = 17; c->cam.src[0].radius_deg = 0.25;
+            c->cam.src[0].theta_deg = sun_deg[sun]; c->cam.src[0].phi_deg = sun_phi; c->cam.src[0].radius_deg = 0.25;
             c->cam.src[0].rgb[0] = c->cam.src[0].rgb[1] = c->cam.src[0].rgb[2] = 9750;
         }
         sim_auto_bracket(&c->cam, map, w, h);
@@ -1038,12 +1039,12 @@ int main(int argc, char **argv)
         if (sun >= 0) { /* the sun's fused energy against the truth's: the power above the sky within 3° of it */
             double ef = 0, et = 0, sd[3], st = sin(sun_deg[sun] * M_PI / 180);
             int q;
-            sd[0] = st * cos(17 * M_PI / 180); sd[1] = st * sin(17 * M_PI / 180); sd[2] = cos(sun_deg[sun] * M_PI / 180);
+            sd[0] = st * cos(sun_phi * M_PI / 180); sd[1] = st * sin(sun_phi * M_PI / 180); sd[2] = cos(sun_deg[sun] * M_PI / 180);
             for (q = 0; q < NPX; q++) {
                 double th = (q / PW + 0.5) * M_PI / 2 / PH, ph = (q % PW + 0.5) * 2 * M_PI / PW;
                 double om = cos(q / PW * M_PI / 2 / PH) - cos((q / PW + 1) * M_PI / 2 / PH);
                 if (sin(th) * cos(ph) * sd[0] + sin(th) * sin(ph) * sd[1] + cos(th) * sd[2] < cos(3 * M_PI / 180)) continue;
-                ef += om * (ldexp(c->px[3 * q + 1], c->probe.scale_log2) - 0.05); et += om * (c->truth[3 * q + 1] - 0.05);
+                ef += om * (ldexp(c->px[3 * q + 1], c->probe.scale_log2) - sun_sky); et += om * (c->truth[3 * q + 1] - sun_sky);
             }
             snprintf(sun_energy + strlen(sun_energy), sizeof sun_energy - strlen(sun_energy), " %.4f", ef / et);
         }

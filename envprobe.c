@@ -3350,24 +3350,30 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
 /* The sources' light out of the map (sign −1), or back in (+1: bit for bit as it was). */
 static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
 {
-    /* a pixel's change moves every prefix past it: one pass over each array from the first
+    /* a pixel's change moves every prefix past it: one pass over the arrays from the first
      * source's pixel, adding the change so far, in place of undoing and redoing the prefix sums
      * (twice the passes); the sources in order of pixel, the sums as unsigned (the same bits) */
     uint32_t by[EP_LIVE_MAX_SOURCE];
     uint32_t k, j, i, n = lv->nsrc;
+    uint64_t d[7] = {0, 0, 0, 0, 0, 0, 0}, *a0, *a1, *a2, *a3, *a4, *a5, *a6;
     unsigned c;
     if (!n) return;
     for (k = 0; k < n; k++) { /* insertion sort: a frame's sources are few */
         for (j = k; j > 0 && lv->src_pix[by[j - 1]] > lv->src_pix[k]; j--) by[j] = by[j - 1];
         by[j] = k;
     }
-    for (c = 0; c < 7; c++) {
-        uint64_t *a = hpx_array(m, c), d = 0;
-        for (k = 0; k < n; k++) {
+    a0 = hpx_array(m, 0); a1 = hpx_array(m, 1); a2 = hpx_array(m, 2); a3 = hpx_array(m, 3);
+    a4 = hpx_array(m, 4); a5 = hpx_array(m, 5); a6 = hpx_array(m, 6);
+    for (k = 0; k < n; k++) {
+        uint32_t end = k + 1 < n ? lv->src_pix[by[k + 1]] + 1 : m->npix + 1; /* up to the next source's pixel */
+        uint64_t d0, d1, d2, d3, d4, d5, d6;
+        for (c = 0; c < 7; c++) {
             uint64_t v = c < 4 ? lv->src_sum[by[k]][c] : (uint64_t)lv->src_mom[by[k]][c - 4];
-            uint32_t end = k + 1 < n ? lv->src_pix[by[k + 1]] + 1 : m->npix + 1; /* up to the next source's pixel */
-            d += sign > 0 ? v : 0 - v;
-            for (i = lv->src_pix[by[k]] + 1; i < end; i++) a[i] += d;
+            d[c] += sign > 0 ? v : 0 - v;
+        }
+        d0 = d[0]; d1 = d[1]; d2 = d[2]; d3 = d[3]; d4 = d[4]; d5 = d[5]; d6 = d[6]; /* in registers across the stores */
+        for (i = lv->src_pix[by[k]] + 1; i < end; i++) { /* the seven arrays in one loop: its own cost paid once */
+            a0[i] += d0; a1[i] += d1; a2[i] += d2; a3[i] += d3; a4[i] += d4; a5[i] += d5; a6[i] += d6;
         }
     }
 }
@@ -4661,6 +4667,18 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 #define EP_UNROLL
 #endif
 
+/* BT.601 full range in Q8, by chroma byte c: each product and its rounding term once, in a
+ * table, not per pixel (four multiplies a fetch); as a macro list, so the tables are constant. */
+#define YUV_R(c) (((359 * ((c) - 128) + 128) >> 8))
+#define YUV_B(c) (((454 * ((c) - 128) + 128) >> 8))
+#define YUV_GU(c) (88 * ((c) - 128))
+#define YUV_GV(c) (183 * ((c) - 128) + 128)
+#define YUV4(F, c) F(c), F(c + 1), F(c + 2), F(c + 3)
+#define YUV16(F, c) YUV4(F, c), YUV4(F, c + 4), YUV4(F, c + 8), YUV4(F, c + 12)
+#define YUV64(F, c) YUV16(F, c), YUV16(F, c + 16), YUV16(F, c + 32), YUV16(F, c + 48)
+#define YUV256(F) {YUV64(F, 0), YUV64(F, 64), YUV64(F, 128), YUV64(F, 192)}
+static const int16_t yuv_lut[4][256] = {YUV256(YUV_R), YUV256(YUV_B), YUV256(YUV_GU), YUV256(YUV_GV)}; /* one base address */
+
 /* The code values of pixel x of a row. */
 EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row, uint32_t x, uint32_t z[3])
 {
@@ -4677,14 +4695,14 @@ EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row,
         for (c = 0; c < 3; c++) { z[c] = row[2 * c] | (uint32_t)row[2 * c + 1] << 8; if (z[c] > zmax) z[c] = zmax; }
         return;
     }
-    default: { /* YUYV, UYVY: two pixels share U and V; BT.601 full range in Q8 */
+    default: { /* YUYV, UYVY: two pixels share U and V */
         const uint8_t *q = row + 4 * (x >> 1);
         int32_t yy, cu, cv, r, g, b;
-        if (fmt == EP_PIX_YUYV) { yy = q[(x & 1) * 2]; cu = q[1] - 128; cv = q[3] - 128; }
-        else { yy = q[1 + (x & 1) * 2]; cu = q[0] - 128; cv = q[2] - 128; }
-        r = yy + ((359 * cv + 128) >> 8);
-        g = yy - ((88 * cu + 183 * cv + 128) >> 8);
-        b = yy + ((454 * cu + 128) >> 8);
+        if (fmt == EP_PIX_YUYV) { yy = q[(x & 1) * 2]; cu = q[1]; cv = q[3]; }
+        else { yy = q[1 + (x & 1) * 2]; cu = q[0]; cv = q[2]; }
+        r = yy + yuv_lut[0][cv];
+        g = yy - ((yuv_lut[2][cu] + yuv_lut[3][cv]) >> 8);
+        b = yy + yuv_lut[1][cu];
         /* one unsigned test a channel: in range nearly always, the clamp the rare branch */
         z[0] = (uint32_t)r <= 255 ? (uint32_t)r : r < 0 ? 0 : 255;
         z[1] = (uint32_t)g <= 255 ? (uint32_t)g : g < 0 ? 0 : 255;

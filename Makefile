@@ -22,9 +22,14 @@ PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6
               valgrind bsdextrautils curl
 
 CORE       := envprobe.c envprobe.h
-HOST_SRC   := port/linux/main.c port/linux/serve.c port/linux/config.c port/linux/http.c port/linux/merge.c port/linux/multicam.c port/linux/page.c port/linux/v4l2.c port/linux/render.c port/linux/cli.c port/linux/capture.c port/linux/pipeline.c port/linux/eval.c port/linux/track.c port/linux/stability.c \
-              port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/v4l2_emu.c envprobe.c
-HOST_HDR   := envprobe.h port/linux/pipeline.h port/linux/eval.h port/linux/cli.h port/linux/track.h port/linux/stability.h port/linux/serve.h port/linux/config.h port/linux/http.h port/linux/merge.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/scene.h port/sim/camera.h port/sim/scenario.h
+# three layers under port/: the device (linux: the server, HTTP, V4L2, the pipeline), the
+# simulated camera (sim), and the command-line tools (tools), the only one that sees both
+DEVICE_SRC := port/linux/serve.c port/linux/config.c port/linux/http.c port/linux/page.c port/linux/v4l2.c port/linux/host.c port/linux/pipeline.c port/linux/track.c
+SIM_SRC    := port/sim/scene.c port/sim/camera.c port/sim/scenario.c port/sim/device.c
+TOOLS_SRC  := port/tools/main.c port/tools/serve_cmd.c port/tools/merge.c port/tools/multicam.c port/tools/render.c port/tools/capture.c port/tools/eval.c \
+              port/tools/stability.c port/tools/v4l2_emu.c
+HOST_SRC   := $(TOOLS_SRC) $(DEVICE_SRC) $(SIM_SRC) envprobe.c
+HOST_HDR   := envprobe.h port/camera.h $(wildcard port/linux/*.h port/sim/*.h port/tools/*.h)
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
@@ -77,20 +82,20 @@ $(BUILD)/host/healpix: tests/healpix.c tests/check.h $(CORE)
 $(BUILD)/host/stress: tests/stress.c tests/check.h tests/twin.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/stress.c envprobe.c -lm -o $@
-$(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/linux/eval.c $(CORE)
+$(BUILD)/host/maps: tests/maps.c tests/check.h tests/twin_q2.h port/tools/eval.c $(CORE)
 	@mkdir -p $(BUILD)/host
-	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/linux/eval.c envprobe.c -lchealpix -lm -o $@
-CAPTURE_SRC := tests/capture.c port/linux/capture.c port/linux/pipeline.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
-$(BUILD)/host/capture: $(CAPTURE_SRC) tests/check.h port/linux/cli.h port/sim/camera.h $(CORE)
+	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/maps.c port/tools/eval.c envprobe.c -lchealpix -lm -o $@
+CAPTURE_SRC := tests/capture.c port/tools/capture.c port/linux/pipeline.c port/linux/track.c port/linux/host.c port/tools/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/capture: $(CAPTURE_SRC) tests/check.h $(HOST_HDR) $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(CAPTURE_SRC) -lstb -lm -o $@
-STAB_SRC := tests/stability.c port/linux/stability.c port/linux/track.c port/linux/capture.c port/linux/pipeline.c port/linux/cli.c port/linux/eval.c \
+STAB_SRC := tests/stability.c port/tools/stability.c port/linux/track.c port/tools/capture.c port/linux/pipeline.c port/linux/host.c port/tools/eval.c \
             port/sim/scenario.c port/sim/camera.c port/sim/scene.c envprobe.c
-$(BUILD)/host/stability: $(STAB_SRC) tests/check.h port/linux/stability.h port/linux/track.h port/linux/cli.h port/sim/scenario.h port/sim/camera.h $(CORE)
+$(BUILD)/host/stability: $(STAB_SRC) tests/check.h $(HOST_HDR) $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all $(STAB_SRC) -lstb -lm -o $@
-BUDGET_SRC := tests/budget.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/scene.c envprobe.c
-$(BUILD)/host/budget: $(BUDGET_SRC) tests/check.h port/linux/track.h port/linux/eval.h port/sim/scene.h $(CORE)
+BUDGET_SRC := tests/budget.c port/linux/track.c port/linux/host.c port/tools/eval.c port/sim/scene.c envprobe.c
+$(BUILD)/host/budget: $(BUDGET_SRC) tests/check.h port/linux/track.h port/tools/eval.h port/sim/scene.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=address,undefined -fno-sanitize-recover=all $(BUDGET_SRC) -lm -o $@
 $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
@@ -100,8 +105,8 @@ $(BUILD)/host/envprobe-san: $(HOST_SRC) $(HOST_HDR) | deps-check
 $(BUILD)/host/envprobe-tsan: $(HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -fsanitize=thread -g -O1 -pthread -o $@ $(HOST_SRC) -lstb -lm
-V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/sim/v4l2_emu.c port/linux/capture.c port/linux/pipeline.c port/linux/track.c port/linux/cli.c port/linux/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
-$(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h port/sim/camera.h $(CORE)
+V4L2_SRC := tests/v4l2.c port/linux/v4l2.c port/tools/v4l2_emu.c port/tools/capture.c port/linux/pipeline.c port/linux/track.c port/linux/host.c port/tools/eval.c port/sim/camera.c port/sim/scene.c envprobe.c
+$(BUILD)/host/v4l2: $(V4L2_SRC) tests/check.h port/linux/v4l2.h port/tools/v4l2_emu.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) $(V4L2_SRC) -lstb -lm -o $@
 SIMR_SRC := tests/sim_render.c port/sim/camera.c port/sim/scene.c envprobe.c
@@ -111,24 +116,24 @@ $(BUILD)/host/sim_render: $(SIMR_SRC) tests/check.h port/sim/camera.h port/sim/s
 $(BUILD)/host/merge: tests/merge.c tests/check.h port/sim/scene.c port/sim/scene.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) -O2 -g -fsanitize=undefined -fno-sanitize-recover=all tests/merge.c port/sim/scene.c envprobe.c -lm -o $@
-$(BUILD)/host/frozen_device: tests/frozen_device.c port/linux/http.c port/linux/http.h port/linux/cli.c $(CORE)
+$(BUILD)/host/frozen_device: tests/frozen_device.c port/linux/http.c port/linux/http.h port/linux/host.c $(CORE)
 	@mkdir -p $(BUILD)/host
-	$(CC) $(HOSTFLAGS) $(SAN) tests/frozen_device.c port/linux/http.c port/linux/cli.c envprobe.c -lm -o $@
+	$(CC) $(HOSTFLAGS) $(SAN) tests/frozen_device.c port/linux/http.c port/linux/host.c envprobe.c -lm -o $@
 $(BUILD)/host/serve_check: tests/serve_check.c tests/check.h $(CORE)
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_check.c envprobe.c -lstb -lm -o $@
 $(BUILD)/host/serve_clients: tests/serve_clients.c tests/check.h
 	@mkdir -p $(BUILD)/host
 	$(CC) $(HOSTFLAGS) $(SAN) tests/serve_clients.c -o $@
-$(BUILD)/fuzz/fuzz_csv: tests/fuzz_csv.c port/linux/eval.c port/linux/eval.h $(CORE)
+$(BUILD)/fuzz/fuzz_csv: tests/fuzz_csv.c port/tools/eval.c port/tools/eval.h $(CORE)
 	@mkdir -p $(BUILD)/fuzz
-	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_csv.c port/linux/eval.c envprobe.c -lm -o $@
-$(BUILD)/fuzz/fuzz_config: tests/fuzz_config.c port/linux/config.c port/linux/config.h port/linux/track.c port/linux/cli.c $(CORE)
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_csv.c port/tools/eval.c envprobe.c -lm -o $@
+$(BUILD)/fuzz/fuzz_config: tests/fuzz_config.c port/linux/config.c port/linux/config.h port/linux/track.c port/linux/host.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
-	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_config.c port/linux/config.c port/linux/track.c port/linux/cli.c envprobe.c -lm -o $@
-$(BUILD)/fuzz/fuzz_times: tests/fuzz_times.c port/linux/cli.c port/linux/cli.h $(CORE)
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_config.c port/linux/config.c port/linux/track.c port/linux/host.c envprobe.c -lm -o $@
+$(BUILD)/fuzz/fuzz_times: tests/fuzz_times.c port/linux/host.c port/linux/host.h $(CORE)
 	@mkdir -p $(BUILD)/fuzz
-	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_times.c port/linux/cli.c envprobe.c -lm -o $@
+	clang -std=c99 -D_POSIX_C_SOURCE=200809L -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all tests/fuzz_times.c port/linux/host.c envprobe.c -lm -o $@
 $(BUILD)/fuzz/fuzz_%: tests/fuzz_%.c $(CORE)
 	@mkdir -p $(BUILD)/fuzz
 	clang -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all $< envprobe.c -o $@
@@ -246,7 +251,7 @@ $(BUILD)/arm/envprobe: $(ARM_HOST_SRC) $(HOST_HDR) | deps-check
 $(BUILD)/arm/envprobe-static: $(ARM_HOST_SRC) $(HOST_HDR) | deps-check
 	@mkdir -p $(BUILD)/arm
 	$(ARM_CC) $(HOSTFLAGS) $(ARM_FLAGS) -static -pthread -o $@ $(ARM_HOST_SRC) -lm
-$(BUILD)/arm/v4l2: $(V4L2_SRC) tests/stb_impl.c tests/check.h port/linux/v4l2.h port/sim/v4l2_emu.h $(CORE) | deps-check
+$(BUILD)/arm/v4l2: $(V4L2_SRC) tests/stb_impl.c tests/check.h port/linux/v4l2.h port/tools/v4l2_emu.h $(CORE) | deps-check
 	@mkdir -p $(BUILD)/arm
 	$(ARM_CC) $(HOSTFLAGS) $(ARM_FLAGS) $(V4L2_SRC) tests/stb_impl.c -lm -o $@
 n900: $(BUILD)/arm/envprobe-static
@@ -284,13 +289,13 @@ $(BUILD)/tools/bench: tests/bench.c $(CORE)
 $(BUILD)/tools/bench_capture: tests/bench_capture.c port/sim/camera.c port/sim/scene.c port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_capture.c port/sim/camera.c port/sim/scene.c envprobe.c -lm -o $@
-FRAME_SRC := tests/bench_frame.c port/linux/pipeline.c port/linux/track.c port/linux/capture.c port/linux/cli.c port/sim/camera.c port/sim/scene.c envprobe.c
+FRAME_SRC := tests/bench_frame.c port/linux/pipeline.c port/linux/track.c port/tools/capture.c port/linux/host.c port/sim/camera.c port/sim/scene.c envprobe.c
 $(BUILD)/tools/bench_frame: $(FRAME_SRC) port/linux/pipeline.h port/linux/track.h port/sim/camera.h $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g $(FRAME_SRC) -lstb -lm -o $@
-$(BUILD)/tools/bench_chart: tests/bench_chart.c tests/peers.h port/linux/eval.c port/linux/eval.h $(CORE)
+$(BUILD)/tools/bench_chart: tests/bench_chart.c tests/peers.h port/tools/eval.c port/tools/eval.h $(CORE)
 	@mkdir -p $(BUILD)/tools
-	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_chart.c port/linux/eval.c envprobe.c -lm -o $@
+	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_chart.c port/tools/eval.c envprobe.c -lm -o $@
 $(BUILD)/tools/bench_healpix: tests/bench_healpix.c $(CORE)
 	@mkdir -p $(BUILD)/tools
 	$(CC) $(HOSTFLAGS) -O2 -g tests/bench_healpix.c envprobe.c -lchealpix -lm -o $@

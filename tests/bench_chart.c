@@ -17,7 +17,7 @@
 #include <string.h>
 #include <time.h>
 #include "../envprobe.h"
-#include "../port/linux/eval.h"
+#include "../port/tools/eval.h"
 #include "peers.h"
 
 #define MAXMAPS 32

@@ -23,7 +23,7 @@
 #include <valgrind/callgrind.h>
 
 #include "../envprobe.h"
-#include "../port/linux/cli.h"
+#include "../port/tools/tools.h"
 #include "../port/linux/pipeline.h"
 #include "../port/linux/track.h"
 #include "../port/sim/camera.h"

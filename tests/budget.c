@@ -11,7 +11,7 @@
 #include <string.h>
 
 #include "../port/linux/track.h"
-#include "../port/linux/eval.h"
+#include "../port/tools/eval.h"
 #include "../port/sim/scene.h"
 #include "check.h"
 

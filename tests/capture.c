@@ -8,8 +8,8 @@
 #include <string.h>
 
 #include "../envprobe.h"
-#include "../port/linux/cli.h"
-#include "../port/linux/eval.h"
+#include "../port/tools/tools.h"
+#include "../port/tools/eval.h"
 #include "../port/sim/camera.h"
 #include "../port/sim/scene.h"
 #include "check.h"

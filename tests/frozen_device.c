@@ -14,7 +14,7 @@
 #include <unistd.h>
 
 #include "../envprobe.h"
-#include "../port/linux/cli.h"
+#include "../port/linux/host.h"
 #include "../port/linux/http.h"
 
 static volatile sig_atomic_t stop;

@@ -5,7 +5,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 
-#include "../port/linux/eval.h"
+#include "../port/tools/eval.h"
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t len)
 {

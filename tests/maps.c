@@ -5,7 +5,7 @@
 #include <dirent.h>
 
 #include "../envprobe.h"
-#include "../port/linux/eval.h"
+#include "../port/tools/eval.h"
 #include "check.h"
 #include "twin.h"
 #include "twin_q2.h"

@@ -6,7 +6,7 @@
  *    cut first, so any count can be asked, and 2^k gives his result where energies balance.
  *  - SH9 irradiance (Ramamoorthi and Hanrahan 2001): the map projected onto nine spherical
  *    harmonics, irradiance from the clamped-cosine convolution. Not lights: accuracy only.
- * Needs port/linux/eval.h. */
+ * Needs port/tools/eval.h. */
 #include <math.h>
 #include <stdlib.h>
 

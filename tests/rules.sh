@@ -29,6 +29,15 @@ if [ "$db" = 0 ]; then ok "the core has no .data or .bss (no hidden state)"; els
 # the core includes nothing beyond its header, <stdint.h>, <stddef.h> and <string.h>
 inc=$(grep -hE '^[[:space:]]*#[[:space:]]*include' envprobe.c envprobe.h | grep -vE '<(stdint|stddef|string)\.h>|"envprobe\.h"')
 if [ -z "$inc" ]; then ok "the core includes only stdint.h, stddef.h and string.h"; else bad "the core includes: $inc"; fi
+# the port's layers: the device (port/linux) and the simulated camera (port/sim) include neither
+# each other nor the tools (port/tools), only port/camera.h between them
+layers() { # DIR: the includes of DIR's files that reach into another layer
+  grep -HnE '^[[:space:]]*#[[:space:]]*include[[:space:]]*"' "$1"/*.[ch] | grep -E '"\.\./(linux|sim|tools)/' | grep -vE "\"\.\./$(basename "$1")/"
+}
+for d in port/linux port/sim; do
+  hits=$(layers $d)
+  if [ -z "$hits" ]; then ok "$d includes no other layer of port/ (only ../camera.h)"; else bad "$d reaches into another layer: $hits"; fi
+done
 
 # the checks themselves can fail: a float and a malloc are caught
 printf 'float f(float a, float b) { return a * b; }\n' > "$out/neg_float.c"
@@ -36,5 +45,8 @@ printf '#include <stdlib.h>\nvoid *g(void) { return malloc(4); }\n' > "$out/neg_
 if ! gcc -mgeneral-regs-only -c "$out/neg_float.c" -o "$out/neg1.o" 2>/dev/null; then ok "self-check: -mgeneral-regs-only rejects a float"; else bad "self-check: -mgeneral-regs-only accepted a float"; fi
 arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_float.c" -o "$out/neg2.o" && arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_malloc.c" -o "$out/neg3.o"
 if [ -n "$(undefined_forbidden "$out/neg2.o")" ] && [ -n "$(undefined_forbidden "$out/neg3.o")" ]; then ok "self-check: nm catches __aeabi_fmul and malloc"; else bad "self-check: nm missed a float helper or malloc"; fi
+mkdir -p "$out/neg_layer"
+printf '#include "../sim/camera.h"\n' > "$out/neg_layer/x.c"
+if [ -n "$(layers "$out/neg_layer")" ]; then ok "self-check: an include of another layer is caught"; else bad "self-check: an include of another layer passed"; fi
 echo "rules: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

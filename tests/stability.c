@@ -8,8 +8,8 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "../port/linux/stability.h"
-#include "../port/linux/cli.h"
+#include "../port/tools/stability.h"
+#include "../port/tools/tools.h"
 #include "check.h"
 
 /* The bounds, in the units the measurements print. Every method holds -n (64) in every frame. */

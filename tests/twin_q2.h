@@ -9,7 +9,7 @@
 #include <string.h>
 
 #include "../envprobe.h"
-#include "../port/linux/eval.h"
+#include "../port/tools/eval.h"
 
 #define TQ_PI 3.14159265358979323846
 

@@ -9,10 +9,10 @@
 #include <string.h>
 
 #include "../envprobe.h"
-#include "../port/linux/cli.h"
+#include "../port/tools/tools.h"
 #include "../port/linux/v4l2.h"
 #include "../port/sim/scene.h"
-#include "../port/sim/v4l2_emu.h"
+#include "../port/tools/v4l2_emu.h"
 #include "check.h"
 
 static float *room;

@@ -1,6 +1,6 @@
 /* The device's configuration: see config.h. */
 #include "config.h"
-#include "cli.h"
+#include "host.h"
 
 #include <stdio.h>
 #include <stdlib.h>

@@ -1,6 +1,6 @@
 /* The HTTP side of a server: see http.h. */
 #include "http.h"
-#include "cli.h"
+#include "host.h"
 
 #include <arpa/inet.h>
 #include <errno.h>

@@ -1,6 +1,6 @@
 /* The device's frame through the core's capture pipeline: see pipeline.h. */
 #include "pipeline.h"
-#include "cli.h"
+#include "host.h"
 
 #include <math.h>
 #include <stdio.h>

@@ -3,19 +3,13 @@
  * responder, over poll(). A response is written whole into its connection's own buffer while
  * the frame is held for reading, so a slow client holds nothing but its own buffer. */
 #include "serve.h"
-#include "cli.h"
+#include "host.h"
 #include "http.h"
 #include "track.h"
-#include "config.h"
-#include "../sim/camera.h"
-#include "../sim/scene.h"
-#include "../sim/scenario.h"
-#include "../sim/v4l2_emu.h"
-#include "v4l2.h"
+#include "pipeline.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
-#include <linux/videodev2.h>
 #include <fcntl.h>
 #include <math.h>
 #include <netinet/in.h>
@@ -63,37 +57,16 @@ typedef struct {                /* one frame's results: a half of the double buf
 #define SRV_GUESS_FORGET_MS 60000   /* an address without a wrong token for this long starts afresh */
 #define SRV_GUESS_ADDRS 64          /* addresses remembered at once; beyond, the others share one */
 typedef struct { uint32_t addr; unsigned fails; double last_ms; } srv_guess;
-#define SRV_MAX_ALLOW 8             /* --allow-origin and --allow-host entries, each */
 
 typedef struct {
-    /* the camera */
-    int kind;                   /* 0 sim, 1 burst, 2 V4L2 (a device, or the emulated one) */
+    /* the camera, and the capture pipeline (the camera thread's alone) */
+    port_camera *cam;
     const char *what;           /* for the page and /status.json */
-    const char *burst_dir;
-    float *map;
-    int mw, mh;
-    sim_camera cam;
     unsigned pw, ph;
-    unsigned sensor_w, sensor_h; /* the simulated sensor (320x240) */
-    ep_calib cal;                /* the camera's lens and response, parsed once */
-    /* V4L2: the device, and reopening it when it goes */
-    v4l2_cam v4l2;
-    const v4l2_sys *v4l2_sys;
-    char v4l2_path[128];
-    int v4l2_up;
-    unsigned reopens, attempt;
-    double retry_at_ms;
-    unsigned st_skipped, st_retries, st_reopens; /* the V4L2 counters for /status.json, under cfg_lock */
+    unsigned st_skipped, st_retries, st_reopens; /* the camera's counters for /status.json, under cfg_lock */
     unsigned st_builds;         /* the capture tables built so far, under cfg_lock: once per calibration */
-    /* the capture pipeline, and the burst's buffers (the camera thread's alone) */
     pipeline pl;
     ep_capture_cfg pcfg;
-    uint8_t *frames[EP_MAX_FRAMES];
-    size_t frame_bytes;
-    double got[EP_MAX_FRAMES];  /* the exposure times the V4L2 device took */
-    sim_camera shot;            /* the simulated camera of this burst */
-    sim_renderer rend;          /* its scene, rendered once where nothing moves */
-    burst bst;                  /* --camera burst:DIR, loaded once */
     char warn[160];             /* what the last burst's exposures left unexposed, or "" */
     /* the double buffer: the loop fills fr[1 - front], then swaps under the write lock */
     pthread_rwlock_t lock;
@@ -110,8 +83,8 @@ typedef struct {
     int quit;                   /* under cfg_lock: the main thread's word to the loop to stop */
     pthread_t thread;
     unsigned port;              /* the port it listens on */
-    const char *allow_origin[SRV_MAX_ALLOW]; /* --allow-origin: pages elsewhere that may read the camera's view and change the device */
-    const char *allow_host[SRV_MAX_ALLOW];   /* --allow-host: names the device is reached by, besides its address */
+    const char *allow_origin[SERVE_MAX_ALLOW]; /* pages elsewhere that may read the camera's view and change the device */
+    const char *allow_host[SERVE_MAX_ALLOW];   /* names the device is reached by, besides its address */
     unsigned n_origins, n_hosts;
     ep_http_cache bodies;       /* the HTTP thread's alone: each body encoded once a frame */
     srv_guess guess[SRV_GUESS_ADDRS + 1]; /* the HTTP thread's alone: wrong tokens by address, the last the others' */
@@ -154,91 +127,23 @@ static ep_err grow_write(void *ctx, const uint8_t *data, size_t len)
     return buf_append(&f->tree, &f->tree_len, &f->tree_cap, (size_t)-1 / 2, data, len);
 }
 
-/* The burst's buffers, allocated once (at the first frame) for every exposure a burst may hold. */
-static int srv_frames(srv *s, size_t bytes)
-{
-    unsigned k;
-    if (s->frame_bytes >= bytes) return 0;
-    for (k = 0; k < EP_MAX_FRAMES; k++) {
-        free(s->frames[k]);
-        if (!(s->frames[k] = malloc(bytes))) { s->frame_bytes = 0; return 1; }
-    }
-    s->frame_bytes = bytes;
-    return 0;
-}
-
-/* The V4L2 device, reopened when it went: waiting 0.5, 1, 2 ... 8 s between attempts. 0 when it is up. */
-static int srv_v4l2_up(srv *s)
-{
-    char msg[300];
-    if (s->v4l2_up) return 0;
-    if (now_ms() < s->retry_at_ms) { sleep_ms(s, 100); return 1; }
-    if (v4l2_open(&s->v4l2, s->v4l2_sys, s->v4l2_path, s->cam.w, s->cam.h)) {
-        double wait = 500.0 * (1u << (s->attempt < 4 ? s->attempt : 4));
-        s->attempt++;
-        s->retry_at_ms = now_ms() + wait;
-        snprintf(msg, sizeof msg, "reopening %.60s: attempt %u failed (%.150s), next in %.1f s", s->v4l2_path, s->attempt, s->v4l2.why, wait / 1000);
-        srv_state(s, "%s", msg);
-        return 1;
-    }
-    s->v4l2_up = 1; s->attempt = 0; s->reopens++;
-    return 0;
-}
-
-/* One burst from the camera into s->frames (the burst directory's stays where it was loaded):
- * *format, *times and *n say what it holds. 0, or 1 with the reason in s->state. */
-static int grab(srv *s, const srv_cfg *c, double t_s, int *format, const double **times, unsigned *n, size_t *stride)
-{
-    if (s->kind == 1) {
-        *format = s->bst.format; *times = s->bst.times; *n = s->bst.n; *stride = s->bst.stride;
-        return 0;
-    }
-    if (s->kind == 2) {
-        int r;
-        *times = c->nexp ? c->times : s->cam.times;
-        *n = c->nexp ? c->nexp : s->cam.nexp;
-        if (srv_v4l2_up(s)) return 1;
-        if (srv_frames(s, s->v4l2.stride * s->v4l2.h)) { srv_state(s, "%s", "out of memory"); return 1; }
-        r = v4l2_burst(&s->v4l2, *times, *n, s->frames, s->got);
-        if (r == -2) { /* the device went away: say so, and reopen it from the next frame on */
-            char msg[300];
-            snprintf(msg, sizeof msg, "device gone (%.150s); reopening", s->v4l2.why);
-            v4l2_close(&s->v4l2);
-            s->v4l2_up = 0;
-            s->retry_at_ms = now_ms() + 500;
-            srv_state(s, "%s", msg);
-        } else if (r) srv_state(s, "%s", s->v4l2.why);
-        *format = s->v4l2.ep_format; *times = s->got; *stride = s->v4l2.stride;
-        return r != 0;
-    }
-    s->shot = s->cam;
-    if (c->nexp) { s->shot.nexp = c->nexp; memcpy(s->shot.times, c->times, sizeof s->shot.times); }
-    *stride = sim_stride(&s->shot);
-    if (srv_frames(s, *stride * s->shot.h)) { srv_state(s, "%s", "out of memory"); return 1; }
-    sim_renderer_burst(&s->rend, &s->shot, t_s, s->frames);
-    *format = s->shot.format; *times = s->shot.times; *n = s->shot.nexp;
-    return 0;
-}
-
-/* One burst through the capture pipeline into s->pl's probe and map; 0 or 1 with the reason in s->state. */
+/* One burst from the camera through the capture pipeline into s->pl's probe and map; 0 or 1 with
+ * the reason in s->state. */
 static int capture(srv *s, const srv_cfg *c, double t_s, srv_frame *f)
 {
     double t0 = now_ms(), t1;
-    const double *times;
-    unsigned n;
-    int format;
-    size_t stride;
-    const uint8_t *const *frames = (const uint8_t *const *)(s->kind == 1 ? s->bst.frame : s->frames);
-    if (grab(s, c, t_s, &format, &times, &n, &stride)) return 1;
+    port_burst b;
+    char why[300];
+    if (s->cam->burst(s->cam, t_s, c->times, c->nexp, &b, why, sizeof why)) { srv_state(s, "%s", why); return 1; }
     t1 = now_ms();
     f->ms_capture = t1 - t0;
-    if (pipeline_setup(&s->pl, s->kind == 1 ? &s->bst.cal : &s->cal, &s->pcfg) ||
-        pipeline_burst(&s->pl, frames, stride, format, times, n, 1, 0, s->warn, sizeof s->warn)) {
+    if (pipeline_setup(&s->pl, &s->cam->cal, &s->pcfg) ||
+        pipeline_burst(&s->pl, b.frames, b.stride, b.format, b.times, b.n, 1, 0, s->warn, sizeof s->warn)) {
         srv_state(s, "%s", "fusion failed (see the server's log)");
         return 1;
     }
     f->ms_fuse = now_ms() - t1;
-    f->nexp = n;
+    f->nexp = b.n;
     return 0;
 }
 
@@ -313,8 +218,7 @@ static void *camera_loop(void *arg)
         frame++;
         pthread_mutex_lock(&s->cfg_lock);
         if (last > 0) s->fps = s->fps ? 0.8 * s->fps + 0.2 * (1000 / (t0 - last)) : 1000 / (t0 - last);
-        s->st_skipped = s->v4l2.skipped; s->st_retries = s->v4l2.retries;
-        s->st_reopens = s->reopens > 0 ? s->reopens - 1 : 0; /* the first open is not a reopen */
+        s->st_skipped = s->cam->skipped; s->st_retries = s->cam->retries; s->st_reopens = s->cam->reopens;
         s->st_builds = s->pl.cap.builds;
         if (s->warn[0]) snprintf(s->state, sizeof s->state, "running; %s", s->warn);
         else snprintf(s->state, sizeof s->state, "running");
@@ -416,7 +320,7 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
              "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
              "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u,\"queued_max\":%zu,\"bodies_encoded\":%u,\"bodies_served\":%u,\"token_failures\":%u}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
-             s->kind == 2 ? "v4l2" : s->kind ? "burst" : "sim", s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
+             s->cam->kind, s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
              s->pw, s->ph, builds, http_queued_max(), s->bodies.encoded, s->bodies.served, s->token_failures);
 }
 
@@ -575,201 +479,35 @@ static void srv_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned c
     handle(h->s, c, r, h->token, clients);
 }
 
-/* The simulated camera's scene: a map (or the built-in room) and a scenario (or the room's
- * flashlight), seen by the --sensor size (320x240), auto-bracketed. 0, or 1 after saying why. */
-static int sim_scene(srv *sv, const char *file, const char *scen, char *what, size_t cap)
+int serve_check(const serve_opts *o)
 {
-    if (*file) { if (!(sv->map = load_map(file, 0, &sv->mw, &sv->mh))) return 1; }
-    else { sv->mw = 512; sv->mh = 256; if (!(sv->map = scene_room(sv->mw, sv->mh))) return fail("out of memory"); }
-    if (scen) {
-        static scn sc;
-        int id = scn_find(scen);
-        if (id < 0) { free(sv->map); sv->map = NULL; return fail("--camera sim:FILE:SCENARIO: the scenario is flashlight, swing, onoff, local, flicker or noise, not '%s'", scen); }
-        scn_setup(&sc, id, sv->map, sv->mw, sv->mh);
-        sv->cam = sc.cam;
-        snprintf(what, cap, "the simulated camera on %s: %s", file, sc.what);
-    } else {
-        sim_default(&sv->cam);
-        sv->cam.fps = 10;
-        /* the built-in room's flashlight, carried round at 60° from the zenith, a turn in 12 s */
-        sv->cam.nsrc = 1;
-        memset(&sv->cam.src[0], 0, sizeof sv->cam.src[0]);
-        sv->cam.src[0].theta_deg = 60; sv->cam.src[0].radius_deg = 4;
-        sv->cam.src[0].rgb[0] = 900; sv->cam.src[0].rgb[1] = 850; sv->cam.src[0].rgb[2] = 700;
-        sv->cam.src[0].kind = SIM_MOVE; sv->cam.src[0].rate_hz = 1 / 12.0;
-        snprintf(what, cap, "the simulated camera on %s, with a flashlight carried round it", *file ? file : "the built-in room (a window with sky, two ceiling lamps)");
-    }
-    /* the sensor scaled from the simulator's 640x480 (320x240 by default: rendered four times
-       faster, and still about 1.3 sensor pixels a degree for the 1° probe) */
-    {
-        double k = (double)sv->sensor_w / sv->cam.w;
-        sv->cam.w = (int)sv->sensor_w; sv->cam.h = (int)sv->sensor_h;
-        sv->cam.cx = (sv->cam.cx + 0.5) * k - 0.5; sv->cam.cy = (sv->cam.cy + 0.5) * k - 0.5; sv->cam.f *= k;
-    }
-    sim_auto_bracket(&sv->cam, sv->map, sv->mw, sv->mh);
-    if (sim_renderer_init(&sv->rend, &sv->cam, sv->map, sv->mw, sv->mh)) { free(sv->map); sv->map = NULL; return fail("out of memory"); }
-    { /* the calibration, once: the lens, the response and the scale of the gain just chosen */
-        char text[16384];
-        unsigned line;
-        const char *why;
-        if (!sim_calib_text(&sv->cam, text, sizeof text, 1) || ep_calib_parse(&sv->cal, text, strlen(text), 0, &line, &why) != EP_OK) {
-            free(sv->map); sv->map = NULL;
-            return fail("the simulated camera's calibration does not parse");
-        }
-    }
+    struct sockaddr_in addr;
+    char why[320];
+    if (cfg_check(&o->cfg, why, sizeof why)) return fail("%s", why);
+    if (!http_parse_listen(o->listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", o->listen_at);
+    if ((ntohl(addr.sin_addr.s_addr) >> 24) != 127 && !o->token && !o->insecure) /* other machines could change it, and read the camera's view */
+        return fail("--listen %s is reachable from other machines: give --token T (changes then need it), or --insecure to serve without one", o->listen_at);
     return 0;
 }
 
-static const char serve_usage[] =
-    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR] [--listen ADDR:PORT] [--token T] [--insecure] [--allow-origin URL] [--allow-host NAME] [--method M] [-n N|auto] [--fps F] [--probe WxH] [--sensor WxH]";
-
-int cmd_serve(int argc, char **argv)
+int serve_run(const serve_opts *o, port_camera *cam)
 {
     static srv s;
     srv_http hs;
-    const char *camera = "sim", *listen_at = "127.0.0.1:8080", *token = NULL, *calib = NULL;
     struct sockaddr_in addr;
-    int i, lfd, r = 0, insecure = 0;
-    char what[600];
+    int i, lfd, r = 0;
     memset(&s, 0, sizeof s);
-    cfg_defaults(&s.cfg);
-    s.pw = 360; s.ph = 90;
+    s.cfg = o->cfg;
+    s.pw = o->pw; s.ph = o->ph;
+    s.cam = cam; s.what = o->what;
     pipeline_cfg_default(&s.pcfg);
-    s.sensor_w = 320; s.sensor_h = 240;
-    for (i = 0; i < argc; i++) {
-        char why[320];
-        const char *bad = NULL;
-        if (!strcmp(argv[i], "--camera") && i + 1 < argc) camera = argv[++i];
-        else if (!strcmp(argv[i], "--listen") && i + 1 < argc) listen_at = argv[++i];
-        else if (!strcmp(argv[i], "--calib") && i + 1 < argc) calib = argv[++i];
-        else if (!strcmp(argv[i], "--token") && i + 1 < argc) { token = argv[++i]; if (!*token) return fail("--token is empty"); }
-        else if (!strcmp(argv[i], "--insecure")) insecure = 1;
-        else if (!strcmp(argv[i], "--allow-origin") && i + 1 < argc) {
-            const char *o = argv[++i], *rest = !strncmp(o, "http://", 7) ? o + 7 : !strncmp(o, "https://", 8) ? o + 8 : NULL;
-            if (!rest || !*rest || strpbrk(rest, "/?# ") || strlen(o) > 200)
-                return fail("--allow-origin is a page's origin, scheme and host with any port and no path, such as http://studio.example:3000, not '%s'", o);
-            if (s.n_origins == SRV_MAX_ALLOW) return fail("--allow-origin: at most %d", SRV_MAX_ALLOW);
-            s.allow_origin[s.n_origins++] = o;
-        } else if (!strcmp(argv[i], "--allow-host") && i + 1 < argc) {
-            const char *h = argv[++i];
-            if (!*h || strpbrk(h, ":/?# ") || strlen(h) > 200) return fail("--allow-host is a name the device is reached by, without a port, such as probe.local, not '%s'", h);
-            if (s.n_hosts == SRV_MAX_ALLOW) return fail("--allow-host: at most %d", SRV_MAX_ALLOW);
-            s.allow_host[s.n_hosts++] = h;
-        }
-        else if (!strcmp(argv[i], "--method") && i + 1 < argc) bad = cfg_set(&s.cfg, "method", argv[++i], why, sizeof why);
-        else if (!strcmp(argv[i], "-n") && i + 1 < argc) bad = cfg_set(&s.cfg, "n", argv[++i], why, sizeof why);
-        else if (!strcmp(argv[i], "--fps") && i + 1 < argc) bad = cfg_set(&s.cfg, "fps", argv[++i], why, sizeof why);
-        else if (!strcmp(argv[i], "--tolerance") && i + 1 < argc) bad = cfg_set(&s.cfg, "tolerance", argv[++i], why, sizeof why);
-        else if (!strcmp(argv[i], "--max") && i + 1 < argc) bad = cfg_set(&s.cfg, "max", argv[++i], why, sizeof why);
-        else if (!strcmp(argv[i], "--probe") && i + 1 < argc) {
-            unsigned w, h;
-            char extra;
-            if (sscanf(argv[++i], "%ux%u%c", &w, &h, &extra) != 2 || w < 8 || h < 2 || w > 720 || (size_t)w * h > EP_MAX_PROBE_PX)
-                return fail("--probe wants WxH, 8 to 720 wide and at most %d pixels, not '%s'", EP_MAX_PROBE_PX, argv[i]);
-            s.pw = w; s.ph = h;
-        } else if (!strcmp(argv[i], "--sensor") && i + 1 < argc) {
-            unsigned w, h;
-            char extra;
-            if (sscanf(argv[++i], "%ux%u%c", &w, &h, &extra) != 2 || w < 32 || w > 1280 || h * 4 != w * 3)
-                return fail("--sensor wants the simulated sensor as WxH, 4:3, 32 to 1280 wide (320x240), not '%s'", argv[i]);
-            s.sensor_w = w; s.sensor_h = h;
-        } else return fail("serve: unknown option '%s'\nusage: envprobe %s", argv[i], serve_usage);
-        if (bad) return fail("%s", bad);
-    }
-    {
-        char why[320];
-        if (cfg_check(&s.cfg, why, sizeof why)) return fail("%s", why);
-    }
-    if (!http_parse_listen(listen_at, &addr)) return fail("--listen wants an IPv4 ADDR:PORT such as 127.0.0.1:8080, not '%s'", listen_at);
-    if ((ntohl(addr.sin_addr.s_addr) >> 24) != 127 && !token && !insecure) /* other machines could change it, and read the camera's view */
-        return fail("--listen %s is reachable from other machines: give --token T (changes then need it), or --insecure to serve without one", listen_at);
-    /* the camera */
     s.pcfg.pw = (uint16_t)s.pw; s.pcfg.ph = (uint16_t)s.ph;
-    if (!strncmp(camera, "burst:", 6)) {
-        s.kind = 1; s.burst_dir = camera + 6;
-        if (burst_load(s.burst_dir, &s.bst)) return 1;
-        snprintf(what, sizeof what, "the burst in %s, loaded once and fused again each frame", s.burst_dir);
-    } else if (!strncmp(camera, "sim", 3) && (!camera[3] || camera[3] == ':')) {
-        char file[512] = "";
-        const char *scen = NULL;
-        const char *spec = strchr(camera, ':');
-        if (spec) {
-            const char *c2 = strchr(++spec, ':');
-            size_t fl = c2 ? (size_t)(c2 - spec) : strlen(spec);
-            if (fl >= sizeof file) return fail("--camera: the file name is too long");
-            memcpy(file, spec, fl); file[fl] = 0;
-            scen = c2 ? c2 + 1 : NULL;
-        }
-        if (sim_scene(&s, file, scen, what, sizeof what)) return 1;
-    } else if (!strncmp(camera, "v4l2:", 5) || !strncmp(camera, "v4l2-emu", 8)) {
-        int emulated = camera[4] == '-';
-        s.kind = 2;
-        if (emulated) { /* the emulated device: the simulated camera behind the V4L2 protocol */
-            v4l2_emu_cfg ec;
-            const char *p = camera + 8;
-            char text[16384];
-            unsigned line;
-            const char *why;
-            memset(&ec, 0, sizeof ec);
-            ec.fourcc = V4L2_PIX_FMT_YUYV; ec.latency = 2; ec.eagain_every = 7;
-            while (*p == ':') {
-                p++;
-                if (!strncmp(p, "yuyv", 4)) { ec.fourcc = V4L2_PIX_FMT_YUYV; p += 4; }
-                else if (!strncmp(p, "uyvy", 4)) { ec.fourcc = V4L2_PIX_FMT_UYVY; p += 4; }
-                else if (!strncmp(p, "rgb24", 5)) { ec.fourcc = V4L2_PIX_FMT_RGB24; p += 5; }
-                else if (!strncmp(p, "mjpeg", 5)) { ec.fourcc = V4L2_PIX_FMT_MJPEG; p += 5; }
-                else if (!strncmp(p, "noexposure", 10)) { ec.no_exposure = 1; p += 10; }
-                else if (!strncmp(p, "unplug=", 7)) { ec.unplug_after = (unsigned)strtoul(p + 7, (char **)&p, 10); ec.unplug_opens = 3; }
-                else return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
-            }
-            if (*p) return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
-            if (sim_scene(&s, "", NULL, what, sizeof what)) return 1;
-            { /* the bracket in the device's range (100 µs steps, at most 1 s): the longest 0.5 s, the gain to match */
-                double k = 0.5 / s.cam.times[0];
-                unsigned j;
-                for (j = 0; j < s.cam.nexp; j++) s.cam.times[j] *= k;
-                s.cam.gain /= k;
-            }
-            ec.cam = s.cam; ec.map = s.map; ec.mw = s.mw; ec.mh = s.mh;
-            v4l2_emu_setup(&ec);
-            s.v4l2_sys = &v4l2_emu_sys;
-            snprintf(s.v4l2_path, sizeof s.v4l2_path, "%s", V4L2_EMU_PATH);
-            if (!sim_calib_text(&s.cam, text, sizeof text, 1) || ep_calib_parse(&s.cal, text, strlen(text), 0, &line, &why) != EP_OK)
-                return fail("the emulated camera's calibration does not parse");
-            snprintf(what, sizeof what, "an emulated V4L2 device (%s) rendering the built-in room with its flashlight", camera[8] ? camera + 9 : "yuyv");
-        } else {
-            s.v4l2_sys = &v4l2_kernel;
-            snprintf(s.v4l2_path, sizeof s.v4l2_path, "%s", camera + 5);
-            /* until configured: three exposures 8x apart, 11 stops with an 8-bit sensor's 8 */
-            s.cam.nexp = 3; s.cam.times[0] = 1 / 30.0; s.cam.times[1] = 1 / 240.0; s.cam.times[2] = 1 / 1920.0;
-            if (!calib) return fail("--camera v4l2: needs --calib FILE, the lens and response of the camera (see envprobe fuse and calibrate-response)");
-            {
-                size_t len;
-                uint8_t *text = slurp(calib, &len);
-                unsigned line;
-                const char *why;
-                if (!text) return fail("%s: %s", calib, strerror(errno));
-                if (ep_calib_parse(&s.cal, (const char *)text, len, 0, &line, &why) != EP_OK) { free(text); return fail("%s:%u: %s", calib, line, why); }
-                free(text);
-            }
-            snprintf(what, sizeof what, "the V4L2 camera %s", s.v4l2_path);
-        }
-        if (v4l2_open(&s.v4l2, s.v4l2_sys, s.v4l2_path, s.cal.lens.w ? s.cal.lens.w : 640, s.cal.lens.h ? s.cal.lens.h : 480)) {
-            free(s.map);
-            return fail("%s", s.v4l2.why);
-        }
-        s.v4l2_up = 1; s.reopens = 1;
-        if (s.v4l2.w != s.cal.lens.w || s.v4l2.h != s.cal.lens.h) {
-            unsigned w = s.v4l2.w, h = s.v4l2.h;
-            v4l2_close(&s.v4l2); free(s.map);
-            return fail("%s gives %ux%u frames, the calibration is for %ux%u", s.v4l2_path, w, h, (unsigned)s.cal.lens.w, (unsigned)s.cal.lens.h);
-        }
-    } else return fail("--camera is sim[:FILE.hdr[:SCENARIO]], burst:DIR, v4l2:/dev/videoN (with --calib FILE) or v4l2-emu[:FORMAT], not '%s'", camera);
-    s.what = what;
-    /* the socket */
+    memcpy(s.allow_origin, o->allow_origin, sizeof s.allow_origin); s.n_origins = o->n_origins;
+    memcpy(s.allow_host, o->allow_host, sizeof s.allow_host); s.n_hosts = o->n_hosts;
+    if (serve_check(o)) return 1;
     {
         char why[300];
-        if ((lfd = http_listen(listen_at, &addr, why, sizeof why)) < 0) { free(s.map); return fail("%s", why); }
+        if ((lfd = http_listen(o->listen_at, &addr, why, sizeof why)) < 0) return fail("%s", why);
         s.port = ntohs(addr.sin_port);
     }
     http_signals(on_signal);
@@ -778,17 +516,17 @@ int cmd_serve(int argc, char **argv)
     pthread_mutex_init(&s.cfg_lock, NULL);
     s.start_ms = now_ms();
     snprintf(s.state, sizeof s.state, "starting");
-    if (pthread_create(&s.thread, NULL, camera_loop, &s)) { close(lfd); free(s.map); return fail("cannot start the camera thread"); }
+    if (pthread_create(&s.thread, NULL, camera_loop, &s)) { close(lfd); return fail("cannot start the camera thread"); }
     {
         char ip[32];
         char n[16];
         if (s.cfg.n) snprintf(n, sizeof n, "%u", s.cfg.n); else snprintf(n, sizeof n, "auto");
         inet_ntop(AF_INET, &addr.sin_addr, ip, sizeof ip);
-        printf("envprobe serve: http://%s:%u/\n  camera: %s\n  method %s, %s lights, %ux%u probe%s; Ctrl-C stops\n", ip, ntohs(addr.sin_port), what,
-               trk_name[s.cfg.method], n, s.pw, s.ph, token ? "; a configuration change needs the token" : "");
+        printf("envprobe serve: http://%s:%u/\n  camera: %s\n  method %s, %s lights, %ux%u probe%s; Ctrl-C stops\n", ip, ntohs(addr.sin_port), s.what,
+               trk_name[s.cfg.method], n, s.pw, s.ph, o->token ? "; a configuration change needs the token" : "");
         fflush(stdout);
     }
-    hs.s = &s; hs.token = token;
+    hs.s = &s; hs.token = o->token;
     /* room for a frame's five bodies: the probe's RGBE at 4 bytes a pixel, the two text forms,
        the binary lights and a tree (a larger one is streamed) */
     s.bodies.cap = (size_t)4 * s.pw * s.ph + (512u << 10);
@@ -803,13 +541,8 @@ int cmd_serve(int argc, char **argv)
     pthread_join(s.thread, NULL);
     close(lfd);
     for (i = 0; i < 2; i++) { free(s.fr[i].probe.px); free(s.fr[i].ls.light); free(s.fr[i].tree); }
-    for (i = 0; i < EP_MAX_FRAMES; i++) free(s.frames[i]);
     pipeline_free(&s.pl);
     free(s.bodies.buf);
-    burst_free(&s.bst);
-    sim_renderer_free(&s.rend);
-    if (s.kind == 2 && s.v4l2_up) v4l2_close(&s.v4l2);
-    free(s.map);
     pthread_rwlock_destroy(&s.lock);
     pthread_mutex_destroy(&s.cfg_lock);
     return r;

@@ -1,6 +1,6 @@
 /* Every sampler as a method over a sequence of frames. */
 #include "track.h"
-#include "cli.h"
+#include "host.h"
 
 #include <stdlib.h>
 #include <string.h>

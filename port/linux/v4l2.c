@@ -11,6 +11,7 @@
 #include <string.h>
 #include <sys/ioctl.h>
 #include <sys/mman.h>
+#include <time.h>
 #include <unistd.h>
 #include <stb/stb_image.h>
 
@@ -214,4 +215,103 @@ void v4l2_close(v4l2_cam *c)
     }
     c->fd = -1;
     c->nbuf = 0;
+}
+
+/* ---- The camera a device sees (port/camera.h) */
+
+static double mono_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec / 1e9;
+}
+
+/* Opens the device at the calibration's size: 0, or 1 with why. */
+static int device_up(v4l2_device *d, char *why, size_t cap)
+{
+    unsigned w = d->base.cal.lens.w ? d->base.cal.lens.w : 640, h = d->base.cal.lens.h ? d->base.cal.lens.h : 480;
+    if (v4l2_open(&d->v4l2, d->sys, d->path, w, h)) { snprintf(why, cap, "%s", d->v4l2.why); return 1; }
+    if (d->v4l2.w != w || d->v4l2.h != h) {
+        snprintf(why, cap, "%s gives %ux%u frames, the calibration is for %ux%u", d->path, d->v4l2.w, d->v4l2.h, w, h);
+        v4l2_close(&d->v4l2);
+        return 1;
+    }
+    d->up = 1;
+    return 0;
+}
+
+/* The device reopened when it went: 0 when it is up, else 1 with why (the wait, or the attempt that failed). */
+static int device_reopen(v4l2_device *d, char *why, size_t cap)
+{
+    char err[300];
+    double wait;
+    if (d->up) return 0;
+    if (mono_s() < d->retry_at_s) { snprintf(why, cap, "%s", d->state); return 1; }
+    if (!device_up(d, err, sizeof err)) { d->attempt = 0; d->base.reopens++; return 0; }
+    wait = 0.5 * (1u << (d->attempt < 4 ? d->attempt : 4));
+    d->attempt++;
+    d->retry_at_s = mono_s() + wait;
+    snprintf(d->state, sizeof d->state, "reopening %.60s: attempt %u failed (%.150s), next in %.1f s", d->path, d->attempt, err, wait);
+    snprintf(why, cap, "%s", d->state);
+    return 1;
+}
+
+static int device_burst(port_camera *c, double t_s, const double *times, unsigned n, port_burst *out, char *why, size_t cap)
+{
+    v4l2_device *d = (v4l2_device *)c;
+    size_t bytes;
+    unsigned k;
+    int r;
+    (void)t_s;
+    if (!n) { times = c->times; n = c->nexp; }
+    if (device_reopen(d, why, cap)) return 1;
+    bytes = d->v4l2.stride * d->v4l2.h;
+    if (d->frame_bytes < bytes) { /* once, for every exposure a burst may hold */
+        for (k = 0; k < EP_MAX_FRAMES; k++) {
+            free(d->frames[k]);
+            if (!(d->frames[k] = malloc(bytes))) { d->frame_bytes = 0; snprintf(why, cap, "out of memory"); return 1; }
+        }
+        d->frame_bytes = bytes;
+    }
+    r = v4l2_burst(&d->v4l2, times, n, d->frames, d->got);
+    c->skipped = d->v4l2.skipped; c->retries = d->v4l2.retries;
+    if (r == -2) { /* the device went away: say so, and reopen it from the next burst on */
+        snprintf(d->state, sizeof d->state, "device gone (%.150s); reopening", d->v4l2.why);
+        v4l2_close(&d->v4l2);
+        d->up = 0;
+        d->retry_at_s = mono_s() + 0.5;
+        snprintf(why, cap, "%s", d->state);
+        return 1;
+    }
+    if (r) { snprintf(why, cap, "%s", d->v4l2.why); return 1; }
+    out->frames = (const uint8_t *const *)d->frames;
+    out->stride = d->v4l2.stride; out->format = d->v4l2.ep_format; out->times = d->got; out->n = n;
+    return 0;
+}
+
+static void device_close(port_camera *c)
+{
+    v4l2_device *d = (v4l2_device *)c;
+    unsigned k;
+    if (d->up) v4l2_close(&d->v4l2);
+    d->up = 0;
+    for (k = 0; k < EP_MAX_FRAMES; k++) { free(d->frames[k]); d->frames[k] = NULL; }
+    d->frame_bytes = 0;
+}
+
+int v4l2_device_open(v4l2_device *d, const v4l2_sys *sys, const char *path, const ep_calib *cal, const double *times, unsigned n,
+                     char *why, size_t cap)
+{
+    memset(d, 0, sizeof *d);
+    if (strlen(path) >= sizeof d->path) { snprintf(why, cap, "%.100s...: the device path is too long", path); return 1; }
+    if (n > EP_MAX_FRAMES) n = EP_MAX_FRAMES;
+    snprintf(d->path, sizeof d->path, "%s", path);
+    d->sys = sys;
+    d->base.kind = "v4l2";
+    d->base.cal = *cal;
+    d->base.nexp = n;
+    memcpy(d->base.times, times, n * sizeof *times);
+    d->base.burst = device_burst;
+    d->base.close = device_close;
+    return device_up(d, why, cap);
 }

@@ -1,13 +1,14 @@
 /* A V4L2 camera (Linux: the N900's /dev/video0, UVC webcams): capabilities, format
  * negotiation, mmap streaming, manual exposure, and bursts of exposures with the frames a
  * new exposure needs to settle skipped. Every system call goes through a v4l2_sys table, so
- * the same code runs against the kernel or against an emulated device (port/sim/v4l2_emu.c). */
+ * the same code runs against the kernel or against an emulated device (port/tools/v4l2_emu.c). */
 #ifndef EP_V4L2_H
 #define EP_V4L2_H
 #include <poll.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <sys/types.h>
+#include "../camera.h"
 
 typedef struct {
     int (*open)(const char *path, int flags);
@@ -52,4 +53,25 @@ int v4l2_open(v4l2_cam *c, const v4l2_sys *sys, const char *path, unsigned w, un
  * device took (its 100 µs steps). 0; -1 with c->why; -2 when the device is gone (ENODEV). */
 int v4l2_burst(v4l2_cam *c, const double *times, unsigned n, uint8_t *const *frames, double *times_out);
 void v4l2_close(v4l2_cam *c);
+
+/* A V4L2 camera as a device's camera (port/camera.h): opened at its calibration's size, and when
+ * it goes (unplugged, ENODEV) reopened from the next bursts on, 0.5, 1, 2 ... 8 s apart. */
+typedef struct {
+    port_camera base;           /* first: the camera functions cast back to this */
+    v4l2_cam v4l2;
+    const v4l2_sys *sys;
+    char path[128];
+    int up;                     /* open and streaming */
+    unsigned attempt;           /* reopening: attempts failed so far */
+    double retry_at_s;          /* and the time of the next (CLOCK_MONOTONIC) */
+    char state[300];            /* why the camera is down, while it is */
+    uint8_t *frames[EP_MAX_FRAMES];
+    size_t frame_bytes;
+    double got[EP_MAX_FRAMES];  /* the exposures the device took */
+} v4l2_device;
+
+/* Opens path through sys as d, for calibration cal and the bracket times[n] (seconds) until one
+ * is asked for; the device must give frames of the calibration's size. 0, or 1 with why. */
+int v4l2_device_open(v4l2_device *d, const v4l2_sys *sys, const char *path, const ep_calib *cal, const double *times, unsigned n,
+                     char *why, size_t cap);
 #endif

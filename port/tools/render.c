@@ -7,7 +7,7 @@
  * Both share one exposure (the reference's), Reinhard tone mapping and sRGB-like gamma, and the
  * error is the relative RMS of the two linear images over the objects and the ground (not the
  * background, which shows the map in both). */
-#include "cli.h"
+#include "tools.h"
 #include "eval.h"
 
 #include <math.h>

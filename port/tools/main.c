@@ -9,8 +9,7 @@
 #include "../../envprobe.h"
 #include "../sim/scene.h"
 #include "eval.h"
-#include "cli.h"
-#include "serve.h"
+#include "tools.h"
 #include "merge.h"
 
 #define EP_STR2(x) #x

@@ -5,7 +5,7 @@
  * (ENODEV) and come back, to test the port's handling. One device; a host tool. */
 #ifndef EP_V4L2_EMU_H
 #define EP_V4L2_EMU_H
-#include "camera.h"
+#include "../sim/camera.h"
 #include "../linux/v4l2.h"
 
 typedef struct {

@@ -13,8 +13,7 @@
 #include "../../envprobe.h"
 #include "../sim/camera.h"
 #include "../sim/scene.h"
-#include "cli.h"
-#include "pipeline.h"
+#include "tools.h"
 
 static const char *const fmt_names[] = {"rgb888", "yuyv", "uyvy", "rgb565", "rgb16"};
 
@@ -200,6 +199,31 @@ int burst_fuse(pipeline *p, const char *dir, const ep_capture_cfg *cfg)
     r = fuse_frames(p, &b.cal, cfg, b.format, b.frame, b.n, b.times, 1, 0, 1);
     burst_free(&b);
     return r;
+}
+
+static int burst_device_burst(port_camera *c, double t_s, const double *times, unsigned n, port_burst *out, char *why, size_t cap)
+{
+    burst *b = &((burst_device *)c)->b;
+    (void)t_s; (void)times; (void)n; (void)why; (void)cap; /* the exposures are the directory's */
+    out->frames = (const uint8_t *const *)b->frame;
+    out->stride = b->stride; out->format = b->format; out->times = b->times; out->n = b->n;
+    return 0;
+}
+
+static void burst_device_close(port_camera *c) { burst_free(&((burst_device *)c)->b); }
+
+int burst_device_open(burst_device *d, const char *dir)
+{
+    memset(d, 0, sizeof *d);
+    if (burst_load(dir, &d->b)) return 1;
+    d->base.kind = "burst";
+    d->base.cal = d->b.cal;
+    d->base.nexp = d->b.n;
+    memcpy(d->base.times, d->b.times, sizeof d->base.times);
+    d->base.fixed = 1;
+    d->base.burst = burst_device_burst;
+    d->base.close = burst_device_close;
+    return 0;
 }
 
 /* ---- sim */

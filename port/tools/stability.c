@@ -1,6 +1,6 @@
 /* The stability measurements: each scenario's frames, each method's lights, against the truth. */
 #include "stability.h"
-#include "cli.h"
+#include "tools.h"
 #include "eval.h"
 #include "../sim/scene.h"
 

@@ -1,4 +1,4 @@
-/* Helpers shared by the command-line tools (host only). */
+/* What the host's code shares: see host.h. */
 #include <errno.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -8,7 +8,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
-#include "cli.h"
+#include "host.h"
 
 int fail(const char *fmt, ...)
 {

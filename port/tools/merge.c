@@ -4,8 +4,8 @@
  * dropped when it stops answering or its frame id stops advancing, and is taken back when it
  * recovers; the others carry on with their weights renormalised. */
 #include "merge.h"
-#include "cli.h"
-#include "http.h"
+#include "tools.h"
+#include "../linux/http.h"
 #include "eval.h"
 
 #include <arpa/inet.h>

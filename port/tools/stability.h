@@ -2,7 +2,7 @@
 #ifndef EP_STABILITY_H
 #define EP_STABILITY_H
 #include "../sim/scenario.h"
-#include "track.h"
+#include "../linux/track.h"
 
 typedef struct {
     int camera;        /* 1: each frame through the simulated camera and fusion; 0: probes with noise */

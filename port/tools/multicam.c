@@ -6,7 +6,7 @@
  * with), one corner alone, the PDF merge of their Pharr samples, and Algorithm 2 with the near
  * lights triangulated and given back as point lights. --write stores the five probes. */
 #include "merge.h"
-#include "cli.h"
+#include "tools.h"
 #include "eval.h"
 #include "../sim/scene.h"
 

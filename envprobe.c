@@ -4678,6 +4678,11 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 #define YUV64(F, c) YUV16(F, c), YUV16(F, c + 16), YUV16(F, c + 32), YUV16(F, c + 48)
 #define YUV256(F) {YUV64(F, 0), YUV64(F, 64), YUV64(F, 128), YUV64(F, 192)}
 static const int16_t yuv_lut[4][256] = {YUV256(YUV_R), YUV256(YUV_B), YUV256(YUV_GU), YUV256(YUV_GV)}; /* one base address */
+/* A code clamped to 0..255, at index code + 256: every Y plus a term above lies in -256..511. */
+#define YUV_CLAMP(c) ((c) < 256 ? 0 : (c) > 511 ? 255 : (c) - 256)
+static const uint8_t yuv_clamp[768] = {YUV64(YUV_CLAMP, 0), YUV64(YUV_CLAMP, 64), YUV64(YUV_CLAMP, 128), YUV64(YUV_CLAMP, 192),
+                                       YUV64(YUV_CLAMP, 256), YUV64(YUV_CLAMP, 320), YUV64(YUV_CLAMP, 384), YUV64(YUV_CLAMP, 448),
+                                       YUV64(YUV_CLAMP, 512), YUV64(YUV_CLAMP, 576), YUV64(YUV_CLAMP, 640), YUV64(YUV_CLAMP, 704)};
 
 /* The code values of pixel x of a row. */
 EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row, uint32_t x, uint32_t z[3])
@@ -4696,17 +4701,13 @@ EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row,
         return;
     }
     default: { /* YUYV, UYVY: two pixels share U and V */
-        const uint8_t *q = row + 4 * (x >> 1);
-        int32_t yy, cu, cv, r, g, b;
-        if (fmt == EP_PIX_YUYV) { yy = q[(x & 1) * 2]; cu = q[1]; cv = q[3]; }
-        else { yy = q[1 + (x & 1) * 2]; cu = q[0]; cv = q[2]; }
-        r = yy + yuv_lut[0][cv];
-        g = yy - ((yuv_lut[2][cu] + yuv_lut[3][cv]) >> 8);
-        b = yy + yuv_lut[1][cu];
-        /* one unsigned test a channel: in range nearly always, the clamp the rare branch */
-        z[0] = (uint32_t)r <= 255 ? (uint32_t)r : r < 0 ? 0 : 255;
-        z[1] = (uint32_t)g <= 255 ? (uint32_t)g : g < 0 ? 0 : 255;
-        z[2] = (uint32_t)b <= 255 ? (uint32_t)b : b < 0 ? 0 : 255;
+        const uint8_t *q = row + 4 * (x >> 1), *cl;
+        int32_t cu, cv;
+        if (fmt == EP_PIX_YUYV) { cl = yuv_clamp + 256 + q[(x & 1) * 2]; cu = q[1]; cv = q[3]; }
+        else { cl = yuv_clamp + 256 + q[1 + (x & 1) * 2]; cu = q[0]; cv = q[2]; }
+        z[0] = cl[yuv_lut[0][cv]]; /* Y plus each term, clamped by the table at Y */
+        z[1] = cl[-((yuv_lut[2][cu] + yuv_lut[3][cv]) >> 8)];
+        z[2] = cl[yuv_lut[1][cu]];
         return;
     }
     }

@@ -4679,7 +4679,7 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 #define YUV256(F) {YUV64(F, 0), YUV64(F, 64), YUV64(F, 128), YUV64(F, 192)}
 static const int16_t yuv_lut[4][256] = {YUV256(YUV_R), YUV256(YUV_B), YUV256(YUV_GU), YUV256(YUV_GV)}; /* one base address */
 /* A code clamped to 0..255, at index code + 256: every Y plus a term above lies in -256..511. */
-#define YUV_CLAMP(c) ((c) < 256 ? 0 : (c) > 511 ? 255 : (c) - 256)
+#define YUV_CLAMP(c) ((c) < 256 ? 0 : (c) > 511 ? 255 : ((c) - 256) & 255) /* the mask: every branch in range, for the compilers */
 static const uint8_t yuv_clamp[768] = {YUV64(YUV_CLAMP, 0), YUV64(YUV_CLAMP, 64), YUV64(YUV_CLAMP, 128), YUV64(YUV_CLAMP, 192),
                                        YUV64(YUV_CLAMP, 256), YUV64(YUV_CLAMP, 320), YUV64(YUV_CLAMP, 384), YUV64(YUV_CLAMP, 448),
                                        YUV64(YUV_CLAMP, 512), YUV64(YUV_CLAMP, 576), YUV64(YUV_CLAMP, 640), YUV64(YUV_CLAMP, 704)};

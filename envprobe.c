@@ -4635,7 +4635,7 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
     for (z = 0; z <= zmax; z++)
         f->wlut[z] = (uint8_t)(z < lo || z > hi ? 0 : 1 + (FUSE_W_MAX - 1) * (z - lo < hi - z ? z - lo : hi - z) / ((hi - lo + 1) / 2));
     npx = (uint32_t)map->pw * map->ph;
-    if (map->taps != EP_TAPS_NEAREST) { /* the nearest path writes every pixel and needs no sums */
+    if (!remap_by_pixel(map->taps)) { /* the nearest and area paths write every pixel and need no sums */
         memset(probe->px, 0, sizeof *probe->px * 3u * npx);
         memset(wsum, 0, 3u * npx);
     }
@@ -5127,10 +5127,10 @@ static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride,
 #undef AREA3
 #undef AREA
         probe_rows(f, f->format, f->nframes, f->motion, acc, frames, stride, gm, wg, recip, rowrecip);
-    } else if (f->motion || f->nframes != 3) { /* one loop for every format and burst length */
+    } else if (f->nframes != 3) { /* one loop for every format and burst length */
         probe_rows(f, f->format, f->nframes, f->motion, NULL, frames, stride, gm, wg, recip, rowrecip);
-    } else { /* the default burst of three without motion: one loop per format */
-#define NEAREST(fmt) probe_rows(f, fmt, 3, 0, NULL, frames, stride, gm, wg, recip, rowrecip)
+    } else { /* the default burst of three: one loop per format, its frame loop unrolled */
+#define NEAREST(fmt) probe_rows(f, fmt, 3, f->motion, NULL, frames, stride, gm, wg, recip, rowrecip)
         FUSE_BY_FORMAT(f->format, NEAREST)
 #undef NEAREST
     }
@@ -5199,7 +5199,8 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
     if (!f || !f->map) return EP_E_ARG;
     r = f->map;
     npx = (uint32_t)r->pw * r->ph;
-    if (f->burst && remap_by_pixel(r->taps)) { /* fuse_pixels wrote the output, and f->luma if it was set */
+    if (remap_by_pixel(r->taps)) { /* fuse_pixels wrote the output, and f->luma if it was set */
+        if (!f->burst) return EP_E_ARG; /* these tables fuse whole bursts (ep_fuse_rows refuses them): nothing was fused */
         if (luma && luma != f->luma) for (p = 0; p < npx; p++) luma[p] = ep_luminance(f->probe->px + 3 * p);
         return EP_OK;
     }

@@ -953,7 +953,8 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
 /* Ends the burst: divides out the weights, falls back to the shortest exposure where every
  * one saturated and to the longest where every one was dark (both flagged), applies the
  * row gains and sets probe->scale_log2 so radiance is in units of (full-scale code) / second
- * times the photometric scale. luma (NULL or one word a probe pixel) receives luminance. */
+ * times the photometric scale. luma (NULL or one word a probe pixel) receives luminance.
+ * EP_E_ARG with a nearest or area table when no ep_fuse_burst came between (they fuse whole bursts). */
 ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
 
 /* ---- The capture pipeline: calibration → tables → fusion → the probe and its HEALPix map

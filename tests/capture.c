@@ -725,6 +725,14 @@ static void test_energy_sweep(void)
         c->burst = 1; c->taps = EP_TAPS_AREA;
         for (k = 0; k < c->cam.nexp; k++) c->frames[k] = malloc(sim_stride(&c->cam) * c->cam.h);
         CHECK(cap_table(c, EP_TAPS_AREA) && ep_remap_build(&c->map, &c->cal.lens, PW, PH, EP_TAPS_AREA, c->work, c->words) == EP_OK);
+        { /* an area table fuses whole bursts: lines are refused, and so is the end of a burst never fused */
+            uint32_t t1[1] = {1000};
+            static const uint8_t line[640 * 3];
+            CHECK(ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE) == EP_OK);
+            CHECK(ep_fuse_begin(&c->fu, &c->map, &c->cal, EP_PIX_RGB888, t1, 1, &c->probe, c->wsum, NULL, NULL) == EP_OK);
+            CHECK(ep_fuse_rows(&c->fu, 0, 0, line, line) == EP_E_ARG);
+            CHECK(ep_fuse_end(&c->fu, NULL) == EP_E_ARG);
+        }
         { /* the table itself: each sensor pixel's shares, Σ w Ω_p, against its solid angle (4 x 4 points of the float lens) */
             double worst_in[4] = {0, 0, 0, 0};
             uint32_t yy, xx, ii;

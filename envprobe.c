@@ -1703,7 +1703,7 @@ static unsigned hpx_mom_shift(uint64_t ytotal) { return bitlen64(ytotal) > 32 ? 
  * channel's total times S² below 2^63; for a build also the sums cleared for adding and mom_shift from a
  * pass of its own (an apply, which writes every sum and has the luminance total before its
  * moments, does neither). */
-static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, uint64_t *work, int build)
+static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, unsigned S, uint64_t *work, int build)
 {
     uint32_t npix = hpx_npix(order), v, u, w = src->w;
     unsigned ps, c, S2;
@@ -1712,8 +1712,8 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, ui
     m->npix = npix;
     for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
-    m->subsamples = (uint8_t)hpx_subsamples(src, order);
-    S2 = (unsigned)m->subsamples * m->subsamples;
+    m->subsamples = (uint8_t)S;
+    S2 = S * S;
     ps = bitlen64(w) + 1 + bitlen64(S2 - 1); /* S² ≤ 2^bitlen(S² − 1): room for the points' counts */
     if (!build) return ps;
     memset(work, 0, hpx_sums_words(npix) * sizeof *work);
@@ -1773,7 +1773,7 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
     if ((e = hpx_check(src, order)) != EP_OK) return e;
     if (words < ep_hpx_map_words(order, src->w)) return EP_E_SPACE;
     w = src->w; h = src->h;
-    ps = hpx_begin(m, src, order, work, 1);
+    ps = hpx_begin(m, src, order, hpx_subsamples(src, order), work, 1);
     S = m->subsamples;
     trig = (int32_t *)(work + hpx_sums_words(m->npix));
     for (u = 0; u < w; u++) hpx_columns(u, w, S, trig + 3 * S * u);
@@ -1860,14 +1860,15 @@ size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
     return hpx_sums_words(hpx_npix(order)) + 4 * (size_t)w * h;
 }
 
-size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout)
+size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points)
 {
     ep_image im;
-    if (hpx_table_source(&im, order, w, h, layout) != EP_OK) return 0;
-    return hpx_table_walk(order, w, h, layout, hpx_subsamples(&im, order), NULL, 0);
+    if (points > 8 || hpx_table_source(&im, order, w, h, layout) != EP_OK) return 0;
+    return hpx_table_walk(order, w, h, layout, points ? points : hpx_subsamples(&im, order), NULL, 0);
 }
 
-ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap)
+ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points, ep_hpx_tap *taps,
+                          size_t cap)
 {
     ep_image im;
     size_t n;
@@ -1876,7 +1877,8 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     if ((e = hpx_table_source(&im, order, w, h, layout)) != EP_OK) return e;
     memset(t, 0, sizeof *t);
     t->order = order; t->w = w; t->h = h; t->layout = layout;
-    t->subsamples = (uint8_t)hpx_subsamples(&im, order);
+    if (points > 8) return EP_E_RANGE;
+    t->subsamples = (uint8_t)(points ? points : hpx_subsamples(&im, order));
     n = hpx_table_walk(order, w, h, layout, t->subsamples, taps, cap);
     if (n > cap) return EP_E_SPACE;
     hpx_taps_sort(taps, n);
@@ -1896,7 +1898,7 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
     if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
     if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
-    ps = hpx_begin(m, src, t->order, work, 0);
+    ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
     split = work + hpx_sums_words(m->npix);
     /* each source pixel's power, as hpx_add takes it (each tap adds it times its points) */
@@ -5254,7 +5256,7 @@ static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int
     scratch = (L->fuse * 4 + 3 * npx + 7) / 8;
     if (cfg->order != EP_CAPTURE_NO_MAP) {
         L->map = cfg->map_table ? ep_hpx_apply_words(cfg->order, cfg->pw, cfg->ph) : ep_hpx_map_words(cfg->order, cfg->pw);
-        if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE))) return 0;
+        if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, cfg->map_points))) return 0;
     }
     if (L->map < scratch) L->map = scratch;
     if (!(L->remap = ep_remap_words(&cal->lens, cfg->pw, cfg->ph, cfg->taps))) return 0;
@@ -5292,7 +5294,7 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     e = ep_image_init(&c->probe, (uint32_t *)(w + L.map + L.remap), 3 * (size_t)cfg->pw * cfg->ph, cfg->pw, cfg->ph, EP_HEMISPHERE);
     if (e == EP_OK) e = ep_remap_build(&c->remap, &c->cal.lens, cfg->pw, cfg->ph, cfg->taps, c->remap_work, c->remap_words);
     if (e == EP_OK && cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
-        e = ep_hpx_table_build(&c->hpx, cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, (ep_hpx_tap *)(w + L.map + L.remap + L.probe),
+        e = ep_hpx_table_build(&c->hpx, cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, cfg->map_points, (ep_hpx_tap *)(w + L.map + L.remap + L.probe),
                                L.taps * 8 / sizeof(ep_hpx_tap));
     if (e != EP_OK) c->remap.entry = NULL; /* half built: ep_capture_begin refuses it */
     return e;

@@ -346,13 +346,17 @@ typedef struct {
     uint8_t layout, subsamples;
 } ep_hpx_table;
 
-/* Taps a w x h source (layout EP_SPHERE or EP_HEMISPHERE) needs at this order; 0 for a size
- * or order out of range. O(w·h·S²): as long as the build itself. */
-size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout);
+/* Taps a w x h source (layout EP_SPHERE or EP_HEMISPHERE) needs at this order with points x
+ * points points a source pixel (0: as many as the grid needs, as ep_hpx_map_build takes; 1:
+ * each pixel whole into the HEALPix pixel of its centre, a third of the taps at 360x90 and
+ * still exact in power; at most 8); 0 for a size, order or count out of range. O(w·h·S²): as
+ * long as the build itself. */
+size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points);
 
 /* Builds the table into taps[cap] (owned by the caller, read by every apply); EP_E_SPACE when
  * cap is below ep_hpx_table_taps. Once per source size and order. */
-ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, ep_hpx_tap *taps, size_t cap);
+ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points, ep_hpx_tap *taps,
+                          size_t cap);
 
 /* Words of work ep_hpx_map_apply needs: the map's 7·(npix + 1) and each source pixel's power
  * (4 words); 0 for a size or order out of range. */
@@ -970,6 +974,8 @@ typedef struct {
     uint8_t order;      /* HEALPix order of the map, or EP_CAPTURE_NO_MAP */
     uint8_t map_table;  /* 1: keep the map's taps (a few words a probe pixel; a map then costs
                            O(taps)); 0: build the map point by point each burst (less memory) */
+    uint8_t map_points; /* with map_table, points a side of a probe pixel for the taps (see
+                           ep_hpx_table_taps): 0 as the grid needs, 1 the fast path's map */
 } ep_capture_cfg;
 
 typedef struct {

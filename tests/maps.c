@@ -240,6 +240,48 @@ int main(int argc, char **argv)
                 CHECK(same);
                 free(work); free(pool); free(ha); free(hb); free(a); free(b); free(fr.px);
             }
+            /* the device's map of its 360x90 probe from a table of taps: with the points the grid
+               needs, the point-by-point map exactly; with one point a pixel (the fast path), the
+               power exact and 63 lights nearly as good */
+            {
+                enum { TW = 360, TH = 90 };
+                static uint32_t ppx[TW * TH * 3];
+                ep_image pr;
+                ep_hpx_map mb, ma;
+                ep_hpx_table tb;
+                ep_q2tree t = {0};
+                ep_lightset ls;
+                ev_result r[2];
+                size_t wb = ep_hpx_map_words(6, TW), wa = ep_hpx_apply_words(6, TW, TH), ntap;
+                uint64_t *work_b = malloc(wb * sizeof *work_b), *work_a = malloc(wa * sizeof *work_a);
+                ep_q2node *nodes = malloc(sizeof *nodes * ep_q2_nodes(63));
+                ev_light *el = malloc(sizeof *el * 66);
+                unsigned pts, k, same = 1, exact = 1;
+                ls.light = malloc(sizeof *ls.light * 66); ls.cap = 66;
+                ep_image_init(&pr, ppx, (size_t)TW * TH, TW, TH, EP_HEMISPHERE);
+                CHECK_EQ(ep_resample(&im, &pr), EP_OK);
+                CHECK_EQ(ep_hpx_map_build(&mb, &pr, 6, work_b, wb), EP_OK);
+                for (pts = 0; pts < 2; pts++) {
+                    ep_hpx_tap *taps = malloc(sizeof *taps * (ntap = ep_hpx_table_taps(6, TW, TH, EP_HEMISPHERE, pts)));
+                    CHECK_EQ(ep_hpx_table_build(&tb, 6, TW, TH, EP_HEMISPHERE, pts, taps, ntap), EP_OK);
+                    CHECK_EQ(ep_hpx_map_apply(&ma, &tb, &pr, work_a, wa), EP_OK);
+                    for (c = 0; c < 4; c++) exact &= ma.sum[c][ma.npix] == ma.source_sum[c];
+                    if (!pts)
+                        for (c = 0; c < 4; c++)
+                            for (k = 0; k <= ma.npix; k++) same &= ma.sum[c][k] == mb.sum[c][k] && (c == 3 || ma.mom[c][k] == mb.mom[c][k]);
+                    CHECK_EQ(ep_q2_build(&t, &ma, 63, nodes, ep_q2_nodes(63)), EP_OK);
+                    CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
+                    CHECK_EQ(ev_evaluate(&pr, el, ev_from_lightset(&ls, el), &r[pts]), 0);
+                    if (pts) printf("  %-14s %-16s %6u  the 360x90 probe's map from taps: equal to the point-by-point map %s; one point a pixel (%zu taps): "
+                                    "diffuse %.3f%% against %.3f%% (ratio %.3f, bound 1.15), power %s\n", de->d_name, "q2tree-taps", ls.count,
+                                    same ? "yes" : "NO", ntap, 100 * r[1].diffuse, 100 * r[0].diffuse, r[1].diffuse / r[0].diffuse, exact ? "exact" : "NOT exact");
+                    free(taps);
+                }
+                CHECK(same);
+                CHECK(exact);
+                CHECK(r[1].diffuse <= 1.15 * r[0].diffuse);
+                free(work_b); free(work_a); free(nodes); free(el); free(ls.light);
+            }
             for (c = 0; c < NREF; c++) { /* the float twins, for DESIGN.md's reference rows */
                 ev_result r;
                 CHECK_EQ(score_twin(&im, &refs[c], &r), 0);

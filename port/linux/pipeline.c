@@ -19,7 +19,8 @@ void pipeline_cfg_default(ep_capture_cfg *cfg)
 /* Configurations compared field by field: a struct's padding is no part of it. */
 static int same_cfg(const ep_capture_cfg *a, const ep_capture_cfg *b)
 {
-    return a->pw == b->pw && a->ph == b->ph && a->taps == b->taps && a->order == b->order && a->map_table == b->map_table;
+    return a->pw == b->pw && a->ph == b->ph && a->taps == b->taps && a->order == b->order && a->map_table == b->map_table &&
+           a->map_points == b->map_points;
 }
 
 int pipeline_setup(pipeline *p, const ep_calib *cal, const ep_capture_cfg *cfg)

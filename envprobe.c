@@ -1897,6 +1897,7 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     unsigned ps, sh;
     if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
     if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
+    if (t->subsamples < 1 || t->subsamples > 8) return EP_E_ARG; /* not a table ep_hpx_table_build made */
     if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
     ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
@@ -4901,6 +4902,7 @@ EP_ALWAYS_INLINE void fuse_span_burst(ep_fuse *f, uint8_t fmt, const uint8_t *co
     if (n == 3) for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, 3, x, out + 3 * x);
     else for (x = x0; x < x1; x++) fl[x] = burst_pixel(&L, fmt, n, x, out + 3 * x);
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
+    f->samples += 3 * (x1 - x0);
 }
 
 /* Makes slot y & 1 hold row y fused over at least [x0, x1). */
@@ -5036,7 +5038,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
     const ep_remap *m = f->map;
     const uint32_t *idx = m->area_idx;
     const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
-    uint32_t y, i;
+    uint32_t y, i, pixels = 0;
     uint8_t *flags = f->flags;
     burst_loop L;
     burst_loop_init(f, &L, gm);
@@ -5059,8 +5061,10 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
             if (fl && flags) /* rare: the pixel's flags to the probe pixels it gave weight */
                 for (; i0 < i; i0++) if (idx[i0] & AREA_W_MAX) flags[idx[i0] >> 16] |= fl;
         }
+        pixels += x - m->row_x0[y];
     }
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
+    f->samples += 3 * pixels;
 }
 
 /* Every probe pixel to the output: with an area table the mean of its sensor pixels, otherwise
@@ -5073,7 +5077,7 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
 {
     const uint32_t *entry = f->map->entry;
     const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
-    uint32_t *px = f->probe->px, pw = f->map->pw, ph = f->map->ph, dmax = n * FUSE_W_MAX, u, v, d;
+    uint32_t *px = f->probe->px, pw = f->map->pw, ph = f->map->ph, dmax = n * FUSE_W_MAX, u, v, d, fused = 0;
     uint32_t *luma = f->luma;
     uint8_t *flags = f->flags;
     int e = fuse_gain_exp(f);
@@ -5095,13 +5099,14 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
                 for (c = 0; c < 3; c++) r[c] = fuse_scale((uint32_t)((ac[3 * u + c] + (1u << 14)) >> 15), mr); /* the mean is below 2^32 / 31 */
                 if (fo) fl = *fo; /* what area_rows or'ed in */
             } else if (sp == EP_REMAP_UNSEEN) r[0] = r[1] = r[2] = 0;
-            else fl = fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r);
+            else { fl = fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r); fused++; }
             o[0] = r[0]; o[1] = r[1]; o[2] = r[2];
             if (lu) *lu++ = (uint32_t)((luma3_q24(r[0], r[1], r[2]) + 0x800000u) >> 24); /* ep_luminance, from registers */
             if (fo) *fo++ = fl;
         }
     }
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved; /* what the motion path counted */
+    f->samples += 3 * fused;
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
 }
 
@@ -5151,7 +5156,7 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     nz = 1u << f->bits;
     gm = work;
     f->burst = 1;
-    f->saturated = f->dark = f->moved = 0; /* here they count sensor samples: pixels and channels */
+    f->saturated = f->dark = f->moved = f->samples = 0; /* here they count sensor samples: pixels and channels */
     for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
         for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)fuse_round_shift((uint64_t)f->g[z] * f->m_q8[k], f->shift);
     if (remap_by_pixel(r->taps)) { fuse_pixels(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
@@ -5207,7 +5212,7 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
         return EP_OK;
     }
     e = fuse_gain_exp(f);
-    if (!f->burst) f->saturated = f->dark = f->moved = 0;
+    if (!f->burst) { f->saturated = f->dark = f->moved = 0; f->samples = 3 * (npx - r->unseen); }
     for (v = 0; v < r->ph; v++) {
         uint32_t mr = fuse_row_gain(f, v, e);
         for (u = 0; u < r->pw; u++) {
@@ -5280,6 +5285,7 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     uint32_t builds;
     ep_err e;
     if (!c || !cfg || !cal || !mem || ((uintptr_t)mem & 7)) return EP_E_ARG;
+    if (cfg->map_points > 8) return EP_E_RANGE;
     if (!capture_layout_of(cfg, cal, 0, &L)) return EP_E_RANGE; /* the taps take what is left: their build says if it is enough */
     if (bytes < 8 * (L.map + L.remap + L.probe)) return EP_E_SPACE;
     L.taps = bytes / 8 - (L.map + L.remap + L.probe);

@@ -918,6 +918,7 @@ typedef struct {
     int16_t scale_log2;       /* the lens scale's exponent */
     uint16_t motion_q8;       /* motion tolerance: relative disagreement that counts as motion, Q8.8 */
     uint32_t saturated, dark, moved; /* probe pixel-channels flagged by ep_fuse_end (sensor samples after ep_fuse_burst) */
+    uint32_t samples;         /* the samples (pixel-channels) those counts are out of: what share is unexposed */
     uint32_t time_unit_q16;   /* 1 / t_longest in s⁻¹, Q16.16 (scaled into the output exponent) */
     uint32_t *luma;           /* optional (NULL), set after ep_fuse_begin: the nearest path of ep_fuse_burst
                                  writes luminance here as it goes, and ep_fuse_end(f, f->luma) keeps it */
@@ -975,7 +976,8 @@ typedef struct {
     uint8_t map_table;  /* 1: keep the map's taps (a few words a probe pixel; a map then costs
                            O(taps)); 0: build the map point by point each burst (less memory) */
     uint8_t map_points; /* with map_table, points a side of a probe pixel for the taps (see
-                           ep_hpx_table_taps): 0 as the grid needs, 1 the fast path's map */
+                           ep_hpx_table_taps): 0 as the grid needs, 1 the fast path's map, at
+                           most 8; without map_table the map takes as many as the grid needs */
 } ep_capture_cfg;
 
 typedef struct {

@@ -19,11 +19,10 @@ typedef struct {                  /* one burst, as the camera took it */
 
 typedef struct port_camera port_camera;
 struct port_camera {
-    const char *kind;             /* "sim", "burst" or "v4l2", for /status.json */
+    const char *kind;             /* "sim", "burst" or "v4l2", for /status.json (never NULL) */
     ep_calib cal;                 /* its lens and response */
     unsigned nexp;                /* the bracket it takes unless told otherwise */
     double times[EP_MAX_FRAMES];  /* seconds, longest first */
-    int fixed;                    /* 1: it gives the same exposures whatever it is told (a burst directory) */
     unsigned skipped, retries, reopens; /* frames skipped while exposures settled, calls retried, reopens */
     /* One burst at t_s seconds from the start (the scene's clock where it is simulated) with
      * times[n], or with n 0 its own bracket. 0, or 1 with why (the camera may come back: the

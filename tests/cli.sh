@@ -15,6 +15,7 @@ export ASAN_OPTIONS=detect_leaks=0:exitcode=99 UBSAN_OPTIONS=halt_on_error=1:exi
 printf '# envprobe lights\n' > "$d/comment.csv"
 head -n 1 "$d/lights.csv" > "$d/header.csv"
 printf '1 -0.125 0.015625\n' > "$d/times-neg.txt"
+"$bin" sim --times 0.01,0.00125,0.00015625 -o "$d/dark" 2>/dev/null # a bracket too short for the built-in room: 97% of it dark
 printf 'model equidistant\nsize 64 48\ncentre 9000 -9000\nfocal 20\nfov 185\n' > "$d/far-centre.txt"
 printf 'model equidistant\nsize 64 48\ncentre 32 24\nfocal 20\nfov 185\n' > "$d/lens.txt"
 printf 'model equidistant\nsize 64 48\nfocal 1e308\n' > "$d/huge-focal.txt"
@@ -29,7 +30,12 @@ fuse: a times file with a negative time | 1 | positive seconds | out.hdr | "$bin
 fuse: a calibration whose centre is 9000 px off the sensor (its squares would overflow) | 1 | centre wants pixels within | out.hdr | "$bin" fuse --lens "$d/far-centre.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
 fuse: a calibration with focal 1e308 says out of range, not 'not a number' | 1 | out of range | out.hdr | "$bin" fuse --lens "$d/huge-focal.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
 fuse: a calibration with an unknown key says so | 1 | unknown key | out.hdr | "$bin" fuse --lens "$d/unknown-key.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+fuse: a burst left dark in every exposure names the fix (area, the default) | 1 | bracket wider | out.hdr | "$bin" fuse --lens "$d/dark/lens.txt" --response "$d/dark/response.txt" --times "$d/dark/times.txt" "$d/dark"/frame*.png -o "$d/out.hdr"
+fuse: the same through the fast path | 1 | bracket wider | out.hdr | "$bin" fuse --taps nearest --lens "$d/dark/lens.txt" --response "$d/dark/response.txt" --times "$d/dark/times.txt" "$d/dark"/frame*.png -o "$d/out.hdr"
+fuse: the same through 4 bilinear taps | 1 | bracket wider | out.hdr | "$bin" fuse --taps 4 --lens "$d/dark/lens.txt" --response "$d/dark/response.txt" --times "$d/dark/times.txt" "$d/dark"/frame*.png -o "$d/out.hdr"
 fuse: an all-zero response is refused with why | 1 | response is 0 | out.hdr | "$bin" fuse --lens "$d/lens.txt" --response "$d/zero-response.txt" --times 1 "$d/map.hdr" -o "$d/out.hdr"
+serve: --fusion names its two choices | 1 | area | - | "$bin" serve --fusion quick
+serve: --camera v4l2-emu: with an empty option | 1 | noexposure | - | "$bin" serve --camera v4l2-emu:
 multicam: --distances nan | 1 | distances | - | "$bin" multicam --distances nan
 multicam: --distances 1,inf | 1 | distances | - | "$bin" multicam --distances 1,inf
 lights: hemigon on a 1x1 map runs without undefined behaviour | 0 | | - | "$bin" lights --method hemigon -n 4 "$d/one.hdr"

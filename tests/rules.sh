@@ -30,14 +30,30 @@ if [ "$db" = 0 ]; then ok "the core has no .data or .bss (no hidden state)"; els
 inc=$(grep -hE '^[[:space:]]*#[[:space:]]*include' envprobe.c envprobe.h | grep -vE '<(stdint|stddef|string)\.h>|"envprobe\.h"')
 if [ -z "$inc" ]; then ok "the core includes only stdint.h, stddef.h and string.h"; else bad "the core includes: $inc"; fi
 # the port's layers: the device (port/linux) and the simulated camera (port/sim) include neither
-# each other nor the tools (port/tools), only port/camera.h between them
-layers() { # DIR: the includes of DIR's files that reach into another layer
-  grep -HnE '^[[:space:]]*#[[:space:]]*include[[:space:]]*"' "$1"/*.[ch] | grep -E '"\.\./(linux|sim|tools)/' | grep -vE "\"\.\./$(basename "$1")/"
+# each other nor the tools (port/tools), only port/camera.h between them, which includes none
+root=$(pwd -P)
+resolve() { realpath -m "$1"; } # a path with its ../ and ./ taken out, whether it exists or not
+includes() { # "x" includes, and <x> ones that start with a dot (the others are the system's)
+  sed -n -e 's/^[[:space:]]*#[[:space:]]*include[[:space:]]*"\([^"]*\)".*/\1/p' -e 's/^[[:space:]]*#[[:space:]]*include[[:space:]]*<\(\.[^>]*\)>.*/\1/p' "$1"
+}
+layers() { # DIR [OWN]: the includes of DIR's files that resolve into port/ outside OWN (DIR) and camera.h
+  own=$(resolve "${2:-$1}") n=0
+  for f in "$1"/*.[ch]; do
+    [ -e "$f" ] || continue
+    n=$((n + 1))
+    for inc in $(includes "$f"); do
+      r=$(resolve "$(dirname "$f")/$inc")
+      case "$r" in "$own"/*|"$root/port/camera.h") ;; "$root"/port/*) echo "$f includes $inc";; esac
+    done
+  done
+  [ $n -gt 0 ] || echo "$1: no source files to check"
 }
 for d in port/linux port/sim; do
   hits=$(layers $d)
   if [ -z "$hits" ]; then ok "$d includes no other layer of port/ (only ../camera.h)"; else bad "$d reaches into another layer: $hits"; fi
 done
+hits=$(for inc in $(includes port/camera.h); do r=$(resolve "port/$inc"); case "$r" in "$root"/port/*) echo "$inc";; esac; done)
+if [ -z "$hits" ]; then ok "port/camera.h includes nothing of port/"; else bad "port/camera.h includes $hits"; fi
 
 # the checks themselves can fail: a float and a malloc are caught
 printf 'float f(float a, float b) { return a * b; }\n' > "$out/neg_float.c"
@@ -45,8 +61,17 @@ printf '#include <stdlib.h>\nvoid *g(void) { return malloc(4); }\n' > "$out/neg_
 if ! gcc -mgeneral-regs-only -c "$out/neg_float.c" -o "$out/neg1.o" 2>/dev/null; then ok "self-check: -mgeneral-regs-only rejects a float"; else bad "self-check: -mgeneral-regs-only accepted a float"; fi
 arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_float.c" -o "$out/neg2.o" && arm-none-eabi-gcc -mcpu=cortex-m0 -mthumb -Os -c "$out/neg_malloc.c" -o "$out/neg3.o"
 if [ -n "$(undefined_forbidden "$out/neg2.o")" ] && [ -n "$(undefined_forbidden "$out/neg3.o")" ]; then ok "self-check: nm catches __aeabi_fmul and malloc"; else bad "self-check: nm missed a float helper or malloc"; fi
-mkdir -p "$out/neg_layer"
-printf '#include "../sim/camera.h"\n' > "$out/neg_layer/x.c"
-if [ -n "$(layers "$out/neg_layer")" ]; then ok "self-check: an include of another layer is caught"; else bad "self-check: an include of another layer passed"; fi
+caught=0 real_root=$root
+root=$(resolve "$out/fake") # a tree of its own: port/linux with one file
+rm -rf "$root"; mkdir -p "$root/port/linux"
+for inc in '"../sim/camera.h"' '"../linux/../tools/tools.h"' '"../../port/tools/tools.h"' '"./../sim/device.h"' '<../tools/tools.h>'; do
+  printf '#include %s\n#include "../camera.h"\n#include <stdio.h>\n' "$inc" > "$root/port/linux/x.c"
+  [ -n "$(layers "$root/port/linux")" ] && caught=$((caught + 1))
+done
+printf '#include "../camera.h"\n#include "x.h"\n#include <sys/types.h>\n' > "$root/port/linux/x.c"
+[ -z "$(layers "$root/port/linux")" ] && caught=$((caught + 1)) # and the allowed ones pass
+root=$real_root
+if [ $caught = 6 ]; then ok "self-check: 5 spellings of an include of another layer are caught, the allowed ones pass"; else bad "self-check: the layer check got $caught of 6 cases right"; fi
+if [ -n "$(layers "$out/no_such_dir")" ]; then ok "self-check: a layer without files fails rather than passes"; else bad "self-check: an empty layer passed"; fi
 echo "rules: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

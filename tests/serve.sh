@@ -133,11 +133,14 @@ t "SIGTERM stops the server cleanly (exit 0, 'stopping' in its log)" '[ $st = 0 
 kill -9 $PID 2>/dev/null
 
 # out of descriptors: a server allowed few, its clients using them all
-(ulimit -n 48; exec $BIN serve --listen 127.0.0.1:0 --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-}) > "$OUT/server-fd.log" 2>&1 &
+(ulimit -n 48; exec $BIN serve --listen 127.0.0.1:0 --fusion fast --method q2tree -n 64 --fps 2 ${SERVE_ARGS:-}) > "$OUT/server-fd.log" 2>&1 &
 PID=$!
 i=0; URL=""
 while [ $i -lt 100 ] && [ -z "$URL" ]; do sleep 0.2; URL=$(grep -o 'http://127.0.0.1:[0-9]*' "$OUT/server-fd.log" | head -n 1); i=$((i + 1)); done
 i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.json" 2>/dev/null)" != 200 ]; do sleep 0.2; i=$((i + 1)); done
+c $URL/status.json > $OUT/status-fast.json; c $URL/lights.json > $OUT/lights-fast.json
+t "--fusion fast: the fast path's fusion and map serve lights (at most 64)" \
+  'grep -q "\"fusion\":\"fast\"" $OUT/status-fast.json && n=$(grep -o "\"count\":[0-9]*" $OUT/lights-fast.json | cut -d: -f2) && [ "$n" -ge 12 ] && [ "$n" -le 64 ]'
 "$CLIENTS" "${URL##*:}" emfile 60 > $OUT/clients-fd.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients-fd.log
 t "out of descriptors (ulimit -n 48, 60 idle clients): one more gets 503 at once, the log says why, and it serves after" \
   '[ $s = 0 ] && grep -q "out of file descriptors" $OUT/server-fd.log'

@@ -7,6 +7,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "../envprobe.h"
 #include "../port/tools/tools.h"
@@ -18,14 +19,20 @@
 static float *room;
 static sim_camera cam;
 
-static void setup(uint32_t fourcc, unsigned latency, unsigned eagain, int no_exposure, unsigned unplug)
+static void setup_back(uint32_t fourcc, unsigned latency, unsigned eagain, int no_exposure, unsigned unplug, unsigned back_w, unsigned back_h)
 {
     v4l2_emu_cfg c;
     memset(&c, 0, sizeof c);
     c.cam = cam; c.map = room; c.mw = 256; c.mh = 128;
     c.fourcc = fourcc; c.latency = latency; c.eagain_every = eagain; c.no_exposure = no_exposure;
     c.unplug_after = unplug; c.unplug_opens = 2;
+    c.back_w = back_w; c.back_h = back_h;
     v4l2_emu_setup(&c);
+}
+
+static void setup(uint32_t fourcc, unsigned latency, unsigned eagain, int no_exposure, unsigned unplug)
+{
+    setup_back(fourcc, latency, eagain, no_exposure, unplug, 0, 0);
 }
 
 /* A burst of the camera's exposures; the frames each taken at the exposure asked for, and how
@@ -136,6 +143,37 @@ int main(void)
         for (k = 0; k < cam.nexp; k++) free(direct[k]);
         pipeline_free(&pa); pipeline_free(&pb);
         v4l2_close(&v);
+    }
+    TEST("the device's camera: a device of another size than the calibration is refused at open and when it comes back so") {
+        static v4l2_device d;
+        char text[16384], why[400];
+        unsigned line, tries;
+        const char *err;
+        ep_calib cal, big;
+        port_burst b;
+        int r = 0;
+        CHECK(sim_calib_text(&cam, text, sizeof text, 1) > 0);
+        CHECK_EQ(ep_calib_parse(&cal, text, strlen(text), 0, &line, &err), EP_OK);
+        big = cal; big.lens.w = 320; big.lens.h = 240;
+        setup(V4L2_PIX_FMT_YUYV, 2, 0, 0, 0);
+        CHECK_EQ(v4l2_device_open(&d, &v4l2_emu_sys, V4L2_EMU_PATH, &big, cam.times, cam.nexp, why, sizeof why), 1);
+        printf("  at open: %s\n", why);
+        CHECK(strstr(why, "gives 160x120 frames, the calibration is for 320x240") != NULL);
+        setup_back(V4L2_PIX_FMT_YUYV, 2, 0, 0, 12, 320, 240); /* it vanishes after 12 frames, and comes back at 320x240 */
+        CHECK_EQ(v4l2_device_open(&d, &v4l2_emu_sys, V4L2_EMU_PATH, &cal, cam.times, cam.nexp, why, sizeof why), 0);
+        for (tries = 0; tries < 8 && !(r = d.base.burst(&d.base, 0, NULL, 0, &b, why, sizeof why)); tries++)
+            CHECK(b.n == cam.nexp && b.stride == 160 * 2);
+        CHECK_EQ(r, 1);
+        CHECK(strstr(why, "device gone") != NULL);
+        for (tries = 0; tries < 400 && !strstr(why, "gives 320x240"); tries++) { /* its reopening waits 0.5, 1, 2 s between attempts */
+            struct timespec ts = {0, 25000000};
+            CHECK_EQ(d.base.burst(&d.base, 0, NULL, 0, &b, why, sizeof why), 1);
+            nanosleep(&ts, NULL);
+        }
+        printf("  when it came back: %s\n", why);
+        CHECK(strstr(why, "gives 320x240 frames, the calibration is for 160x120") != NULL);
+        CHECK(!d.up && d.base.reopens == 0);
+        d.base.close(&d.base);
     }
     for (k = 0; k < 8; k++) free(frames[k]);
     free(room);

@@ -16,6 +16,13 @@ void pipeline_cfg_default(ep_capture_cfg *cfg)
     cfg->map_table = 1;
 }
 
+void pipeline_cfg_fast(ep_capture_cfg *cfg)
+{
+    pipeline_cfg_default(cfg);
+    cfg->taps = EP_TAPS_NEAREST;
+    cfg->map_points = 1;
+}
+
 /* Configurations compared field by field: a struct's padding is no part of it. */
 static int same_cfg(const ep_capture_cfg *a, const ep_capture_cfg *b)
 {
@@ -30,6 +37,7 @@ int pipeline_setup(pipeline *p, const ep_calib *cal, const ep_capture_cfg *cfg)
     void *mem;
     ep_err e;
     if (p->ready && same_cfg(&p->cap.cfg, cfg) && !memcmp(&p->cap.cal, cal, sizeof *cal)) return 0;
+    if (cfg->map_points > 8) return fail("capture: the map's taps take 0 (as the grid needs) to 8 points a side of a probe pixel, not %u", cfg->map_points);
     if (!(bytes = ep_capture_bytes(cfg, cal)))
         return fail("capture: a %ux%u probe from a %ux%u sensor at HEALPix order %u cannot be served (limits: %d probe pixels, sensor %dx%d, order %d)",
                     cfg->pw, cfg->ph, cal->lens.w, cal->lens.h, cfg->order, EP_MAX_PROBE_PX, EP_MAX_WIDTH, EP_MAX_HEIGHT, EP_HPX_MAX_ORDER);
@@ -68,9 +76,7 @@ int pipeline_times(const double *times_s, unsigned n, uint32_t *units, int *unit
 /* The share, in per cent, of the burst's samples that no exposure took well. */
 static double unexposed_pct(const ep_capture *c)
 {
-    double seen = 3.0 * ((double)c->cfg.pw * c->cfg.ph - c->remap.unseen);
-    if (c->cfg.taps == EP_TAPS_AREA) seen = 3.0 * c->remap.count; /* the burst paths count sensor samples */
-    return seen > 0 ? 100.0 * (c->fuse.dark + c->fuse.saturated) / seen : 0;
+    return c->fuse.samples ? 100.0 * ((double)c->fuse.dark + c->fuse.saturated) / c->fuse.samples : 0;
 }
 
 int pipeline_burst(pipeline *p, const uint8_t *const *frames, size_t stride, int format, const double *times_s,
@@ -89,7 +95,7 @@ int pipeline_burst(pipeline *p, const uint8_t *const *frames, size_t stride, int
     if ((bad = unexposed_pct(&p->cap)) > 50) {
         const char *side = p->cap.fuse.dark >= p->cap.fuse.saturated ? "dark" : "saturated";
         if (strict)
-            return fail("fusion: %.0f%% of the probe's samples are %s in every exposure: bracket wider (--times auto, or longer and shorter exposures)", bad, side);
+            return fail("fusion: %.0f%% of the burst's samples are %s in every exposure: bracket wider (--times auto, or longer and shorter exposures)", bad, side);
         if (warn) snprintf(warn, warn_cap, "%.0f%% of the samples %s in every exposure: bracket wider (exposures=auto)", bad, side);
     }
     return 0;

@@ -318,10 +318,10 @@ static void status_json(srv *s, const srv_frame *f, char *out, size_t cap, unsig
     snprintf(out, cap,
              "{\"frame\":%u,\"time_us\":%llu,\"fps\":%.2f,\"stage_ms\":{\"capture\":%.2f,\"fuse\":%.2f,\"sample\":%.2f,\"frame\":%.2f},"
              "\"camera\":{\"kind\":\"%s\",\"what\":\"%s\",\"state\":\"%s\",\"exposures\":%u,\"settle_skipped\":%u,\"retries\":%u,\"reopens\":%u},\"dropped\":%u,\"uptime_s\":%.1f,"
-             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"tables_built\":%u,\"queued_max\":%zu,\"bodies_encoded\":%u,\"bodies_served\":%u,\"token_failures\":%u}\n",
+             "\"clients\":%u,\"method\":\"%s\",\"lights\":%u,\"probe\":[%u,%u],\"fusion\":\"%s\",\"tables_built\":%u,\"queued_max\":%zu,\"bodies_encoded\":%u,\"bodies_served\":%u,\"token_failures\":%u}\n",
              f->valid ? f->frame : 0, f->valid ? (unsigned long long)f->time_us : 0ull, fps, f->ms_capture, f->ms_fuse, f->ms_sample, f->ms_frame,
              s->cam->kind, s->what, state, f->nexp, skipped, retries, reopens, dropped, up, clients, trk_name[c.method], f->valid ? f->ls.count : 0,
-             s->pw, s->ph, builds, http_queued_max(), s->bodies.encoded, s->bodies.served, s->token_failures);
+             s->pw, s->ph, s->pcfg.taps == EP_TAPS_NEAREST ? "fast" : "area", builds, http_queued_max(), s->bodies.encoded, s->bodies.served, s->token_failures);
 }
 
 /* Whether two bytes are equal but for the case of a letter (A-Z only). */
@@ -500,7 +500,7 @@ int serve_run(const serve_opts *o, port_camera *cam)
     s.cfg = o->cfg;
     s.pw = o->pw; s.ph = o->ph;
     s.cam = cam; s.what = o->what;
-    pipeline_cfg_default(&s.pcfg);
+    if (o->fast) pipeline_cfg_fast(&s.pcfg); else pipeline_cfg_default(&s.pcfg);
     s.pcfg.pw = (uint16_t)s.pw; s.pcfg.ph = (uint16_t)s.ph;
     memcpy(s.allow_origin, o->allow_origin, sizeof s.allow_origin); s.n_origins = o->n_origins;
     memcpy(s.allow_host, o->allow_host, sizeof s.allow_host); s.n_hosts = o->n_hosts;

@@ -14,7 +14,8 @@ typedef struct {
     unsigned n_origins, n_hosts;
     srv_cfg cfg;                    /* the method, count, rate and bracket to start with */
     unsigned pw, ph;                /* the probe */
-    const char *what;               /* a line about the camera, for the page and /status.json */
+    int fast;                       /* 1: the fast path's fusion and map (pipeline_cfg_fast) */
+    const char *what;               /* a line about the camera, for the page and /status.json (not NULL) */
 } serve_opts;
 
 /* Whether o can be served (the configuration, and a listening address beyond loopback only with a

@@ -274,9 +274,10 @@ static int device_burst(port_camera *c, double t_s, const double *times, unsigne
         d->frame_bytes = bytes;
     }
     r = v4l2_burst(&d->v4l2, times, n, d->frames, d->got);
-    c->skipped = d->v4l2.skipped; c->retries = d->v4l2.retries;
+    c->skipped = d->skipped0 + d->v4l2.skipped; c->retries = d->retries0 + d->v4l2.retries;
     if (r == -2) { /* the device went away: say so, and reopen it from the next burst on */
         snprintf(d->state, sizeof d->state, "device gone (%.150s); reopening", d->v4l2.why);
+        d->skipped0 = c->skipped; d->retries0 = c->retries; /* the next open starts its own from 0 */
         v4l2_close(&d->v4l2);
         d->up = 0;
         d->retry_at_s = mono_s() + 0.5;

@@ -65,6 +65,7 @@ typedef struct {
     unsigned attempt;           /* reopening: attempts failed so far */
     double retry_at_s;          /* and the time of the next (CLOCK_MONOTONIC) */
     char state[300];            /* why the camera is down, while it is */
+    unsigned skipped0, retries0; /* the counters of the opens before this one (an open clears them) */
     uint8_t *frames[EP_MAX_FRAMES];
     size_t frame_bytes;
     double got[EP_MAX_FRAMES];  /* the exposures the device took */

@@ -220,7 +220,6 @@ int burst_device_open(burst_device *d, const char *dir)
     d->base.cal = d->b.cal;
     d->base.nexp = d->b.n;
     memcpy(d->base.times, d->b.times, sizeof d->base.times);
-    d->base.fixed = 1;
     d->base.burst = burst_device_burst;
     d->base.close = burst_device_close;
     return 0;

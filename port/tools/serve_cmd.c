@@ -14,8 +14,8 @@
 #include <string.h>
 
 static const char serve_usage[] =
-    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR|v4l2:/dev/videoN|v4l2-emu[:FORMAT]] [--calib FILE] [--listen ADDR:PORT] [--token T] [--insecure]\n"
-    "      [--allow-origin URL] [--allow-host NAME] [--method M] [-n N|auto] [--fps F] [--tolerance T] [--max N] [--probe WxH] [--sensor WxH]";
+    "serve [--camera sim[:FILE.hdr[:SCENARIO]]|burst:DIR|v4l2:/dev/videoN|v4l2-emu[:FORMAT]] [--calib FILE] [--fusion area|fast] [--listen ADDR:PORT]\n"
+    "      [--token T] [--insecure] [--allow-origin URL] [--allow-host NAME] [--method M] [-n N|auto] [--fps F] [--tolerance T] [--max N] [--probe WxH] [--sensor WxH]";
 
 /* The cameras a command line can name: one of them is used. */
 typedef struct {
@@ -48,7 +48,7 @@ static int emu_options(const char *camera, v4l2_emu_cfg *ec)
         else if (!strncmp(p, "mjpeg", 5)) { ec->fourcc = V4L2_PIX_FMT_MJPEG; p += 5; }
         else if (!strncmp(p, "noexposure", 10)) { ec->no_exposure = 1; p += 10; }
         else if (!strncmp(p, "unplug=", 7)) { ec->unplug_after = (unsigned)strtoul(p + 7, (char **)&p, 10); ec->unplug_opens = 3; }
-        else break;
+        else return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
     }
     if (*p) return fail("--camera v4l2-emu[:yuyv|uyvy|rgb24|mjpeg][:noexposure][:unplug=FRAMES], not '%s'", camera);
     return 0;
@@ -147,6 +147,11 @@ int cmd_serve(int argc, char **argv)
         else if (!strcmp(argv[i], "--calib") && i + 1 < argc) calib = argv[++i];
         else if (!strcmp(argv[i], "--token") && i + 1 < argc) { o.token = argv[++i]; if (!*o.token) return fail("--token is empty"); }
         else if (!strcmp(argv[i], "--insecure")) o.insecure = 1;
+        else if (!strcmp(argv[i], "--fusion") && i + 1 < argc) {
+            i++;
+            if (!strcmp(argv[i], "area")) o.fast = 0; else if (!strcmp(argv[i], "fast")) o.fast = 1;
+            else return fail("--fusion is area (the default: each sensor pixel shared by overlap) or fast (the nearest sensor pixel), not '%s'", argv[i]);
+        }
         else if (!strcmp(argv[i], "--allow-origin") && i + 1 < argc) {
             const char *or = argv[++i], *rest = !strncmp(or, "http://", 7) ? or + 7 : !strncmp(or, "https://", 8) ? or + 8 : NULL;
             if (!rest || !*rest || strpbrk(rest, "/?# ") || strlen(or) > 200)

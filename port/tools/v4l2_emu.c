@@ -53,7 +53,10 @@ static int e_open(const char *path, int flags)
     if (strcmp(path, V4L2_EMU_PATH)) { errno = ENOENT; return -1; }
     if (emu.gone && emu.failed_opens++ < emu.cfg.unplug_opens) { errno = ENOENT; return -1; }
     if (emu.open) { errno = EBUSY; return -1; }
-    if (emu.gone) { emu.gone = 0; emu.cfg.unplug_after = 0; } /* back, for good */
+    if (emu.gone) { /* back, for good */
+        emu.gone = 0; emu.cfg.unplug_after = 0;
+        if (emu.cfg.back_w) { emu.w = emu.cfg.back_w; emu.h = emu.cfg.back_h; }
+    }
     emu.open = 1;
     return EMU_FD;
 }

@@ -18,6 +18,7 @@ typedef struct {
     unsigned eagain_every;      /* every n-th DQBUF fails with EAGAIN first (0: never) */
     unsigned unplug_after;      /* frames until the device vanishes (0: never) */
     unsigned unplug_opens;      /* opens that fail after it vanished, before it is back */
+    unsigned back_w, back_h;    /* the frame size it comes back with (0: the same) */
 } v4l2_emu_cfg;
 
 extern const v4l2_sys v4l2_emu_sys;

@@ -961,17 +961,24 @@ ep_err ep_buf_write(void *ctx, const uint8_t *data, size_t len)
 /* 8. Numbers as text, and light output                                   */
 /* ===================================================================== */
 
+/* 10^k for k = 0..19, every power of ten a uint64_t holds. */
+static const uint64_t pow10_u64[20] = {1ull, 10ull, 100ull, 1000ull, 10000ull, 100000ull, 1000000ull, 10000000ull, 100000000ull,
+                                       1000000000ull, 10000000000ull, 100000000000ull, 1000000000000ull, 10000000000000ull,
+                                       100000000000000ull, 1000000000000000ull, 10000000000000000ull, 100000000000000000ull,
+                                       1000000000000000000ull, 10000000000000000000ull};
+
 /* q · 2^exp2 with 6 significant digits, rounded as printf's %.6g rounds: the value
  * becomes m · 10^d10 with m near 2^60, every step truncating and noting whether it
  * dropped anything, so that the final rounding knows a true tie (to even) from a
- * value just above one. */
+ * value just above one. The digits are counted against a table and the six kept are taken
+ * in 32 bits: 64-bit divisions are slow on a 32-bit core. */
 size_t ep_format_num(char *out, int64_t q, int exp2)
 {
-    uint64_t m = q < 0 ? (uint64_t)0 - (uint64_t)q : (uint64_t)q, rem, half;
+    uint64_t m = q < 0 ? (uint64_t)0 - (uint64_t)q : (uint64_t)q, rem, half, p10;
     int d10 = 0, x, i, nd, inexact = 0;
+    uint32_t six;
     size_t n = 0;
     char dig[6];
-    uint64_t p10 = 1;
     if (q < 0) out[n++] = '-';
     if (m == 0) { out[n++] = '0'; return n; }
     while (exp2 > 0) {
@@ -982,19 +989,20 @@ size_t ep_format_num(char *out, int64_t q, int exp2)
         if (m < (1ull << 59)) { m *= 10; d10--; }
         else { inexact |= (int)(m & 1); m >>= 1; exp2++; }
     }
-    nd = 0;
-    { uint64_t t = m; while (t) { t /= 10; nd++; } }
+    for (nd = 1; nd < 20 && m >= pow10_u64[nd]; nd++) {} /* its digits */
     if (nd > 6) {
-        for (i = 0; i < nd - 6; i++) p10 *= 10;
+        p10 = pow10_u64[nd - 6];
         rem = m % p10; half = p10 / 2;
         m /= p10;
         if (rem > half || (rem == half && (inexact || (m & 1)))) m++;
         d10 += nd - 6;
         if (m >= 1000000) { m /= 10; d10++; }
     } else {
-        for (; nd < 6; nd++) { m *= 10; d10--; }
+        m *= pow10_u64[6 - nd];
+        d10 -= 6 - nd;
     }
-    for (i = 5; i >= 0; i--) { dig[i] = (char)('0' + m % 10); m /= 10; }
+    six = (uint32_t)m;
+    for (i = 5; i >= 0; i--) { dig[i] = (char)('0' + six % 10); six /= 10; }
     x = d10 + 5; /* decimal exponent of the first digit */
     nd = 6;
     while (nd > 1 && dig[nd - 1] == '0') nd--; /* %g drops trailing zeros */
@@ -1746,7 +1754,7 @@ static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps, const uin
     uint32_t S2 = (uint32_t)m->subsamples * m->subsamples;
     unsigned c;
     int e;
-    for (c = 0; c < 4; c++) m->source_sum[c] = tot[c] * S2;
+    for (c = 0; c < 4; c++) m->source_sum[c] = tot ? tot[c] * S2 : m->sum[c][m->npix]; /* an apply's: its last prefix sums */
     /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / (w S²) = (π/(w S²)) · 2^(scale + ps − 29) */
     m->unit_mant = muldiv_norm(PI_Q30, 1, (uint64_t)src->w * S2, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
@@ -1887,42 +1895,23 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     return EP_OK;
 }
 
-ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
+/* The seven prefix sums over the taps in order of cell: each prefix is the total of the taps
+ * before it, so nothing is cleared first. */
+static inline void hpx_apply_taps(const ep_hpx_tap *tap, const ep_hpx_tap *end, const uint64_t *split, ep_hpx_map *m)
 {
-    const ep_hpx_tap *tap, *end;
-    uint64_t tot[4] = {0, 0, 0, 0}, *split, *q;
     uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0; /* the sums so far (moments as unsigned: the same bits) */
-    uint64_t *s0, *s1, *s2, *s3, *m0, *m1, *m2;
-    uint32_t v, u, S2, i = 0;
-    unsigned ps, sh;
-    if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
-    if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
-    if (t->subsamples < 1 || t->subsamples > 8) return EP_E_ARG; /* not a table ep_hpx_table_build made */
-    if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
-    ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
-    S2 = (uint32_t)t->subsamples * t->subsamples;
-    split = work + hpx_sums_words(m->npix);
-    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points) */
-    for (v = 0, q = split; v < src->h; v++) {
-        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
-        const uint32_t *row = src->px + (size_t)v * src->w * 3;
-        for (u = 0; u < src->w; u++, q += 4) (void)hpx_power(row + u * 3, share, ps, q, tot); /* all 0 for a dark pixel */
-    }
-    /* then the cells in order: each prefix sum is the total of the taps before it, so nothing
-       is cleared first; tot[3] is the build's luminance total, the moments' shift */
-    m->mom_shift = hpx_mom_shift(tot[3] * S2);
-    s0 = m->sum[0]; s1 = m->sum[1]; s2 = m->sum[2]; s3 = m->sum[3];
-    m0 = (uint64_t *)m->mom[0]; m1 = (uint64_t *)m->mom[1]; m2 = (uint64_t *)m->mom[2];
-    sh = m->mom_shift;
+    uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
+    uint64_t *m0 = (uint64_t *)m->mom[0], *m1 = (uint64_t *)m->mom[1], *m2 = (uint64_t *)m->mom[2];
+    unsigned sh = m->mom_shift;
+    uint32_t i = 0;
 #define FILL_TO(last) for (; i <= (last); i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
-    for (tap = t->tap, end = tap + t->count; tap < end; tap++) {
+    for (; tap < end; tap++) {
+        const uint64_t *q = split + 4 * (size_t)tap->pixel;
         uint32_t n = tap->points;
         uint64_t y;
         int64_t ys;
         FILL_TO(tap->cell) /* the prefix sums up to this tap's cell: the totals so far */
-        q = split + 4 * (size_t)tap->pixel;
-        a0 += q[0] * n; a1 += q[1] * n; a2 += q[2] * n;
-        y = q[3] * n;
+        a0 += q[0] * n; a1 += q[1] * n; a2 += q[2] * n; y = q[3] * n;
         a3 += y;
         ys = (int64_t)(y >> sh);
         b0 += (uint64_t)((ys * tap->d_q30[0] + (1 << 29)) >> 30);
@@ -1931,7 +1920,35 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     }
     FILL_TO(m->npix) /* and past the last tap, the totals to the end */
 #undef FILL_TO
-    return hpx_end(m, src, ps, tot, 0);
+}
+
+ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
+{
+    uint64_t ytot = 0, *split, *q;
+    uint32_t v, u, S2;
+    unsigned ps;
+    if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
+    if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
+    if (t->subsamples < 1 || t->subsamples > 8) return EP_E_ARG; /* not a table ep_hpx_table_build made */
+    if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
+    ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
+    S2 = (uint32_t)t->subsamples * t->subsamples;
+    split = work + hpx_sums_words(m->npix);
+    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points); the
+       luminance total alone, for the moments' shift: the channels' come from the taps */
+    for (v = 0, q = split; v < src->h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
+        const uint32_t *p = src->px + (size_t)v * src->w * 3;
+        for (u = 0; u < src->w; u++, q += 4, p += 3) {
+            q[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
+            q[1] = ((uint64_t)p[1] * share) >> ps;
+            q[2] = ((uint64_t)p[2] * share) >> ps;
+            ytot += q[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+        }
+    }
+    m->mom_shift = hpx_mom_shift(ytot * S2);
+    hpx_apply_taps(t->tap, t->tap + t->count, split, m);
+    return hpx_end(m, src, ps, NULL, 0);
 }
 
 ep_err ep_hpx_map_finish(ep_hpx_map *m)
@@ -5029,6 +5046,14 @@ static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const ui
     for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
 }
 
+/* Zeros into p[0, n), four words a step, as a 32-bit core stores them: callgrind counts a
+ * large memset by the byte (x86's rep stosb), which would overstate a device frame. */
+static void clear_u64(uint64_t *p, size_t n)
+{
+    for (; n >= 4; n -= 4, p += 4) { p[0] = 0; p[1] = 0; p[2] = 0; p[3] = 0; }
+    for (; n; n--) *p++ = 0;
+}
+
 /* An area table's first pass: every sensor pixel below the horizon fused and added into the 64-bit
  * sums of the probe pixels it shares into, by its share (Q15 of each: a probe pixel's shares add
  * up to 2^15, so its sum over 2^15 is its mean), flags or'ed in where it gave weight. */
@@ -5043,7 +5068,7 @@ EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion,
     burst_loop L;
     burst_loop_init(f, &L, gm);
     pixel_setup(f, frames, wg, fr, tab);
-    memset(acc, 0, sizeof *acc * 3u * m->pw * m->ph);
+    clear_u64(acc, 3u * m->pw * m->ph);
     for (y = 0; y < m->sh; y++) {
         size_t off = (size_t)y * stride;
         uint32_t x = m->row_x0[y], end = m->row_start[y + 1];

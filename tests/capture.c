@@ -10,6 +10,7 @@
 #include "../envprobe.h"
 #include "../port/tools/tools.h"
 #include "../port/tools/eval.h"
+#include "../port/linux/pipeline.h"
 #include "../port/sim/camera.h"
 #include "../port/sim/scene.h"
 #include "check.h"
@@ -122,8 +123,9 @@ static double probe_error_vs(const capture *c, double *share, int map)
 
 static double probe_error(const capture *c, double *share) { return probe_error_vs(c, share, 0); }
 
-/* Diffuse error against the truth probe of lights sampled from im. */
-static double lights_error(const ep_image *truth, const ep_image *im, int method, unsigned n)
+/* Diffuse error against the truth probe of lights sampled from im (the Q2-Tree's on a map at
+ * HEALPix order `order`). */
+static double lights_error_at(const ep_image *truth, const ep_image *im, int method, unsigned n, unsigned order)
 {
     ep_lightset ls;
     ev_light *el;
@@ -141,11 +143,11 @@ static double lights_error(const ep_image *truth, const ep_image *im, int method
     } else {
         ep_hpx_map m;
         ep_q2tree t = {0};
-        size_t words = ep_hpx_map_words(6, im->w);
+        size_t words = ep_hpx_map_words(order, im->w);
         uint64_t *work = malloc(words * 8);
         uint32_t cap = ep_q2_nodes(n);
         ep_q2node *nodes = malloc(sizeof *nodes * cap);
-        e = ep_hpx_map_build(&m, im, 6, work, words);
+        e = ep_hpx_map_build(&m, im, order, work, words);
         if (e == EP_OK) e = ep_q2_build(&t, &m, n, nodes, cap);
         if (e == EP_OK) e = ep_q2_lights(&t, EP_PLACE_CENTROID, &ls);
         free(work); free(nodes);
@@ -155,6 +157,22 @@ static double lights_error(const ep_image *truth, const ep_image *im, int method
     ev_evaluate(truth, el, ev_from_lightset(&ls, el), &res);
     free(el); free(ls.light);
     return res.diffuse;
+}
+
+/* The same on the accuracy default's map. */
+static double lights_error(const ep_image *truth, const ep_image *im, int method, unsigned n)
+{
+    ep_capture_cfg cfg;
+    pipeline_cfg_default(&cfg);
+    return lights_error_at(truth, im, method, n, cfg.order);
+}
+
+/* The fast path's HEALPix order (pipeline_cfg_fast). */
+static unsigned fast_order(void)
+{
+    ep_capture_cfg cfg;
+    pipeline_cfg_fast(&cfg);
+    return cfg.order;
 }
 
 /* ---- float twins */
@@ -967,9 +985,10 @@ int main(int argc, char **argv)
     float *scene = load_map(NULL, 512, &mw, &mh);
     /* the sun-overhead scenes: a 0.25° sun holding 65% of the power over a uniform sky of 0.05,
      * at these angles from the zenith, where fusion has the hardest time keeping its energy;
-     * shown, not yet a target (the truth's lights are within 0.4-1.1% there, so 1.2x asks for
-     * the sun's energy within about 0.3%, finer than the shot noise of the few sensor pixels it
-     * fills in its one unsaturated exposure) */
+     * shown, not yet a target: the truth's lights are within 0.4-1.1% there, and the diffuse
+     * error moves by about the sun's energy error, so 1.2x asks for that energy within about
+     * -0.5% to +0.1% (measured over 24 noise seeds at 2°), finer than the shot noise of the
+     * sun's one unsaturated exposure (about 20,000 electrons: 0.7%) */
     static const double sun_deg[] = {0, 0.5, 2, 9, 30};
     enum { SUN_MW = 64, SUN_MH = 32 };
     const double sun_sky = 0.05, sun_phi = 17;
@@ -1044,15 +1063,16 @@ int main(int argc, char **argv)
         tpx = malloc(sizeof *tpx * NPX * 3);
         ep_image_init(&truth, tpx, NPX, PW, PH, EP_HEMISPHERE);
         scene_store(&truth, c->truth);
-        if (sun >= 0) { /* the sun's fused energy against the truth's: the power above the sky within 3° of it */
-            double ef = 0, et = 0, sd[3], st = sin(sun_deg[sun] * M_PI / 180);
-            int q;
+        if (sun >= 0) { /* the sun's fused energy against the truth's: the luminance power above the sky within 3° of it */
+            double ef = 0, et = 0, sd[3], st = sin(sun_deg[sun] * M_PI / 180), f[3], t[3];
+            int q, k;
             sd[0] = st * cos(sun_phi * M_PI / 180); sd[1] = st * sin(sun_phi * M_PI / 180); sd[2] = cos(sun_deg[sun] * M_PI / 180);
             for (q = 0; q < NPX; q++) {
                 double th = (q / PW + 0.5) * M_PI / 2 / PH, ph = (q % PW + 0.5) * 2 * M_PI / PW;
                 double om = cos(q / PW * M_PI / 2 / PH) - cos((q / PW + 1) * M_PI / 2 / PH);
                 if (sin(th) * cos(ph) * sd[0] + sin(th) * sin(ph) * sd[1] + cos(th) * sd[2] < cos(3 * M_PI / 180)) continue;
-                ef += om * (ldexp(c->px[3 * q + 1], c->probe.scale_log2) - sun_sky); et += om * (c->truth[3 * q + 1] - sun_sky);
+                for (k = 0; k < 3; k++) { f[k] = ldexp(c->px[3 * q + k], c->probe.scale_log2); t[k] = c->truth[3 * q + k]; }
+                ef += om * (lum(f) - sun_sky); et += om * (lum(t) - sun_sky); /* the sky is grey: its luminance is sun_sky */
             }
             snprintf(sun_energy + strlen(sun_energy), sizeof sun_energy - strlen(sun_energy), " %.4f", ef / et);
         }
@@ -1068,7 +1088,7 @@ int main(int argc, char **argv)
         else {
             double sh;
             nerr[nmaps] = probe_error_vs(c, &sh, 1);
-            nratio[nmaps] = lights_error(&truth, &c->probe, lc[1].method, lc[1].n) / et63;
+            nratio[nmaps] = lights_error_at(&truth, &c->probe, lc[1].method, lc[1].n, fast_order()) / et63; /* on the fast path's map */
             printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
         }
         if (i >= 0) snprintf(labels[nmaps++], sizeof labels[0], "%.31s", label); /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */

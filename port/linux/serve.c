@@ -196,6 +196,7 @@ static void *camera_loop(void *arg)
             version = s->cfg_version;
             if (have_trk) trk_free(&t);
             cfg_trk(&c, &o);
+            o.order = s->pcfg.order; /* the capture's map, handed to the sampler */
             have_trk = !trk_init(&t, c.method, c.n, &o);
             if (!have_trk) snprintf(s->state, sizeof s->state, "the method could not start (see the server's log)");
         }

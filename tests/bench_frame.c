@@ -42,7 +42,7 @@ static const frame_cfg cfgs[] = {
     {"accuracy default (area), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
     {"fast path (--fusion fast), UYVY 640x480", EP_PIX_UYVY, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
     {"fast path (--fusion fast), RGB888 640x480", EP_PIX_RGB888, EP_TAPS_NEAREST, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 3},
-    {"microcontroller, RGB565 320x240 streamed into 180x45", EP_PIX_RGB565, 1, 0, 1, TRK_Q2CENTROID, 320, 240, 180, 45, 3, 24, 3},
+    {"microcontroller, RGB565 320x240 streamed into 180x45, 24-light Q2-Tree", EP_PIX_RGB565, 1, 0, 1, TRK_Q2CENTROID, 320, 240, 180, 45, 3, 24, 3},
     {"accuracy default (area), UYVY 640x480, auto-bracketed", EP_PIX_UYVY, EP_TAPS_AREA, 1, 0, TRK_LIVE, 640, 480, 360, 90, 6, 64, 0},
 };
 #define NCFG (sizeof cfgs / sizeof cfgs[0])

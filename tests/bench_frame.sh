@@ -31,6 +31,19 @@ printf '%-27s %4s %14s %12s %11s %11s %10s %12s %9s %10s %s\n' config exp "table
 awk -F, 'NR > 1 {
   verdict = $10 == "-" ? "" : ($8 <= $10 ? "met" : "NOT met (goal " $10 ")");
   printf "%-27s %4s %14s %12s %11s %11s %10s %12s %9s %9.2fx %s\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $8 / 90000000, verdict }' "$csv"
+# the same as the README's table (build/bench/frame.md), each configuration by its own name
+k=0
+{
+  echo "| configuration | exposures | tables, once | fusion | map | method | bodies | **frame** | host ms | frame / paper's cycles | goal |"
+  echo "|---|---|---|---|---|---|---|---|---|---|---|"
+  for name in $names; do
+    label=$(sed 's/:.*//; s/(--fusion fast)/(`--fusion fast`)/' "$out/cg.$k.txt")
+    awk -F, -v k=$((k + 2)) -v label="$label" 'NR == k {
+      goal = $10 == "-" ? "-" : sprintf("≤ %dM: %s", $10 / 1e6, $8 <= $10 ? "met" : "**not met**");
+      printf "| %s | %s | %.1fM | %.1fM | %.1fM | %.1fM | %.1fM | **%.1fM** | %s | %.2fx | %s |\n", label, $2, $3 / 1e6, $4 / 1e6, $5 / 1e6, $6 / 1e6, $7 / 1e6, $8 / 1e6, $9, $8 / 90000000, goal }' "$csv"
+    k=$((k + 1))
+  done
+} > "$out/../frame.md"
 echo "bench: OpenCV on the same RGB888 burst (MergeDebevec, then remap onto the polar probe):"
 burst="$out/burst"
 rm -rf "$burst"; mkdir -p "$burst"
@@ -38,4 +51,4 @@ rm -rf "$burst"; mkdir -p "$burst"
 "$envprobe" fuse --lens "$burst/lens.txt" --response "$burst/response.txt" --times "$burst/times.txt" "$burst"/frame*.png -o "$burst/probe.hdr" 2>/dev/null
 ms=$(awk -F, '$1 == 1 {print $4 + $5}' "$out/times.csv")
 /usr/bin/python3 tests/opencv_fuse.py "$burst" "$burst/probe.hdr" "$ms" | tee "$out/../frame-opencv.csv" | column -t -s,
-echo "bench: wrote $csv and frame-opencv.csv"
+echo "bench: wrote $csv, frame.md (the README's table) and frame-opencv.csv"

@@ -981,6 +981,8 @@ size_t ep_format_num(char *out, int64_t q, int exp2)
     char dig[6];
     if (q < 0) out[n++] = '-';
     if (m == 0) { out[n++] = '0'; return n; }
+    if (exp2 > EP_NUM_EXP2_MAX) exp2 = EP_NUM_EXP2_MAX; /* saturated: the loops below take a step a bit */
+    if (exp2 < -EP_NUM_EXP2_MAX) exp2 = -EP_NUM_EXP2_MAX;
     while (exp2 > 0) {
         if (m >> 60) { inexact |= m % 10 != 0; m /= 10; d10++; }
         else { m <<= 1; exp2--; }
@@ -1012,9 +1014,9 @@ size_t ep_format_num(char *out, int64_t q, int exp2)
         out[n++] = 'e';
         out[n++] = x < 0 ? '-' : '+';
         if (x < 0) x = -x;
-        if (x >= 100) out[n++] = (char)('0' + x / 100);
-        out[n++] = (char)('0' + x / 10 % 10);
-        out[n++] = (char)('0' + x % 10);
+        nd = x >= 1000 ? 4 : x >= 100 ? 3 : 2; /* two digits at least, as printf; four at most (exp2 saturates) */
+        for (i = nd; i > 0; i--, x /= 10) out[n + i - 1] = (char)('0' + x % 10);
+        n += (size_t)nd;
     } else if (x < 0) {
         out[n++] = '0'; out[n++] = '.';
         for (i = -1; i > x; i--) out[n++] = '0';
@@ -1754,7 +1756,7 @@ static ep_err hpx_end(ep_hpx_map *m, const ep_image *src, unsigned ps, const uin
     uint32_t S2 = (uint32_t)m->subsamples * m->subsamples;
     unsigned c;
     int e;
-    for (c = 0; c < 4; c++) m->source_sum[c] = tot ? tot[c] * S2 : m->sum[c][m->npix]; /* an apply's: its last prefix sums */
+    for (c = 0; c < 4; c++) m->source_sum[c] = tot[c] * S2;
     /* radiance·sr of one unit: 2^(scale + ps − 31) · 4π / (w S²) = (π/(w S²)) · 2^(scale + ps − 29) */
     m->unit_mant = muldiv_norm(PI_Q30, 1, (uint64_t)src->w * S2, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + src->scale_log2 + (int)ps - 29);
@@ -1924,7 +1926,7 @@ static inline void hpx_apply_taps(const ep_hpx_tap *tap, const ep_hpx_tap *end, 
 
 ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
 {
-    uint64_t ytot = 0, *split, *q;
+    uint64_t tot[4] = {0, 0, 0, 0}, *split, *q;
     uint32_t v, u, S2;
     unsigned ps;
     if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
@@ -1934,8 +1936,9 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
     S2 = (uint32_t)t->subsamples * t->subsamples;
     split = work + hpx_sums_words(m->npix);
-    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points); the
-       luminance total alone, for the moments' shift: the channels' come from the taps */
+    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points), and
+       the source's totals: the luminance's for the moments' shift, and all four for source_sum,
+       which the taps' sums must then equal (a table that misses a pixel shows there) */
     for (v = 0, q = split; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *p = src->px + (size_t)v * src->w * 3;
@@ -1943,12 +1946,13 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
             q[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
             q[1] = ((uint64_t)p[1] * share) >> ps;
             q[2] = ((uint64_t)p[2] * share) >> ps;
-            ytot += q[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+            q[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+            tot[0] += q[0]; tot[1] += q[1]; tot[2] += q[2]; tot[3] += q[3];
         }
     }
-    m->mom_shift = hpx_mom_shift(ytot * S2);
+    m->mom_shift = hpx_mom_shift(tot[3] * S2);
     hpx_apply_taps(t->tap, t->tap + t->count, split, m);
-    return hpx_end(m, src, ps, NULL, 0);
+    return hpx_end(m, src, ps, tot, 0);
 }
 
 ep_err ep_hpx_map_finish(ep_hpx_map *m)
@@ -5047,7 +5051,8 @@ static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const ui
 }
 
 /* Zeros into p[0, n), four words a step, as a 32-bit core stores them: callgrind counts a
- * large memset by the byte (x86's rep stosb), which would overstate a device frame. */
+ * large memset by the byte (x86's rep stosb), which would overstate the bench's device frame
+ * (gcc keeps this a loop; clang makes it a memset, which costs no more on a device). */
 static void clear_u64(uint64_t *p, size_t n)
 {
     for (; n >= 4; n -= 4, p += 4) { p[0] = 0; p[1] = 0; p[2] = 0; p[3] = 0; }

@@ -226,8 +226,10 @@ ep_err ep_lights_csv(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 
 /* Formats q * 2^exp2 exactly as printf("%.6g") would (tested) into out, which must hold
- * at least EP_NUM_CHARS bytes; returns the length. */
+ * at least EP_NUM_CHARS bytes; returns the length. exp2 saturates at ±EP_NUM_EXP2_MAX (past
+ * any double, and every light's scale): the decimal exponent then has four digits at most. */
 #define EP_NUM_CHARS 16
+#define EP_NUM_EXP2_MAX 4000
 size_t ep_format_num(char *out, int64_t q, int exp2);
 
 /* ---- Pharr sampler (pbrt's infinite area light: luminance CDFs, Halton points) */

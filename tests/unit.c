@@ -1149,6 +1149,12 @@ static void test_pharr(void)
             s[ep_format_num(s, 1, -40)] = 0; CHECK(strcmp(s, "9.09495e-13") == 0);
             s[ep_format_num(s, 0x7FFFFFFFFFFFFFFFll, 60)] = 0; CHECK(strcmp(s, "1.06338e+37") == 0);
             s[ep_format_num(s, 0, 5)] = 0; CHECK(strcmp(s, "0") == 0);
+            /* past any double: four-digit exponents (the references from exact decimal arithmetic), and exp2 saturated */
+            s[ep_format_num(s, 1, 3322)] = 0; CHECK(strcmp(s, "1.0511e+1000") == 0);
+            s[ep_format_num(s, INT64_MIN, -3382)] = 0; CHECK(strcmp(s, "-7.61105e-1000") == 0);
+            s[ep_format_num(s, 3, -4000)] = 0; CHECK(strcmp(s, "2.27582e-1204") == 0);
+            s[ep_format_num(s, 1, 2147483647)] = 0; CHECK(strcmp(s, "1.3182e+1204") == 0);
+            s[ep_format_num(s, 1, -2147483647 - 1)] = 0; CHECK(strcmp(s, "7.58608e-1205") == 0);
         }
     }
     TEST("bit-exact across platforms: decoded pixels and Pharr lights hash as on the host") {

@@ -167,7 +167,8 @@ static double lights_error(const ep_image *truth, const ep_image *im, int method
     return lights_error_at(truth, im, method, n, cfg.order);
 }
 
-/* The fast path's HEALPix order (pipeline_cfg_fast). */
+/* The fast path's HEALPix order (pipeline_cfg_fast); its one-point table is not copied here, so
+ * its lights are scored on a point-by-point map of its order. */
 static unsigned fast_order(void)
 {
     ep_capture_cfg cfg;
@@ -1088,7 +1089,7 @@ int main(int argc, char **argv)
         else {
             double sh;
             nerr[nmaps] = probe_error_vs(c, &sh, 1);
-            nratio[nmaps] = lights_error_at(&truth, &c->probe, lc[1].method, lc[1].n, fast_order()) / et63; /* on the fast path's map */
+            nratio[nmaps] = lights_error_at(&truth, &c->probe, lc[1].method, lc[1].n, fast_order()) / et63; /* at the fast path's order */
             printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
         }
         if (i >= 0) snprintf(labels[nmaps++], sizeof labels[0], "%.31s", label); /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */

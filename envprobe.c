@@ -1897,23 +1897,42 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     return EP_OK;
 }
 
-/* The seven prefix sums over the taps in order of cell: each prefix is the total of the taps
- * before it, so nothing is cleared first. */
-static inline void hpx_apply_taps(const ep_hpx_tap *tap, const ep_hpx_tap *end, const uint64_t *split, ep_hpx_map *m)
+ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
 {
+    const ep_hpx_tap *tap, *end;
+    uint64_t tot[4] = {0, 0, 0, 0}, *split, *q;
     uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0; /* the sums so far (moments as unsigned: the same bits) */
-    uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
-    uint64_t *m0 = (uint64_t *)m->mom[0], *m1 = (uint64_t *)m->mom[1], *m2 = (uint64_t *)m->mom[2];
-    unsigned sh = m->mom_shift;
-    uint32_t i = 0;
+    uint64_t *s0, *s1, *s2, *s3, *m0, *m1, *m2;
+    uint32_t v, u, S2, i = 0;
+    unsigned ps, sh;
+    if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
+    if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
+    if (t->subsamples < 1 || t->subsamples > 8) return EP_E_ARG; /* not a table ep_hpx_table_build made */
+    if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
+    ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
+    S2 = (uint32_t)t->subsamples * t->subsamples;
+    split = work + hpx_sums_words(m->npix);
+    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points) */
+    for (v = 0, q = split; v < src->h; v++) {
+        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
+        const uint32_t *row = src->px + (size_t)v * src->w * 3;
+        for (u = 0; u < src->w; u++, q += 4) (void)hpx_power(row + u * 3, share, ps, q, tot); /* all 0 for a dark pixel */
+    }
+    /* then the cells in order: each prefix sum is the total of the taps before it, so nothing
+       is cleared first; tot[3] is the build's luminance total, the moments' shift */
+    m->mom_shift = hpx_mom_shift(tot[3] * S2);
+    s0 = m->sum[0]; s1 = m->sum[1]; s2 = m->sum[2]; s3 = m->sum[3];
+    m0 = (uint64_t *)m->mom[0]; m1 = (uint64_t *)m->mom[1]; m2 = (uint64_t *)m->mom[2];
+    sh = m->mom_shift;
 #define FILL_TO(last) for (; i <= (last); i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
-    for (; tap < end; tap++) {
-        const uint64_t *q = split + 4 * (size_t)tap->pixel;
+    for (tap = t->tap, end = tap + t->count; tap < end; tap++) {
         uint32_t n = tap->points;
         uint64_t y;
         int64_t ys;
         FILL_TO(tap->cell) /* the prefix sums up to this tap's cell: the totals so far */
-        a0 += q[0] * n; a1 += q[1] * n; a2 += q[2] * n; y = q[3] * n;
+        q = split + 4 * (size_t)tap->pixel;
+        a0 += q[0] * n; a1 += q[1] * n; a2 += q[2] * n;
+        y = q[3] * n;
         a3 += y;
         ys = (int64_t)(y >> sh);
         b0 += (uint64_t)((ys * tap->d_q30[0] + (1 << 29)) >> 30);
@@ -1922,36 +1941,6 @@ static inline void hpx_apply_taps(const ep_hpx_tap *tap, const ep_hpx_tap *end, 
     }
     FILL_TO(m->npix) /* and past the last tap, the totals to the end */
 #undef FILL_TO
-}
-
-ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *src, uint64_t *work, size_t words)
-{
-    uint64_t tot[4] = {0, 0, 0, 0}, *split, *q;
-    uint32_t v, u, S2;
-    unsigned ps;
-    if (!m || !t || !t->tap || !src || !src->px || !work) return EP_E_ARG;
-    if (src->w != t->w || src->h != t->h || src->layout != t->layout) return EP_E_ARG; /* the table is for another size */
-    if (t->subsamples < 1 || t->subsamples > 8) return EP_E_ARG; /* not a table ep_hpx_table_build made */
-    if (words < ep_hpx_apply_words(t->order, t->w, t->h)) return EP_E_SPACE;
-    ps = hpx_begin(m, src, t->order, t->subsamples, work, 0);
-    S2 = (uint32_t)t->subsamples * t->subsamples;
-    split = work + hpx_sums_words(m->npix);
-    /* each source pixel's power, as hpx_add takes it (each tap adds it times its points), and
-       the source's totals: the luminance's for the moments' shift, and all four for source_sum,
-       which the taps' sums must then equal (a table that misses a pixel shows there) */
-    for (v = 0, q = split; v < src->h; v++) {
-        uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
-        const uint32_t *p = src->px + (size_t)v * src->w * 3;
-        for (u = 0; u < src->w; u++, q += 4, p += 3) {
-            q[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
-            q[1] = ((uint64_t)p[1] * share) >> ps;
-            q[2] = ((uint64_t)p[2] * share) >> ps;
-            q[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
-            tot[0] += q[0]; tot[1] += q[1]; tot[2] += q[2]; tot[3] += q[3];
-        }
-    }
-    m->mom_shift = hpx_mom_shift(tot[3] * S2);
-    hpx_apply_taps(t->tap, t->tap + t->count, split, m);
     return hpx_end(m, src, ps, tot, 0);
 }
 

@@ -10,7 +10,6 @@
 #include "../envprobe.h"
 #include "../port/tools/tools.h"
 #include "../port/tools/eval.h"
-#include "../port/linux/pipeline.h"
 #include "../port/sim/camera.h"
 #include "../port/sim/scene.h"
 #include "check.h"
@@ -123,9 +122,8 @@ static double probe_error_vs(const capture *c, double *share, int map)
 
 static double probe_error(const capture *c, double *share) { return probe_error_vs(c, share, 0); }
 
-/* Diffuse error against the truth probe of lights sampled from im (the Q2-Tree's on a map at
- * HEALPix order `order`). */
-static double lights_error_at(const ep_image *truth, const ep_image *im, int method, unsigned n, unsigned order)
+/* Diffuse error against the truth probe of lights sampled from im. */
+static double lights_error(const ep_image *truth, const ep_image *im, int method, unsigned n)
 {
     ep_lightset ls;
     ev_light *el;
@@ -143,11 +141,11 @@ static double lights_error_at(const ep_image *truth, const ep_image *im, int met
     } else {
         ep_hpx_map m;
         ep_q2tree t = {0};
-        size_t words = ep_hpx_map_words(order, im->w);
+        size_t words = ep_hpx_map_words(6, im->w);
         uint64_t *work = malloc(words * 8);
         uint32_t cap = ep_q2_nodes(n);
         ep_q2node *nodes = malloc(sizeof *nodes * cap);
-        e = ep_hpx_map_build(&m, im, order, work, words);
+        e = ep_hpx_map_build(&m, im, 6, work, words);
         if (e == EP_OK) e = ep_q2_build(&t, &m, n, nodes, cap);
         if (e == EP_OK) e = ep_q2_lights(&t, EP_PLACE_CENTROID, &ls);
         free(work); free(nodes);
@@ -157,23 +155,6 @@ static double lights_error_at(const ep_image *truth, const ep_image *im, int met
     ev_evaluate(truth, el, ev_from_lightset(&ls, el), &res);
     free(el); free(ls.light);
     return res.diffuse;
-}
-
-/* The same on the accuracy default's map. */
-static double lights_error(const ep_image *truth, const ep_image *im, int method, unsigned n)
-{
-    ep_capture_cfg cfg;
-    pipeline_cfg_default(&cfg);
-    return lights_error_at(truth, im, method, n, cfg.order);
-}
-
-/* The fast path's HEALPix order (pipeline_cfg_fast); its one-point table is not copied here, so
- * its lights are scored on a point-by-point map of its order. */
-static unsigned fast_order(void)
-{
-    ep_capture_cfg cfg;
-    pipeline_cfg_fast(&cfg);
-    return cfg.order;
 }
 
 /* ---- float twins */
@@ -1089,7 +1070,7 @@ int main(int argc, char **argv)
         else {
             double sh;
             nerr[nmaps] = probe_error_vs(c, &sh, 1);
-            nratio[nmaps] = lights_error_at(&truth, &c->probe, lc[1].method, lc[1].n, fast_order()) / et63; /* at the fast path's order */
+            nratio[nmaps] = lights_error(&truth, &c->probe, lc[1].method, lc[1].n) / et63;
             printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
         }
         if (i >= 0) snprintf(labels[nmaps++], sizeof labels[0], "%.31s", label); /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */

@@ -1618,6 +1618,31 @@ static size_t hpx_sums_words(uint32_t npix) { return 7 * ((size_t)npix + 1); }
 /* Array c of those: the four sums, then the moments (as unsigned: the same bits). */
 static uint64_t *hpx_array(const ep_hpx_map *m, unsigned c) { return c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4]; }
 
+/* How many of the map's cut pixels lie below index x: a binary search of their rising list. */
+static uint32_t hpx_cuts_below(const ep_hpx_map *m, uint32_t x)
+{
+    uint32_t lo = 0, hi = m->cut_n;
+    while (lo < hi) {
+        uint32_t mid = (lo + hi) / 2;
+        if (m->cut_pix[mid] < x) lo = mid + 1;
+        else hi = mid;
+    }
+    return lo;
+}
+
+/* Array c's total over pixels [lo, hi), the cut pixels left out: two prefix sums, and two of
+ * the cut's running totals when there is one (as unsigned: a moment's bits are the same). */
+static uint64_t hpx_range(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi)
+{
+    const uint64_t *a = hpx_array(m, c);
+    uint64_t s = a[hi] - a[lo];
+    if (m->cut_n) s -= m->cut_sum[hpx_cuts_below(m, hi)][c] - m->cut_sum[hpx_cuts_below(m, lo)][c];
+    return s;
+}
+
+/* A moment's total over [lo, hi), signed. */
+static int64_t hpx_mom_range(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi) { return (int64_t)hpx_range(m, 4 + c, lo, hi); }
+
 /* Points per side of a source pixel: enough that a HEALPix pixel gets about four or more
  * from the largest source pixels. The largest pixel is the equator's (or a hemisphere's
  * lowest row); with f its row share, 4·(f/w)/(1/npix) ≤ S² decides S. */
@@ -1720,6 +1745,7 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, un
     uint64_t ytotal = 0;
     m->order = order;
     m->npix = npix;
+    m->cut_n = 0;
     for (c = 0; c < 4; c++) m->sum[c] = work + (size_t)c * (npix + 1);
     for (c = 0; c < 3; c++) m->mom[c] = (int64_t *)(work + (size_t)(4 + c) * (npix + 1));
     m->subsamples = (uint8_t)S;
@@ -1948,6 +1974,7 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
 {
     unsigned c;
     if (!m || !m->sum[0]) return EP_E_ARG;
+    m->cut_n = 0;
     /* prefix sums, in place, one array at a time; npix is a multiple of 12, so four entries a
        step need no tail (moments are summed as unsigned: the same bits, and no signed overflow) */
     for (c = 0; c < 7; c++) {
@@ -1981,7 +2008,7 @@ static void q2_range(const ep_hpx_map *m, const ep_q2node *q, uint32_t *lo, uint
     *hi = (q->idx + 1) << sh;
 }
 
-static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi) { return m->sum[c][hi] - m->sum[c][lo]; }
+static uint64_t q2_sum(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t hi) { return hpx_range(m, c, lo, hi); }
 
 #define Q2_DARK (INT64_MIN / 4) /* the importance of a quad without light: it is never split */
 
@@ -2110,7 +2137,7 @@ static ep_err q2_lights_peak(const ep_q2tree *t, uint8_t placement, uint64_t pea
         uint64_t sum[3];
         int64_t mv[3];
         q2_range(m, &t->node[i], &lo, &hi);
-        for (c = 0; c < 3; c++) { sum[c] = q2_sum(m, c, lo, hi); mv[c] = m->mom[c][hi] - m->mom[c][lo]; }
+        for (c = 0; c < 3; c++) { sum[c] = q2_sum(m, c, lo, hi); mv[c] = hpx_mom_range(m, c, lo, hi); }
         if (!q2_sum(m, 3, lo, hi)) continue; /* a dark quad (below a hemisphere probe's horizon) gives no light */
         q2_light(sum, mv, t->node[i].idx, t->node[i].level, placement, m->unit_mant, sh, &out->light[out->count++]);
     }
@@ -2133,7 +2160,7 @@ static void auto_light(const ep_hpx_map *m, uint32_t idx, unsigned level, uint8_
     unsigned c;
     q.idx = idx; q.level = (uint8_t)level;
     q2_range(m, &q, &lo, &hi);
-    for (c = 0; c < 3; c++) mv[c] = m->mom[c][hi] - m->mom[c][lo];
+    for (c = 0; c < 3; c++) mv[c] = hpx_mom_range(m, c, lo, hi);
     q2_dir(mv, idx, level, placement, d);
     *w = (int64_t)(q2_sum(m, 3, lo, hi) >> m->mom_shift);
 }
@@ -2254,7 +2281,7 @@ ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nod
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (cap < ep_q2_count(n)) return EP_E_SPACE;
-    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
+    if (!hpx_range(m, 3, 0, m->npix)) return EP_E_EMPTY;
     t->n = n;
     return q2_grow(t, m, ep_q2_count(n), nodes, cap, NULL, 0, 0);
 }
@@ -2265,7 +2292,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
     uint32_t limit;
     if (!t || !m || !nodes || !a || !m->sum[0] || placement > EP_PLACE_CENTRE) return EP_E_ARG;
     if (cap < 12) return EP_E_SPACE;
-    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
+    if (!hpx_range(m, 3, 0, m->npix)) return EP_E_EMPTY;
     limit = ep_q2_count(max < cap ? max : cap);
     if (limit > EP_MAX_LIGHTS) limit = ep_q2_count(EP_MAX_LIGHTS);
     t->n = 0;
@@ -2325,7 +2352,7 @@ static void q2s_leaf(const q2_src *s, uint32_t i, ep_q2leaf *l)
     l->idx = s->t->node[i].idx;
     l->level = s->t->node[i].level;
     for (c = 0; c < 4; c++) l->sum[c] = q2_sum(m, c, lo, hi);
-    for (c = 0; c < 3; c++) l->mom[c] = m->mom[c][hi] - m->mom[c][lo];
+    for (c = 0; c < 3; c++) l->mom[c] = hpx_mom_range(m, c, lo, hi);
 }
 
 /* Version 1, or 2 with the frame id and capture time after the fixed header. */
@@ -2720,7 +2747,7 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (d->used && d->map && d->map->order != m->order) return EP_E_ARG;
-    if (!m->sum[3][m->npix]) return EP_E_EMPTY;
+    if (!hpx_range(m, 3, 0, m->npix)) return EP_E_EMPTY;
     if (!d->a_q16 && !d->b_q16) { d->a_q16 = 65536; d->b_q16 = 16384; }
     d->map = m;
     d->splits = d->merges = 0;
@@ -2966,9 +2993,11 @@ static uint32_t leaf_noise_q16(const ep_hpx_map *m, uint32_t lo, uint32_t hi, ui
 {
     uint64_t total = q2_sum(m, 3, lo, hi), sq = 0, s2;
     unsigned len = bitlen64(total), sh = len > 31 ? len - 31 : 0; /* (Σ p >> sh)² < 2^62, and so is Σ (p >> sh)² */
-    uint32_t i, r2_q30;
+    uint32_t i, r2_q30, j = m->cut_n ? hpx_cuts_below(m, lo) : 0;
     for (i = lo; i < hi; i++) {
-        uint64_t p = (m->sum[3][i + 1] - m->sum[3][i]) >> sh;
+        uint64_t p = m->sum[3][i + 1] - m->sum[3][i];
+        if (j < m->cut_n && m->cut_pix[j] == i) { p -= m->cut_sum[j + 1][3] - m->cut_sum[j][3]; j++; } /* a cut pixel: what is left of it */
+        p >>= sh;
         sq += p * p;
     }
     s2 = ((total >> sh) * (total >> sh)) >> 30;
@@ -2996,7 +3025,7 @@ static uint32_t leaf_spread_q30(const ep_hpx_map *m, uint32_t lo, uint32_t hi)
 {
     int64_t mv[3];
     unsigned c;
-    for (c = 0; c < 3; c++) mv[c] = m->mom[c][hi] - m->mom[c][lo];
+    for (c = 0; c < 3; c++) mv[c] = hpx_mom_range(m, c, lo, hi);
     return spread_q30(q2_sum(m, 3, lo, hi) >> m->mom_shift, mv);
 }
 
@@ -3122,7 +3151,7 @@ static uint32_t mem_encode(uint64_t v)
 static uint64_t mem_decode(uint32_t w) { return (uint64_t)(w & 0x3FFFFFFu) << (w >> 26); }
 
 /* Pixel i's share of the power above its background b (Y, and R, G, B in the colour of rgb_y),
- * as source light k; the map is left as it is (sources_apply takes the lights out). */
+ * as source light k; the map is left as it is (sources_cut takes the lights out). */
 static void source_take(ep_live *lv, const ep_hpx_map *m, uint32_t i, uint64_t b, const uint64_t rgb_y[4], uint64_t start)
 {
     uint64_t y = PX(m, 3, i);
@@ -3193,16 +3222,20 @@ static void live_sources(ep_live *lv, const ep_hpx_map *m, uint32_t max)
     if (!lv->src_mean) return;
     k_mean = lv->src_mean > UINT64_MAX / lv->cfg.source_k ? UINT64_MAX : lv->src_mean * lv->cfg.source_k;
     for (p0 = 0; p0 < npix; p0 += mark_px) {
-        uint64_t peak = 0;
+        uint64_t peak = m->sum[3][p0 + mark_px] - m->sum[3][p0]; /* the quad's total: no pixel is above it */
         uint32_t mq = p0 / mark_px;
-        for (i = p0; i < p0 + mark_px; i++) if (PX(m, 3, i) > peak) peak = PX(m, 3, i);
+        if (peak > k_mean / 4 && (peak > k_mean || lv->marked[mq])) { /* else the peak could change nothing below */
+            peak = 0;
+            for (i = p0; i < p0 + mark_px; i++) if (PX(m, 3, i) > peak) peak = PX(m, 3, i);
+        }
         if (peak > k_mean) lv->marked[mq] = 1;
         else if (peak <= k_mean / 4) lv->marked[mq] = 0; /* a source near K neither comes nor goes */
         if (!lv->marked[mq]) { /* no source near: remember every pixel */
             for (q = p0; q < p0 + mark_px; q += fill_px) {
                 uint32_t qi = q / fill_px;
                 for (c = 0; c < 4; c++) lv->mem[qi][c] = m->sum[c][q + fill_px] - m->sum[c][q]; /* the block's power: one difference of prefix sums */
-                for (i = q; i < q + fill_px; i++) lv->px_mem[i] = mem_encode(PX(m, 3, i));
+                if (!lv->mem[qi][3]) for (i = q; i < q + fill_px; i++) lv->px_mem[i] = 0; /* dark (below a hemisphere's horizon): no pixel to encode */
+                else for (i = q; i < q + fill_px; i++) lv->px_mem[i] = mem_encode(PX(m, 3, i));
                 lv->mem_ok[qi] = 1;
             }
             continue;
@@ -3360,35 +3393,20 @@ static void live_groups(ep_live *lv, const ep_hpx_map *m, uint32_t n)
     lv->ngrp = nq;
 }
 
-/* The sources' light out of the map (sign −1), or back in (+1: bit for bit as it was). */
-static void sources_apply(const ep_live *lv, ep_hpx_map *m, int sign)
+/* The sources' light out of the map, as its cut: every read of its sums then leaves their
+ * pixels out, bit for bit as if they had been taken out of the prefix sums, at the cost of two
+ * binary searches a read instead of a pass over the seven arrays to take them out and another
+ * to put them back. The sources are in rising order of pixel (live_sources takes them so). */
+static void sources_cut(ep_live *lv, ep_hpx_map *m)
 {
-    /* a pixel's change moves every prefix past it: one pass over the arrays from the first
-     * source's pixel, adding the change so far, in place of undoing and redoing the prefix sums
-     * (twice the passes); the sources in order of pixel, the sums as unsigned (the same bits) */
-    uint32_t by[EP_LIVE_MAX_SOURCE];
-    uint32_t k, j, i, n = lv->nsrc;
-    uint64_t d[7] = {0, 0, 0, 0, 0, 0, 0}, *a0, *a1, *a2, *a3, *a4, *a5, *a6;
+    uint32_t k;
     unsigned c;
-    if (!n) return;
-    for (k = 0; k < n; k++) { /* insertion sort: a frame's sources are few */
-        for (j = k; j > 0 && lv->src_pix[by[j - 1]] > lv->src_pix[k]; j--) by[j] = by[j - 1];
-        by[j] = k;
-    }
-    a0 = hpx_array(m, 0); a1 = hpx_array(m, 1); a2 = hpx_array(m, 2); a3 = hpx_array(m, 3);
-    a4 = hpx_array(m, 4); a5 = hpx_array(m, 5); a6 = hpx_array(m, 6);
-    for (k = 0; k < n; k++) {
-        uint32_t end = k + 1 < n ? lv->src_pix[by[k + 1]] + 1 : m->npix + 1; /* up to the next source's pixel */
-        uint64_t d0, d1, d2, d3, d4, d5, d6;
-        for (c = 0; c < 7; c++) {
-            uint64_t v = c < 4 ? lv->src_sum[by[k]][c] : (uint64_t)lv->src_mom[by[k]][c - 4];
-            d[c] += sign > 0 ? v : 0 - v;
-        }
-        d0 = d[0]; d1 = d[1]; d2 = d[2]; d3 = d[3]; d4 = d[4]; d5 = d[5]; d6 = d[6]; /* in registers across the stores */
-        for (i = lv->src_pix[by[k]] + 1; i < end; i++) { /* the seven arrays in one loop: its own cost paid once */
-            a0[i] += d0; a1[i] += d1; a2[i] += d2; a3[i] += d3; a4[i] += d4; a5[i] += d5; a6[i] += d6;
-        }
-    }
+    for (c = 0; c < 7; c++) lv->src_cut[0][c] = 0;
+    for (k = 0; k < lv->nsrc; k++)
+        for (c = 0; c < 7; c++) lv->src_cut[k + 1][c] = lv->src_cut[k][c] + (c < 4 ? lv->src_sum[k][c] : (uint64_t)lv->src_mom[k][c - 4]);
+    m->cut_pix = lv->src_pix;
+    m->cut_sum = (const uint64_t (*)[7])lv->src_cut;
+    m->cut_n = lv->nsrc;
 }
 
 void ep_live_defaults(ep_live_cfg *c)
@@ -3440,10 +3458,11 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
     if (!lv || !out || !m || !m->sum[0] || !n) return EP_E_ARG;
     if (n > EP_FILTER_MAX_LIGHTS) return EP_E_RANGE; /* the smoother follows no more */
     if (lv->tree.used && lv->tree.map && lv->tree.map->order != m->order) return EP_E_ARG;
+    m->cut_n = 0; /* the sources are found on the whole map */
     live_sources(lv, m, EP_LIVE_MAX_SOURCE);
     live_groups(lv, m, n);
-    sources_apply(lv, m, -1);
-    if (lv->nsrc && !m->sum[3][m->npix]) { sources_apply(lv, m, 1); lv->nsrc = lv->ngrp = 0; } /* all of it sources: the tree takes it */
+    sources_cut(lv, m);
+    if (lv->nsrc && !hpx_range(m, 3, 0, m->npix)) { m->cut_n = 0; lv->nsrc = lv->ngrp = 0; } /* all of it sources: the tree takes it */
     for (k = 0; k < lv->ngrp; k++) for (c = 0; c < 3; c++) if (lv->grp_sum[k][c] > peak) peak = lv->grp_sum[k][c];
     /* the tree holds at most n less the reserve, the count rounded down and the slack below it */
     tree_max = n < 12 + lv->reserve ? 12 : n - lv->reserve;
@@ -3458,7 +3477,7 @@ ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out)
         q2_light(lv->grp_sum[k], lv->grp_mom[k], lv->grp_pix[k] >> 2 * (m->order - lv->grp_level[k]), lv->grp_level[k], EP_PLACE_CENTROID, m->unit_mant,
                  (unsigned)(out->rgb_log2 - m->unit_log2), &out->light[out->count++]);
     if (e == EP_OK) e = smooth_run(&lv->smooth, &lv->view, lv, out);
-    sources_apply(lv, m, 1); /* the tree's leaves then hold all the light again, for a compact tree of the frame */
+    m->cut_n = 0; /* the tree's leaves then hold all the light again, for a compact tree of the frame */
     if (e == EP_OK && out->count > n) e = ep_lights_reduce(out, n); /* below the 12 base quads */
     if (e == EP_OK) out->method = EP_METHOD_LIVE;
     return e;

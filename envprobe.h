@@ -313,6 +313,13 @@ typedef struct {
     int16_t unit_log2;
     uint8_t subsamples; /* each source pixel was split into subsamples² points */
     uint64_t source_sum[4]; /* Σ over the source of its integer L·dω per channel; equals sum[c][npix] */
+    /* Pixels that every read of the sums leaves out (the live method's compact sources, while its
+     * tree sees the map without them; none otherwise, and every build clears them): cut_n pixels
+     * in rising order, and cut_n + 1 running totals of what they hold, R, G, B, Y and then the
+     * moments as unsigned (the same bits). Owned by whoever cuts them. */
+    uint32_t cut_n;
+    const uint32_t *cut_pix;
+    const uint64_t (*cut_sum)[7];
 } ep_hpx_map;
 
 /* 64-bit words of work memory for a map at this order from sources up to src_w wide. */
@@ -628,6 +635,7 @@ typedef struct {
     uint64_t src_y[EP_LIVE_MAX_SOURCE];
     uint64_t src_sum[EP_LIVE_MAX_SOURCE][4];
     int64_t src_mom[EP_LIVE_MAX_SOURCE][3];
+    uint64_t src_cut[EP_LIVE_MAX_SOURCE + 1][7]; /* ... and their running totals, the map's cut (ep_hpx_map) */
     uint32_t ngrp;     /* ... and their lights: each one's first pixel, power, moments and relative noise (Q16) */
     uint32_t grp_pix[EP_LIVE_MAX_GROUPS];
     uint64_t grp_sum[EP_LIVE_MAX_GROUPS][4];

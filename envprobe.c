@@ -1763,16 +1763,17 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, un
 }
 
 /* Pixel p's power in the map's units (row share `share`), added to the totals tot; 0 when it
- * holds none. The caller keeps tot in locals, where the sums' stores cannot touch them. */
+ * holds none (a dark pixel adds zeros: no test before the adds, which a caller that ignores
+ * the result then does without). The caller keeps tot in locals, where the sums' stores cannot
+ * touch them. */
 static inline int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4])
 {
     pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
     pw[1] = ((uint64_t)p[1] * share) >> ps;
     pw[2] = ((uint64_t)p[2] * share) >> ps;
     pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
-    if (!(pw[0] | pw[1] | pw[2] | pw[3])) return 0;
     tot[0] += pw[0]; tot[1] += pw[1]; tot[2] += pw[2]; tot[3] += pw[3];
-    return 1;
+    return (pw[0] | pw[1] | pw[2] | pw[3]) != 0;
 }
 
 /* The totals (in the map's units: S² times the pixels') and the unit; the prefix sums too where

@@ -1636,7 +1636,8 @@ static uint64_t hpx_range(const ep_hpx_map *m, unsigned c, uint32_t lo, uint32_t
 {
     const uint64_t *a = hpx_array(m, c);
     uint64_t s = a[hi] - a[lo];
-    if (m->cut_n) s -= m->cut_sum[hpx_cuts_below(m, hi)][c] - m->cut_sum[hpx_cuts_below(m, lo)][c];
+    if (m->cut_n && hi > m->cut_pix[0] && lo <= m->cut_pix[m->cut_n - 1]) /* a range past either end holds none */
+        s -= m->cut_sum[hpx_cuts_below(m, hi)][c] - m->cut_sum[hpx_cuts_below(m, lo)][c];
     return s;
 }
 
@@ -2994,12 +2995,18 @@ static uint32_t leaf_noise_q16(const ep_hpx_map *m, uint32_t lo, uint32_t hi, ui
 {
     uint64_t total = q2_sum(m, 3, lo, hi), sq = 0, s2;
     unsigned len = bitlen64(total), sh = len > 31 ? len - 31 : 0; /* (Σ p >> sh)² < 2^62, and so is Σ (p >> sh)² */
-    uint32_t i, r2_q30, j = m->cut_n ? hpx_cuts_below(m, lo) : 0;
-    for (i = lo; i < hi; i++) {
-        uint64_t p = m->sum[3][i + 1] - m->sum[3][i];
-        if (j < m->cut_n && m->cut_pix[j] == i) { p -= m->cut_sum[j + 1][3] - m->cut_sum[j][3]; j++; } /* a cut pixel: what is left of it */
-        p >>= sh;
+    const uint64_t *y = m->sum[3];
+    uint64_t prev = y[lo];
+    uint32_t i, r2_q30, j;
+    if (!total) return n_q16; /* dark (below a hemisphere's horizon): r2 = 1, as the loop would find */
+    for (i = lo; i < hi; i++) { /* each pixel's square, from one prefix sum a pixel */
+        uint64_t next = y[i + 1], p = (next - prev) >> sh;
         sq += p * p;
+        prev = next;
+    }
+    for (j = m->cut_n ? hpx_cuts_below(m, lo) : 0; j < m->cut_n && m->cut_pix[j] < hi; j++) { /* a cut pixel: what is left of it, in place of its whole */
+        uint64_t whole = y[m->cut_pix[j] + 1] - y[m->cut_pix[j]], left = whole - (m->cut_sum[j + 1][3] - m->cut_sum[j][3]);
+        sq += (left >> sh) * (left >> sh) - (whole >> sh) * (whole >> sh); /* modulo 2^64, the whole's square cancels exactly */
     }
     s2 = ((total >> sh) * (total >> sh)) >> 30;
     r2_q30 = s2 ? sat_u32(sq / s2) : (1u << 30);

@@ -1764,17 +1764,18 @@ static unsigned hpx_begin(ep_hpx_map *m, const ep_image *src, unsigned order, un
 }
 
 /* Pixel p's power in the map's units (row share `share`), added to the totals tot; 0 when it
- * holds none (a dark pixel adds zeros: no test before the adds, which a caller that ignores
- * the result then does without). The caller keeps tot in locals, where the sums' stores cannot
- * touch them. */
-static inline int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4])
+ * holds none. every (a constant at each call): 1 for a caller that takes every pixel, where a
+ * dark one adds its zeros with no test first. The caller keeps tot in locals, where the sums'
+ * stores cannot touch them. */
+static inline int hpx_power(const uint32_t *p, uint32_t share, unsigned ps, uint64_t pw[4], uint64_t tot[4], int every)
 {
     pw[0] = ((uint64_t)p[0] * share) >> ps; /* 32 x 32 bits: exact in 64 */
     pw[1] = ((uint64_t)p[1] * share) >> ps;
     pw[2] = ((uint64_t)p[2] * share) >> ps;
     pw[3] = mulshr_u64(luma_q24(p), share, 24 + ps);
+    if (!every && !(pw[0] | pw[1] | pw[2] | pw[3])) return 0;
     tot[0] += pw[0]; tot[1] += pw[1]; tot[2] += pw[2]; tot[3] += pw[3];
-    return (pw[0] | pw[1] | pw[2] | pw[3]) != 0;
+    return 1;
 }
 
 /* The totals (in the map's units: S² times the pixels') and the unit; the prefix sums too where
@@ -1824,7 +1825,7 @@ ep_err ep_hpx_map_build(ep_hpx_map *m, const ep_image *src, unsigned order, uint
         for (u = 0; u < w; u++) {
             ep_hpx_tap tap[64];
             uint64_t pw[4];
-            if (!hpx_power(row + u * 3, share, ps, pw, tot)) continue;
+            if (!hpx_power(row + u * 3, share, ps, pw, tot, 0)) continue;
             hpx_pixel_taps(ring, st, trig + 3 * S * u, S, tap);
             hpx_add(m, tap, pw);
         }
@@ -1944,7 +1945,7 @@ ep_err ep_hpx_map_apply(ep_hpx_map *m, const ep_hpx_table *t, const ep_image *sr
     for (v = 0, q = split; v < src->h; v++) {
         uint32_t share = ep_row_share_q31((uint16_t)v, src->h, src->layout);
         const uint32_t *row = src->px + (size_t)v * src->w * 3;
-        for (u = 0; u < src->w; u++, q += 4) (void)hpx_power(row + u * 3, share, ps, q, tot); /* all 0 for a dark pixel */
+        for (u = 0; u < src->w; u++, q += 4) (void)hpx_power(row + u * 3, share, ps, q, tot, 1); /* all 0 for a dark pixel */
     }
     /* then the cells in order: each prefix sum is the total of the taps before it, so nothing
        is cleared first; tot[3] is the build's luminance total, the moments' shift */

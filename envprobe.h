@@ -667,12 +667,12 @@ uint32_t ep_live_max_n(const ep_live_cfg *c);
 ep_err ep_live_init(ep_live *lv, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, ep_q2node *nodes, uint32_t cap,
                     const ep_live_cfg *cfg);
 /* Compact sources need a word of memory a pixel: npix at the map's order (12 · 4^order). Without
- * it, or with source_k 0, there are none and the map is left as it is. */
+ * it, or with source_k 0, there are none. */
 ep_err ep_live_memory(ep_live *lv, uint32_t *px, uint32_t npix);
 /* This frame's lights on map m: at most n of them (and fewer only where the tree's counts of
- * 12 + 3k, dark quads or the sources' reserve leave some unused). With compact sources, their
- * light is taken out of m while the tree is updated on what remains, and put back before the
- * call returns (m is then as it was, bit for bit). */
+ * 12 + 3k, dark quads or the sources' reserve leave some unused). With compact sources, m's
+ * cut holds them while the tree is updated on what remains (every read of its sums leaves them
+ * out; the sums themselves are never written), and is cleared before the call returns. */
 ep_err ep_live_update(ep_live *lv, ep_hpx_map *m, uint32_t n, ep_lightset *out);
 
 /* ---- The compact tree, to send over the network

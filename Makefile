@@ -33,7 +33,7 @@ HOST_HDR   := envprobe.h port/camera.h $(wildcard port/linux/*.h port/sim/*.h po
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
+.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
         size fuzz clean deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
@@ -213,6 +213,9 @@ check-render: $(BUILD)/envprobe | deps-check
 check-cli: $(BUILD)/host/envprobe-san | deps-check
 	@mkdir -p $(LOGS)
 	@sh tests/cli.sh $(BUILD)/host/envprobe-san $(BUILD)/cli > $(LOGS)/cli.log 2>&1; s=$$?; cat $(LOGS)/cli.log; exit $$s
+check-readme: $(BUILD)/envprobe | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/readme.sh $(BUILD)/envprobe $(BUILD)/readme > $(LOGS)/readme.log 2>&1; s=$$?; cat $(LOGS)/readme.log; exit $$s
 check-v4l2: $(BUILD)/host/v4l2 | deps-check
 	@mkdir -p $(LOGS)
 	@$(BUILD)/host/v4l2 > $(LOGS)/v4l2.log 2>&1; s=$$?; cat $(LOGS)/v4l2.log; exit $$s
@@ -273,10 +276,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/budget.log $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/budget.log $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/readme.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)

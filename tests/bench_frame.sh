@@ -31,7 +31,7 @@ printf '%-27s %4s %14s %12s %11s %11s %10s %12s %9s %10s %s\n' config exp "table
 awk -F, 'NR > 1 {
   verdict = $10 == "-" ? "" : ($8 <= $10 ? "met" : "NOT met (goal " $10 ")");
   printf "%-27s %4s %14s %12s %11s %11s %10s %12s %9s %9.2fx %s\n", $1, $2, $3, $4, $5, $6, $7, $8, $9, $8 / 90000000, verdict }' "$csv"
-# the same as the README's table (build/bench/frame.md), each configuration by its own name
+# the same as the README's and docs/speed.md's table (build/bench/frame.md), each configuration by its own name
 k=0
 {
   echo "| configuration | exposures | tables, once | fusion | map | method | bodies | **frame** | host ms | frame / paper's cycles | goal |"
@@ -51,4 +51,4 @@ rm -rf "$burst"; mkdir -p "$burst"
 "$envprobe" fuse --lens "$burst/lens.txt" --response "$burst/response.txt" --times "$burst/times.txt" "$burst"/frame*.png -o "$burst/probe.hdr" 2>/dev/null
 ms=$(awk -F, '$1 == 1 {print $4 + $5}' "$out/times.csv")
 /usr/bin/python3 tests/opencv_fuse.py "$burst" "$burst/probe.hdr" "$ms" | tee "$out/../frame-opencv.csv" | column -t -s,
-echo "bench: wrote $csv, frame.md (the README's table) and frame-opencv.csv"
+echo "bench: wrote $csv, frame.md (the table of the README and docs/speed.md) and frame-opencv.csv"

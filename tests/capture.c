@@ -1083,8 +1083,8 @@ int main(int argc, char **argv)
     }
     if (d) closedir(d);
     /* the issue's targets hold per map; the median over maps is asserted, and each map that
-     * misses is named (forest's canopy overhead is finer than a sensor pixel: see the README's
-     * capture section) */
+     * misses is named (forest's canopy overhead is finer than a sensor pixel: see docs/accuracy.md,
+     * Capture) */
     {
         double v[MAXMAPS], med;
         int met = 0;
@@ -1117,7 +1117,7 @@ int main(int argc, char **argv)
     }
     /* the fast path (nearest pixel, the frame step within 3M instructions) samples one sensor pixel
      * of the ~10 a horizon pixel covers, so texture and small suns alias: its probe is held to the
-     * README's stated 3% (not the issue's 2%, which the area path meets); its lights are shown,
+     * 3% docs/accuracy.md states (not the issue's 2%, which the area path meets); its lights are shown,
      * not asserted, since a sun one sensor pixel wide is hit or missed whole */
     if (nreal) {
         double v[MAXMAPS], med;

@@ -19,7 +19,7 @@ typedef struct {
 /* The accuracy default: the area table, the 360x90 probe and a map at order 6 with its taps kept. */
 void pipeline_cfg_default(ep_capture_cfg *cfg);
 /* The fast path: the nearest sensor pixel for each probe pixel, and each probe pixel whole into
- * one HEALPix pixel (about a third of the default frame's instructions; see README, Speed). */
+ * one HEALPix pixel (about a third of the default frame's instructions; see docs/speed.md). */
 void pipeline_cfg_fast(ep_capture_cfg *cfg);
 
 /* Builds the tables for this calibration and configuration, unless they are the ones built

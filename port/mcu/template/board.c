@@ -95,7 +95,7 @@ int board_start_burst(const char *calib, size_t len, int ov7670)
 }
 
 /* After burst_done: the lights, and an answer to a request that the network stack received
- * (lwIP or ESP-IDF sockets: see README, "On a microcontroller"). */
+ * (lwIP or ESP-IDF sockets: see docs/device.md, "On a microcontroller"). */
 int board_answer(const uint8_t *request, size_t len, ep_write_fn send_fn, void *conn)
 {
     static ep_q2node nodes[4 * 24 + 12];

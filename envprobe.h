@@ -314,9 +314,10 @@ typedef struct {
     uint8_t subsamples; /* each source pixel was split into subsamples² points */
     uint64_t source_sum[4]; /* Σ over the source of its integer L·dω per channel; equals sum[c][npix] */
     /* Pixels that every read of the sums leaves out (the live method's compact sources, while its
-     * tree sees the map without them; none otherwise, and every build clears them): cut_n pixels
-     * in rising order, and cut_n + 1 running totals of what they hold, R, G, B, Y and then the
-     * moments as unsigned (the same bits). Owned by whoever cuts them. */
+     * tree sees the map without them; none otherwise): cut_n pixels in rising order, and
+     * cut_n + 1 running totals of what they hold, R, G, B, Y and then the moments as unsigned
+     * (the same bits). Owned by whoever cuts them. Every build, apply and ep_hpx_map_finish sets
+     * cut_n to 0; a map filled by hand must too (zero the struct first). */
     uint32_t cut_n;
     const uint32_t *cut_pix;
     const uint64_t (*cut_sum)[7];

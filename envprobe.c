@@ -983,15 +983,24 @@ size_t ep_format_num(char *out, int64_t q, int exp2)
     if (m == 0) { out[n++] = '0'; return n; }
     if (exp2 > EP_NUM_EXP2_MAX) exp2 = EP_NUM_EXP2_MAX; /* saturated: the loops below take a step a bit */
     if (exp2 < -EP_NUM_EXP2_MAX) exp2 = -EP_NUM_EXP2_MAX;
+    /* a bit at a time in effect, the shifts taken in one step each (the bits a run of single
+       shifts would drop, or'ed at once) */
     while (exp2 > 0) {
         if (m >> 60) { inexact |= m % 10 != 0; m /= 10; d10++; }
-        else { m <<= 1; exp2--; }
+        else { unsigned k = 61 - bitlen64(m); if ((int)k > exp2) k = (unsigned)exp2; m <<= k; exp2 -= (int)k; } /* up to 2^60 */
     }
     while (exp2 < 0) {
         if (m < (1ull << 59)) { m *= 10; d10--; }
-        else { inexact |= (int)(m & 1); m >>= 1; exp2++; }
+        else { /* down to below 2^59 */
+            unsigned k = bitlen64(m) - 59;
+            if ((int)k > -exp2) k = (unsigned)-exp2;
+            inexact |= (m & ((1ull << k) - 1)) != 0;
+            m >>= k; exp2 += (int)k;
+        }
     }
-    for (nd = 1; nd < 20 && m >= pow10_u64[nd]; nd++) {} /* its digits */
+    nd = (int)((bitlen64(m) * 1233) >> 12); /* its digits: ⌊log10 2^bitlen⌋, one short at most (1233/4096 < log10 2) */
+    if (nd < 20 && m >= pow10_u64[nd]) nd++;
+    if (nd == 0) nd = 1;
     if (nd > 6) {
         p10 = pow10_u64[nd - 6];
         rem = m % p10; half = p10 / 2;

@@ -1908,11 +1908,14 @@ size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
     return hpx_sums_words(hpx_npix(order)) + 4 * (size_t)w * h;
 }
 
+/* The points a side a table takes: as asked, or as many as the grid needs (0). */
+static unsigned hpx_table_points(const ep_image *im, unsigned order, unsigned points) { return points ? points : hpx_subsamples(im, order); }
+
 size_t ep_hpx_table_taps(unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points)
 {
     ep_image im;
     if (points > 8 || hpx_table_source(&im, order, w, h, layout) != EP_OK) return 0;
-    return hpx_table_walk(order, w, h, layout, points ? points : hpx_subsamples(&im, order), NULL, 0);
+    return hpx_table_walk(order, w, h, layout, hpx_table_points(&im, order, points), NULL, 0);
 }
 
 ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t h, uint8_t layout, unsigned points, ep_hpx_tap *taps,
@@ -1926,7 +1929,7 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
     memset(t, 0, sizeof *t);
     t->order = order; t->w = w; t->h = h; t->layout = layout;
     if (points > 8) return EP_E_RANGE;
-    t->subsamples = (uint8_t)(points ? points : hpx_subsamples(&im, order));
+    t->subsamples = (uint8_t)hpx_table_points(&im, order, points);
     n = hpx_table_walk(order, w, h, layout, t->subsamples, taps, cap);
     if (n > cap) return EP_E_SPACE;
     hpx_taps_sort(taps, n);
@@ -3014,7 +3017,7 @@ static uint32_t leaf_noise_q16(const ep_hpx_map *m, uint32_t lo, uint32_t hi, ui
         sq += p * p;
         prev = next;
     }
-    for (j = m->cut_n ? hpx_cuts_below(m, lo) : 0; j < m->cut_n && m->cut_pix[j] < hi; j++) { /* a cut pixel: what is left of it, in place of its whole */
+    for (j = hpx_cuts_below(m, lo); j < m->cut_n && m->cut_pix[j] < hi; j++) { /* a cut pixel: what is left of it, in place of its whole */
         uint64_t whole = y[m->cut_pix[j] + 1] - y[m->cut_pix[j]], left = whole - (m->cut_sum[j + 1][3] - m->cut_sum[j][3]);
         sq += (left >> sh) * (left >> sh) - (whole >> sh) * (whole >> sh); /* modulo 2^64, the whole's square cancels exactly */
     }

@@ -128,10 +128,10 @@ static int setup(bench *b, unsigned k)
     trk_opts o;
     size_t n = sim_calib_text(&b->cam, text, sizeof text, 1);
     if (!n || ep_calib_parse(&b->cal, text, n, 0, &line, &why) != EP_OK) return fail("calibration: %s", why);
-    memset(&cfg, 0, sizeof cfg);
+    if (b->c->taps == EP_TAPS_NEAREST) pipeline_cfg_fast(&cfg); /* what serve --fusion fast runs */
+    else pipeline_cfg_default(&cfg);                            /* what serve runs */
     cfg.pw = (uint16_t)b->c->pw; cfg.ph = (uint16_t)b->c->ph; cfg.taps = b->c->taps; cfg.order = (uint8_t)b->c->order;
     cfg.map_table = !b->c->stream; /* a microcontroller keeps no table of taps: it builds the map point by point */
-    cfg.map_points = cfg.taps == EP_TAPS_NEAREST; /* the fast path's map: each probe pixel whole into one cell */
     if (pipeline_setup(&b->pl, &b->cal, &cfg) || pipeline_times(b->cam.times, b->cam.nexp, b->units, &b->units_log2)) return 1;
     trk_defaults(&o);
     o.order = b->c->order;

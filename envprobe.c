@@ -4700,8 +4700,10 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
 /* Inlined into each caller: a loop per pixel format, so its fetches become a few loads. */
 #if defined(__GNUC__)
 #define EP_ALWAYS_INLINE static inline __attribute__((always_inline))
+#define EP_NOINLINE __attribute__((noinline))
 #else
 #define EP_ALWAYS_INLINE static inline
+#define EP_NOINLINE
 #endif
 
 /* One call per pixel format with the format a constant, so each loop's fetches inline to a few
@@ -5169,11 +5171,11 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
 }
 
-/* work: gm (frames · 2^bits words), the packed tables (twice that), 1/Σw and the row's gain over
- * Σw (256 words each). */
-static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
+/* The per-pixel merge's tables in wg: each frame's packed entries (2 words each), then 1/Σw
+ * (256 words); returns where 1/Σw starts. */
+EP_ALWAYS_INLINE uint32_t *fuse_tables(const ep_fuse *f, uint32_t *wg)
 {
-    uint32_t k, z, nz = 1u << f->bits, *recip = wg + 2 * (size_t)f->nframes * nz, *rowrecip = recip + 256;
+    uint32_t k, z, nz = 1u << f->bits, *recip = wg + 2 * (size_t)f->nframes * nz;
     for (k = 0; k < f->nframes; k++)
         for (z = 0; z < nz; z++) {
             /* w·g·m_k shifted once (not w times a shifted g·m_k), plus w/2: the sum over the
@@ -5184,6 +5186,14 @@ static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride,
         }
     recip[0] = 0;
     for (z = 1; z < 256; z++) recip[z] = (uint32_t)((0xFFFFFFFFull + z / 2) / z); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
+    return recip;
+}
+
+/* work: gm (frames · 2^bits words), the packed tables (twice that), 1/Σw and the row's gain over
+ * Σw (256 words each). */
+static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
+{
+    uint32_t *recip = fuse_tables(f, wg), *rowrecip = recip + 256;
     if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
         uint64_t *acc = (uint64_t *)(rowrecip + 256 + (((uintptr_t)(rowrecip + 256) & 7) ? 1 : 0)); /* 8-byte aligned */
 #define AREA(fmt) area_rows(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, acc)
@@ -5202,6 +5212,8 @@ static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride,
     }
 }
 
+static void grid_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg);
+
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words)
 {
     const ep_remap *r;
@@ -5211,6 +5223,13 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     for (k = 0; k < f->nframes; k++) if (!frames[k]) return EP_E_ARG;
     r = f->map;
     if (words < ep_fuse_burst_words(r, f->nframes, f->bits)) return EP_E_SPACE;
+    if (f->grid) { /* the map's layout, which the grid's cells fill */
+        const ep_grid *g = f->grid;
+        if (r->taps != EP_TAPS_NEAREST || !f->grid_map || !f->grid_sums || !g->cell || g->pw != r->pw || g->ph != r->ph) return EP_E_ARG;
+        if (words < ep_fuse_burst_words(r, f->nframes, f->bits) + 3 * ((size_t)g->n + 1)) return EP_E_SPACE; /* and each cell's value */
+        memset(f->grid_map, 0, sizeof *f->grid_map);
+        (void)hpx_begin(f->grid_map, f->probe, g->order, g->subsamples, f->grid_sums, 0);
+    }
     fb = r->frac_bits; fmask = (1u << fb) - 1; xmask = (1u << r->x_bits) - 1; one = 1u << fb;
     nz = 1u << f->bits;
     gm = work;
@@ -5218,6 +5237,7 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
     f->saturated = f->dark = f->moved = f->samples = 0; /* here they count sensor samples: pixels and channels */
     for (k = 0; k < f->nframes; k++) /* g(z)/t_k in the sums' units, once a burst */
         for (z = 0; z < nz; z++) gm[k * nz + z] = (uint32_t)fuse_round_shift((uint64_t)f->g[z] * f->m_q8[k], f->shift);
+    if (f->grid) { grid_burst(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; } /* straight onto the map's grid */
     if (remap_by_pixel(r->taps)) { fuse_pixels(f, frames, stride, gm, gm + (size_t)f->nframes * nz); return EP_OK; }
     rc.gm = gm;
     rc.val[0] = work + (size_t)f->nframes * nz;
@@ -5303,12 +5323,242 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
     return EP_OK;
 }
 
+/* ---- Fusion straight onto the HEALPix grid (the fast path's map)
+ * The nearest path fuses one sensor pixel a probe pixel, and the map then resamples the probe
+ * onto the grid. Here each cell takes one sensor pixel instead, weighted by its solid angle and
+ * row gain, so a burst lands in the map's sums with no probe between; the probe is drawn from
+ * the cells. The table is measured with the probe's points (as the table of taps is): which
+ * cells each probe pixel's points fall in, which of them the sensor sees, at what row gain. */
+
+#define GRID_DIR_SHIFT 10 /* directions summed in Q20 while measuring: weight · d stays within 64 bits */
+
+size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph)
+{
+    if (order > EP_HPX_MAX_ORDER || !pw || !ph) return 0;
+    /* the cells a point above the horizon can fall in: every one north of the equator's ring,
+       and that ring; then each probe pixel's cell */
+    return (hpx_npix(order) / 2 + (4u << order)) * (sizeof(ep_grid_cell) / 4) + (size_t)pw * ph;
+}
+
+/* What the measuring adds up per cell (in the points' units: points x row share): the seen
+ * points' weight (times row gain, over 2^gs), their area, every point's area, the seen points'
+ * weight times direction, and the largest seen probe pixel's area and which pixel that is
+ * (later the cell's index in the table). 7 words a cell of the scratch. */
+typedef struct {
+    uint64_t *wsum, *seen, *all;
+    int64_t *dsum;
+    uint32_t *best, *who;
+} grid_tally;
+
+/* A probe row's weight per point: its row gain times its solid angle, over 2^gs. */
+static uint64_t grid_row_weight(const ep_remap *r, uint16_t v, unsigned gs)
+{
+    return ((uint64_t)r->row_gain_q16[v] * ep_row_share_q31(v, r->ph, EP_HEMISPHERE)) >> gs;
+}
+
+/* Every probe pixel's points into their cells (S x S a pixel), and into of_px the cell that
+ * covers most of each pixel (EP_REMAP_UNSEEN off the sensor). */
+static void grid_measure(const ep_remap *r, unsigned order, unsigned S, unsigned gs, const grid_tally *a, uint32_t *of_px)
+{
+    unsigned v, u, j, k;
+    for (v = 0; v < r->ph; v++) {
+        uint64_t gw = grid_row_weight(r, (uint16_t)v, gs);
+        uint32_t share = ep_row_share_q31((uint16_t)v, r->ph, EP_HEMISPHERE);
+        hpx_ring ring[8];
+        int32_t st[8];
+        hpx_rows(order, v, r->ph, EP_HEMISPHERE, S, ring, st);
+        for (u = 0; u < r->pw; u++) {
+            ep_hpx_tap tap[64];
+            int32_t trig[24];
+            uint32_t p = v * r->pw + u;
+            unsigned most = 0;
+            int on = r->entry[p] != EP_REMAP_UNSEEN; /* off the sensor: no light, no weight, black in the probe */
+            hpx_columns(u, r->pw, S, trig);
+            k = hpx_pixel_taps(ring, st, trig, S, tap);
+            for (j = 0; j < k; j++) if (tap[j].points > tap[most].points) most = j;
+            of_px[p] = on ? tap[most].cell : EP_REMAP_UNSEEN;
+            for (j = 0; j < k; j++) {
+                uint64_t om = tap[j].points * gw, pa = (uint64_t)tap[j].points * share;
+                uint32_t c = tap[j].cell;
+                a->all[c] += pa;
+                if (!on) continue;
+                a->wsum[c] += om;
+                a->seen[c] += pa;
+                a->dsum[3 * c] += (int64_t)om * (tap[j].d_q30[0] >> GRID_DIR_SHIFT);
+                a->dsum[3 * c + 1] += (int64_t)om * (tap[j].d_q30[1] >> GRID_DIR_SHIFT);
+                a->dsum[3 * c + 2] += (int64_t)om * (tap[j].d_q30[2] >> GRID_DIR_SHIFT);
+                if ((uint32_t)(pa >> 6) > a->best[c]) { a->best[c] = (uint32_t)(pa >> 6); a->who[c] = p; } /* 64 points x 2^31 over 2^6: 32 bits */
+            }
+        }
+    }
+}
+
+/* A cell's weight: its exact solid angle above the horizon (4π / npix, cell_area in the points'
+ * units; half on the equator's ring) times its mean row gain and the share of its points the
+ * sensor sees. The points measure that share and the gain; the area they would leave a few per
+ * cent off, cell by cell. 0 for a cell the sensor does not see. */
+static uint64_t grid_weight(const grid_tally *a, uint32_t c, unsigned order, uint64_t cell_area)
+{
+    int32_t d[3];
+    uint32_t th, ph;
+    if (!a->best[c] || !a->wsum[c]) return 0;
+    ep_hpx_pix2vec(order, c, d, &th, &ph);
+    return muldiv_frac(a->wsum[c], d[2] ? cell_area : cell_area / 2, a->all[c]);
+}
+
+ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned points, uint32_t *mem, size_t words,
+                     uint64_t *scratch, size_t scratch_words)
+{
+    uint32_t npix, p, c, cap, v;
+    uint64_t wmax = 0, gmax = 0, cell_area;
+    unsigned S, gs, j;
+    int wl;
+    grid_tally a;
+    ep_image im;
+    ep_err e;
+    if (!g || !r || !mem || !scratch || !r->entry || r->taps != EP_TAPS_NEAREST) return EP_E_ARG;
+    if (points > 8) return EP_E_RANGE;
+    if ((e = hpx_table_source(&im, order, r->pw, r->ph, EP_HEMISPHERE)) != EP_OK) return e;
+    npix = hpx_npix(order);
+    if (words < ep_grid_words(order, r->pw, r->ph) || scratch_words < hpx_sums_words(npix)) return EP_E_SPACE;
+    memset(g, 0, sizeof *g);
+    g->order = order; g->pw = r->pw; g->ph = r->ph;
+    S = hpx_table_points(&im, order, points);
+    g->subsamples = (uint8_t)S;
+    cap = npix / 2 + (4u << order);
+    g->cell = (ep_grid_cell *)mem;
+    g->of_px = mem + (size_t)cap * (sizeof(ep_grid_cell) / 4);
+    memset(scratch, 0, hpx_sums_words(npix) * sizeof *scratch);
+    a.wsum = scratch; a.seen = a.wsum + npix; a.all = a.seen + npix;
+    a.dsum = (int64_t *)(a.all + npix);
+    a.best = (uint32_t *)(a.dsum + 3 * (size_t)npix);
+    a.who = a.best + npix;
+    for (v = 0; v < r->ph; v++) if (grid_row_weight(r, (uint16_t)v, 0) > gmax) gmax = grid_row_weight(r, (uint16_t)v, 0);
+    gs = bitlen64(gmax) > 24 ? bitlen64(gmax) - 24 : 0; /* a point's weight below 2^24, times 64 points and d in Q20 */
+    grid_measure(r, order, S, gs, &a, g->of_px);
+    /* in the points' units, 4π / npix sr is pw S² 2^31 / npix (a point of a row is share · π / (pw S² 2^29) sr) */
+    cell_area = ((uint64_t)r->pw * S * S << 31) / npix;
+    for (c = 0; c < npix; c++) if (grid_weight(&a, c, order, cell_area) > wmax) wmax = grid_weight(&a, c, order, cell_area);
+    if (!wmax) return EP_E_RANGE; /* no cell sees the sky */
+    wl = (int)bitlen64(wmax) - 16; /* weights below 2^16: a 32-bit value times one stays below 2^48 */
+    g->w_log2 = (int16_t)(wl + (int)gs); /* a unit of weight: 2^w_log2 of points times row gain (Q16) times share (Q31) */
+    for (c = 0; c < npix; c++) { /* the table, in cell order */
+        ep_grid_cell *x = &g->cell[g->n];
+        uint64_t w = grid_weight(&a, c, order, cell_area);
+        if (!w) { a.who[c] = EP_REMAP_UNSEEN; continue; }
+        if (g->n == cap) return EP_E_SPACE; /* cannot happen: every point is above the horizon */
+        x->cell = c;
+        x->w = (uint32_t)(wl >= 0 ? shr_round(w, (unsigned)wl) : w << -wl);
+        x->gain_q16 = (uint32_t)(((a.wsum[c] << gs) + a.seen[c] / 2) / a.seen[c]); /* its mean row gain */
+        for (j = 0; j < 3; j++) x->d_q30[j] = (int32_t)(a.dsum[3 * c + j] / (int64_t)a.wsum[c] * (1 << GRID_DIR_SHIFT));
+        x->sp = r->entry[a.who[c]]; /* the nearest sensor pixel of its largest probe pixel, which is then exact in the probe */
+        a.who[c] = g->n++; /* from here, the cell's index in the table */
+    }
+    for (p = 0; p < (uint32_t)r->pw * r->ph; p++) { /* each probe pixel's cell in the table; n, black, off the sensor */
+        c = g->of_px[p];
+        g->of_px[p] = c == EP_REMAP_UNSEEN || a.who[c] == EP_REMAP_UNSEEN ? g->n : a.who[c];
+    }
+    return EP_OK;
+}
+
+/* a[from..to] = x: a prefix sum past the last cell that sees the sky, four words a step. */
+static void grid_fill(uint64_t *a, uint32_t from, uint32_t to, uint64_t x)
+{
+    uint64_t *p = a + from, *end = a + to + 1;
+    for (; end - p >= 4; p += 4) { p[0] = x; p[1] = x; p[2] = x; p[3] = x; }
+    for (; p < end; p++) *p = x;
+}
+
+#define GRID_MOM_SHIFT 16 /* a cell's Y is below 2^48 (a value below 2^32 times a weight below 2^16): Y >> 16 times d stays in 64 bits */
+
+/* Every cell fused from its sensor pixel straight into the map's seven prefix sums (each entry
+ * the total before it, as the table apply writes them; the cells below the horizon repeat it),
+ * and its probe value (the fused one times its row gain, as a probe row's) into out, 3 words a
+ * cell. n is a constant where it is inlined; what the loop reads sits in locals. */
+EP_ALWAYS_INLINE void grid_cells(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
+                                 const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *out)
+{
+    const ep_grid *g = f->grid;
+    const ep_grid_cell *x = g->cell, *end = x + g->n;
+    const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
+    ep_hpx_map *m = f->grid_map;
+    uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
+    uint64_t *m0 = (uint64_t *)m->mom[0], *m1 = (uint64_t *)m->mom[1], *m2 = (uint64_t *)m->mom[2]; /* as unsigned: the same bits */
+    uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0, tu = f->time_unit_q16;
+    uint32_t i = 0;
+    int e = fuse_gain_exp(f);
+    burst_loop L;
+    burst_loop_init(f, &L, gm);
+    pixel_setup(f, frames, wg, fr, tab);
+    for (; x < end; x++, i++, out += 3) {
+        uint32_t v[3], sp = x->sp, w = x->w, mr;
+        uint64_t y;
+        int64_t ys;
+        (void)fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, recip, 1u << 24, gm, v);
+        for (; i < x->cell; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+        s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2;
+        y = ((luma3_q24(v[0], v[1], v[2]) >> 8) * w) >> 16; /* Y below 2^56 before the shift: the product fits */
+        ys = (int64_t)(y >> GRID_MOM_SHIFT);
+        a0 += (uint64_t)v[0] * w; a1 += (uint64_t)v[1] * w; a2 += (uint64_t)v[2] * w; a3 += y;
+        b0 += (uint64_t)((ys * x->d_q30[0] + (1 << 29)) >> 30);
+        b1 += (uint64_t)((ys * x->d_q30[1] + (1 << 29)) >> 30);
+        b2 += (uint64_t)((ys * x->d_q30[2] + (1 << 29)) >> 30);
+        mr = (uint32_t)(e >= 0 ? (x->gain_q16 * tu) >> e : (x->gain_q16 * tu) << -e); /* as a probe row's gain */
+        out[0] = fuse_scale(v[0], mr); out[1] = fuse_scale(v[1], mr); out[2] = fuse_scale(v[2], mr);
+    }
+    grid_fill(s0, i, m->npix, a0); grid_fill(s1, i, m->npix, a1); grid_fill(s2, i, m->npix, a2); grid_fill(s3, i, m->npix, a3);
+    grid_fill(m0, i, m->npix, b0); grid_fill(m1, i, m->npix, b1); grid_fill(m2, i, m->npix, b2);
+    f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
+    f->samples += 3 * g->n;
+    f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
+}
+
+/* The probe from the cells' values (out[3n..3n+2] black, for the pixels off the sensor). */
+static void grid_probe(const ep_grid *g, uint32_t *out, uint32_t *px)
+{
+    const uint32_t *of = g->of_px, *end = of + (size_t)g->pw * g->ph;
+    out[3 * g->n] = out[3 * g->n + 1] = out[3 * g->n + 2] = 0;
+    for (; of < end; of++, px += 3) { const uint32_t *o = out + 3 * (size_t)*of; px[0] = o[0]; px[1] = o[1]; px[2] = o[2]; }
+}
+
+/* A burst onto the grid: the cells into the sums and the probe, and the unit. A unit of the
+ * sums is a fused value times a unit of weight: a fused value v is v · 2^(shift + scale − 56)
+ * · t_unit radiance over the row gain, a unit of weight 2^w_log2 · (π / (pw · S² · 2^29)) sr
+ * times it. The cells' probe values sit past fusion's tables in work. */
+/* fuse_tables out of line: inlined here, it costs the cells' loop registers (0.2M a frame) */
+static EP_NOINLINE uint32_t *grid_tables(const ep_fuse *f, uint32_t *wg) { return fuse_tables(f, wg); }
+
+static void grid_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
+{
+    const ep_grid *g = f->grid;
+    ep_hpx_map *m = f->grid_map;
+    const uint32_t *recip = grid_tables(f, wg);
+    uint32_t *out = wg + 2 * ((size_t)f->nframes << f->bits) + 512; /* past 1/Σw and the row's table, which a grid does not use */
+    unsigned c;
+    int e;
+#define GRID(fmt) grid_cells(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, out)
+#define GRID3(fmt) grid_cells(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, out)
+    if (f->nframes == 3) { FUSE_BY_FORMAT(f->format, GRID3) } /* the default burst: its frame loop unrolls */
+    else { FUSE_BY_FORMAT(f->format, GRID) }
+#undef GRID3
+#undef GRID
+    grid_probe(g, out, f->probe->px);
+    m->mom_shift = GRID_MOM_SHIFT;
+    for (c = 0; c < 4; c++) m->source_sum[c] = m->sum[c][m->npix];
+    m->unit_mant = muldiv_norm(PI_Q30, f->time_unit_q16, (uint64_t)g->pw * g->subsamples * g->subsamples, 32, &e);
+    m->unit_log2 = (int16_t)(e - 30 + f->shift + f->scale_log2 - 56 + g->w_log2 - 29);
+}
+
+
 /* ---- The capture pipeline */
 
 /* The pieces of one block, in 8-byte words: the map's sums (with fusion's weights and work
  * inside them while a burst is fused: the two are never needed at once), the remap table, the
  * probe, the map's taps. Each returns its size; all 0 when a size is out of range. */
 typedef struct { size_t map, remap, probe, taps, fuse; } capture_layout;
+
+/* A grid needs a nearest table and a map; fusion's tables then sit apart (the sums fill as it runs). */
+static int capture_grid(const ep_capture_cfg *cfg) { return cfg->grid && cfg->order != EP_CAPTURE_NO_MAP; }
 
 static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int count_taps, capture_layout *L)
 {
@@ -5318,15 +5568,22 @@ static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int
     if (cfg->order != EP_CAPTURE_NO_MAP && cfg->order > EP_HPX_MAX_ORDER) return 0;
     L->fuse = fuse_words(cal->lens.w, npx, cfg->taps, EP_MAX_FRAMES, cal->bits);
     scratch = (L->fuse * 4 + 3 * npx + 7) / 8;
-    if (cfg->order != EP_CAPTURE_NO_MAP) {
-        L->map = cfg->map_table ? ep_hpx_apply_words(cfg->order, cfg->pw, cfg->ph) : ep_hpx_map_words(cfg->order, cfg->pw);
-        if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, cfg->map_points))) return 0;
+    L->probe = (3 * npx + 1) / 2;
+    if (capture_grid(cfg)) {
+        if (cfg->taps != EP_TAPS_NEAREST || !(L->taps = ep_grid_words(cfg->order, cfg->pw, cfg->ph))) return 0;
+        L->map = hpx_sums_words(hpx_npix(cfg->order)); /* the sums, and the grid's scratch while it is built */
+        L->fuse += 3 * (hpx_npix(cfg->order) / 2 + (4u << cfg->order) + 1); /* and each cell's probe value */
+        L->taps = (L->taps + 1) / 2 + (L->fuse + 1) / 2; /* the grid, then fusion's */
+    } else {
+        if (cfg->order != EP_CAPTURE_NO_MAP) {
+            L->map = cfg->map_table ? ep_hpx_apply_words(cfg->order, cfg->pw, cfg->ph) : ep_hpx_map_words(cfg->order, cfg->pw);
+            if (cfg->map_table && count_taps && !(L->taps = ep_hpx_table_taps(cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, cfg->map_points))) return 0;
+        }
+        if (L->map < scratch) L->map = scratch;
+        L->taps = (L->taps * sizeof(ep_hpx_tap) + 7) / 8;
     }
-    if (L->map < scratch) L->map = scratch;
     if (!(L->remap = ep_remap_words(&cal->lens, cfg->pw, cfg->ph, cfg->taps))) return 0;
     L->remap = (L->remap + 1) / 2;
-    L->probe = (3 * npx + 1) / 2;
-    L->taps = (L->taps * sizeof(ep_hpx_tap) + 7) / 8;
     return 1;
 }
 
@@ -5345,6 +5602,7 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     ep_err e;
     if (!c || !cfg || !cal || !mem || ((uintptr_t)mem & 7)) return EP_E_ARG;
     if (cfg->map_points > 8) return EP_E_RANGE;
+    if (cfg->grid && cfg->order != EP_CAPTURE_NO_MAP && cfg->taps != EP_TAPS_NEAREST) return EP_E_ARG; /* a grid takes one sensor pixel a cell */
     if (!capture_layout_of(cfg, cal, 0, &L)) return EP_E_RANGE; /* the taps take what is left: their build says if it is enough */
     if (bytes < 8 * (L.map + L.remap + L.probe)) return EP_E_SPACE;
     L.taps = bytes / 8 - (L.map + L.remap + L.probe);
@@ -5358,7 +5616,12 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     c->remap_work = (uint32_t *)(w + L.map); c->remap_words = 2 * L.remap;
     e = ep_image_init(&c->probe, (uint32_t *)(w + L.map + L.remap), 3 * (size_t)cfg->pw * cfg->ph, cfg->pw, cfg->ph, EP_HEMISPHERE);
     if (e == EP_OK) e = ep_remap_build(&c->remap, &c->cal.lens, cfg->pw, cfg->ph, cfg->taps, c->remap_work, c->remap_words);
-    if (e == EP_OK && cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
+    if (e == EP_OK && capture_grid(cfg)) {
+        size_t gw = ep_grid_words(cfg->order, cfg->pw, cfg->ph);
+        c->fuse_work = (uint32_t *)(w + L.map + L.remap + L.probe) + gw + (gw & 1); /* the map's memory fills as fusion runs */
+        e = ep_grid_build(&c->grid, &c->remap, cfg->order, cfg->map_points, (uint32_t *)(w + L.map + L.remap + L.probe), gw,
+                          c->map_work, c->map_words);
+    } else if (e == EP_OK && cfg->order != EP_CAPTURE_NO_MAP && cfg->map_table)
         e = ep_hpx_table_build(&c->hpx, cfg->order, cfg->pw, cfg->ph, EP_HEMISPHERE, cfg->map_points, (ep_hpx_tap *)(w + L.map + L.remap + L.probe),
                                L.taps * 8 / sizeof(ep_hpx_tap));
     if (e != EP_OK) c->remap.entry = NULL; /* half built: ep_capture_begin refuses it */
@@ -5370,8 +5633,9 @@ ep_err ep_capture_begin(ep_capture *c, uint8_t format, const uint32_t *times, in
     uint8_t *wsum;
     ep_err e;
     if (!c || !c->remap.entry || times_log2 < -30 || times_log2 > 30) return EP_E_ARG;
-    wsum = (uint8_t *)(c->fuse_work + c->fuse_words);
+    wsum = capture_grid(&c->cfg) ? (uint8_t *)c->map_work : (uint8_t *)(c->fuse_work + c->fuse_words); /* (a nearest table writes none) */
     if ((e = ep_fuse_begin(&c->fuse, &c->remap, &c->cal, format, times, n, &c->probe, wsum, NULL, NULL)) != EP_OK) return e;
+    if (capture_grid(&c->cfg)) { c->fuse.grid = &c->grid; c->fuse.grid_map = &c->map; c->fuse.grid_sums = c->map_work; }
     c->fuse.scale_log2 = (int16_t)(c->fuse.scale_log2 - times_log2); /* fusion took the units for µs: values 2^times_log2 too large */
     c->fuse.motion = motion ? 1 : 0; /* ep_fuse_burst rejects motion pixel by pixel, without a buffer */
     memset(&c->map, 0, sizeof c->map); /* its memory now holds fusion's */
@@ -5384,7 +5648,7 @@ ep_err ep_capture_end(ep_capture *c)
     if (!c || !c->fuse.map) return EP_E_ARG;
     if ((e = ep_fuse_end(&c->fuse, NULL)) != EP_OK) return e;
     c->bursts++;
-    if (c->cfg.order == EP_CAPTURE_NO_MAP) return EP_OK;
+    if (c->cfg.order == EP_CAPTURE_NO_MAP || capture_grid(&c->cfg)) return EP_OK; /* a grid's burst wrote the map */
     if (c->cfg.map_table) return ep_hpx_map_apply(&c->map, &c->hpx, &c->probe, c->map_work, c->map_words);
     return ep_hpx_map_build(&c->map, &c->probe, c->cfg.order, c->map_work, c->map_words);
 }
@@ -5396,6 +5660,7 @@ ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stri
     if (e == EP_OK) e = ep_fuse_burst(&c->fuse, frames, stride, c->fuse_work, c->fuse_words);
     return e == EP_OK ? ep_capture_end(c) : e;
 }
+
 
 /* ===================================================================== */
 /* 19. The HTTP/1.1 responder, and a response parser for clients       */

@@ -933,6 +933,11 @@ typedef struct {
     uint32_t time_unit_q16;   /* 1 / t_longest in s⁻¹, Q16.16 (scaled into the output exponent) */
     uint32_t *luma;           /* optional (NULL), set after ep_fuse_begin: the nearest path of ep_fuse_burst
                                  writes luminance here as it goes, and ep_fuse_end(f, f->luma) keeps it */
+    const struct ep_grid_s *grid; /* optional (NULL), set after ep_fuse_begin with a nearest table: ep_fuse_burst
+                                 then fuses straight into grid_map (its sums in grid_sums, 7·(npix + 1)
+                                 words) and the probe (see ep_grid_build) */
+    ep_hpx_map *grid_map;
+    uint64_t *grid_sums;
 } ep_fuse;
 
 enum { EP_FUSE_SATURATED = 1, EP_FUSE_DARK = 2, EP_FUSE_MOTION = 4 };
@@ -973,6 +978,41 @@ ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, ui
  * EP_E_ARG with a nearest or area table when no ep_fuse_burst came between (they fuse whole bursts). */
 ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
 
+/* ---- Fusion straight onto the HEALPix grid (the fast path)
+ * A table that gives each cell of a HEALPix grid above the horizon one sensor pixel (the
+ * nearest one of the probe pixel that covers most of the cell), its weight (its solid angle
+ * above the horizon times its row gain) and its mean direction. A burst is then fused into the map's prefix sums cell by cell: no pass over taps
+ * between fusion and the tree. The probe is written from the same values: each probe pixel
+ * the radiance of the cell that covers most of it. */
+typedef struct {
+    uint32_t cell;      /* its index in the map (nested order), rising through the table */
+    uint32_t sp;        /* the sensor pixel it takes: y << 16 | x */
+    int32_t d_q30[3];   /* its mean direction, weighted as its weight */
+    uint32_t w;         /* weight, in units of 2^w_log2 points x row gain (Q16) x row share (Q31); below 2^16 */
+    uint32_t gain_q16;  /* its mean row gain (the probe's value is the fused one times it) */
+} ep_grid_cell;
+
+typedef struct ep_grid_s {
+    unsigned order;
+    uint16_t pw, ph;    /* the probe it writes (hemisphere layout) */
+    uint8_t subsamples; /* points a side of a probe pixel that measured the cells */
+    int16_t w_log2;
+    uint32_t n;         /* cells that see the sky */
+    ep_grid_cell *cell;
+    uint32_t *of_px;    /* per probe pixel: the index in cell of the cell that covers most of it (n: off the sensor, black) */
+} ep_grid;
+
+/* 32-bit words of an order-`order` grid for a pw x ph probe (its cells and its probe index). */
+size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph);
+
+/* Builds g from a nearest remap table (EP_TAPS_NEAREST) into mem (words long), measuring each
+ * cell with points x points points a probe pixel (0: as many as the grid needs, at most 8).
+ * scratch: 7·(npix + 1) 64-bit words, free again when it returns (a map's sums can lend it).
+ * Fusing onto it: ep_fuse_begin, then set f.grid, f.grid_map, f.grid_sums; ep_fuse_burst
+ * writes the map and the probe. */
+ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned points, uint32_t *mem, size_t words,
+                     uint64_t *scratch, size_t scratch_words);
+
 /* ---- The capture pipeline: calibration → tables → fusion → the probe and its HEALPix map
  * What a device runs every frame, with everything that depends only on the calibration and
  * the sizes built once, at ep_capture_init: the remap table and the table of HEALPix taps.
@@ -987,8 +1027,11 @@ typedef struct {
     uint8_t map_table;  /* 1: keep the map's taps (a few words a probe pixel; a map then costs
                            O(taps)); 0: build the map point by point each burst (less memory) */
     uint8_t map_points; /* with map_table, points a side of a probe pixel for the taps (see
-                           ep_hpx_table_taps): 0 as the grid needs, 1 the fast path's map, at
-                           most 8; without map_table the map takes as many as the grid needs */
+                           ep_hpx_table_taps), or with grid for measuring the cells: 0 as the
+                           grid needs, at most 8; without either the map takes as many as the
+                           grid needs */
+    uint8_t grid;       /* 1 (with EP_TAPS_NEAREST and a map): fuse straight onto the map's grid
+                           (ep_grid_build; the fast path) */
 } ep_capture_cfg;
 
 typedef struct {
@@ -996,6 +1039,7 @@ typedef struct {
     ep_calib cal;       /* a copy: the tables were built from it */
     ep_remap remap;
     ep_hpx_table hpx;   /* cfg.map_table */
+    ep_grid grid;       /* cfg.grid */
     ep_image probe;     /* the last burst's probe */
     ep_hpx_map map;     /* and its map, valid from ep_capture_end to the next ep_capture_begin */
     ep_fuse fuse;       /* the burst in progress, or the last one (its counts) */
@@ -1026,6 +1070,7 @@ ep_err ep_capture_end(ep_capture *c);
 /* A burst held in memory (frames[k], rows stride bytes apart): begin, ep_fuse_burst, end. */
 ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stride, uint8_t format,
                         const uint32_t *times, int times_log2, unsigned n, uint8_t motion);
+
 
 /* ---- The HTTP/1.1 responder: a request parsed in place, responses through an ep_write_fn
  * Zero-copy: a parsed request points into the caller's buffer. ep_http_parse takes all the

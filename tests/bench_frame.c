@@ -187,6 +187,7 @@ static void stage_fuse(bench *b)
 static void stage_map(bench *b)
 {
     ep_capture *c = &b->pl.cap;
+    if (c->cfg.grid) return; /* fusion wrote the map, and the probe */
     if (c->cfg.map_table) ep_hpx_map_apply(&c->map, &c->hpx, &c->probe, c->map_work, c->map_words);
     else ep_hpx_map_build(&c->map, &c->probe, c->cfg.order, c->map_work, c->map_words);
 }

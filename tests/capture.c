@@ -39,10 +39,31 @@ typedef struct {
     size_t words;
     ep_fuse fu;
     int burst;      /* 0: frame by frame (ep_fuse_frame, one tap); 1: the whole burst at once (ep_fuse_burst) */
-    uint8_t taps;   /* for the burst: 1, 4, 16, EP_TAPS_NEAREST (the fast path) or EP_TAPS_AREA */
+    uint8_t taps;   /* for the burst: 1, 4, 16, EP_TAPS_NEAREST (the polar fast path) or EP_TAPS_AREA */
+    int grid;       /* with EP_TAPS_NEAREST: fused onto the order-6 grid (the device's fast path) into gmap and the probe */
+    ep_grid g;
+    ep_hpx_map gmap;
+    uint32_t *gmem;
+    uint64_t *gsums;
 } capture;
 
-static void cap_free(capture *c) { unsigned k; for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]); free(c->work); c->work = NULL; c->words = 0; }
+static void cap_free(capture *c)
+{
+    unsigned k;
+    for (k = 0; k < c->cam.nexp; k++) free(c->frames[k]);
+    free(c->work); c->work = NULL; c->words = 0;
+    free(c->gmem); free(c->gsums); c->gmem = NULL; c->gsums = NULL;
+}
+
+/* The grid of the nearest table in c->map, and the map's memory. */
+static ep_err cap_grid(capture *c)
+{
+    size_t gw = ep_grid_words(6, PW, PH), sw = 7 * ((size_t)12 * 4096 + 1);
+    if (!c->gmem) c->gmem = malloc(gw * sizeof *c->gmem);
+    if (!c->gsums) c->gsums = malloc(sw * sizeof *c->gsums);
+    if (!c->gmem || !c->gsums) return EP_E_SPACE;
+    return ep_grid_build(&c->g, &c->map, 6, 0, c->gmem, gw, c->gsums, sw);
+}
 
 /* Room for a table of these taps on c's lens. */
 static int cap_table(capture *c, uint8_t taps)
@@ -70,10 +91,12 @@ static ep_err cap_fuse(capture *c, int motion)
     if ((e = ep_image_init(&c->probe, c->px, NPX, PW, PH, EP_HEMISPHERE)) != EP_OK) return e;
     if (!cap_table(c, c->burst ? c->taps : 1)) return EP_E_SPACE;
     if ((e = ep_remap_build(&c->map, &c->cal.lens, PW, PH, c->burst ? c->taps : 1, c->work, c->words)) != EP_OK) return e;
+    if (c->grid && (e = cap_grid(c)) != EP_OK) return e;
     if ((e = ep_fuse_begin(&c->fu, &c->map, &c->cal, (uint8_t)c->cam.format, t_us, c->cam.nexp, &c->probe, c->wsum, c->flags, motion && !c->burst ? c->best : NULL)) != EP_OK) return e;
+    if (c->grid) { c->fu.grid = &c->g; c->fu.grid_map = &c->gmap; c->fu.grid_sums = c->gsums; } /* (it writes no flags) */
     if (c->burst) {
         c->fu.motion = (uint8_t)motion; /* no buffer needed there */
-        size_t words = ep_fuse_burst_words(&c->map, c->cam.nexp, c->cal.bits);
+        size_t words = ep_fuse_burst_words(&c->map, c->cam.nexp, c->cal.bits) + (c->grid ? 3 * ((size_t)c->g.n + 1) : 0);
         uint32_t *bw = malloc(words * sizeof *bw);
         e = ep_fuse_burst(&c->fu, (const uint8_t *const *)c->frames, sim_stride(&c->cam), bw, words);
         free(bw);
@@ -121,6 +144,43 @@ static double probe_error_vs(const capture *c, double *share, int map)
 }
 
 static double probe_error(const capture *c, double *share) { return probe_error_vs(c, share, 0); }
+
+/* Diffuse error against the truth probe of n lights of the centroid Q2-Tree on map m. */
+static double map_lights_error(const ep_image *truth, const ep_hpx_map *m, unsigned n)
+{
+    ep_lightset ls;
+    ep_q2tree t = {0};
+    ev_light *el;
+    ev_result res;
+    uint32_t cap = ep_q2_nodes(n);
+    ep_q2node *nodes = malloc(sizeof *nodes * cap);
+    ep_err e;
+    ls.light = malloc(sizeof *ls.light * (n + 2));
+    ls.cap = n + 2;
+    e = ep_q2_build(&t, m, n, nodes, cap);
+    if (e == EP_OK) e = ep_q2_lights(&t, EP_PLACE_CENTROID, &ls);
+    free(nodes);
+    if (e != EP_OK) { free(ls.light); return -1; }
+    el = malloc(sizeof *el * ls.count);
+    ev_evaluate(truth, el, ev_from_lightset(&ls, el), &res);
+    free(el); free(ls.light);
+    return res.diffuse;
+}
+
+/* A map's luminance power, radiance·sr. */
+static double map_power(const ep_hpx_map *m) { return ldexp((double)m->sum[3][m->npix] * m->unit_mant, m->unit_log2); }
+
+/* A probe's luminance power, radiance·sr. */
+static double probe_power(const float *px)
+{
+    double p = 0;
+    int q;
+    for (q = 0; q < NPX; q++) {
+        double rgb[3] = {px[3 * q], px[3 * q + 1], px[3 * q + 2]};
+        p += lum(rgb) * (cos(q / PW * M_PI / 2 / PH) - cos((q / PW + 1) * M_PI / 2 / PH)) * 2 * M_PI / PW;
+    }
+    return p;
+}
 
 /* Diffuse error against the truth probe of lights sampled from im. */
 static double lights_error(const ep_image *truth, const ep_image *im, int method, unsigned n)
@@ -701,6 +761,95 @@ static void disc_stats(const float *rgb, double scale, double th0, double ph0, d
 
 /* A small sun's energy from the area path, swept from the zenith to the horizon: Σ (L − L_bg) Ω over
  * the probe against the disc's L·Ω, on a uniform sky, noise off; the table built once. */
+/* The grid the device's fast path fuses onto, against the geometry it stands for: each cell's
+ * direction against HEALPix's own centre, and a uniform sky fused onto it against its radiance
+ * (the weights, the row gains and the map's unit together). */
+static void test_grid(void)
+{
+    enum { SW = 64, SH = 32 };
+    static float sky[SW * SH * 3];
+    capture *c = calloc(1, sizeof *c);
+    int q;
+    for (q = 0; q < SW * SH * 3; q++) sky[q] = 0.05f;
+    sim_default(&c->cam);
+    sim_auto_bracket(&c->cam, sky, SW, SH);
+    c->burst = 1; c->taps = EP_TAPS_NEAREST; c->grid = 1;
+    TEST("grid: each cell's mean direction within 0.25° of its HEALPix centre (0.5° on the equator's ring, half above the horizon)") {
+        double worst = 0, worst_eq = 0;
+        uint32_t j;
+        CHECK(cap_run(c, sky, SW, SH, 0) == 0);
+        CHECK(c->g.n == 4 * 4096 + 4 * (4096 - 64) / 2 + 256); /* the polar faces, the equatorial faces' upper halves, the equator's ring */
+        for (j = 0; j < c->g.n; j++) {
+            int32_t d[3];
+            uint32_t th, ph;
+            double a[3], b[3], dot = 0, la = 0, lb = 0, ang;
+            int k;
+            ep_hpx_pix2vec(6, c->g.cell[j].cell, d, &th, &ph);
+            for (k = 0; k < 3; k++) { a[k] = ldexp(d[k], -30); b[k] = ldexp(c->g.cell[j].d_q30[k], -30); dot += a[k] * b[k]; la += a[k] * a[k]; lb += b[k] * b[k]; }
+            ang = acos(fmin(1, dot / sqrt(la * lb))) * 180 / M_PI;
+            if (d[2] == 0) { if (ang > worst_eq) worst_eq = ang; }
+            else if (ang > worst) worst = ang;
+        }
+        printf("  %u cells; worst %.3f° (on the equator's ring %.3f°)\n", c->g.n, worst, worst_eq);
+        CHECK(worst <= 0.25);
+        CHECK(worst_eq <= 0.5);
+    }
+    TEST("grid: a uniform sky fused onto it holds its power within 0.5%, its cells' radiance within 0.5% (median; 5% worst, one sensor pixel's noise)") {
+        static double r[49152];
+        double want = 0.05, got, med, worst = 0;
+        uint32_t j, n = 0;
+        got = map_power(&c->gmap) / (2 * M_PI * want);
+        for (j = 0; j < c->g.n; j++) {
+            uint32_t i = c->g.cell[j].cell;
+            int32_t d[3];
+            uint32_t th, ph;
+            double om = 4 * M_PI / 49152, l;
+            ep_hpx_pix2vec(6, i, d, &th, &ph);
+            if (d[2] == 0) om /= 2; /* the equator's ring: half above the horizon */
+            l = ldexp((double)(c->gmap.sum[3][i + 1] - c->gmap.sum[3][i]) * c->gmap.unit_mant, c->gmap.unit_log2) / om;
+            r[n] = fabs(l / want - 1);
+            if (r[n] > worst) worst = r[n];
+            n++;
+        }
+        med = median(r, (int)n);
+        printf("  power %.4f of the truth's; cells' radiance: median error %.3f%%, worst %.3f%%\n", got, 100 * med, 100 * worst);
+        CHECK(fabs(got - 1) <= 0.005);
+        CHECK(med <= 0.005);
+        CHECK(worst <= 0.05); /* a cell is one sensor pixel: its shot noise, about 0.7% SD, reaches 3-4% somewhere in 24,704 */
+    }
+    TEST("grid: the capture pipeline fuses onto it as the suite does, bit for bit; a table it cannot serve is refused") {
+        ep_capture_cfg cfg;
+        ep_capture *cp = calloc(1, sizeof *cp);
+        uint32_t t_us[EP_MAX_FRAMES], gw[16], k;
+        uint64_t sw[16];
+        size_t bytes;
+        void *mem;
+        ep_grid g;
+        for (k = 0; k < c->cam.nexp; k++) t_us[k] = (uint32_t)(c->cam.times[k] * 1e6 + 0.5);
+        memset(&cfg, 0, sizeof cfg);
+        cfg.pw = PW; cfg.ph = PH; cfg.taps = EP_TAPS_NEAREST; cfg.order = 6; cfg.grid = 1;
+        bytes = ep_capture_bytes(&cfg, &c->cal);
+        mem = malloc(bytes);
+        CHECK(bytes > 0 && mem);
+        CHECK(ep_capture_init(cp, &cfg, &c->cal, mem, bytes) == EP_OK);
+        CHECK(ep_capture_burst(cp, (const uint8_t *const *)c->frames, sim_stride(&c->cam), (uint8_t)c->cam.format, t_us, 0, c->cam.nexp, 1) == EP_OK);
+        for (k = 0; k < 4; k++) CHECK(!memcmp(cp->map.sum[k], c->gmap.sum[k], sizeof(uint64_t) * (49152 + 1)));
+        for (k = 0; k < 3; k++) CHECK(!memcmp(cp->map.mom[k], c->gmap.mom[k], sizeof(int64_t) * (49152 + 1)));
+        CHECK(!memcmp(cp->probe.px, c->px, sizeof c->px) && cp->probe.scale_log2 == c->probe.scale_log2);
+        CHECK(cp->map.unit_mant == c->gmap.unit_mant && cp->map.unit_log2 == c->gmap.unit_log2);
+        CHECK(ep_capture_begin(cp, (uint8_t)c->cam.format, t_us, 0, c->cam.nexp, 0) == EP_OK && ep_capture_end(cp) == EP_E_ARG); /* a grid fuses whole bursts */
+        cfg.taps = EP_TAPS_AREA;
+        CHECK(ep_capture_init(cp, &cfg, &c->cal, mem, bytes) == EP_E_ARG); /* one sensor pixel a cell: a nearest table only */
+        CHECK(ep_grid_build(&g, &c->map, 6, 0, gw, 16, c->gsums, 7 * (49152 + 1)) == EP_E_SPACE);
+        CHECK(ep_grid_build(&g, &c->map, 6, 0, c->gmem, ep_grid_words(6, PW, PH), sw, 16) == EP_E_SPACE);
+        CHECK(ep_grid_build(&g, &c->map, 6, 9, c->gmem, ep_grid_words(6, PW, PH), c->gsums, 7 * (49152 + 1)) == EP_E_RANGE);
+        free(mem);
+        free(cp);
+    }
+    cap_free(c);
+    free(c);
+}
+
 static void test_energy_sweep(void)
 {
     TEST("area fusion keeps a 0.5° sun's energy within 1% of the truth at every angle from the zenith (0° to 89°, four azimuths)") {
@@ -976,7 +1125,7 @@ int main(int argc, char **argv)
     const double sun_sky = 0.05, sun_phi = 17;
     static float sky[SUN_MW * SUN_MH * 3];
     static char sun_energy[128];
-    double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS], nerr[MAXMAPS], nratio[MAXMAPS];
+    double perr[MAXMAPS], ratio[3][MAXMAPS], merr[MAXMAPS], nerr[MAXMAPS], nratio[MAXMAPS], gerr[MAXMAPS], gratio[MAXMAPS], gpow[MAXMAPS];
     char labels[MAXMAPS][32];
     static const struct { int method; unsigned n; const char *name; } lc[3] = {
         {EP_METHOD_PHARR, 64, "pharr 64"}, {EP_METHOD_Q2TREE, 63, "q2tree 63"}, {EP_METHOD_Q2TREE, 255, "q2tree 255"}};
@@ -993,12 +1142,13 @@ int main(int argc, char **argv)
     test_lens_chain(scene, mw, mh);
     test_sources(scene, mw, mh);
     test_energy_sweep();
+    test_grid();
     test_response(scene, mw, mh);
     /* the targets, on every map in dir and on the built-in scene */
     printf("  auto-bracketed bursts (1/64 s holds the peak, 8x steps); probe error against the map's own probe (and against\n"
            "  the probe as the sensor resolves it); diffuse error of lights from the captured probe / from the truth probe\n");
     printf("  %-14s %3s %18s %8s | %-28s | %-28s | %-28s | %s\n", "map", "exp", "probe err (sensor)", "exposed", "pharr 64", "q2tree 63", "q2tree 255",
-           "nearest: probe err, q2tree 63 ratio");
+           "nearest: probe err, q2tree 63 ratio | grid: probe err, ratio, power");
     d = opendir(dir);
     for (i = -1; nmaps < MAXMAPS; i++) {
         char path[1024];
@@ -1071,8 +1221,18 @@ int main(int argc, char **argv)
             double sh;
             nerr[nmaps] = probe_error_vs(c, &sh, 1);
             nratio[nmaps] = lights_error(&truth, &c->probe, lc[1].method, lc[1].n) / et63;
-            printf(" %7.3f%% %5.2f\n", 100 * nerr[nmaps], nratio[nmaps]);
+            printf(" %7.3f%% %5.2f |", 100 * nerr[nmaps], nratio[nmaps]);
         }
+        c->grid = 1; /* and onto the grid, as the device's fast path runs */
+        if (cap_fuse(c, 0) != EP_OK) { printf(" grid failed\n"); check_failed++; gerr[nmaps] = gratio[nmaps] = gpow[nmaps] = 1e9; }
+        else {
+            double sh;
+            gerr[nmaps] = probe_error_vs(c, &sh, 1);
+            gratio[nmaps] = map_lights_error(&truth, &c->gmap, lc[1].n) / et63;
+            gpow[nmaps] = map_power(&c->gmap) / probe_power(c->truth) - 1;
+            printf(" %7.3f%% %5.2f %+6.2f%%\n", 100 * gerr[nmaps], gratio[nmaps], 100 * gpow[nmaps]);
+        }
+        c->grid = 0;
         if (i >= 0) snprintf(labels[nmaps++], sizeof labels[0], "%.31s", label); /* the targets are for real maps: the built-in scene (a sun 2^20 times its ground) is shown, not counted */
         if (sun < 0 && i >= 0) nreal = nmaps; /* the probe's targets are the real maps'; the lights' count the sun scenes too */
         free(tpx);
@@ -1133,6 +1293,25 @@ int main(int argc, char **argv)
         med = median(v, nreal);
         for (k = met = 0; k < nreal; k++) met += v[k] <= 1.2;
         printf("  fast path, q2tree 63 (reported, not a target): median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nreal - 1], met, nreal);
+        /* onto the grid (what the device runs as its fast path): one sample a cell, 24,704 for the
+         * probe's 32,400 pixels, so the probe drawn from the cells loses what varies within a
+         * cell; its map's power, the tree's input, is held instead, and its lights shown */
+        memcpy(v, gerr, sizeof v);
+        med = median(v, nreal);
+        TEST("fast path onto the grid: its probe within 3.5% median relative error (median over maps; the polar fast path's 3% and coarser samples)") {
+            printf("  median over %d maps %.3f%%\n", nreal, 100 * med);
+            CHECK(med <= 0.035);
+        }
+        for (k = 0; k < nreal; k++) v[k] = fabs(gpow[k]);
+        med = median(v, nreal);
+        TEST("fast path onto the grid: its map's power within 1% of the truth's (median over maps)") {
+            printf("  median |error| over %d maps %.3f%%, worst %.3f%%\n", nreal, 100 * med, 100 * v[nreal - 1]);
+            CHECK(med <= 0.01);
+        }
+        memcpy(v, gratio, sizeof v);
+        med = median(v, nreal);
+        for (k = met = 0; k < nreal; k++) met += v[k] <= 1.2;
+        printf("  fast path onto the grid, q2tree 63 (reported, not a target): median ratio %.3f, worst %.3f; 1.2x holds on %d of %d maps\n", med, v[nreal - 1], met, nreal);
     }
     {
         double v[MAXMAPS], med;

@@ -141,6 +141,8 @@ i=0; while [ $i -lt 150 ] && [ "$(c -o /dev/null -w '%{http_code}' "$URL/lights.
 c $URL/status.json > $OUT/status-fast.json; c $URL/lights.json > $OUT/lights-fast.json
 t "--fusion fast: the fast path's fusion and map serve lights (at most 64)" \
   'grep -q "\"fusion\":\"fast\"" $OUT/status-fast.json && n=$(grep -o "\"count\":[0-9]*" $OUT/lights-fast.json | cut -d: -f2) && [ "$n" -ge 12 ] && [ "$n" -le 64 ]'
+t "--fusion fast (onto the grid): /probe.hdr is drawn from the cells (not black: RLE leaves it above half a byte a pixel), frames after the first rebuild no table" \
+  'c -o $OUT/probe-fast.hdr $URL/probe.hdr && head -c 10 $OUT/probe-fast.hdr | grep -q "#?RADIANCE" && pw=$(sed -n "s/.*\"probe\":\[\([0-9]*\),\([0-9]*\)\].*/\1/p" $OUT/status-fast.json) && ph=$(sed -n "s/.*\"probe\":\[\([0-9]*\),\([0-9]*\)\].*/\2/p" $OUT/status-fast.json) && [ $(wc -c < $OUT/probe-fast.hdr) -gt $((pw * ph / 2)) ] && f0=$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p") && i=0 && while [ $i -lt 300 ] && [ "$(c $URL/status.json | sed -n "s/.*\"frame\":\([0-9]*\),.*/\1/p")" -lt $((f0 + 3)) ]; do sleep 0.1; i=$((i + 1)); done && c $URL/status.json | grep -q "\"tables_built\":1,"'
 "$CLIENTS" "${URL##*:}" emfile 60 > $OUT/clients-fd.log 2>&1; s=$?; sed 's/^/  /' $OUT/clients-fd.log
 t "out of descriptors (ulimit -n 48, 60 idle clients): one more gets 503 at once, the log says why, and it serves after" \
   '[ $s = 0 ] && grep -q "out of file descriptors" $OUT/server-fd.log'

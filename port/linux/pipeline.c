@@ -20,14 +20,14 @@ void pipeline_cfg_fast(ep_capture_cfg *cfg)
 {
     pipeline_cfg_default(cfg);
     cfg->taps = EP_TAPS_NEAREST;
-    cfg->map_points = 1;
+    cfg->grid = 1; /* fused straight onto the map's cells */
 }
 
 /* Configurations compared field by field: a struct's padding is no part of it. */
 static int same_cfg(const ep_capture_cfg *a, const ep_capture_cfg *b)
 {
     return a->pw == b->pw && a->ph == b->ph && a->taps == b->taps && a->order == b->order && a->map_table == b->map_table &&
-           a->map_points == b->map_points;
+           a->map_points == b->map_points && a->grid == b->grid;
 }
 
 int pipeline_setup(pipeline *p, const ep_calib *cal, const ep_capture_cfg *cfg)

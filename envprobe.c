@@ -2421,7 +2421,7 @@ static ep_err q2_write(const q2_src *s, int tagged, uint32_t frame, uint64_t tim
     for (i = 0; i < count; i++) {
         q2s_leaf(s, i, &l);
         for (c = 0; c < 4; c++) out_varint(&o, l.sum[c] >> vshift);
-        for (c = 0; c < 3; c++) { /* moments are already within 32 bits or so: kept whole */
+        for (c = 0; c < 3; c++) { /* moments are already within 32 bits or so (Y >> mom_shift is): kept whole */
             int64_t v = l.mom[c];
             out_varint(&o, v < 0 ? ((uint64_t)(-(v + 1)) << 1) | 1u : (uint64_t)v << 1); /* zigzag */
         }
@@ -5287,7 +5287,7 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
     npx = (uint32_t)r->pw * r->ph;
     if (remap_by_pixel(r->taps)) { /* fuse_pixels wrote the output, and f->luma if it was set */
         if (!f->burst) return EP_E_ARG; /* these tables fuse whole bursts (ep_fuse_rows refuses them): nothing was fused */
-        if (luma && luma != f->luma) for (p = 0; p < npx; p++) luma[p] = ep_luminance(f->probe->px + 3 * p);
+        if (luma && (luma != f->luma || f->grid)) for (p = 0; p < npx; p++) luma[p] = ep_luminance(f->probe->px + 3 * p); /* (a grid writes none) */
         return EP_OK;
     }
     e = fuse_gain_exp(f);
@@ -5449,7 +5449,7 @@ ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned poi
         if (g->n == cap) return EP_E_SPACE; /* cannot happen: every point is above the horizon */
         x->cell = c;
         x->w = (uint32_t)(wl >= 0 ? shr_round(w, (unsigned)wl) : w << -wl);
-        x->gain_q16 = (uint32_t)(((a.wsum[c] << gs) + a.seen[c] / 2) / a.seen[c]); /* its mean row gain */
+        x->gain_q16 = (uint32_t)muldiv_frac(a.wsum[c], (uint64_t)1 << gs, a.seen[c]); /* its mean row gain (wsum << gs could pass 64 bits) */
         for (j = 0; j < 3; j++) x->d_q30[j] = (int32_t)(a.dsum[3 * c + j] / (int64_t)a.wsum[c] * (1 << GRID_DIR_SHIFT));
         x->sp = r->entry[a.who[c]]; /* the nearest sensor pixel of its largest probe pixel, which is then exact in the probe */
         a.who[c] = g->n++; /* from here, the cell's index in the table */
@@ -5469,14 +5469,24 @@ static void grid_fill(uint64_t *a, uint32_t from, uint32_t to, uint64_t x)
     for (; p < end; p++) *p = x;
 }
 
-#define GRID_MOM_SHIFT 16 /* a cell's Y is below 2^48 (a value below 2^32 times a weight below 2^16): Y >> 16 times d stays in 64 bits */
+#define GRID_MOM_SHIFT_MIN 16 /* a cell's Y is below 2^48 (a value below 2^32 times a weight of at most 2^16): Y >> 16 times d stays in 64 bits */
+
+/* (ys · d) / 2^30, rounded, as the moments add it. Computed in unsigned arithmetic, which wraps:
+ * with a shift guessed too small the product can pass 64 bits, and those moments are then
+ * computed again (a wrong guess is always redone), but never through signed overflow. */
+static uint64_t grid_moment(uint64_t ys, int32_t d)
+{
+    uint64_t p = ys * (uint64_t)(int64_t)d + ((uint64_t)1 << 29);
+    return (uint64_t)((int64_t)p >> 30); /* as a signed shift: d may be negative */
+}
 
 /* Every cell fused from its sensor pixel straight into the map's seven prefix sums (each entry
  * the total before it, as the table apply writes them; the cells below the horizon repeat it),
+ * the moments at shift sh (the one the luminance total will set, as guessed: the last burst's),
  * and its probe value (the fused one times its row gain, as a probe row's) into out, 3 words a
  * cell. n is a constant where it is inlined; what the loop reads sits in locals. */
 EP_ALWAYS_INLINE void grid_cells(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
-                                 const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint32_t *out)
+                                 const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, unsigned sh, uint32_t *out)
 {
     const ep_grid *g = f->grid;
     const ep_grid_cell *x = g->cell, *end = x + g->n;
@@ -5484,26 +5494,24 @@ EP_ALWAYS_INLINE void grid_cells(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     ep_hpx_map *m = f->grid_map;
     uint64_t *s0 = m->sum[0], *s1 = m->sum[1], *s2 = m->sum[2], *s3 = m->sum[3];
     uint64_t *m0 = (uint64_t *)m->mom[0], *m1 = (uint64_t *)m->mom[1], *m2 = (uint64_t *)m->mom[2]; /* as unsigned: the same bits */
-    uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0, tu = f->time_unit_q16;
+    uint64_t a0 = 0, a1 = 0, a2 = 0, a3 = 0, b0 = 0, b1 = 0, b2 = 0, tu;
     uint32_t i = 0;
     int e = fuse_gain_exp(f);
+    tu = e >= 16 ? (uint64_t)f->time_unit_q16 >> (e - 16) : (uint64_t)f->time_unit_q16 << (16 - e); /* gain · t_unit >> e, as one product >> 16 (≈: to 2^-19) */
     burst_loop L;
     burst_loop_init(f, &L, gm);
     pixel_setup(f, frames, wg, fr, tab);
     for (; x < end; x++, i++, out += 3) {
         uint32_t v[3], sp = x->sp, w = x->w, mr;
-        uint64_t y;
-        int64_t ys;
+        uint64_t y, ys;
         (void)fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, recip, 1u << 24, gm, v);
         for (; i < x->cell; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
         s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2;
         y = ((luma3_q24(v[0], v[1], v[2]) >> 8) * w) >> 16; /* Y below 2^56 before the shift: the product fits */
-        ys = (int64_t)(y >> GRID_MOM_SHIFT);
+        ys = y >> sh;
         a0 += (uint64_t)v[0] * w; a1 += (uint64_t)v[1] * w; a2 += (uint64_t)v[2] * w; a3 += y;
-        b0 += (uint64_t)((ys * x->d_q30[0] + (1 << 29)) >> 30);
-        b1 += (uint64_t)((ys * x->d_q30[1] + (1 << 29)) >> 30);
-        b2 += (uint64_t)((ys * x->d_q30[2] + (1 << 29)) >> 30);
-        mr = (uint32_t)(e >= 0 ? (x->gain_q16 * tu) >> e : (x->gain_q16 * tu) << -e); /* as a probe row's gain */
+        b0 += grid_moment(ys, x->d_q30[0]); b1 += grid_moment(ys, x->d_q30[1]); b2 += grid_moment(ys, x->d_q30[2]);
+        mr = (uint32_t)((x->gain_q16 * tu) >> 16); /* as a probe row's gain */
         out[0] = fuse_scale(v[0], mr); out[1] = fuse_scale(v[1], mr); out[2] = fuse_scale(v[2], mr);
     }
     grid_fill(s0, i, m->npix, a0); grid_fill(s1, i, m->npix, a1); grid_fill(s2, i, m->npix, a2); grid_fill(s3, i, m->npix, a3);
@@ -5511,6 +5519,27 @@ EP_ALWAYS_INLINE void grid_cells(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
     f->samples += 3 * g->n;
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
+}
+
+/* The moments' prefix sums again, from the cells' luminance (Y's sums) at the map's shift:
+ * Y >> shift is then below 2^32 (shift from the total), so times d it stays in 64 bits. */
+static void grid_moments(const ep_grid *g, ep_hpx_map *m)
+{
+    const ep_grid_cell *x = g->cell, *end = x + g->n;
+    const uint64_t *s3 = m->sum[3];
+    uint64_t *m0 = (uint64_t *)m->mom[0], *m1 = (uint64_t *)m->mom[1], *m2 = (uint64_t *)m->mom[2];
+    uint64_t b0 = 0, b1 = 0, b2 = 0; /* as unsigned: the same bits */
+    unsigned sh = m->mom_shift;
+    uint32_t i = 0;
+    for (; x < end; x++, i++) {
+        int64_t ys = (int64_t)((s3[x->cell + 1] - s3[x->cell]) >> sh);
+        for (; i < x->cell; i++) { m0[i] = b0; m1[i] = b1; m2[i] = b2; }
+        m0[i] = b0; m1[i] = b1; m2[i] = b2;
+        b0 += (uint64_t)((ys * x->d_q30[0] + (1 << 29)) >> 30);
+        b1 += (uint64_t)((ys * x->d_q30[1] + (1 << 29)) >> 30);
+        b2 += (uint64_t)((ys * x->d_q30[2] + (1 << 29)) >> 30);
+    }
+    grid_fill(m0, i, m->npix, b0); grid_fill(m1, i, m->npix, b1); grid_fill(m2, i, m->npix, b2);
 }
 
 /* The probe from the cells' values (out[3n..3n+2] black, for the pixels off the sensor). */
@@ -5536,14 +5565,19 @@ static void grid_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, 
     uint32_t *out = wg + 2 * ((size_t)f->nframes << f->bits) + 512; /* past 1/Σw and the row's table, which a grid does not use */
     unsigned c;
     int e;
-#define GRID(fmt) grid_cells(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, out)
-#define GRID3(fmt) grid_cells(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, out)
+    unsigned guess = f->grid_mom_shift ? f->grid_mom_shift : GRID_MOM_SHIFT_MIN; /* with none, a shift that cannot overflow */
+#define GRID(fmt) grid_cells(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, guess, out)
+#define GRID3(fmt) grid_cells(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, guess, out)
     if (f->nframes == 3) { FUSE_BY_FORMAT(f->format, GRID3) } /* the default burst: its frame loop unrolls */
     else { FUSE_BY_FORMAT(f->format, GRID) }
 #undef GRID3
 #undef GRID
     grid_probe(g, out, f->probe->px);
-    m->mom_shift = GRID_MOM_SHIFT;
+    /* the moments' shift as every map has it (Y >> shift below 2^32, which the tree's sums and the
+       automatic count rely on); a wrong guess costs a pass over the cells, the guess then kept */
+    m->mom_shift = hpx_mom_shift(m->sum[3][m->npix]);
+    if (m->mom_shift != guess) grid_moments(g, m);
+    f->grid_mom_shift = (uint8_t)m->mom_shift;
     for (c = 0; c < 4; c++) m->source_sum[c] = m->sum[c][m->npix];
     m->unit_mant = muldiv_norm(PI_Q30, f->time_unit_q16, (uint64_t)g->pw * g->subsamples * g->subsamples, 32, &e);
     m->unit_log2 = (int16_t)(e - 30 + f->shift + f->scale_log2 - 56 + g->w_log2 - 29);
@@ -5604,7 +5638,7 @@ ep_err ep_capture_init(ep_capture *c, const ep_capture_cfg *cfg, const ep_calib 
     if (cfg->map_points > 8) return EP_E_RANGE;
     if (cfg->grid && cfg->order != EP_CAPTURE_NO_MAP && cfg->taps != EP_TAPS_NEAREST) return EP_E_ARG; /* a grid takes one sensor pixel a cell */
     if (!capture_layout_of(cfg, cal, 0, &L)) return EP_E_RANGE; /* the taps take what is left: their build says if it is enough */
-    if (bytes < 8 * (L.map + L.remap + L.probe)) return EP_E_SPACE;
+    if (bytes < 8 * (L.map + L.remap + L.probe + (capture_grid(cfg) ? L.taps : 0))) return EP_E_SPACE; /* a grid's size is known */
     L.taps = bytes / 8 - (L.map + L.remap + L.probe);
     builds = c->builds; /* a rebuild keeps counting */
     memset(c, 0, sizeof *c);
@@ -5633,9 +5667,12 @@ ep_err ep_capture_begin(ep_capture *c, uint8_t format, const uint32_t *times, in
     uint8_t *wsum;
     ep_err e;
     if (!c || !c->remap.entry || times_log2 < -30 || times_log2 > 30) return EP_E_ARG;
+    uint8_t guess = c->fuse.grid_mom_shift; /* the last grid burst's moment shift, which ep_fuse_begin clears */
     wsum = capture_grid(&c->cfg) ? (uint8_t *)c->map_work : (uint8_t *)(c->fuse_work + c->fuse_words); /* (a nearest table writes none) */
     if ((e = ep_fuse_begin(&c->fuse, &c->remap, &c->cal, format, times, n, &c->probe, wsum, NULL, NULL)) != EP_OK) return e;
-    if (capture_grid(&c->cfg)) { c->fuse.grid = &c->grid; c->fuse.grid_map = &c->map; c->fuse.grid_sums = c->map_work; }
+    if (capture_grid(&c->cfg)) { /* onto the grid, the moments' shift guessed as the last burst's */
+        c->fuse.grid = &c->grid; c->fuse.grid_map = &c->map; c->fuse.grid_sums = c->map_work; c->fuse.grid_mom_shift = guess;
+    }
     c->fuse.scale_log2 = (int16_t)(c->fuse.scale_log2 - times_log2); /* fusion took the units for µs: values 2^times_log2 too large */
     c->fuse.motion = motion ? 1 : 0; /* ep_fuse_burst rejects motion pixel by pixel, without a buffer */
     memset(&c->map, 0, sizeof c->map); /* its memory now holds fusion's */

@@ -938,6 +938,7 @@ typedef struct {
                                  words) and the probe (see ep_grid_build) */
     ep_hpx_map *grid_map;
     uint64_t *grid_sums;
+    uint8_t grid_mom_shift;   /* in: a guess of the map's moment shift (the last burst's; 0: none), out: the shift */
 } ep_fuse;
 
 enum { EP_FUSE_SATURATED = 1, EP_FUSE_DARK = 2, EP_FUSE_MOTION = 4 };
@@ -988,7 +989,7 @@ typedef struct {
     uint32_t cell;      /* its index in the map (nested order), rising through the table */
     uint32_t sp;        /* the sensor pixel it takes: y << 16 | x */
     int32_t d_q30[3];   /* its mean direction, weighted as its weight */
-    uint32_t w;         /* weight, in units of 2^w_log2 points x row gain (Q16) x row share (Q31); below 2^16 */
+    uint32_t w;         /* weight, in units of 2^w_log2 points x row gain (Q16) x row share (Q31); at most 2^16 */
     uint32_t gain_q16;  /* its mean row gain (the probe's value is the fused one times it) */
 } ep_grid_cell;
 
@@ -1008,8 +1009,8 @@ size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph);
 /* Builds g from a nearest remap table (EP_TAPS_NEAREST) into mem (words long), measuring each
  * cell with points x points points a probe pixel (0: as many as the grid needs, at most 8).
  * scratch: 7·(npix + 1) 64-bit words, free again when it returns (a map's sums can lend it).
- * Fusing onto it: ep_fuse_begin, then set f.grid, f.grid_map, f.grid_sums; ep_fuse_burst
- * writes the map and the probe. */
+ * Fusing onto it: ep_fuse_begin, then set f.grid, f.grid_map, f.grid_sums (and f.grid_mom_shift,
+ * the last burst's, to save a pass); ep_fuse_burst writes the map and the probe (no flags). */
 ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned points, uint32_t *mem, size_t words,
                      uint64_t *scratch, size_t scratch_words);
 

@@ -794,8 +794,8 @@ static void test_grid(void)
         CHECK(worst <= 0.25);
         CHECK(worst_eq <= 0.5);
     }
-    TEST("grid: a uniform sky fused onto it holds its power within 0.5%, its cells' radiance within 0.5% (median; 5% worst, one sensor pixel's noise)") {
-        static double r[49152];
+    TEST("grid: a uniform sky fused onto it holds its power within 0.5%, its cells' and its probe's radiance within 0.5% (median; cells 5% worst, one sensor pixel's noise)") {
+        static double r[NPX > 49152 ? NPX : 49152];
         double want = 0.05, got, med, worst = 0;
         uint32_t j, n = 0;
         got = map_power(&c->gmap) / (2 * M_PI * want);
@@ -812,10 +812,34 @@ static void test_grid(void)
             n++;
         }
         med = median(r, (int)n);
-        printf("  power %.4f of the truth's; cells' radiance: median error %.3f%%, worst %.3f%%\n", got, 100 * med, 100 * worst);
+        printf("  power %.4f of the truth's; cells' radiance: median error %.3f%%, worst %.3f%%", got, 100 * med, 100 * worst);
         CHECK(fabs(got - 1) <= 0.005);
         CHECK(med <= 0.005);
+        for (j = 0; j < NPX; j++) { /* and the probe drawn from the cells */
+            double rgb[3] = {ldexp(c->px[3 * j], c->probe.scale_log2), ldexp(c->px[3 * j + 1], c->probe.scale_log2), ldexp(c->px[3 * j + 2], c->probe.scale_log2)};
+            r[j] = fabs(lum(rgb) / want - 1);
+        }
+        printf("; the probe's pixels: median error %.3f%%\n", 100 * median(r, NPX));
+        CHECK(median(r, NPX) <= 0.005);
         CHECK(worst <= 0.05); /* a cell is one sensor pixel: its shot noise, about 0.7% SD, reaches 3-4% somewhere in 24,704 */
+    }
+    TEST("grid: the Q2-Tree's automatic count runs on its map (under UBSan) as on the probe's: the same 1%, within 12 lights of its count") {
+        ep_hpx_map pm;
+        ep_q2tree t = {0}, tp = {0};
+        uint32_t cap = ep_q2_nodes(255);
+        ep_q2node *nodes = malloc(sizeof *nodes * cap), *pnodes = malloc(sizeof *pnodes * cap);
+        size_t words = ep_hpx_map_words(6, PW);
+        uint64_t *work = malloc(words * 8);
+        static ep_q2auto ga, pa;
+        uint64_t y;
+        CHECK(ep_hpx_map_build(&pm, &c->probe, 6, work, words) == EP_OK); /* the probe the grid drew, point by point */
+        y = c->gmap.sum[3][c->gmap.npix];
+        CHECK((y >> c->gmap.mom_shift) >> 32 == 0 && (c->gmap.mom_shift == 0 || (y >> (c->gmap.mom_shift - 1)) >> 32)); /* every map's rule: Y >> shift just below 2^32 */
+        CHECK(ep_q2_build_auto(&t, &c->gmap, 10000, 255, EP_PLACE_CENTROID, nodes, cap, &ga) == EP_OK);
+        CHECK(ep_q2_build_auto(&tp, &pm, 10000, 255, EP_PLACE_CENTROID, pnodes, cap, &pa) == EP_OK);
+        printf("  a uniform sky to 1%%: %u lights from the grid's map (estimate %u ppm), %u from its probe's (%u ppm)\n", t.count, ga.error_ppm, tp.count, pa.error_ppm);
+        CHECK(ga.met && ga.error_ppm <= 10000 && t.count <= tp.count + 12);
+        free(nodes); free(pnodes); free(work);
     }
     TEST("grid: the capture pipeline fuses onto it as the suite does, bit for bit; a table it cannot serve is refused") {
         ep_capture_cfg cfg;
@@ -837,7 +861,11 @@ static void test_grid(void)
         for (k = 0; k < 3; k++) CHECK(!memcmp(cp->map.mom[k], c->gmap.mom[k], sizeof(int64_t) * (49152 + 1)));
         CHECK(!memcmp(cp->probe.px, c->px, sizeof c->px) && cp->probe.scale_log2 == c->probe.scale_log2);
         CHECK(cp->map.unit_mant == c->gmap.unit_mant && cp->map.unit_log2 == c->gmap.unit_log2);
+        CHECK(cp->map.mom_shift == c->gmap.mom_shift && cp->fuse.grid_mom_shift == cp->map.mom_shift); /* the next burst's guess */
+        CHECK(ep_capture_burst(cp, (const uint8_t *const *)c->frames, sim_stride(&c->cam), (uint8_t)c->cam.format, t_us, 0, c->cam.nexp, 1) == EP_OK);
+        for (k = 0; k < 3; k++) CHECK(!memcmp(cp->map.mom[k], c->gmap.mom[k], sizeof(int64_t) * (49152 + 1))); /* guessed right: the same moments */
         CHECK(ep_capture_begin(cp, (uint8_t)c->cam.format, t_us, 0, c->cam.nexp, 0) == EP_OK && ep_capture_end(cp) == EP_E_ARG); /* a grid fuses whole bursts */
+        CHECK(ep_capture_init(cp, &cfg, &c->cal, mem, bytes - 8) == EP_E_SPACE); /* the grid's own words are counted, not overrun */
         cfg.taps = EP_TAPS_AREA;
         CHECK(ep_capture_init(cp, &cfg, &c->cal, mem, bytes) == EP_E_ARG); /* one sensor pixel a cell: a nearest table only */
         CHECK(ep_grid_build(&g, &c->map, 6, 0, gw, 16, c->gsums, 7 * (49152 + 1)) == EP_E_SPACE);

@@ -982,9 +982,10 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma);
 /* ---- Fusion straight onto the HEALPix grid (the fast path)
  * A table that gives each cell of a HEALPix grid above the horizon one sensor pixel (the
  * nearest one of the probe pixel that covers most of the cell), its weight (its solid angle
- * above the horizon times its row gain) and its mean direction. A burst is then fused into the map's prefix sums cell by cell: no pass over taps
- * between fusion and the tree. The probe is written from the same values: each probe pixel
- * the radiance of the cell that covers most of it. */
+ * above the horizon times its row gain) and its mean direction. A burst is then fused into
+ * the map's prefix sums cell by cell: no pass over taps between fusion and the tree. The probe
+ * is written from the same values: each probe pixel the radiance of the cell that covers most
+ * of it. */
 typedef struct {
     uint32_t cell;      /* its index in the map (nested order), rising through the table */
     uint32_t sp;        /* the sensor pixel it takes: y << 16 | x */
@@ -1016,7 +1017,8 @@ ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned poi
 
 /* ---- The capture pipeline: calibration → tables → fusion → the probe and its HEALPix map
  * What a device runs every frame, with everything that depends only on the calibration and
- * the sizes built once, at ep_capture_init: the remap table and the table of HEALPix taps.
+ * the sizes built once, at ep_capture_init: the remap table and the table of HEALPix taps (or,
+ * with cfg.grid, the grid the burst is fused onto).
  * A burst then costs fusion and a pass over the taps; no table is touched again until the
  * calibration or a size changes (a new ep_capture_init; `builds` counts them). All memory is
  * the caller's, one block of ep_capture_bytes. */
@@ -1071,7 +1073,6 @@ ep_err ep_capture_end(ep_capture *c);
 /* A burst held in memory (frames[k], rows stride bytes apart): begin, ep_fuse_burst, end. */
 ep_err ep_capture_burst(ep_capture *c, const uint8_t *const *frames, size_t stride, uint8_t format,
                         const uint32_t *times, int times_log2, unsigned n, uint8_t motion);
-
 
 /* ---- The HTTP/1.1 responder: a request parsed in place, responses through an ep_write_fn
  * Zero-copy: a parsed request points into the caller's buffer. ep_http_parse takes all the

@@ -5332,12 +5332,13 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
 
 #define GRID_DIR_SHIFT 10 /* directions summed in Q20 while measuring: weight · d stays within 64 bits */
 
+/* The cells a point above the horizon can fall in: every one north of the equator's ring, and that ring. */
+static uint32_t grid_cap(unsigned order) { return hpx_npix(order) / 2 + (4u << order); }
+
 size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph)
 {
     if (order > EP_HPX_MAX_ORDER || !pw || !ph) return 0;
-    /* the cells a point above the horizon can fall in: every one north of the equator's ring,
-       and that ring; then each probe pixel's cell */
-    return (hpx_npix(order) / 2 + (4u << order)) * (sizeof(ep_grid_cell) / 4) + (size_t)pw * ph;
+    return grid_cap(order) * (sizeof(ep_grid_cell) / 4) + (size_t)pw * ph; /* the cells, then each probe pixel's */
 }
 
 /* What the measuring adds up per cell (in the points' units: points x row share): the seen
@@ -5425,7 +5426,7 @@ ep_err ep_grid_build(ep_grid *g, const ep_remap *r, unsigned order, unsigned poi
     g->order = order; g->pw = r->pw; g->ph = r->ph;
     S = hpx_table_points(&im, order, points);
     g->subsamples = (uint8_t)S;
-    cap = npix / 2 + (4u << order);
+    cap = grid_cap(order);
     g->cell = (ep_grid_cell *)mem;
     g->of_px = mem + (size_t)cap * (sizeof(ep_grid_cell) / 4);
     memset(scratch, 0, hpx_sums_words(npix) * sizeof *scratch);
@@ -5532,12 +5533,10 @@ static void grid_moments(const ep_grid *g, ep_hpx_map *m)
     unsigned sh = m->mom_shift;
     uint32_t i = 0;
     for (; x < end; x++, i++) {
-        int64_t ys = (int64_t)((s3[x->cell + 1] - s3[x->cell]) >> sh);
+        uint64_t ys = (s3[x->cell + 1] - s3[x->cell]) >> sh;
         for (; i < x->cell; i++) { m0[i] = b0; m1[i] = b1; m2[i] = b2; }
         m0[i] = b0; m1[i] = b1; m2[i] = b2;
-        b0 += (uint64_t)((ys * x->d_q30[0] + (1 << 29)) >> 30);
-        b1 += (uint64_t)((ys * x->d_q30[1] + (1 << 29)) >> 30);
-        b2 += (uint64_t)((ys * x->d_q30[2] + (1 << 29)) >> 30);
+        b0 += grid_moment(ys, x->d_q30[0]); b1 += grid_moment(ys, x->d_q30[1]); b2 += grid_moment(ys, x->d_q30[2]);
     }
     grid_fill(m0, i, m->npix, b0); grid_fill(m1, i, m->npix, b1); grid_fill(m2, i, m->npix, b2);
 }
@@ -5606,7 +5605,7 @@ static int capture_layout_of(const ep_capture_cfg *cfg, const ep_calib *cal, int
     if (capture_grid(cfg)) {
         if (cfg->taps != EP_TAPS_NEAREST || !(L->taps = ep_grid_words(cfg->order, cfg->pw, cfg->ph))) return 0;
         L->map = hpx_sums_words(hpx_npix(cfg->order)); /* the sums, and the grid's scratch while it is built */
-        L->fuse += 3 * (hpx_npix(cfg->order) / 2 + (4u << cfg->order) + 1); /* and each cell's probe value */
+        L->fuse += 3 * ((size_t)grid_cap(cfg->order) + 1); /* and each cell's probe value, and black */
         L->taps = (L->taps + 1) / 2 + (L->fuse + 1) / 2; /* the grid, then fusion's */
     } else {
         if (cfg->order != EP_CAPTURE_NO_MAP) {

@@ -4992,9 +4992,10 @@ static uint32_t fuse_row_gain(const ep_fuse *f, uint16_t v, int e)
     return (uint32_t)(e >= 0 ? g >> e : g << -e);
 }
 
-/* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift + w(z)/2) << 8 | w(z), so a single 64-bit
- * add sums a frame's numerator and its weight (their sum stays below 256, fuse_markers_fit).
- * memcpy reads it from the word array without breaking C's aliasing rules; it compiles to loads. */
+/* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift + w(z)/2) << 8 | w(z), and 1 << 56
+ * where w(z) > 0, so a single 64-bit add sums a frame's numerator (below 2^32), its weight (below
+ * 256, fuse_markers_fit) and how many frames gave weight. memcpy reads it from the word array
+ * without breaking C's aliasing rules; it compiles to loads. */
 EP_ALWAYS_INLINE uint64_t packed_wg(const uint8_t *wg, uint32_t z) { uint64_t v; memcpy(&v, wg + 8 * (size_t)z, sizeof v); return v; }
 
 /* The general merge of one sensor pixel, which rejects frames that moved: out of line, so the
@@ -5026,11 +5027,20 @@ static uint8_t pixel_fallback(ep_fuse *f, const uint8_t *const *fr, size_t off, 
 static uint32_t fuse_scale(uint32_t v, uint32_t mr) { return (uint32_t)fuse_round_shift((uint64_t)v * mr, 24); }
 
 /* Whether the two best-exposed frames' greens disagree beyond the noise (burst_pixel's test, on
- * one channel and the two frames that weigh most): the cheap screen before the per-channel merge
- * that drops the frames which moved. */
-EP_ALWAYS_INLINE int green_moved(const burst_loop *L, const uint32_t *zg, uint32_t k1, uint32_t k2)
+ * one channel and the two frames that weigh most): the screen before the per-channel merge that
+ * drops the frames which moved. Out of line and asked only where two frames gave green weight,
+ * which the packed sums count, so the common pixel pays a shift and a compare for it. */
+static EP_NOINLINE int green_moved(const burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x)
 {
-    uint32_t v1 = L->gm[k1][zg[k1]], v2 = L->gm[k2][zg[k2]], d = v1 > v2 ? v1 - v2 : v2 - v1;
+    uint32_t k, z[3], zg[EP_MAX_FRAMES], w1 = 0, w2 = 0, k1 = 0, k2 = 0, v1, v2, d;
+    for (k = 0; k < n; k++) {
+        uint32_t w;
+        fuse_fetch(fmt, L->zmax, fr[k] + off, x, z);
+        zg[k] = z[1]; w = L->wlut[z[1]];
+        if (w > w1) { w2 = w1; k2 = k1; w1 = w; k1 = k; } /* the two frames that weigh most in green */
+        else if (w > w2) { w2 = w; k2 = k; }
+    }
+    v1 = L->gm[k1][zg[k1]]; v2 = L->gm[k2][zg[k2]]; d = v1 > v2 ? v1 - v2 : v2 - v1;
     return (uint64_t)d > (((uint64_t)v1 * L->motion_q8) >> 8) + (L->floor2[k1] > L->floor2[k2] ? L->floor2[k1] : L->floor2[k2]);
 }
 
@@ -5043,28 +5053,25 @@ EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32
                                   const uint8_t *const *tab, size_t off, uint32_t x, const uint32_t *rtab, uint32_t mr,
                                   const uint32_t *gm, uint32_t r[3])
 {
-    uint32_t out[3], k, zmax = (1u << f->bits) - 1, zg[EP_MAX_FRAMES], w1 = 0, w2 = 0, k1 = 0, k2 = 0;
-    uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: Σ w g m_k << 8 | Σ w */
+    uint32_t out[3], k, zmax = (1u << f->bits) - 1;
+    uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: frames with weight << 56 | Σ w g m_k << 8 | Σ w */
     uint8_t fl = 0;
+    size_t stride = (size_t)8 << (fmt == EP_PIX_RGB16 ? f->bits : 8); /* the tables are one array: a constant apart for 8-bit codes */
     EP_UNROLL
     for (k = 0; k < n; k++) {
-        uint32_t z[3], w;
-        uint64_t g1;
+        uint32_t z[3];
+        const uint8_t *t = tab[0] + k * stride;
         fuse_fetch(fmt, zmax, fr[k] + off, x, z);
-        g1 = packed_wg(tab[k], z[1]);
-        s0 += packed_wg(tab[k], z[0]); s1 += g1; s2 += packed_wg(tab[k], z[2]);
-        zg[k] = z[1]; w = (uint32_t)(g1 & 0xFF);
-        if (w > w1) { w2 = w1; k2 = k1; w1 = w; k1 = k; } /* the two frames that weigh most in green */
-        else if (w > w2) { w2 = w; k2 = k; }
+        s0 += packed_wg(t, z[0]); s1 += packed_wg(t, z[1]); s2 += packed_wg(t, z[2]);
     }
-    if (motion && w2 && green_moved(L, zg, k1, k2)) {
+    if (motion && (s1 >> 56) > 1 && green_moved(L, fmt, n, fr, off, x)) {
         fl = pixel_motion(L, fmt, n, fr, off, x, out);
         for (k = 0; k < 3; k++) r[k] = fuse_scale(out[k], mr);
         return fl;
     }
-    r[0] = (uint32_t)(((s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
-    r[1] = (uint32_t)(((s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
-    r[2] = (uint32_t)(((s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
+    r[0] = (uint32_t)(((uint64_t)(uint32_t)(s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
+    r[1] = (uint32_t)(((uint64_t)(uint32_t)(s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
+    r[2] = (uint32_t)(((uint64_t)(uint32_t)(s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
     if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
         fl = pixel_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
         if (!(s0 & 0xFF)) r[0] = fuse_scale(out[0], mr);
@@ -5181,7 +5188,7 @@ EP_ALWAYS_INLINE uint32_t *fuse_tables(const ep_fuse *f, uint32_t *wg)
             /* w·g·m_k shifted once (not w times a shifted g·m_k), plus w/2: the sum over the
              * frames then holds Σw/2 more, and the truncating divide by Σw rounds */
             uint32_t w = f->wlut[z];
-            uint64_t v = (fuse_round_shift((uint64_t)w * f->g[z] * f->m_q8[k], f->shift) + w / 2) << 8 | w;
+            uint64_t v = (fuse_round_shift((uint64_t)w * f->g[z] * f->m_q8[k], f->shift) + w / 2) << 8 | w | (uint64_t)(w > 0) << 56;
             memcpy(wg + 2 * (k * nz + z), &v, sizeof v);
         }
     recip[0] = 0;

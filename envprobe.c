@@ -4459,7 +4459,7 @@ static uint32_t area_cap_runs(const ep_remap *r, const ep_lens *l, const uint32_
     uint32_t y, nrun = 0;
     for (y = 0; y < r->sh; y++) {
         int64_t dy = ((int64_t)y << 16) - l->cy_q16;
-        uint32_t x = r->row_x0[y], i = r->row_start[y], s = soff[y];
+        uint32_t x = r->row_span[y] & 0xFFFF, i = r->row_start[y], s = soff[y];
         area_run cur = {0, 0, 0};
         int in = 0;
         if ((uint64_t)(dy < 0 ? -dy : dy) >= rc) continue;
@@ -4493,7 +4493,7 @@ static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *
     r->row_start[0] = 0;
     for (y = 0; y < r->sh; y++) {
         area_span(&g, l, r->sw, y, &x0, &x1);
-        r->row_x0[y] = x0;
+        r->row_span[y] = x0 | (x1 > x0 ? x1 : x0) << 16; /* an empty row as x0 = x1 */
         soff[y] = (uint32_t)s;
         for (x = x0; x < x1; x++) {
             area_box b;
@@ -4543,7 +4543,7 @@ static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *
     r->count = (uint32_t)n;
 }
 
-/* An area table: the nearest table, row_x0 (sh), area_w (pw·ph), then while it is built the pairs
+/* An area table: the nearest table, row_span (sh), area_w (pw·ph), then while it is built the pairs
  * (two words an entry; one once built), the rows' edges (ph + 1), the sensor pixels' solid angles
  * and two words a probe pixel. */
 static size_t remap_words_of(const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t taps, size_t *n, size_t *pixels)
@@ -4595,8 +4595,8 @@ ep_err ep_remap_build(ep_remap *r, const ep_lens *l, uint16_t pw, uint16_t ph, u
     for (v = 0; v < ph; v++) r->row_gain_q16[v] = remap_row_gain(l, lens_rho(l, (uint32_t)(((2ull * v + 1) << 29) / ph)), rho90);
     if (remap_by_pixel(taps)) remap_nearest(r, l);
     if (taps == EP_TAPS_AREA) {
-        r->row_x0 = r->row_gain_q16 + ph;
-        r->area_w = r->row_x0 + l->h;
+        r->row_span = r->row_gain_q16 + ph;
+        r->area_w = r->row_span + l->h;
         r->area_idx = r->area_w + npx;
         remap_area(r, l, r->area_idx, r->area_idx + 2 * n, pixels); /* the work past the pairs' bound */
     }
@@ -4726,18 +4726,38 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
  * table, not per pixel (four multiplies a fetch); as a macro list, so the tables are constant. */
 #define YUV_R(c) (((359 * ((c) - 128) + 128) >> 8))
 #define YUV_B(c) (((454 * ((c) - 128) + 128) >> 8))
-#define YUV_GU(c) (88 * ((c) - 128))
-#define YUV_GV(c) (183 * ((c) - 128) + 128)
+#define YUV_GU(c) (-88 * ((c) - 128))
+#define YUV_GV(c) (127 - 183 * ((c) - 128)) /* the two add up to 255 - (G's term + 128): >> 8 is then -(that >> 8) */
 #define YUV4(F, c) F(c), F(c + 1), F(c + 2), F(c + 3)
 #define YUV16(F, c) YUV4(F, c), YUV4(F, c + 4), YUV4(F, c + 8), YUV4(F, c + 12)
 #define YUV64(F, c) YUV16(F, c), YUV16(F, c + 16), YUV16(F, c + 32), YUV16(F, c + 48)
 #define YUV256(F) {YUV64(F, 0), YUV64(F, 64), YUV64(F, 128), YUV64(F, 192)}
-static const int16_t yuv_lut[4][256] = {YUV256(YUV_R), YUV256(YUV_B), YUV256(YUV_GU), YUV256(YUV_GV)}; /* one base address */
 /* A code clamped to 0..255, at index code + 256: every Y plus a term above lies in -256..511. */
 #define YUV_CLAMP(c) ((c) < 256 ? 0 : (c) > 511 ? 255 : ((c) - 256) & 255) /* the mask: every branch in range, for the compilers */
-static const uint8_t yuv_clamp[768] = {YUV64(YUV_CLAMP, 0), YUV64(YUV_CLAMP, 64), YUV64(YUV_CLAMP, 128), YUV64(YUV_CLAMP, 192),
-                                       YUV64(YUV_CLAMP, 256), YUV64(YUV_CLAMP, 320), YUV64(YUV_CLAMP, 384), YUV64(YUV_CLAMP, 448),
-                                       YUV64(YUV_CLAMP, 512), YUV64(YUV_CLAMP, 576), YUV64(YUV_CLAMP, 640), YUV64(YUV_CLAMP, 704)};
+static const struct {
+    int16_t lut[4][256]; /* R by V, B by U, G by U and by V */
+    uint8_t clamp[768];
+} yuv = {{YUV256(YUV_R), YUV256(YUV_B), YUV256(YUV_GU), YUV256(YUV_GV)}, /* one object: one base address in the loops */
+         {YUV64(YUV_CLAMP, 0), YUV64(YUV_CLAMP, 64), YUV64(YUV_CLAMP, 128), YUV64(YUV_CLAMP, 192),
+          YUV64(YUV_CLAMP, 256), YUV64(YUV_CLAMP, 320), YUV64(YUV_CLAMP, 384), YUV64(YUV_CLAMP, 448),
+          YUV64(YUV_CLAMP, 512), YUV64(YUV_CLAMP, 576), YUV64(YUV_CLAMP, 640), YUV64(YUV_CLAMP, 704)}};
+
+/* What the chroma of the 4:2:2 pair at q adds to Y in R, G and B. */
+EP_ALWAYS_INLINE void yuv_terms(uint8_t fmt, const uint8_t *q, ptrdiff_t t[3]) /* as offsets: no widening per pixel */
+{
+    uint32_t cu = fmt == EP_PIX_YUYV ? q[1] : q[0], cv = fmt == EP_PIX_YUYV ? q[3] : q[2];
+    t[0] = yuv.lut[0][cv]; t[1] = ((ptrdiff_t)yuv.lut[2][cu] + yuv.lut[3][cv]) >> 8; t[2] = yuv.lut[1][cu];
+}
+
+/* The Y of pixel j (0 or 1) of the pair at q. */
+EP_ALWAYS_INLINE uint32_t yuv_y(uint8_t fmt, const uint8_t *q, uint32_t j) { return fmt == EP_PIX_YUYV ? q[2 * j] : q[1 + 2 * j]; }
+
+/* Y plus each term, clamped to a code by the table at Y. */
+EP_ALWAYS_INLINE void yuv_codes(uint32_t y, const ptrdiff_t t[3], uint32_t z[3])
+{
+    const uint8_t *cl = yuv.clamp + 256 + y;
+    z[0] = cl[t[0]]; z[1] = cl[t[1]]; z[2] = cl[t[2]];
+}
 
 /* The code values of pixel x of a row. */
 EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row, uint32_t x, uint32_t z[3])
@@ -4756,13 +4776,10 @@ EP_ALWAYS_INLINE void fuse_fetch(uint8_t fmt, uint32_t zmax, const uint8_t *row,
         return;
     }
     default: { /* YUYV, UYVY: two pixels share U and V */
-        const uint8_t *q = row + 4 * (x >> 1), *cl;
-        int32_t cu, cv;
-        if (fmt == EP_PIX_YUYV) { cl = yuv_clamp + 256 + q[(x & 1) * 2]; cu = q[1]; cv = q[3]; }
-        else { cl = yuv_clamp + 256 + q[1 + (x & 1) * 2]; cu = q[0]; cv = q[2]; }
-        z[0] = cl[yuv_lut[0][cv]]; /* Y plus each term, clamped by the table at Y */
-        z[1] = cl[-((yuv_lut[2][cu] + yuv_lut[3][cv]) >> 8)];
-        z[2] = cl[yuv_lut[1][cu]];
+        const uint8_t *q = row + 4 * (x >> 1);
+        ptrdiff_t t[3];
+        yuv_terms(fmt, q, t);
+        yuv_codes(yuv_y(fmt, q, x & 1), t, z);
         return;
     }
     }
@@ -4867,7 +4884,7 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
 static size_t fuse_words(uint16_t sensor_w, size_t npx, uint8_t taps, unsigned nframes, unsigned bits)
 {
     size_t tables = (size_t)nframes << bits, rows = 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
-    size_t pixel = 2 * tables + 512 + (taps == EP_TAPS_AREA ? 6 * npx + 1 : 0); /* 2 words an entry, 2 x 256 reciprocals, the sums */
+    size_t pixel = 2 * tables + 512 + (taps == EP_TAPS_AREA ? 4 * tables + 6 * npx + 1 + 6u * sensor_w : 0); /* 2 words an entry (wide: 3 x), 2 x 256 reciprocals, the sums, a row's */
     return tables + (rows > pixel ? rows : pixel);
 }
 
@@ -4992,11 +5009,13 @@ static uint32_t fuse_row_gain(const ep_fuse *f, uint16_t v, int e)
     return (uint32_t)(e >= 0 ? g >> e : g << -e);
 }
 
-/* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift + w(z)/2) << 8 | w(z), and 1 << 56
- * where w(z) > 0, so a single 64-bit add sums a frame's numerator (below 2^32), its weight (below
- * 256, fuse_markers_fit) and how many frames gave weight. memcpy reads it from the word array
- * without breaking C's aliasing rules; it compiles to loads. */
-EP_ALWAYS_INLINE uint64_t packed_wg(const uint8_t *wg, uint32_t z) { uint64_t v; memcpy(&v, wg + 8 * (size_t)z, sizeof v); return v; }
+/* Entry z of frame k's packed table: (w(z) · g(z) m_k >> shift + w(z)/2) << 12 | (w(z) > 0) << 8 | w(z),
+ * so a single 64-bit add sums a frame's numerator (below 2^32), how many frames gave weight (at
+ * most EP_MAX_FRAMES, below 16) and their weight (below 256, fuse_markers_fit). memcpy reads it
+ * from the word array without breaking C's aliasing rules; it compiles to loads. */
+#define PACKED_NUM 12          /* the numerator's shift */
+#define PACKED_TWO_FRAMES 0xE00u /* a count field of 2 or more (it is at most 8) */
+EP_ALWAYS_INLINE uint64_t packed_wg(const uint8_t *wg, ptrdiff_t z) { uint64_t v; memcpy(&v, wg + 8 * z, sizeof v); return v; }
 
 /* The general merge of one sensor pixel, which rejects frames that moved: out of line, so the
  * fast loop keeps its registers. */
@@ -5028,9 +5047,10 @@ static uint32_t fuse_scale(uint32_t v, uint32_t mr) { return (uint32_t)fuse_roun
 
 /* Whether the two best-exposed frames' greens disagree beyond the noise (burst_pixel's test, on
  * one channel and the two frames that weigh most): the screen before the per-channel merge that
- * drops the frames which moved. Out of line and asked only where two frames gave green weight,
- * which the packed sums count, so the common pixel pays a shift and a compare for it. */
-static EP_NOINLINE int green_moved(const burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x)
+ * drops the frames which moved. Asked only where two frames gave green weight, which the packed
+ * sums count, so the common pixel pays a compare for it; out of line (green_moved), so the hot
+ * loops keep their registers, with one copy per format, so each fetches green alone. */
+EP_ALWAYS_INLINE int green_moved_as(const burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x)
 {
     uint32_t k, z[3], zg[EP_MAX_FRAMES], w1 = 0, w2 = 0, k1 = 0, k2 = 0, v1, v2, d;
     for (k = 0; k < n; k++) {
@@ -5044,34 +5064,39 @@ static EP_NOINLINE int green_moved(const burst_loop *L, uint8_t fmt, uint32_t n,
     return (uint64_t)d > (((uint64_t)v1 * L->motion_q8) >> 8) + (L->floor2[k1] > L->floor2[k2] ? L->floor2[k1] : L->floor2[k2]);
 }
 
-/* One sensor pixel (x of the row at off) fused on its own codes into r[3], times the gain mr/2^24:
- * rtab[Σw] is mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself).
- * With motion, a pixel whose green differs between its two best-exposed frames takes the
- * per-channel merge that drops the frames which moved (pixel_motion); the others, nearly all,
- * the packed sums. */
-EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
-                                  const uint8_t *const *tab, size_t off, uint32_t x, const uint32_t *rtab, uint32_t mr,
-                                  const uint32_t *gm, uint32_t r[3])
+static EP_NOINLINE int green_moved(const burst_loop *L, uint8_t fmt, uint32_t n, const uint8_t *const *fr, size_t off, uint32_t x)
 {
-    uint32_t out[3], k, zmax = (1u << f->bits) - 1;
-    uint64_t s0 = 0, s1 = 0, s2 = 0; /* per channel: frames with weight << 56 | Σ w g m_k << 8 | Σ w */
+    int moved;
+#define GREEN(F) moved = green_moved_as(L, F, n, fr, off, x)
+    FUSE_BY_FORMAT(fmt, GREEN)
+#undef GREEN
+    return moved;
+}
+
+/* Bytes between two frames' packed tables, which are one array: a constant for 8-bit codes. A
+ * wide table (the area path's) also holds the codes below 0 and past the top, as clamped, so a
+ * 4:2:2 code is looked up at Y plus its chroma term with no clamp first. */
+EP_ALWAYS_INLINE size_t packed_stride(const ep_fuse *f, uint8_t fmt, int wide) { return ((size_t)8 << (fmt == EP_PIX_RGB16 ? f->bits : 8)) * (wide ? 3 : 1); }
+
+/* One sensor pixel (x of the row at off) from its packed sums s0, s1, s2 (per channel: Σ w g m_k
+ * << 12 | frames with weight << 8 | Σ w) into r[3], times the gain mr/2^24: rtab[Σw] is
+ * mr · 2^8 / Σw (the row's table), or 2^32 / Σw with mr = 2^24 (the value itself). With motion,
+ * a pixel whose green differs between its two best-exposed frames takes the per-channel merge
+ * that drops the frames which moved (pixel_motion); the others, nearly all, the sums. */
+EP_ALWAYS_INLINE uint8_t fuse_finish(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
+                                     size_t off, uint32_t x, uint64_t s0, uint64_t s1, uint64_t s2, const uint32_t *rtab, uint32_t mr,
+                                     const uint32_t *gm, uint32_t r[3])
+{
+    uint32_t out[3];
     uint8_t fl = 0;
-    size_t stride = (size_t)8 << (fmt == EP_PIX_RGB16 ? f->bits : 8); /* the tables are one array: a constant apart for 8-bit codes */
-    EP_UNROLL
-    for (k = 0; k < n; k++) {
-        uint32_t z[3];
-        const uint8_t *t = tab[0] + k * stride;
-        fuse_fetch(fmt, zmax, fr[k] + off, x, z);
-        s0 += packed_wg(t, z[0]); s1 += packed_wg(t, z[1]); s2 += packed_wg(t, z[2]);
-    }
-    if (motion && (s1 >> 56) > 1 && green_moved(L, fmt, n, fr, off, x)) {
+    if (motion && (s1 & PACKED_TWO_FRAMES) && green_moved(L, fmt, n, fr, off, x)) {
         fl = pixel_motion(L, fmt, n, fr, off, x, out);
-        for (k = 0; k < 3; k++) r[k] = fuse_scale(out[k], mr);
+        r[0] = fuse_scale(out[0], mr); r[1] = fuse_scale(out[1], mr); r[2] = fuse_scale(out[2], mr); /* no loop: r stays in registers */
         return fl;
     }
-    r[0] = (uint32_t)(((uint64_t)(uint32_t)(s0 >> 8) * rtab[s0 & 0xFF]) >> 32);
-    r[1] = (uint32_t)(((uint64_t)(uint32_t)(s1 >> 8) * rtab[s1 & 0xFF]) >> 32);
-    r[2] = (uint32_t)(((uint64_t)(uint32_t)(s2 >> 8) * rtab[s2 & 0xFF]) >> 32);
+    r[0] = (uint32_t)(((s0 >> PACKED_NUM) * rtab[s0 & 0xFF]) >> 32);
+    r[1] = (uint32_t)(((s1 >> PACKED_NUM) * rtab[s1 & 0xFF]) >> 32);
+    r[2] = (uint32_t)(((s2 >> PACKED_NUM) * rtab[s2 & 0xFF]) >> 32);
     if (!(s0 & 0xFF) || !(s1 & 0xFF) || !(s2 & 0xFF)) { /* rare: no frame exposed a channel well */
         fl = pixel_fallback(f, fr, off, x, gm, (unsigned)!(s0 & 0xFF) | (unsigned)!(s1 & 0xFF) << 1 | (unsigned)!(s2 & 0xFF) << 2, out);
         if (!(s0 & 0xFF)) r[0] = fuse_scale(out[0], mr);
@@ -5081,11 +5106,30 @@ EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32
     return fl;
 }
 
-/* The frames and each frame's packed table, in locals of the caller. */
-static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const uint32_t *wg, const uint8_t **fr, const uint8_t **tab)
+/* One sensor pixel fused on its own codes (fuse_finish has the arguments). */
+EP_ALWAYS_INLINE uint8_t fuse_one(ep_fuse *f, burst_loop *L, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *fr,
+                                  const uint8_t *const *tab, int wide, size_t off, uint32_t x, const uint32_t *rtab, uint32_t mr,
+                                  const uint32_t *gm, uint32_t r[3])
+{
+    uint32_t k, zmax = (1u << f->bits) - 1;
+    uint64_t s0 = 0, s1 = 0, s2 = 0;
+    size_t stride = packed_stride(f, fmt, wide);
+    EP_UNROLL
+    for (k = 0; k < n; k++) {
+        uint32_t z[3];
+        const uint8_t *t = tab[0] + k * stride;
+        fuse_fetch(fmt, zmax, fr[k] + off, x, z);
+        s0 += packed_wg(t, z[0]); s1 += packed_wg(t, z[1]); s2 += packed_wg(t, z[2]);
+    }
+    return fuse_finish(f, L, fmt, n, motion, fr, off, x, s0, s1, s2, rtab, mr, gm, r);
+}
+
+/* The frames and each frame's packed table (at its code 0), in locals of the caller. */
+static void pixel_setup(const ep_fuse *f, const uint8_t *const *frames, const uint32_t *wg, int wide, const uint8_t **fr, const uint8_t **tab)
 {
     uint32_t k;
-    for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + ((size_t)k << f->bits) * 2); }
+    size_t nz = (size_t)1 << f->bits;
+    for (k = 0; k < f->nframes; k++) { fr[k] = frames[k]; tab[k] = (const uint8_t *)(wg + 2 * (wide ? 3 * k * nz + nz : k * nz)); }
 }
 
 /* Zeros into p[0, n), four words a step, as a 32-bit core stores them: callgrind counts a
@@ -5097,39 +5141,105 @@ static void clear_u64(uint64_t *p, size_t n)
     for (; n; n--) *p++ = 0;
 }
 
-/* An area table's first pass: every sensor pixel below the horizon fused and added into the 64-bit
- * sums of the probe pixels it shares into, by its share (Q15 of each: a probe pixel's shares add
- * up to 2^15, so its sum over 2^15 is its mean), flags or'ed in where it gave weight. */
+/* Half h of an area entry (1: its probe pixel; 0: last and share): where the core is little-endian,
+ * a 16-bit load, which spares the shifts and copies of one 32-bit load. */
+EP_ALWAYS_INLINE uint32_t area_half(const uint32_t *e, unsigned h)
+{
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+    uint16_t v;
+    memcpy(&v, (const uint8_t *)e + 2 * h, sizeof v);
+    return v;
+#else
+    return h ? *e >> 16 : *e & 0xFFFF;
+#endif
+}
+
+/* A fused sensor pixel v added into the sums of the probe pixels its entries from e share it into,
+ * by its share, its flags or'ed in where it gave weight; returns the entry after its last. */
+EP_ALWAYS_INLINE const uint32_t *area_add(const uint32_t *e, const uint32_t v[3], uint8_t fl, uint64_t *acc, uint8_t *flags)
+{
+    const uint32_t *e0 = e;
+    uint32_t en;
+    do {
+        uint64_t *a = acc + 3 * (size_t)area_half(e, 1), w;
+        en = area_half(e++, 0);
+        w = en & AREA_W_MAX;
+        a[0] += v[0] * w; a[1] += v[1] * w; a[2] += v[2] * w;
+    } while (!(en & AREA_LAST));
+    if (fl && flags) /* rare */
+        for (; e0 < e; e0++) if (*e0 & AREA_W_MAX) flags[*e0 >> 16] |= fl;
+    return e;
+}
+
+/* The packed sums of one pixel's entries at t + 8 z[c] into o: the first frame stores them. */
+EP_ALWAYS_INLINE void sums_add_at(uint64_t *o, const uint8_t *t, const ptrdiff_t z[3], int first)
+{
+    if (first) { o[0] = packed_wg(t, z[0]); o[1] = packed_wg(t, z[1]); o[2] = packed_wg(t, z[2]); }
+    else { o[0] += packed_wg(t, z[0]); o[1] += packed_wg(t, z[1]); o[2] += packed_wg(t, z[2]); }
+}
+
+EP_ALWAYS_INLINE void sums_add(uint64_t *o, const uint8_t *t, const uint32_t z[3], int first)
+{
+    ptrdiff_t d[3];
+    d[0] = z[0]; d[1] = z[1]; d[2] = z[2];
+    sums_add_at(o, t, d, first);
+}
+
+/* The packed sums of sensor pixels [x0, x1) of the row at off into s (3 a pixel), frame by frame,
+ * so that few values are live at once; a 4:2:2 row by pairs, whose chroma each frame looks up
+ * once for both pixels. */
+EP_ALWAYS_INLINE void area_sums(const ep_fuse *f, uint8_t fmt, uint32_t n, const uint8_t *const *fr, const uint8_t *const *tab,
+                                size_t off, uint32_t x0, uint32_t x1, uint64_t *s)
+{
+    uint32_t k, x, z[3], zmax = (1u << f->bits) - 1;
+    size_t stride = packed_stride(f, fmt, 1);
+    EP_UNROLL
+    for (k = 0; k < n; k++) {
+        const uint8_t *row = fr[k] + off, *t = tab[0] + k * stride;
+        uint64_t *o = s;
+        x = x0;
+        if (fmt == EP_PIX_YUYV || fmt == EP_PIX_UYVY) {
+            if (x & 1) { fuse_fetch(fmt, zmax, row, x, z); sums_add(o, t, z, k == 0); x++; o += 3; }
+            for (; x + 1 < x1; x += 2, o += 6) {
+                const uint8_t *p = row + 2 * (size_t)x;
+                ptrdiff_t ch[3];
+                yuv_terms(fmt, p, ch);
+                sums_add_at(o, t + 8 * (size_t)yuv_y(fmt, p, 0), ch, k == 0); /* the wide table at Y, by each term */
+                sums_add_at(o + 3, t + 8 * (size_t)yuv_y(fmt, p, 1), ch, k == 0);
+            }
+        }
+        for (; x < x1; x++, o += 3) { fuse_fetch(fmt, zmax, row, x, z); sums_add(o, t, z, k == 0); }
+    }
+}
+
+/* An area table's first pass: every sensor pixel below the horizon fused (its packed sums a row
+ * at a time, in sums) and added into the 64-bit sums of the probe pixels it shares into, by its
+ * share (Q15 of each: a probe pixel's shares add up to 2^15, so its sum over 2^15 is its mean),
+ * flags or'ed in where it gave weight. */
 EP_ALWAYS_INLINE void area_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion, const uint8_t *const *frames, size_t stride,
-                                const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint64_t *acc)
+                                const uint32_t *gm, const uint32_t *wg, const uint32_t *recip, uint64_t *acc, uint64_t *sums)
 {
     const ep_remap *m = f->map;
     const uint32_t *idx = m->area_idx;
     const uint8_t *fr[EP_MAX_FRAMES], *tab[EP_MAX_FRAMES];
-    uint32_t y, i, pixels = 0;
+    uint32_t y, pixels = 0;
     uint8_t *flags = f->flags;
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    pixel_setup(f, frames, wg, fr, tab);
+    pixel_setup(f, frames, wg, 1, fr, tab);
     clear_u64(acc, 3u * m->pw * m->ph);
     for (y = 0; y < m->sh; y++) {
         size_t off = (size_t)y * stride;
-        uint32_t x = m->row_x0[y], end = m->row_start[y + 1];
-        for (i = m->row_start[y]; i < end; x++) {
-            uint32_t v[3], en, i0 = i;
-            uint8_t fl = fuse_one(f, &L, fmt, n, motion, fr, tab, off, x, recip, 1u << 24, gm, v);
-            do {
-                uint64_t *a;
-                uint32_t w;
-                en = idx[i++];
-                a = acc + 3 * (en >> 16);
-                w = en & AREA_W_MAX;
-                a[0] += (uint64_t)v[0] * w; a[1] += (uint64_t)v[1] * w; a[2] += (uint64_t)v[2] * w;
-            } while (!(en & AREA_LAST));
-            if (fl && flags) /* rare: the pixel's flags to the probe pixels it gave weight */
-                for (; i0 < i; i0++) if (idx[i0] & AREA_W_MAX) flags[idx[i0] >> 16] |= fl;
-        }
-        pixels += x - m->row_x0[y];
+        uint32_t x, x0 = m->row_span[y] & 0xFFFF, x1 = m->row_span[y] >> 16, v[3];
+        const uint64_t *q = sums;
+        const uint32_t *e = idx + m->row_start[y];
+        if (fmt == EP_PIX_YUYV || fmt == EP_PIX_UYVY) { /* the row's sums first: its pairs' chroma once a frame */
+            area_sums(f, fmt, n, fr, tab, off, x0, x1, sums);
+            for (x = x0; x < x1; x++, q += 3)
+                e = area_add(e, v, fuse_finish(f, &L, fmt, n, motion, fr, off, x, q[0], q[1], q[2], recip, 1u << 24, gm, v), acc, flags);
+        } else /* three loads a frame: the sums stay in registers */
+            for (x = x0; x < x1; x++) e = area_add(e, v, fuse_one(f, &L, fmt, n, motion, fr, tab, 1, off, x, recip, 1u << 24, gm, v), acc, flags);
+        pixels += x1 - x0;
     }
     f->saturated += L.sat; f->dark += L.dark; f->moved += L.moved;
     f->samples += 3 * pixels;
@@ -5151,7 +5261,7 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     int e = fuse_gain_exp(f);
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    pixel_setup(f, frames, wg, fr, tab);
+    pixel_setup(f, frames, wg, acc != NULL, fr, tab);
     for (v = 0; v < ph; v++) {
         uint32_t mr = fuse_row_gain(f, (uint16_t)v, e), *o = px + 3 * pw * v, *lu = luma ? luma + pw * v : NULL;
         const uint32_t *ent = entry + pw * v;
@@ -5164,10 +5274,11 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
             uint8_t fl = 0;
             if (acc && aw[u]) { /* the mean of the sensor pixels that share into it, over its area */
                 unsigned c;
+                EP_UNROLL
                 for (c = 0; c < 3; c++) r[c] = fuse_scale((uint32_t)((ac[3 * u + c] + (1u << 14)) >> 15), mr); /* the mean is below 2^32 / 31 */
                 if (fo) fl = *fo; /* what area_rows or'ed in */
             } else if (sp == EP_REMAP_UNSEEN) r[0] = r[1] = r[2] = 0;
-            else { fl = fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r); fused++; }
+            else { fl = fuse_one(f, &L, fmt, n, motion, fr, tab, acc != NULL, (size_t)(sp >> 16) * stride, sp & 0xFFFF, rowrecip, mr, gm, r); fused++; }
             o[0] = r[0]; o[1] = r[1]; o[2] = r[2];
             if (lu) *lu++ = (uint32_t)((luma3_q24(r[0], r[1], r[2]) + 0x800000u) >> 24); /* ep_luminance, from registers */
             if (fo) *fo++ = fl;
@@ -5178,21 +5289,22 @@ EP_ALWAYS_INLINE void probe_rows(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     f->probe->scale_log2 = (int16_t)(e + f->shift - 32 + f->scale_log2);
 }
 
-/* The per-pixel merge's tables in wg: each frame's packed entries (2 words each), then 1/Σw
- * (256 words); returns where 1/Σw starts. */
-EP_ALWAYS_INLINE uint32_t *fuse_tables(const ep_fuse *f, uint32_t *wg)
+/* The per-pixel merge's tables in wg: each frame's packed entries (2 words each; wide, for codes
+ * -2^bits .. 2^(bits+1) - 1, clamped), then 1/Σw (256 words); returns where 1/Σw starts. */
+EP_ALWAYS_INLINE uint32_t *fuse_tables(const ep_fuse *f, uint32_t *wg, int wide)
 {
-    uint32_t k, z, nz = 1u << f->bits, *recip = wg + 2 * (size_t)f->nframes * nz;
+    uint32_t k, i, nz = 1u << f->bits, zmax = nz - 1, span = wide ? 3 * nz : nz, lo = wide ? nz : 0;
+    uint32_t *recip = wg + 2 * (size_t)f->nframes * span;
     for (k = 0; k < f->nframes; k++)
-        for (z = 0; z < nz; z++) {
+        for (i = 0; i < span; i++) {
             /* w·g·m_k shifted once (not w times a shifted g·m_k), plus w/2: the sum over the
              * frames then holds Σw/2 more, and the truncating divide by Σw rounds */
-            uint32_t w = f->wlut[z];
-            uint64_t v = (fuse_round_shift((uint64_t)w * f->g[z] * f->m_q8[k], f->shift) + w / 2) << 8 | w | (uint64_t)(w > 0) << 56;
-            memcpy(wg + 2 * (k * nz + z), &v, sizeof v);
+            uint32_t z = i < lo ? 0 : i - lo > zmax ? zmax : i - lo, w = f->wlut[z];
+            uint64_t v = (fuse_round_shift((uint64_t)w * f->g[z] * f->m_q8[k], f->shift) + w / 2) << PACKED_NUM | (uint64_t)(w > 0) << 8 | w;
+            memcpy(wg + 2 * ((size_t)k * span + i), &v, sizeof v);
         }
     recip[0] = 0;
-    for (z = 1; z < 256; z++) recip[z] = (uint32_t)((0xFFFFFFFFull + z / 2) / z); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
+    for (i = 1; i < 256; i++) recip[i] = (uint32_t)((0xFFFFFFFFull + i / 2) / i); /* 2^32/Σw: no division per pixel; the product is truncated, within 1 of the quotient */
     return recip;
 }
 
@@ -5200,11 +5312,11 @@ EP_ALWAYS_INLINE uint32_t *fuse_tables(const ep_fuse *f, uint32_t *wg)
  * Σw (256 words each). */
 static void fuse_pixels(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
 {
-    uint32_t *recip = fuse_tables(f, wg), *rowrecip = recip + 256;
+    uint32_t *recip = fuse_tables(f, wg, f->map->taps == EP_TAPS_AREA), *rowrecip = recip + 256;
     if (f->map->taps == EP_TAPS_AREA) { /* the sensor pass specialised like the nearest loop below; the probe pass generic */
-        uint64_t *acc = (uint64_t *)(rowrecip + 256 + (((uintptr_t)(rowrecip + 256) & 7) ? 1 : 0)); /* 8-byte aligned */
-#define AREA(fmt) area_rows(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, acc)
-#define AREA3(fmt) area_rows(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, acc)
+        uint64_t *acc = (uint64_t *)(rowrecip + 256 + (((uintptr_t)(rowrecip + 256) & 7) ? 1 : 0)), *sums = acc + 3 * (size_t)f->map->pw * f->map->ph; /* 8-byte aligned */
+#define AREA(fmt) area_rows(f, fmt, f->nframes, f->motion, frames, stride, gm, wg, recip, acc, sums)
+#define AREA3(fmt) area_rows(f, fmt, 3, f->motion, frames, stride, gm, wg, recip, acc, sums)
         if (f->nframes == 3) { FUSE_BY_FORMAT(f->format, AREA3) } /* the default burst: its frame loop unrolls */
         else { FUSE_BY_FORMAT(f->format, AREA) } /* the format a constant in each copy: its fetches inline to a few loads */
 #undef AREA3
@@ -5508,11 +5620,11 @@ EP_ALWAYS_INLINE void grid_cells(ep_fuse *f, uint8_t fmt, uint32_t n, int motion
     tu = e >= 16 ? (uint64_t)f->time_unit_q16 >> (e - 16) : (uint64_t)f->time_unit_q16 << (16 - e); /* gain · t_unit >> e, as one product >> 16 (≈: to 2^-19) */
     burst_loop L;
     burst_loop_init(f, &L, gm);
-    pixel_setup(f, frames, wg, fr, tab);
+    pixel_setup(f, frames, wg, 0, fr, tab);
     for (; x < end; x++, i++, out += 3) {
         uint32_t v[3], sp = x->sp, w = x->w, mr;
         uint64_t y, ys;
-        (void)fuse_one(f, &L, fmt, n, motion, fr, tab, (size_t)(sp >> 16) * stride, sp & 0xFFFF, recip, 1u << 24, gm, v);
+        (void)fuse_one(f, &L, fmt, n, motion, fr, tab, 0, (size_t)(sp >> 16) * stride, sp & 0xFFFF, recip, 1u << 24, gm, v);
         for (; i < x->cell; i++) { s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2; }
         s0[i] = a0; s1[i] = a1; s2[i] = a2; s3[i] = a3; m0[i] = b0; m1[i] = b1; m2[i] = b2;
         y = ((luma3_q24(v[0], v[1], v[2]) >> 8) * w) >> 16; /* Y below 2^56 before the shift: the product fits */
@@ -5561,7 +5673,7 @@ static void grid_probe(const ep_grid *g, uint32_t *out, uint32_t *px)
  * · t_unit radiance over the row gain, a unit of weight 2^w_log2 · (π / (pw · S² · 2^29)) sr
  * times it. The cells' probe values sit past fusion's tables in work. */
 /* fuse_tables out of line: inlined here, it costs the cells' loop registers (0.2M a frame) */
-static EP_NOINLINE uint32_t *grid_tables(const ep_fuse *f, uint32_t *wg) { return fuse_tables(f, wg); }
+static EP_NOINLINE uint32_t *grid_tables(const ep_fuse *f, uint32_t *wg) { return fuse_tables(f, wg, 0); }
 
 static void grid_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, const uint32_t *gm, uint32_t *wg)
 {

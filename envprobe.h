@@ -873,10 +873,10 @@ typedef struct {
     uint8_t taps;         /* 1, 4 or 16 a probe pixel, EP_TAPS_NEAREST or EP_TAPS_AREA */
     uint32_t count;       /* entries: taps on the sensor */
     uint32_t unseen;      /* probe pixels outside the field of view or the sensor: left at zero */
-    uint32_t *area_idx;   /* EP_TAPS_AREA: per sensor row y, from x = row_x0[y], each sensor pixel's shares,
+    uint32_t *area_idx;   /* EP_TAPS_AREA: per sensor row y, from its first pixel x0, each sensor pixel's shares,
                              p << 16 | last << 15 | w: probe pixel p takes w / 2^15 of its value from it
                              (last: the pixel's last share); row y's are [row_start[y], row_start[y+1]) */
-    uint32_t *row_x0;     /* EP_TAPS_AREA: sh words */
+    uint32_t *row_span;   /* EP_TAPS_AREA: sh words, x0 | x1 << 16: the pixels [x0, x1) of row y share */
     uint32_t *area_w;     /* EP_TAPS_AREA: per probe pixel, 1 where sensor pixels share into it (0: entry[p], the nearest) */
 } ep_remap;
 
@@ -968,7 +968,7 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
  * ep_fuse_burst_words(map, frames, bits) words (tables per frame, two fused rows; with an area
- * table the probe's 64-bit sums). */
+ * table wider tables, the probe's 64-bit sums and a sensor row's). */
 size_t ep_fuse_burst_words(const ep_remap *map, unsigned nframes, unsigned bits);
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words);
 

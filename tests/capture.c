@@ -717,6 +717,67 @@ static void test_formats(const float *map, int mw, int mh)
     }
 }
 
+/* floor(a / 256), as the core's arithmetic shifts round */
+static int floor256(int a) { return (int)floor(a / 256.0); }
+static uint8_t clamp8(int v) { return (uint8_t)(v < 0 ? 0 : v > 255 ? 255 : v); }
+
+/* The RGB888 frame of a 4:2:2 one, by BT.601 full range as envprobe.h states it, written anew. */
+static void yuv_to_rgb(const uint8_t *src, int w, int h, int yuyv, uint8_t *dst)
+{
+    int x, y;
+    for (y = 0; y < h; y++)
+        for (x = 0; x < w; x++) {
+            const uint8_t *q = src + (size_t)y * 2 * w + 4 * (x / 2);
+            int yy = yuyv ? q[2 * (x & 1)] : q[1 + 2 * (x & 1)], u = (yuyv ? q[1] : q[0]) - 128, v = (yuyv ? q[3] : q[2]) - 128;
+            uint8_t *o = dst + ((size_t)y * w + x) * 3;
+            o[0] = clamp8(yy + floor256(359 * v + 128));
+            o[1] = clamp8(yy - floor256(88 * u + 183 * v + 128));
+            o[2] = clamp8(yy + floor256(454 * u + 128));
+        }
+}
+
+/* The area path fuses a 4:2:2 row by pairs, its chroma looked up once a frame, into wide tables,
+ * and the nearest path pixel by pixel: each must give, bit for bit, what the same burst gives as
+ * RGB888. The fisheye's rows start and end at odd and even pixels alike. */
+static void test_yuv_exact(const float *map, int mw, int mh)
+{
+    static const uint8_t taps[] = {EP_TAPS_AREA, EP_TAPS_NEAREST};
+    int f, t;
+    for (f = EP_PIX_YUYV; f <= EP_PIX_UYVY; f++)
+        for (t = 0; t < 2; t++) {
+            char name[128];
+            snprintf(name, sizeof name, "format %s, %s path: the burst fuses bit for bit as its RGB888 conversion", f == EP_PIX_YUYV ? "YUYV" : "UYVY",
+                     taps[t] == EP_TAPS_AREA ? "area" : "nearest");
+            TEST(name) {
+                capture *c = calloc(1, sizeof *c);
+                static uint32_t px[NPX * 3];
+                static uint8_t fl[NPX];
+                unsigned k, diff = 0, fdiff = 0, lit = 0, i;
+                sim_default(&c->cam);
+                c->cam.format = f;
+                c->burst = 1; c->taps = taps[t];
+                CHECK(cap_run(c, map, mw, mh, 0) == 0);
+                memcpy(px, c->px, sizeof px); memcpy(fl, c->flags, sizeof fl);
+                for (k = 0; k < c->cam.nexp; k++) {
+                    uint8_t *rgb = malloc((size_t)c->cam.w * c->cam.h * 3);
+                    yuv_to_rgb(c->frames[k], c->cam.w, c->cam.h, f == EP_PIX_YUYV, rgb);
+                    free(c->frames[k]);
+                    c->frames[k] = rgb;
+                }
+                c->cam.format = EP_PIX_RGB888;
+                CHECK(cap_fuse(c, 1) == EP_OK);
+                for (i = 0; i < NPX * 3; i++) { diff += px[i] != c->px[i]; lit += px[i] != 0; }
+                for (i = 0; i < NPX; i++) fdiff += fl[i] != c->flags[i];
+                printf("  %u of %u channels lit; %u differ from RGB888's, %u flags differ\n", lit, NPX * 3, diff, fdiff);
+                CHECK(lit > NPX * 3 / 2);
+                CHECK_EQ(diff, 0);
+                CHECK_EQ(fdiff, 0);
+                cap_free(c);
+                free(c);
+            }
+        }
+}
+
 static void test_lens_chain(const float *map, int mw, int mh)
 {
     const char *const *names = lens_names;
@@ -914,7 +975,7 @@ static void test_energy_sweep(void)
             double worst_in[4] = {0, 0, 0, 0};
             uint32_t yy, xx, ii;
             for (yy = 0; yy < c->map.sh; yy++)
-                for (ii = c->map.row_start[yy], xx = c->map.row_x0[yy]; ii < c->map.row_start[yy + 1]; xx++) {
+                for (ii = c->map.row_start[yy], xx = c->map.row_span[yy] & 0xFFFF; ii < c->map.row_start[yy + 1]; xx++) {
                     double got = 0, om = 0, rr = hypot(xx - c->cam.cx, yy - c->cam.cy);
                     int q, band = rr < 26 ? 0 : rr < 60 ? 1 : rr < 220 ? 2 : 3;
                     uint32_t en;
@@ -1167,6 +1228,7 @@ int main(int argc, char **argv)
     test_fallbacks();
     test_motion(scene, mw, mh);
     test_formats(scene, mw, mh);
+    test_yuv_exact(scene, mw, mh);
     test_lens_chain(scene, mw, mh);
     test_sources(scene, mw, mh);
     test_energy_sweep();

@@ -1,5 +1,7 @@
-# envprobe — build, tests and tools. `make run` and `make check` are the two commands.
-# Every target first installs the Debian packages it needs (as root) or says which are missing.
+# SPDX-License-Identifier: MIT
+# envprobe — build, tests and tools. `make run` and `make check` are the two commands: they
+# first install the Debian packages they need (as root) or say which are missing. Plain `make`
+# only builds (gcc and stb_image's headers), with no dpkg and no root.
 
 BUILD      := build
 CC         := gcc
@@ -45,13 +47,15 @@ deps-check:
 deps-bench:
 	@sh tests/deps.sh $(PKGS_CHECK) python3-opencv python3-numpy
 
-$(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR) | deps-run
+$(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR)
 	@mkdir -p $(BUILD)
+	@printf '#include <stb/stb_image.h>\n' | $(CC) -E -x c - > /dev/null 2>&1 || { echo "envprobe: stb/stb_image.h not found: install libstb-dev (make run and make check do, as root)" >&2; exit 1; }
 	$(CC) $(HOSTFLAGS) -O2 -pthread -o $@ $(HOST_SRC) -lstb -lm
 
 # The main job: the device, with the simulated camera in the built-in room, on LISTEN.
 LISTEN ?= 127.0.0.1:8080
-run: $(BUILD)/envprobe
+run: deps-run
+	@$(MAKE) --no-print-directory $(BUILD)/envprobe
 	$(BUILD)/envprobe serve --listen $(LISTEN)
 
 # ---- generated test inputs: the embedded probe, and the hashes the ARM builds must match

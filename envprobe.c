@@ -1,8 +1,9 @@
+/* SPDX-License-Identifier: MIT */
 /* envprobe — the core. Integer arithmetic only, no malloc, no I/O.
  * Formats and ownership are documented in envprobe.h; this file explains how.
  *
  * Sections:
- *   1. Errors
+ *   1. Errors, and the version
  *   2. Fixed-point helpers: bit lengths, 96-bit products, saturation
  *   3. Trigonometry, directions and the Halton sequence
  *   4. Images, luminance and row solid angles
@@ -27,7 +28,7 @@
 #include <string.h>
 
 /* ===================================================================== */
-/* 1. Errors                                                              */
+/* 1. Errors, and the version                                             */
 /* ===================================================================== */
 
 static const char *const ep_err_text[EP_E__COUNT] = {
@@ -51,6 +52,8 @@ const char *ep_strerror(ep_err e)
     if ((unsigned)e >= (unsigned)EP_E__COUNT) return "unknown error";
     return ep_err_text[e];
 }
+
+uint32_t ep_version(void) { return EP_VERSION; }
 
 /* ===================================================================== */
 /* 2. Fixed-point helpers                                                 */
@@ -558,7 +561,7 @@ static ep_err parse_header(ep_cur *c, ep_hdr_info *info, ep_bfloat *exposure, ui
 {
     const uint8_t *line;
     size_t n;
-    int have_format = 0;
+    int have_format = 0, told = 0; /* told: an ENVPROBE= line gave the layout */
     ep_err e;
     exposure->m = 1u << 31; exposure->e = -31; /* 1.0 */
     *layout = EP_SPHERE;
@@ -583,8 +586,11 @@ static ep_err parse_header(ep_cur *c, ep_hdr_info *info, ep_bfloat *exposure, ui
                 return cur_fail(c, EP_E_FORMAT, "EXPOSURE= is not a positive number within 1e-80..1e60");
             *exposure = bf_mul(*exposure, x); /* several EXPOSURE lines multiply */
             if (exposure->e > 200 || exposure->e < -300) return cur_fail(c, EP_E_FORMAT, "EXPOSURE= product out of range");
-        } else if (line_is(line, n, "ENVPROBE=hemisphere")) {
-            *layout = EP_HEMISPHERE;
+        } else if (line_starts(line, n, "ENVPROBE=")) {
+            if (line_is(line, n, "ENVPROBE=hemisphere")) *layout = EP_HEMISPHERE;
+            else if (line_is(line, n, "ENVPROBE=sphere")) *layout = EP_SPHERE;
+            else return cur_fail(c, EP_E_UNSUPPORTED, "unknown ENVPROBE= (it takes hemisphere or sphere)");
+            told = 1;
         }
     }
     if (!have_format) return cur_fail(c, EP_E_FORMAT, "no FORMAT=32-bit_rle_rgbe line in the header");
@@ -623,6 +629,7 @@ static ep_err parse_header(ep_cur *c, ep_hdr_info *info, ep_bfloat *exposure, ui
             return cur_fail(c, EP_E_RANGE, "the image is larger than EP_MAX_WIDTH x EP_MAX_HEIGHT");
         info->h = (uint16_t)val[0];
         info->w = (uint16_t)val[1];
+        if (!told && val[1] == 4 * val[0]) *layout = EP_HEMISPHERE; /* 4:1 is a polar probe: a sphere's map is 2:1 */
     }
     info->data_offset = c->pos;
     {
@@ -904,6 +911,7 @@ static ep_err hdr_write(const ep_image *im, int tagged, uint32_t frame, uint64_t
     o.fn = fn; o.ctx = ctx; o.err = EP_OK; o.n = 0;
     out_str(&o, "#?RADIANCE\nFORMAT=32-bit_rle_rgbe\nSOFTWARE=envprobe\n");
     if (im->layout == EP_HEMISPHERE) out_str(&o, "ENVPROBE=hemisphere\n");
+    else if (im->w == 4u * im->h) out_str(&o, "ENVPROBE=sphere\n"); /* a 4:1 sphere, which would read back as a probe */
     if (tagged) {
         memcpy(line, "FRAME=", 6); n = 6;
         n += utoa10(line + n, frame);
@@ -6242,24 +6250,14 @@ static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls,
 }
 
 /* The JSON or CSV form of the frame's lights into f->text, its length in *text_len; other
- * bodies need none. */
+ * bodies need none. The CSV is plain (RFC 4180: the header first, no comment line), so any CSV
+ * reader takes it; its frame and time are in the headers, as the JSON has them in its body. */
 static ep_err http_text(int kind, const ep_http_frame *f, const ep_lightset *ls, size_t *text_len)
 {
     char *t = (char *)f->text;
-    size_t n = 0;
-    ep_err e;
     if (kind != BODY_JSON && kind != BODY_CSV) return EP_OK;
     if (!t || f->text_cap < 64) return EP_E_SPACE;
-    if (kind == BODY_CSV) { /* the frame and time as a comment line above the header */
-        memcpy(t, "# frame ", 8); n = 8;
-        n += utoa10(t + n, f->frame);
-        memcpy(t + n, " time_us ", 9); n += 9;
-        n += utoa10(t + n, f->time_us);
-        t[n++] = '\n';
-        e = ep_lights_csv(ls, t + n, f->text_cap - n, text_len);
-    } else e = ep_lights_json(ls, t, f->text_cap, text_len);
-    *text_len += n;
-    return e;
+    return kind == BODY_CSV ? ep_lights_csv(ls, t, f->text_cap, text_len) : ep_lights_json(ls, t, f->text_cap, text_len);
 }
 
 /* Whether body k of the frame is in its cache (which forgets another frame's). */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* envprobe — a live light probe in portable, integer-only C.
  *
  * The whole public API. Every item says its units, its fixed-point format
@@ -38,6 +39,15 @@
 #ifdef __cplusplus
 extern "C" {
 #endif
+
+/* ---- Version: this header's, semantic (a minor release adds, a major one may break; see
+ * docs/changelog.md). ep_version() returns the core's EP_VERSION, so an application can check at
+ * start-up that the core it links was built from the header it includes. */
+#define EP_VERSION_MAJOR 0
+#define EP_VERSION_MINOR 9
+#define EP_VERSION_PATCH 0
+#define EP_VERSION ((uint32_t)EP_VERSION_MAJOR << 16 | (uint32_t)EP_VERSION_MINOR << 8 | (uint32_t)EP_VERSION_PATCH)
+uint32_t ep_version(void);
 
 /* ---- Limits: override with -D before including, in both the core and its users. */
 #ifndef EP_MAX_WIDTH
@@ -170,7 +180,10 @@ ep_err ep_hdr_peek(const uint8_t *buf, size_t len, ep_hdr_info *info);
 /* Decodes a whole Radiance file from buf[0..len) into im, whose px and cap_px the
  * caller has set. Accepts #?RADIANCE and #?RGBE, FORMAT=32-bit_rle_rgbe, EXPOSURE=
  * (divided out, so im holds the scene radiance), the orientation -Y H +X W, and
- * flat, old-style-RLE and new-style-RLE scanlines, mixed freely row by row.
+ * flat, old-style-RLE and new-style-RLE scanlines, mixed freely row by row. The layout
+ * (im->layout) is the header line ENVPROBE=hemisphere (the polar probe: θ over [0, π/2]) or
+ * ENVPROBE=sphere, which ep_hdr_write writes; without one, a 4:1 image is a hemisphere and any
+ * other the full sphere (2:1 equirectangular). Another ENVPROBE= value is EP_E_UNSUPPORTED.
  * The file is validated in full before im is written, so on any error im is
  * untouched. info (may be NULL) receives the header and, on error, where and why. */
 ep_err ep_hdr_read(const uint8_t *buf, size_t len, ep_image *im, ep_hdr_info *info);
@@ -1196,7 +1209,8 @@ typedef struct {
 
 /* Answers GET or HEAD of /lights.json, /lights.csv, /lights.bin, /probe.hdr and /q2tree.bin
  * (POST, OPTIONS: 405); the light sets carry Access-Control-Allow-Origin: * (any page may read
- * them), the probe and the tree, the camera's view, only what f->extra adds, with the frame id and capture time in the headers and the body; bodies come
+ * them), the probe and the tree, the camera's view, only what f->extra adds, with the frame id and capture time in the headers
+ * (X-Frame-Id, X-Capture-Time-Us) and in the JSON, the probe's and the tree's bodies (the CSV is plain: header first); bodies come
  * from f->cache, written there at the frame's first request, or else are streamed from the
  * frame (each written twice: once to count its length). EP_E_EMPTY, with
  * nothing written, for any other path: the port answers those. */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A camera as the device sees it: bursts of bracketed exposures, each burst's frames in the
  * camera's own buffers until its next burst. The V4L2 camera (port/linux/v4l2.h), the simulated
  * camera (port/sim/device.h) and a burst directory loaded once (port/tools) each give one, and

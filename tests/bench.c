@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Benchmarks (host): wall-clock medians of repeated runs, and one stage at a time under
  * callgrind for instruction counts, which repeat exactly from run to run.
  *   bench FILE.hdr                        the timing table

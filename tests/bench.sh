@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # make bench: the Q2-Tree against the paper's N900 figures in instructions (callgrind, which
 # repeats exactly), and wall-clock medians on this host. usage: tests/bench.sh BENCH MAP OUTDIR
 set -eu

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The capture step under callgrind (instructions repeat exactly) and on the clock:
  *   bench_capture --stage nearest|area|fuse|burst1|burst4|burst16|paper [--format F] [--probe WxH]   one measured run
  *   bench_capture                                                  wall-clock medians

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # make bench, capture part: the frame step in instructions (callgrind) on each path, against the paper's
 # order (fuse every pixel, then remap), the wall clock, and OpenCV's MergeDebevec on the same
 # burst. usage: tests/bench_capture.sh BENCH_CAPTURE ENVPROBE OUTDIR [MAP.hdr]

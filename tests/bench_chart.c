@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* make bench, the speed-against-accuracy chart (host; may use floats): for each method and light
  * count, one frame's sampling time (median of repeated runs) and its DESIGN.md errors, on every
  * map given; writes results.csv (one row a map, method and count) and speed-accuracy.svg

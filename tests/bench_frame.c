@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device frame: a burst already in memory to the light set the server serves, measured as one
  * thing and stage by stage (the camera excluded):
  *   fuse    the burst fused into the polar probe (ep_capture_begin, ep_fuse_burst or the frames

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # make bench, the device frame: a burst in memory to the served light set, stage by stage, in
 # instructions (callgrind, each stage dumped on its own) and host milliseconds, for the accuracy
 # default, the fast path and the microcontroller configuration; OpenCV's MergeDebevec + remap on the

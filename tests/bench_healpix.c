@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* make bench, HEALPix against its peer: ep_hpx_ang2pix (integer) and libchealpix's
  * ang2pix_nest (double) on the same 10^6 directions at nside 64, timed in one run (the best of
  * five passes each), with the number of pixels they disagree on. A host tool; may use floats.

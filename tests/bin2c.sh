@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # bin2c.sh FILE NAME: FILE's bytes as a C array NAME (for embedding a probe in firmware tests).
 set -eu
 echo "/* generated from $1 by tests/bin2c.sh */"

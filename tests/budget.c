@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The light budget (host): -n is a cap for every method, in every frame, on any map. Random
  * full-sphere maps of 0 to 64 discs (radius 0.5 to 10°, up to 2^20 times the background, some
  * overlapping, some at the poles and on the horizon); every method at n in {8, 16, 24, 64, 255},

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The capture chain against the simulated camera's ground truth: lens projection and fusion
  * against float twins, streaming against whole frames, the fallbacks, motion rejection,
  * pixel formats, the response recovery, and the issue's targets on real maps. */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The microcontroller capture configuration as a test: 320x240 RGB565 lines streamed two at
  * a time into a 180x45 probe, in static buffers that a Cortex-M with 160 KiB could hold.
  * Included by tests/unit.c (host and armhf) and tests/mcu_capture.c (the Cortex-M3 under

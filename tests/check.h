@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A minimal test harness that runs the same on the host, under qemu-arm and bare-metal
  * under qemu-system-arm: it needs only printf for integers and strings. */
 #ifndef EP_CHECK_H

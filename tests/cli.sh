@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # The command line refuses bad input clearly and loses nothing: each row runs one command under
 # the sanitizer build and wants its exit status, a word of its message (on stderr), no sanitizer
 # report, and the output file it names left as it was (a sentinel written before).
@@ -85,5 +86,10 @@ done
 pass=$(grep -c '^ok' "$d/results"); fail=$(grep -c '^fail' "$d/results")
 want=$(printf "%s\n" "$rows" | grep -c '|')
 [ $((pass + fail)) = "$want" ] || { echo "FAIL only $((pass + fail)) of the $want rows ran"; fail=$((fail + 1)); }
+# --version prints the header's version (read from envprobe.h here, not typed)
+hv=$(awk '/^#define EP_VERSION_(MAJOR|MINOR|PATCH) / {printf "%s%s", s, $3; s="."}' "$(dirname "$0")/../envprobe.h")
+gv=$("$bin" --version 2>&1)
+if [ "$gv" = "envprobe $hv" ]; then echo "ok   --version prints the header's version ($gv)"; pass=$((pass + 1))
+else echo "FAIL --version printed '$gv', the header says $hv"; fail=$((fail + 1)); fi
 echo "cli: $pass passed, $fail failed"
 [ "$fail" = 0 ]

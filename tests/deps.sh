@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # deps.sh PACKAGE...: installs the Debian packages that are missing, when run as root;
 # otherwise names them and fails. Used by the Makefile before building anything.
 set -u

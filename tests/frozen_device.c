@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Stand-ins for devices that misbehave, on the port's own HTTP side, serving a compact tree (and
  * a light set made from it) from a file:
  *   frozen: the same X-Frame-Id every time: the merging client must drop it once its frame is

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the calibration text parser: any input is refused with EP_E_FORMAT
  * and a line, or parses into a calibration whose remap table builds and whose lens projects;
  * nothing is read past len. */

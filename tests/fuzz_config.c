@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the device's /config parser (a POST's form): any form is refused with a
  * reason and changes nothing, or is taken whole into a configuration that can run (its values
  * in their documented ranges, its JSON written); nothing is read past len. */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the command line's light CSV reader (eval, render): any input is
  * refused with a message, or gives at least one light, each a unit direction (to 1e-3) with a
  * power in [0, 1e30]; nothing is read past len. */

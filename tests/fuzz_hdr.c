@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the Radiance reader. Any input must either fail with a code or
  * decode; a decoded image must survive a write and a second read unchanged. */
 #include <stdint.h>

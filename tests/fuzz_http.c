@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the HTTP request parser: any input is complete, incomplete or refused
  * with a status; a complete request's pieces lie inside the input; every prefix of it is
  * incomplete or complete at the same length; and the data endpoints answer it without error. */

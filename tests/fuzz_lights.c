@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the light-set reader (/lights.bin, EPL1) and the PDF merge of what it
  * reads: any input is refused with a code, or parses into lights of unit-bounded directions
  * that merge with themselves; nothing is read past len. */

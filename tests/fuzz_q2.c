@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the compact-tree parser and what takes its output: any input is
  * refused with a code, or parses into a tree whose lights can be made, which merges with
  * itself and with a plain 12-quad tree (Algorithm 2) into a tree of the asked count, and

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the HTTP response parser (the merging client's): any input is
  * incomplete, refused with a reason, or parses into a body inside the input. */
 #include <stdint.h>

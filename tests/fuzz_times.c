@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* libFuzzer target for the exposure-times reader (`--times` and a burst's times.txt): any text
  * is refused with a reason, or gives 1 to EP_MAX_FRAMES times, each above 0 and up to 4000 s;
  * nothing is read past len. */

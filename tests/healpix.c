@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The integer HEALPix against Debian's libchealpix (host only): indices of 10^6 random
  * directions, and every pixel centre at nside 64. */
 #include <math.h>

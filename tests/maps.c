@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The issues' accuracy targets on real maps (host only): Pharr against DESIGN.md's float
  * reference results, and the Q2-Tree against its targets and its float twin. */
 #include <stdlib.h>

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The streamed capture test alone, for the Cortex-M3 (see capture_stream.h). */
 #include <stdint.h>
 #include <stdio.h>

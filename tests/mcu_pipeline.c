@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The whole pipeline as a microcontroller runs it: a 320x240 RGB565 burst from the simulated
  * camera (embedded in flash), handed over in DMA half-buffers of 8 lines through the
  * microcontroller camera layer (port/mcu/camera.c) with a sensor that shows a new exposure a

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Merging several cameras (host only): the paper's claim for Algorithm 2 as a property test,
  * the merge's own exactness flag held to it, the PDF merge against a float twin, the merged
  * tree's compact form, and the errors. Maps: the .hdr files in the directory given (real

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # Several cameras: the property tests of the core's merges (MERGE_TEST on the maps in HDRI), the
 # four-corner scenario of the paper's Figure 8 (envprobe multicam) on each map with bounds, the
 # merging client on files, calibration rotation aligning samples, two misbehaving stand-in

@@ -1,4 +1,5 @@
 #!/usr/bin/python3
+# SPDX-License-Identifier: MIT
 """Fusion against OpenCV's MergeDebevec on the same simulated burst (make bench).
 usage: opencv_fuse.py BURST_DIR OUR_PROBE.hdr OUR_MS
 Merges DIR/frame*.png with DIR/times.txt and the true response (DIR/response.txt), remaps the

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Two peers for make bench, in floating point (host tools):
  *  - median cut (Debevec 2005, "A median cut algorithm for light probe sampling"): the map is
  *    cut, region by region, across its longer side (in angle: a row's width shrinks by sin θ)

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # make bench's previews, as the paper's Figure 6: each method at 16, 64 and 256 lights rendered
 # (a sphere and a torus on a ground plane, hard shadows) beside the Monte Carlo reference, with
 # the error under each. usage: tests/previews.sh ENVPROBE MAP OUTDIR

@@ -1,8 +1,9 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # The README's example compiles as it stands and does what the README says: its C block, built
 # with the core under -std=c99 -Wall -Wextra -Werror -pedantic and the sanitizers, prints the
 # bytes `envprobe lights --method q2tree -n 63` prints for the same map, and without a map it
-# says how to call it.
+# says how to call it. And plain `make` builds with a compiler alone.
 # usage: tests/readme.sh ENVPROBE OUTDIR
 set -u
 bin=$1 d=$2
@@ -28,5 +29,19 @@ else
 fi
 if [ -x "$d/example" ]; then "$d/example" > /dev/null 2> "$d/usage"; s=$?; else s=none; fi
 if [ "$s" = 2 ] && grep -q usage "$d/usage"; then ok "without a map it says how to call it (exit 2)"; else no "without a map: exit $s, and no usage line"; fi
+# plain `make` only builds: with a PATH that has the compiler but no dpkg-query or apt-get (as
+# on a machine that is not Debian), it builds the tool; `make run` is the one that installs
+shim="$d/shim"; mkdir -p "$shim"
+for t in ${CC:-gcc} as ld mkdir make; do p=$(command -v "$t") && ln -sf "$p" "$shim/$t"; done
+if PATH="$shim" make --no-print-directory -s BUILD="$d/plain" "$d/plain/envprobe" > "$d/plain.log" 2>&1 && [ -x "$d/plain/envprobe" ]; then
+  ok "plain make builds the tool with no dpkg-query or apt-get on the PATH"
+else
+  no "plain make needs more than a compiler:"; sed 's/^/     /' "$d/plain.log" | head -n 4
+fi
+if make -n run 2> /dev/null | grep -q 'deps.sh' && ! make -n -B "$d/plain/envprobe" BUILD="$d/plain" 2> /dev/null | grep -q 'deps.sh'; then
+  ok "make run installs what it misses; the build itself does not"
+else
+  no "make run does not run deps.sh, or the build does"
+fi
 echo "readme: $pass passed, $fail failed"
 [ "$fail" = 0 ]

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # The preview renderer: on the built-in scene, the lights' image against the Monte Carlo
 # reference improves with the light count and is close at 256 lights, and the PNG is the size
 # asked for (two images side by side). usage: tests/render.sh ENVPROBE OUTDIR

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # The core's rules, checked: strict C99 without warnings, no floating point at all
 # (-mgeneral-regs-only), and a soft-float Cortex-M build that needs no malloc/free and no
 # __aeabi_* float helper. Each check is shown to be able to fail on a file that breaks it.
@@ -73,5 +74,13 @@ printf '#include "../camera.h"\n#include "x.h"\n#include <sys/types.h>\n' > "$ro
 root=$real_root
 if [ $caught = 6 ]; then ok "self-check: 5 spellings of an include of another layer are caught, the allowed ones pass"; else bad "self-check: the layer check got $caught of 6 cases right"; fi
 if [ -n "$(layers "$out/no_such_dir")" ]; then ok "self-check: a layer without files fails rather than passes"; else bad "self-check: an empty layer passed"; fi
+# every source file names its license (SPDX) in its first two lines, beside LICENSE
+unlicensed() { for f in "$@"; do head -n 2 "$f" | grep -q 'SPDX-License-Identifier: MIT' || echo "$f"; done; }
+srcs=$(git ls-files 2>/dev/null | grep -E '(\.(c|h|ld|sh|py)|Makefile|^\.ci/run)$' | grep -v '^tests/corpus/')
+[ -n "$srcs" ] || srcs=$(find envprobe.c envprobe.h Makefile .ci port tests -path tests/corpus -prune -o -type f \( -name '*.[ch]' -o -name '*.ld' -o -name '*.sh' -o -name '*.py' -o -name run \) -print)
+hits=$(unlicensed $srcs)
+if [ -z "$hits" ] && grep -q '^MIT License' LICENSE 2>/dev/null; then ok "LICENSE (MIT), and an SPDX line in each of the $(echo $srcs | wc -w) source files"; else bad "license: LICENSE missing or these files lack the SPDX line: $hits"; fi
+printf 'int x;\n' > "$out/no_spdx.c"
+if [ -n "$(unlicensed "$out/no_spdx.c")" ] && [ -z "$(unlicensed envprobe.c)" ]; then ok "self-check: a file without the SPDX line is caught"; else bad "self-check: the SPDX check missed a file"; fi
 echo "rules: $pass passed, $fail failed"
 [ "$fail" -eq 0 ]

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # The device server (built with ASan and UBSan) with real clients: curl against every endpoint, the probe against the
 # lights of the same frame (serve_check, with stb_image), then many, slow and bad clients
 # (serve_clients), a clean stop on SIGTERM, and the server on the emulated V4L2 device.
@@ -27,8 +28,8 @@ t "GET / is the HTML page with a canvas and the form" \
   '[ "$(c -D $OUT/h0 -o $OUT/page.html -w "%{http_code}" $URL/)" = 200 ] && grep -q "<canvas" $OUT/page.html && grep -q "id=\"cfg\"" $OUT/page.html && hdr content-type $OUT/h0 | grep -q text/html'
 t "/lights.json: 200, JSON, the frame id in the header equal to the body's" \
   '[ "$(c -D $OUT/h1 -o $OUT/lights.json -w "%{http_code}" $URL/lights.json)" = 200 ] && F=$(hdr x-frame-id $OUT/h1) && [ -n "$F" ] && grep -q "^{\"frame\":$F,\"time_us\":$(hdr x-capture-time-us $OUT/h1),\"method\":\"q2tree\",\"count\":6[0-9]," $OUT/lights.json'
-t "/lights.csv: the frame and time line, then the header and one line a light" \
-  '[ "$(c -D $OUT/h2 -o $OUT/lights.csv -w "%{http_code}" $URL/lights.csv)" = 200 ] && head -n 1 $OUT/lights.csv | grep -q "^# frame $(hdr x-frame-id $OUT/h2) time_us [0-9]*$" && sed -n 2p $OUT/lights.csv | grep -qx "x,y,z,r,g,b" && [ $(grep -c "" $OUT/lights.csv) -ge 62 ]'
+t "/lights.csv: plain CSV (the header first, one line a light, no comment), its frame and time in the headers" \
+  '[ "$(c -D $OUT/h2 -o $OUT/lights.csv -w "%{http_code}" $URL/lights.csv)" = 200 ] && head -n 1 $OUT/lights.csv | grep -qx "x,y,z,r,g,b" && ! grep -q "#" $OUT/lights.csv && [ $(grep -c "" $OUT/lights.csv) -ge 61 ] && [ -n "$(hdr x-frame-id $OUT/h2)" ] && [ -n "$(hdr x-capture-time-us $OUT/h2)" ]'
 t "/lights.bin: EPL1, 24 bytes a light after 24 of header" \
   '[ "$(c -o $OUT/lights.bin -w "%{http_code}" $URL/lights.bin)" = 200 ] && [ "$(head -c 4 $OUT/lights.bin)" = EPL1 ] && [ $(( ($(wc -c < $OUT/lights.bin) - 24) % 24 )) = 0 ] && [ $(wc -c < $OUT/lights.bin) -gt 1000 ]'
 t "/probe.hdr: a Radiance file with FRAME= and TIME_US=, as long as its Content-Length" \
@@ -117,7 +118,7 @@ while [ $i -lt 20 ] && [ $same = 0 ]; do
   i=$((i + 1))
 done
 t "the lights and the probe of one frame fetched (frame $(hdr x-frame-id $OUT/ha))" '[ $same = 1 ]'
-t "envprobe eval reads the served /lights.csv (its comment line) against the served /probe.hdr" \
+t "envprobe eval reads the served /lights.csv against the served /probe.hdr" \
   '$BIN eval --hemisphere $OUT/same.hdr $OUT/same.csv > $OUT/eval.txt 2>&1 && grep -q "diffuse" $OUT/eval.txt'
 "$CHECK" $OUT/same.hdr $OUT/same.csv 64 $OUT/tree.bin "$(hdr x-frame-id $OUT/h5)" > $OUT/check.log 2>&1; s=$?; sed 's/^/  /' $OUT/check.log
 t "serve_check: stb_image loads /probe.hdr, the lights come again from it, /q2tree.bin carries its frame" '[ $s = 0 ]'

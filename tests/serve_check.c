@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The served probe against the served lights of the same frame: /probe.hdr must load in
  * stb_image with the pixels the core reads from it, and the Q2-Tree the server ran (centroids,
  * order 6) must give the served lights again from it, up to the RGBE rounding of the file. That
@@ -77,7 +78,7 @@ int main(int argc, char **argv)
         memset(&t, 0, sizeof t);
         memset(&ls, 0, sizeof ls);
         ls.light = l; ls.cap = 1100;
-        CHECK(p != NULL && !strncmp((char *)csv, "# frame ", 8));
+        CHECK(p == (const char *)csv); /* plain CSV: the header is the first line */
         CHECK_EQ(ep_hpx_map_build(&m, &im, 6, work, sizeof work / sizeof work[0]), EP_OK);
         CHECK_EQ(ep_q2_build(&t, &m, n, nodes, sizeof nodes / sizeof nodes[0]), EP_OK);
         CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Clients against a running `envprobe serve` (tests/serve.sh starts it): many at once, a
  * slowloris, a client that never reads, a malformed request, more connections than the
  * server takes. Usage: serve_clients PORT. Waits are functional limits with wide margins

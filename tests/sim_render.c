@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The simulated camera's renderer against sim_burst (host): on the server's default camera (the
  * built-in room, its flashlight, a 320x240 sensor, auto-bracketed) the renderer's bursts are
  * byte for byte sim_burst's at five times; exposures, gain, format and sources change between

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The RAM of the static contexts a firmware would declare; `make size` compiles this once per
  * configuration (EP_SIZE_CONFIG) and reports its bss:
  *   1  sampling: the paper's 360x90 polar probe, its Pharr CDFs and 256 lights

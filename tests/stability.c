@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The stability scenarios as tests (host): each published method fails where the paper says it
  * does, and the live method, the default for sequences, passes every scenario within the bounds
  * stated here. Deterministic simulated sequences, so the bounds are on measured values, never on

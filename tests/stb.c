@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Round trips against stb_image / stb_image_write from Debian's libstb-dev (host only). */
 #include <math.h>
 #include <stdlib.h>

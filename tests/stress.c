@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The overflow claims at the compiled limits (host only): an EP_MAX_WIDTH x EP_MAX_HEIGHT map
  * with channels at 0xFFFFFFFF beside values 2^31 times dimmer, through the resampler, both
  * samplers and the HEALPix map at the finest order. Every sum must stay exact (no wrap). */

@@ -1,4 +1,5 @@
 #!/bin/sh
+# SPDX-License-Identifier: MIT
 # Sums the closing lines ("suite: N passed, N failed") of every log given, and prints the
 # one line make check ends with. A log without its closing line (a crash) counts as a failure.
 set -u

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Float twins of the core's integer kernels, in double precision, written from the
  * definitions (DESIGN.md) rather than from the integer code. The tests hold each
  * kernel to a stated error against its twin. Host and armhf only. */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The Q2-Tree in double precision (host only): the same definitions as the core, written
  * independently, with libchealpix for the pixel lookup. The tests hold the integer tree's
  * error to within 10% of this one's. */

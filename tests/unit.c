@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Unit tests of the core. The integer tests run everywhere (host with ASan and UBSan,
  * armhf under qemu-arm, Cortex-M3 under qemu-system-arm); the float twins need
  * EP_TEST_FLOAT (host and armhf). */
@@ -100,6 +101,11 @@ static uint8_t rgbe_a[MAXW * MAXH * 4];
 
 static void test_errors(void)
 {
+    TEST("the core's version is the header's, and the header's parts make it up") {
+        CHECK_EQ(ep_version(), EP_VERSION);
+        CHECK_EQ(EP_VERSION, (uint32_t)(EP_VERSION_MAJOR * 65536 + EP_VERSION_MINOR * 256 + EP_VERSION_PATCH));
+        CHECK(EP_VERSION_MINOR < 256 && EP_VERSION_PATCH < 256);
+    }
     TEST("every error code has its own text") {
         int e, f;
         for (e = 0; e < EP_E__COUNT; e++) {
@@ -392,6 +398,28 @@ static void test_hdr(void)
             CHECK_EQ(sink.len, n2);
             CHECK(memcmp(file_a, file_b, n2) == 0);
         }
+    }
+    TEST("the layout: ENVPROBE= says it; without it a 4:1 image is a polar probe, any other the sphere") {
+        random_rgbe(rgbe_a, 40 * 10, 150);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 10, 0, NULL); /* 4:1, as another tool writes a probe */
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(im.layout, EP_HEMISPHERE);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 10, 0, "ENVPROBE=sphere\n"); /* told otherwise */
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(im.layout, EP_SPHERE);
+        sink.buf = file_b; sink.cap = sizeof file_b; sink.len = 0; /* and written so, it reads back so */
+        CHECK_EQ(ep_hdr_write(&im, ep_buf_write, &sink), EP_OK);
+        CHECK_EQ(read_into(file_b, sink.len, &im2, px_b, &info), EP_OK);
+        CHECK_EQ(im2.layout, EP_SPHERE);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 20, 10, 0, NULL); /* 2:1 */
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(im.layout, EP_SPHERE);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 20, 10, 0, "ENVPROBE=hemisphere\n");
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_OK);
+        CHECK_EQ(im.layout, EP_HEMISPHERE);
+        n = make_file(file_a, sizeof file_a, rgbe_a, 40, 10, 0, "ENVPROBE=cube\n");
+        CHECK_EQ(read_into(file_a, n, &im, px_a, &info), EP_E_UNSUPPORTED);
+        CHECK(info.why != NULL && strstr(info.why, "ENVPROBE=") != NULL);
     }
     TEST("a flat row never writes a pixel that reads as an old-style run (found by the fuzzer)") {
         /* at scale 2^-150, 2^15 is 2^-135: the smallest RGBE value, whose encoding is 1,1,1,1 */
@@ -1822,7 +1850,7 @@ static void test_http(void)
             { const char *p = strstr((char *)out, "Content-Length: "); CHECK(p != NULL); if (p) cl = undec(p + 16); }
             CHECK_EQ(cl, b.len - hl);
             if (k == 0) CHECK(strstr(body, "\"frame\":42,\"time_us\":1234567,") != NULL);
-            if (k == 1) CHECK(strncmp(body + 4, "# frame 42 time_us 1234567\nx,y,z,r,g,b\n", 39) == 0);
+            if (k == 1) CHECK(strncmp(body + 4, "x,y,z,r,g,b\n", 12) == 0 && !strchr(body + 4, '#')); /* plain CSV: the header first */
             if (k == 2) { CHECK(!memcmp(body + 4, "EPL1\x2a\0\0\0", 8)); CHECK_EQ(b.len - hl, 24 + 2 * 24); }
             if (k == 3) {
                 ep_image back;

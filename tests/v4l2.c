@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The V4L2 port against the emulated device: each format negotiated, each frame of a burst
  * taken at the exposure asked for whatever the sensor's latency, EAGAIN retried, a device
  * without manual exposure refused clearly, a device that vanishes reported and reopened, and

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device's configuration: see config.h. */
 #include "config.h"
 #include "host.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device's configuration (`envprobe serve`'s /config): what is in force, a form-encoded
  * change to it checked whole (all or nothing), and its JSON. No threads or sockets here, so the
  * parser can be fuzzed alone (tests/fuzz_config.c). */

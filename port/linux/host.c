@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* What the host's code shares: see host.h. */
 #include <errno.h>
 #include <stdarg.h>

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* What the host's code shares, the device's and the command-line tools': messages, whole files,
  * and numbers from text. */
 #ifndef EP_HOST_H

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The HTTP side of a server: see http.h. */
 #include "http.h"
 #include "host.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The HTTP side of a server (host, POSIX): connections over poll(), each request parsed by the
  * core and answered by a handler into the connection's own buffer, so a slow client holds
  * nothing but that buffer. The device (serve.c) and the merging client (merge.c) share it. */

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The live page the server gives at /: the probe drawn from /probe.hdr on a canvas (RGBE decoded
  * in the browser, tone-mapped), the lights of /lights.json over it, /status.json's rate and
  * stage times, and a form that posts to /config. */

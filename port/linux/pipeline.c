@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device's frame through the core's capture pipeline: see pipeline.h. */
 #include "pipeline.h"
 #include "host.h"

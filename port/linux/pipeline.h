@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device's frame: a burst in memory to the method's lights, through the core's capture
  * pipeline (ep_capture in envprobe.h). Its tables are built when the calibration or a size
  * changes and at no other frame; a burst then costs fusion, the HEALPix map from its taps and

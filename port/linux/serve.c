@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device server: a camera loop in its own thread produces frames into a double buffer,
  * and the main thread answers HTTP from the latest complete frame through the core's
  * responder, over poll(). A response is written whole into its connection's own buffer while

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The device server: the camera loop and the HTTP side (host, POSIX threads). */
 #ifndef EP_SERVE_H
 #define EP_SERVE_H

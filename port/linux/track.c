@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Every sampler as a method over a sequence of frames. */
 #include "track.h"
 #include "host.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The samplers as frame-by-frame methods with their temporal state (host side). */
 #ifndef EP_TRACK_H
 #define EP_TRACK_H

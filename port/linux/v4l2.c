@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The V4L2 camera: see v4l2.h. */
 #include "v4l2.h"
 #include "../../envprobe.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A V4L2 camera (Linux: the N900's /dev/video0, UVC webcams): capabilities, format
  * negotiation, mmap streaming, manual exposure, and bursts of exposures with the frames a
  * new exposure needs to settle skipped. Every system call goes through a v4l2_sys table, so

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The microcontroller camera layer: see camera.h. */
 #include "camera.h"
 

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The microcontroller camera layer: a burst of exposures from an OV2640/OV7670-class sensor on
  * a DCMI or parallel bus (or an ESP32's esp32-camera frame buffers), consumed as lines arrive,
  * fused straight into the polar probe. No frame is ever whole in RAM: the DMA half-buffer (or

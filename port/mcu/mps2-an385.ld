@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Memory map of QEMU's mps2-an385 (ARM's Cortex-M3 FPGA image): 4 MiB of code SRAM at 0
  * and 4 MiB of data SRAM at 0x20000000. RAM is capped at 256 KiB here so that the tests
  * prove they fit a realistic microcontroller; raise it for boards with more. */

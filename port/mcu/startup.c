@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Bare-metal startup for a Cortex-M3 (QEMU's mps2-an385): the vector table, the reset
  * handler that lays out RAM for C, and fault handlers that report over semihosting.
  * Copy this file and the linker script for a new board; only the memory map changes. */

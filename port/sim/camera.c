@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The simulated fisheye camera (see camera.h). */
 #include "camera.h"
 #include "scene.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A simulated fisheye camera at the centre of a full-sphere HDR map, looking up (+Z): the
  * test bench of the capture chain (a host tool; may use floats). Deterministic for a seed. */
 #ifndef EP_CAMERA_H

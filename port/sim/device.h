@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The simulated camera as a device's camera (port/camera.h): a scene rendered through the
  * simulated lens and sensor at each burst's exposures, what moves in it at the burst's time. */
 #ifndef EP_SIM_DEVICE_H

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Stability scenarios: deterministic sequences of a real map plus synthetic sources, where the
  * published samplers fail (the paper's section 5; DESIGN.md). A host tool; may use floats. */
 #ifndef EP_SCENARIO_H

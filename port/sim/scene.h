@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A procedural environment for demos and tests on machines without real maps
  * (a host tool; may use floats). */
 #ifndef EP_SCENE_H

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The capture commands: sim, fuse, calibrate-response, and the burst chain behind
  * `lights --burst` (host tools: floats, malloc and stb are fine here). */
 #include <errno.h>

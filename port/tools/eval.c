@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* DESIGN.md's metrics, exactly as specified: the truth is the sum over the map's pixels, reduced
  * to at most 256 wide as the reference reduces it (each block's power exact), and the caps are
  * its Fibonacci directions turned by its rotation. */
@@ -209,7 +210,7 @@ long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_
         buf[end - pos] = 0;
         if (end - pos && buf[end - pos - 1] == '\r') buf[end - pos - 1] = 0;
         pos = end + 1;
-        if (buf[0] == '#') continue; /* a comment, as the device's "# frame F time_us T" */
+        if (buf[0] == '#') continue; /* a comment, as older devices wrote above the header */
         if (!header) {
             if (strcmp(buf, "x,y,z,r,g,b") != 0) { snprintf(err, errlen, "line %ld: expected the header x,y,z,r,g,b", line); free(l); return -1; }
             header = 1;

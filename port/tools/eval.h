@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The error metrics of DESIGN.md, in double precision (a host tool; may use floats). */
 #ifndef EP_EVAL_H
 #define EP_EVAL_H
@@ -33,7 +34,7 @@ int ev_diffuse_of(const ep_image *im, void (*irradiance)(void *ctx, const double
 size_t ev_from_lightset(const ep_lightset *ls, ev_light *out);
 
 /* Parses CSV lights ("x,y,z,r,g,b" header, then six numbers a line; lines starting with '#'
- * are comments, as the device's "# frame F time_us T"). A light's direction has length 1
+ * are comments). A light's direction has length 1
  * (to 1e-3) and each channel of its power lies in [0, 1e30]. Returns the count, at least one,
  * or -1 with a message in err (line number and reason). *out is malloc'ed. */
 long ev_parse_csv(const char *text, size_t len, ev_light **out, char *err, size_t errlen);

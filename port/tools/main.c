@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* envprobe — the command line (a host tool: libc, floats and malloc are fine here). */
 #include <errno.h>
 #include <stdarg.h>
@@ -17,7 +18,7 @@
 #define EP_HPX_MAX_ORDER_NSIDE 128
 
 static const char usage[] =
-    "usage: envprobe COMMAND [options]\n"
+    "usage: envprobe COMMAND [options]    (envprobe --version: the core's version)\n"
     "\n"
     "commands:\n"
     "  info FILE.hdr                 size, layout, min/max/mean luminance, dynamic range\n"
@@ -466,6 +467,11 @@ int main(int argc, char **argv)
     size_t k;
     for (i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--help") || (!strcmp(argv[i], "-h") && i == 1)) { fputs(usage, stdout); return 0; }
+    if (argc == 2 && !strcmp(cmd, "--version")) {
+        uint32_t v = ep_version();
+        printf("envprobe %u.%u.%u\n", (unsigned)(v >> 16), (unsigned)(v >> 8 & 0xFF), (unsigned)(v & 0xFF));
+        return 0;
+    }
     for (k = 0; k < sizeof cmds / sizeof cmds[0]; k++)
         if (!strcmp(cmd, cmds[k].name)) {
             int r = cmds[k].run(argc - 2, argv + 2);

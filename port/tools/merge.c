@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Several cameras: the merge of their trees (the core's Algorithm 2) or of their PDF samples,
  * near lights triangulated from the trees, and the merging client: sources are devices
  * (http://HOST:PORT) or files, and with --watch each device is polled by its own thread, is

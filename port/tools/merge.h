@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* Several cameras (host): merging their trees or samples, near lights triangulated from them,
  * and `envprobe merge`, the client that reads devices or files, survives dropouts and can
  * serve the merged lights with a device's endpoints. */

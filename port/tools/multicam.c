@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* `envprobe multicam`: the paper's Figure 8 in simulation. Four cameras at the corners of a
  * 1 m square and a reference camera at its centre see a distant map plus two near lights at a
  * distance from the centre; the lights merged from the corners are judged against the centre's

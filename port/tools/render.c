@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* envprobe render: a preview of a light set, beside a Monte Carlo reference from the full map
  * (a host tool; floats). The scene: a unit sphere and an implicit torus resting on an infinite
  * diffuse ground (z = -1, +Z up as everywhere), albedo 0.7, seen from a fixed camera. With

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* `envprobe serve`: its command line, and the camera it names (a simulated one, a burst
  * directory, a V4L2 device or the emulated one), handed to the device server. */
 #include "tools.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The stability measurements: each scenario's frames, each method's lights, against the truth. */
 #include "stability.h"
 #include "tools.h"

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The stability scenarios measured for each method (a host tool; floats). */
 #ifndef EP_STABILITY_H
 #define EP_STABILITY_H

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The command-line tools (host only): each command, and what they share beyond port/linux/host.h. */
 #ifndef EP_TOOLS_H
 #define EP_TOOLS_H

@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* The emulated V4L2 device: see v4l2_emu.h. */
 #include "v4l2_emu.h"
 

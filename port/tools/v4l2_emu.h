@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* An emulated V4L2 device in user space: it speaks the ioctl protocol the V4L2 port uses
  * (capabilities, formats, controls, mmap buffers, QBUF/DQBUF, streaming) and renders the
  * simulated camera at the exposure asked for, which shows `latency` frames late as on a real

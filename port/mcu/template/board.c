@@ -1,3 +1,4 @@
+/* SPDX-License-Identifier: MIT */
 /* A template board port: copy this folder for a new board, fill in the four marked places,
  * and keep the rest. It wires an OV2640/OV7670-class sensor on a DCMI (STM32) or parallel bus,
  * or an ESP32's esp32-camera driver, to the camera layer (port/mcu/camera.h), then the

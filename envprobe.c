@@ -3,7 +3,7 @@
  * Formats and ownership are documented in envprobe.h; this file explains how.
  *
  * Sections:
- *   1. Errors, and the version
+ *   1. Errors, the version and the configuration
  *   2. Fixed-point helpers: bit lengths, 96-bit products, saturation
  *   3. Trigonometry, directions and the Halton sequence
  *   4. Images, luminance and row solid angles
@@ -28,7 +28,7 @@
 #include <string.h>
 
 /* ===================================================================== */
-/* 1. Errors, and the version                                             */
+/* 1. Errors, the version and the configuration                           */
 /* ===================================================================== */
 
 static const char *const ep_err_text[EP_E__COUNT] = {
@@ -45,6 +45,7 @@ static const char *const ep_err_text[EP_E__COUNT] = {
     "buffer too small",
     "the map holds no light",
     "incomplete input, feed more",
+    "the core was built with other EP_* options than its caller: set them alike in both",
 };
 
 const char *ep_strerror(ep_err e)
@@ -54,6 +55,8 @@ const char *ep_strerror(ep_err e)
 }
 
 uint32_t ep_version(void) { return EP_VERSION; }
+
+uint32_t ep_config_id(void) { return EP_CONFIG_ID; }
 
 /* ===================================================================== */
 /* 2. Fixed-point helpers                                                 */
@@ -2298,9 +2301,13 @@ static ep_err q2_grow(ep_q2tree *t, const ep_hpx_map *m, uint32_t want, ep_q2nod
     return full && !a ? EP_E_SPACE : EP_OK;
 }
 
+/* The importance exponents in their documented range, 0 ≤ a, b ≤ 16 (Q16): an uninitialised
+ * struct is refused, not taken. */
+static int q2_exponents_ok(int32_t a_q16, int32_t b_q16) { return a_q16 >= 0 && a_q16 <= (16 << 16) && b_q16 >= 0 && b_q16 <= (16 << 16); }
+
 ep_err ep_q2_build(ep_q2tree *t, const ep_hpx_map *m, uint32_t n, ep_q2node *nodes, uint32_t cap)
 {
-    if (!t || !m || !nodes || !m->sum[0]) return EP_E_ARG;
+    if (!t || !m || !nodes || !m->sum[0] || !q2_exponents_ok(t->a_q16, t->b_q16)) return EP_E_ARG;
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (cap < ep_q2_count(n)) return EP_E_SPACE;
@@ -2313,7 +2320,7 @@ ep_err ep_q2_build_auto(ep_q2tree *t, const ep_hpx_map *m, uint32_t tolerance_pp
                         ep_q2node *nodes, uint32_t cap, ep_q2auto *a)
 {
     uint32_t limit;
-    if (!t || !m || !nodes || !a || !m->sum[0] || placement > EP_PLACE_CENTRE) return EP_E_ARG;
+    if (!t || !m || !nodes || !a || !m->sum[0] || placement > EP_PLACE_CENTRE || !q2_exponents_ok(t->a_q16, t->b_q16)) return EP_E_ARG;
     if (cap < 12) return EP_E_SPACE;
     if (!hpx_range(m, 3, 0, m->npix)) return EP_E_EMPTY;
     limit = ep_q2_count(max < cap ? max : cap);
@@ -2766,7 +2773,7 @@ ep_err ep_q2dyn_update(ep_q2dyn *d, const ep_hpx_map *m, uint32_t n)
 {
     uint32_t want, p, i;
     int full = 0;
-    if (!d || !d->pool || !m || !m->sum[0]) return EP_E_ARG;
+    if (!d || !d->pool || !m || !m->sum[0] || !q2_exponents_ok(d->a_q16, d->b_q16)) return EP_E_ARG;
     if (n == 0) return EP_E_ARG;
     if (n > EP_MAX_LIGHTS) return EP_E_RANGE;
     if (d->used && d->map && d->map->order != m->order) return EP_E_ARG;

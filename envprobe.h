@@ -49,7 +49,8 @@ extern "C" {
 #define EP_VERSION ((uint32_t)EP_VERSION_MAJOR << 16 | (uint32_t)EP_VERSION_MINOR << 8 | (uint32_t)EP_VERSION_PATCH)
 uint32_t ep_version(void);
 
-/* ---- Limits: override with -D before including, in both the core and its users. */
+/* ---- Limits: override with -D before including, in both the core and its users (EP_CHECK_CONFIG,
+ * at the end of this header, checks that they agree; docs/config.md lists every option). */
 #ifndef EP_MAX_WIDTH
 #define EP_MAX_WIDTH 4096      /* pixels; keeps a row's luminance sum (8 fraction bits) below 2^52 */
 #endif
@@ -78,6 +79,7 @@ typedef enum {
     EP_E_SPACE,       /* a caller buffer is too small; nothing was truncated silently */
     EP_E_EMPTY,       /* nothing to sample: the map holds no light */
     EP_E_AGAIN,       /* incomplete input: feed more (streaming parsers) */
+    EP_E_CONFIG,      /* the core was built with other EP_* options than its caller (EP_CHECK_CONFIG) */
     EP_E__COUNT
 } ep_err;
 
@@ -407,7 +409,7 @@ typedef struct {
     ep_q2node *node;     /* the leaves, in nested order after a build; owned by the caller */
     uint32_t cap, count; /* capacity and leaves in use */
     uint32_t lit;        /* leaves that hold light: the lights ep_q2_lights gives */
-    int32_t a_q16, b_q16;/* importance p = L^a · dω^b, a, b ≥ 0; 65536 and 16384 (a = 1, b = 1/4) by default */
+    int32_t a_q16, b_q16;/* importance p = L^a · dω^b, 0 ≤ a, b ≤ 16 (else EP_E_ARG); 0, 0: 65536 and 16384 (a = 1, b = 1/4) */
     uint32_t n;          /* the lights asked for (ep_q2_build sets it; 0: as many as the leaves) */
 } ep_q2tree;
 
@@ -494,7 +496,7 @@ typedef struct {
     ep_q2dnode *pool;     /* cap nodes, owned by the caller */
     ep_q2hent *leafheap, *mergeheap; /* cap entries each, owned by the caller */
     uint32_t cap, used, free_block, nleaf, nlit, nheap_leaf, nheap_merge;
-    int32_t a_q16, b_q16; /* importance exponents (0, 0: a = 1, b = 1/4) */
+    int32_t a_q16, b_q16; /* importance exponents, 0 ≤ a, b ≤ 16 (else EP_E_ARG; 0, 0: a = 1, b = 1/4) */
     int64_t hysteresis;   /* Q16 log2 units; 0 reproduces a rebuild */
     uint32_t slack;       /* lit leaves beyond ep_q2_count(n) the tree may keep, and never more (0: at most the
                              count, as a rebuild): within it, splits take lights only from quads whose importance
@@ -1215,6 +1217,21 @@ typedef struct {
  * frame (each written twice: once to count its length). EP_E_EMPTY, with
  * nothing written, for any other path: the port answers those. */
 ep_err ep_http_data(const ep_http_req *r, const ep_http_frame *f, int keep_alive, ep_write_fn fn, void *ctx);
+
+/* ---- One configuration, checked. The EP_* options above size structs and arrays that the core
+ * and its callers share, so both must be built with the same values (docs/config.md lists them):
+ * EP_CONFIG_ID hashes them all, and ep_config_id() returns the core's. An application calls
+ * EP_CHECK_CONFIG() once at start-up: EP_OK, or EP_E_CONFIG where the two were built apart
+ * (a mismatch would otherwise corrupt memory without a word). */
+#define EP_CONFIG_MIX(h, v) ((uint32_t)(h) * 2654435761u + (uint32_t)(v)) /* Knuth's multiplier: each option moves every bit */
+#define EP_CONFIG_ID                                                                                                                    \
+    EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX( \
+    EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX(EP_CONFIG_MIX( \
+    EP_VERSION, EP_MAX_WIDTH), EP_MAX_HEIGHT), EP_MAX_HDR_LINE), EP_MAX_LIGHTS), EP_HPX_MAX_ORDER), EP_HEMIGON_MAX_SIDE), EP_AUTO_NORMALS), \
+    EP_FILTER_MAX_LIGHTS), EP_FILTER_MAX_HISTORY), EP_LIVE_MAX_SOURCE), EP_LIVE_MAX_GROUPS), EP_LIVE_RESERVE_FRAMES), EP_LIVE_FILL_LEVEL),  \
+    EP_MAX_CAMERAS), EP_MAX_FRAMES), EP_MAX_PROBE_PX), EP_MAX_REQUEST_LINE), EP_MAX_HEADERS), EP_MAX_HEADER_BYTES), EP_MAX_BODY)
+uint32_t ep_config_id(void);
+#define EP_CHECK_CONFIG() (ep_config_id() == (uint32_t)(EP_CONFIG_ID) ? EP_OK : EP_E_CONFIG)
 
 #ifdef __cplusplus
 }

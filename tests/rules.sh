@@ -74,6 +74,19 @@ printf '#include "../camera.h"\n#include "x.h"\n#include <sys/types.h>\n' > "$ro
 root=$real_root
 if [ $caught = 6 ]; then ok "self-check: 5 spellings of an include of another layer are caught, the allowed ones pass"; else bad "self-check: the layer check got $caught of 6 cases right"; fi
 if [ -n "$(layers "$out/no_such_dir")" ]; then ok "self-check: a layer without files fails rather than passes"; else bad "self-check: an empty layer passed"; fi
+# one configuration: an application built with other EP_* options than the core finds out at
+# start-up (EP_CHECK_CONFIG gives EP_E_CONFIG), and one built alike passes
+printf '#include <stdio.h>\n#include "envprobe.h"\nint main(void) { ep_err e = EP_CHECK_CONFIG(); printf("%%s\\n", ep_strerror(e)); return e == EP_OK ? 0 : e == EP_E_CONFIG ? 3 : 1; }\n' > "$out/app.c"
+cfg_run() { # CORE_FLAGS APP_FLAGS: the app's exit status, core and app built apart
+  gcc -std=c99 -I. $1 -c envprobe.c -o "$out/cfg_core.o" && gcc -std=c99 -I. $2 "$out/app.c" "$out/cfg_core.o" -o "$out/app" && "$out/app" > "$out/app.out"
+}
+cfg_run "" ""; same=$?
+cfg_run "" "-DEP_AUTO_NORMALS=128"; normals=$?
+cfg_run "-DEP_MAX_FRAMES=4 -DEP_LIVE_MAX_SOURCE=32" "-DEP_MAX_FRAMES=4 -DEP_LIVE_MAX_SOURCE=32"; alike=$?
+cfg_run "-DEP_MAX_FRAMES=4" ""; frames=$?
+if [ $same = 0 ] && [ $normals = 3 ] && [ $alike = 0 ] && [ $frames = 3 ]; then ok "EP_CHECK_CONFIG: EP_E_CONFIG for a core and an application built with other EP_AUTO_NORMALS or EP_MAX_FRAMES, EP_OK when alike"
+else bad "EP_CHECK_CONFIG: exit $same (same), $normals (EP_AUTO_NORMALS apart), $alike (alike), $frames (EP_MAX_FRAMES apart); wanted 0, 3, 0, 3"; fi
+
 # every source file names its license (SPDX) in its first two lines, beside LICENSE
 unlicensed() { for f in "$@"; do head -n 2 "$f" | grep -q 'SPDX-License-Identifier: MIT' || echo "$f"; done; }
 srcs=$(git ls-files 2>/dev/null | grep -E '(\.(c|h|ld|sh|py)|Makefile|^\.ci/run)$' | grep -v '^tests/corpus/')

@@ -1050,6 +1050,25 @@ static void test_q2_random(void)
         ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280);
         CHECK_EQ(ep_q2dyn_update(&d, &m, 63), EP_E_EMPTY);
     }
+    TEST("Q2-Tree: importance exponents outside 0..16 are refused (an uninitialised struct is not taken)") {
+        static const int32_t bad[][2] = {{-65536, 0}, {0, -1}, {0x7fffffff, 16384}, {65536, (16 << 16) + 1}};
+        static ep_q2auto au;
+        unsigned i;
+        random_map(&im);
+        CHECK_EQ(ep_hpx_map_build(&m, &im, 2, hpx_work, sizeof hpx_work / sizeof hpx_work[0]), EP_OK);
+        for (i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+            r.a_q16 = bad[i][0]; r.b_q16 = bad[i][1];
+            CHECK_EQ(ep_q2_build(&r, &m, 63, q2nodes, 256), EP_E_ARG);
+            CHECK_EQ(ep_q2_build_auto(&r, &m, 10000, 63, EP_PLACE_CENTROID, q2nodes, 256, &au), EP_E_ARG);
+            ep_q2dyn_init(&d, dpool, dheap_a, dheap_b, 280);
+            d.a_q16 = bad[i][0]; d.b_q16 = bad[i][1];
+            CHECK_EQ(ep_q2dyn_update(&d, &m, 63), EP_E_ARG);
+        }
+        r.a_q16 = 16 << 16; r.b_q16 = 16 << 16; /* the ends of the range are taken */
+        CHECK_EQ(ep_q2_build(&r, &m, 63, q2nodes, 256), EP_OK);
+        r.a_q16 = 0; r.b_q16 = 16384;
+        CHECK_EQ(ep_q2_build(&r, &m, 63, q2nodes, 256), EP_OK);
+    }
 }
 
 static void test_embedded_probe(void)

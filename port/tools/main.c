@@ -465,6 +465,7 @@ int main(int argc, char **argv)
     const char *cmd = argc > 1 ? argv[1] : "";
     int i;
     size_t k;
+    if (EP_CHECK_CONFIG() != EP_OK) return fail("%s", ep_strerror(EP_E_CONFIG)); /* a core linked from another build */
     for (i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--help") || (!strcmp(argv[i], "-h") && i == 1)) { fputs(usage, stdout); return 0; }
     if (argc == 2 && !strcmp(cmd, "--version")) {

@@ -88,6 +88,7 @@ int board_start_burst(const char *calib, size_t len, int ov7670)
     s.sensor = &line_us;
     s.line_us = line_us;
     s.settle_frames = ov7670 ? 2 : 1;
+    if (EP_CHECK_CONFIG() != EP_OK) return -1; /* the core built with other EP_* options than this file */
     if (ep_calib_parse(&cal, calib, len, 0, &line, &why) != EP_OK) return -1;
     if (ep_image_init(&probe, probe_px, PW * PH, PW, PH, EP_HEMISPHERE) != EP_OK) return -1;
     if (ep_remap_build(&remap, &cal.lens, PW, PH, 1, work.fuse.table, sizeof work.fuse.table / 4) != EP_OK) return -1;

@@ -21,7 +21,7 @@ QEMU_MCU   := qemu-system-arm -M mps2-an385 -nographic -semihosting -kernel
 PKGS_RUN   := gcc libc6-dev libstb-dev
 PKGS_CHECK := $(PKGS_RUN) clang libclang-rt-14-dev gcc-arm-linux-gnueabihf libc6-dev-armhf-cross \
               qemu-user gcc-arm-none-eabi binutils-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libchealpix-dev \
-              valgrind bsdextrautils curl
+              valgrind bsdextrautils curl cmake pkgconf
 
 CORE       := envprobe.c envprobe.h
 # three layers under port/: the device (linux: the server, HTTP, V4L2, the pipeline), the
@@ -35,8 +35,8 @@ HOST_HDR   := envprobe.h port/camera.h $(wildcard port/linux/*.h port/sim/*.h po
 UNIT_DEPS  := tests/unit.c tests/check.h tests/twin.h tests/capture_stream.h $(CORE) $(BUILD)/gen/probe_data.h
 LOGS       := $(BUILD)/logs
 
-.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
-        size fuzz clean deps-run deps-check deps-bench
+.PHONY: n900 bench bench-frame all run check check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-integrate check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu \
+        size fuzz clean install deps-run deps-check deps-bench
 
 all: $(BUILD)/envprobe
 
@@ -280,10 +280,10 @@ check-mcu: $(BUILD)/mcu/unit.elf $(BUILD)/mcu/capture.elf $(BUILD)/mcu/pipeline.
 
 check: deps-check
 	@rm -rf $(LOGS)
-	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
+	@$(MAKE) --no-print-directory -k check-rules check-host check-sim check-stb check-healpix check-stress check-maps check-capture check-budget check-stability check-render check-cli check-readme check-integrate check-v4l2 check-serve check-merge check-fuzz check-arm check-mcu || true
 	@echo "---- summary"
 	@sh tests/summary.sh $(LOGS)/rules.log $(LOGS)/unit-host.log $(LOGS)/sim-render.log $(LOGS)/stb.log $(LOGS)/healpix.log $(LOGS)/stress.log $(LOGS)/maps.log $(LOGS)/capture.log \
-	    $(LOGS)/budget.log $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/readme.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
+	    $(LOGS)/budget.log $(LOGS)/stability.log $(LOGS)/render.log $(LOGS)/cli.log $(LOGS)/readme.log $(LOGS)/integrate.log $(LOGS)/v4l2.log $(LOGS)/serve.log $(LOGS)/serve-tsan.log $(LOGS)/merge.log $(LOGS)/fuzz.log $(LOGS)/unit-arm.log $(LOGS)/v4l2-arm.log $(LOGS)/serve-arm.log $(LOGS)/unit-mcu.log $(LOGS)/capture-mcu.log $(LOGS)/mcu-pipeline.log
 
 # Speed: instruction counts (callgrind) and host timings; BENCH_MAP picks the map
 BENCH_MAP ?= $(firstword $(wildcard $(HDRI)/studio.hdr) $(BUILD)/gen/scene512.hdr)
@@ -349,6 +349,24 @@ size: | deps-check
 	@echo "the whole microcontroller pipeline (tests/mcu_pipeline.c: 320x240 RGB565 lines, a 160x40 probe, HEALPix nside 8, 24 lights,"
 	@echo "the HTTP responder) on Cortex-M3: flash is text + data (921,600 bytes of it the six embedded test frames), RAM data + bss (the target 163840):"
 	@arm-none-eabi-size $(BUILD)/mcu/pipeline.elf | awk 'NR == 1 {print "  flash    RAM"} NR == 2 {print "  " $$1 + $$2 "  " $$2 + $$3}'
+
+# ---- the core as a library: make install PREFIX=... puts envprobe.h, libenvprobe.a and a
+# pkg-config file there (port/cmake has the same for CMake: add_subdirectory or install)
+PREFIX  ?= /usr/local
+VERSION := $(shell awk '/^\#define EP_VERSION_(MAJOR|MINOR|PATCH) / {printf "%s%s", s, $$3; s="."}' envprobe.h)
+$(BUILD)/lib/libenvprobe.a: $(CORE)
+	@mkdir -p $(BUILD)/lib
+	$(CC) $(STRICT) -O2 -c envprobe.c -o $(BUILD)/lib/envprobe.o
+	ar rcs $@ $(BUILD)/lib/envprobe.o
+install: $(BUILD)/lib/libenvprobe.a
+	install -d $(DESTDIR)$(PREFIX)/include $(DESTDIR)$(PREFIX)/lib/pkgconfig
+	install -m 644 envprobe.h $(DESTDIR)$(PREFIX)/include/
+	install -m 644 $(BUILD)/lib/libenvprobe.a $(DESTDIR)$(PREFIX)/lib/
+	sed -e 's|@CMAKE_INSTALL_PREFIX@|$(PREFIX)|' -e 's|@CMAKE_INSTALL_LIBDIR@|lib|' -e 's|@CMAKE_INSTALL_INCLUDEDIR@|include|' \
+	    -e 's|@PROJECT_VERSION@|$(VERSION)|' port/cmake/envprobe.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/envprobe.pc
+check-integrate: | deps-check
+	@mkdir -p $(LOGS)
+	@sh tests/integrate.sh $(BUILD)/integrate > $(LOGS)/integrate.log 2>&1; s=$$?; cat $(LOGS)/integrate.log; exit $$s
 
 clean:
 	rm -rf $(BUILD)

@@ -1182,7 +1182,7 @@ ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len)
  * most of the variation (sun height, ground against sky), is sampled exactly evenly;
  * on the six maps this lowers the 256-light diffuse error by a third against base 3. */
 
-size_t ep_pharr_work_words(uint16_t w, uint16_t h) { return (size_t)w * h + 2u * h; }
+size_t ep_pharr_work_words(uint16_t w, uint16_t h) { return EP_PHARR_WORK_WORDS(w, h); }
 
 /* One value of a 2-D PDF: a pixel's luminance (Q8), or a Hemigon cell's luminance power. */
 static inline uint64_t pdf_value(const void *src, int cells, size_t i)
@@ -1385,11 +1385,7 @@ static uint32_t hemigon_cell_of(int32_t c_q30, uint32_t side)
     return k >= side ? side - 1 : k;
 }
 
-size_t ep_hemigon_work_words(uint16_t side, uint8_t layout)
-{
-    size_t rows = (size_t)side * (layout == EP_SPHERE ? 2 : 1), cells = rows * side;
-    return cells * 8 + cells + 2 * rows; /* 4 sums of 64 bits a cell, the CDFs */
-}
+size_t ep_hemigon_work_words(uint16_t side, uint8_t layout) { return EP_HEMIGON_WORK_WORDS(side, layout); } /* 4 sums of 64 bits a cell, the CDFs */
 
 ep_err ep_hemigon_build(ep_hemigon *g, const ep_image *im, uint16_t side, uint32_t *work, size_t words)
 {
@@ -1630,10 +1626,10 @@ static int64_t log2_q16(uint64_t x)
     return r;
 }
 
-static uint32_t hpx_npix(unsigned order) { return 12u << (2 * order); }
+static uint32_t hpx_npix(unsigned order) { return (uint32_t)EP_HPX_NPIX(order); }
 
 /* The map's sums: R, G, B, Y and the three moments, npix + 1 words each. */
-static size_t hpx_sums_words(uint32_t npix) { return 7 * ((size_t)npix + 1); }
+static size_t hpx_sums_words(uint32_t npix) { return 7 * ((size_t)npix + 1); } /* EP_HPX_SUMS_WORDS by pixels */
 
 /* Array c of those: the four sums, then the moments (as unsigned: the same bits). */
 static uint64_t *hpx_array(const ep_hpx_map *m, unsigned c) { return c < 4 ? m->sum[c] : (uint64_t *)m->mom[c - 4]; }
@@ -1678,7 +1674,7 @@ static unsigned hpx_subsamples(const ep_image *src, unsigned order)
 
 size_t ep_hpx_map_words(unsigned order, uint16_t src_w)
 {
-    return hpx_sums_words(hpx_npix(order)) + (size_t)src_w * 12; /* + φ, cos φ, sin φ of ≤ 8 columns a pixel */
+    return EP_HPX_MAP_WORDS(order, src_w); /* the sums, and φ, cos φ, sin φ of ≤ 8 columns a pixel */
 }
 
 /* φ, cos φ and sin φ of the S columns of points across source pixel u of a w-wide row. */
@@ -1916,7 +1912,7 @@ static void hpx_taps_sort(ep_hpx_tap *t, size_t n)
 size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h)
 {
     if (order > EP_HPX_MAX_ORDER || !w || !h) return 0;
-    return hpx_sums_words(hpx_npix(order)) + 4 * (size_t)w * h;
+    return EP_HPX_APPLY_WORDS(order, w, h);
 }
 
 /* The points a side a table takes: as asked, or as many as the grid needs (0). */
@@ -2022,9 +2018,9 @@ ep_err ep_hpx_map_finish(ep_hpx_map *m)
  * log2 p = a·log2 L + b·log2 dω, and dω of a level-j quad is (π/3)·4^-j, so with the common
  * constant dropped the key is a·log2 L − 2b·j. */
 
-uint32_t ep_q2_count(uint32_t n) { return n <= 12 ? 12 : 12 + (n - 12) / 3 * 3; }
+uint32_t ep_q2_count(uint32_t n) { return EP_Q2_COUNT(n); }
 
-uint32_t ep_q2_nodes(uint32_t n) { return 4 * ep_q2_count(n) + 12; }
+uint32_t ep_q2_nodes(uint32_t n) { return EP_Q2_NODES(n); }
 
 /* The quad's nested range at the map's order. */
 static void q2_range(const ep_hpx_map *m, const ep_q2node *q, uint32_t *lo, uint32_t *hi)
@@ -2587,7 +2583,7 @@ ep_err ep_q2c_lights(const ep_q2compact *t, uint8_t placement, ep_lightset *out)
 #define Q2_INTERIOR 2
 #define Q2_NONE 0xFFFFFFFFu
 
-uint32_t ep_q2dyn_nodes(uint32_t n) { return ep_q2_nodes(n) + ep_q2_nodes(n) / 3 + 12; /* leaves and interior nodes */ }
+uint32_t ep_q2dyn_nodes(uint32_t n) { return EP_Q2DYN_NODES(n); /* leaves and interior nodes */ }
 
 ep_err ep_q2dyn_init(ep_q2dyn *d, ep_q2dnode *pool, ep_q2hent *leafheap, ep_q2hent *mergeheap, uint32_t cap)
 {
@@ -3454,10 +3450,9 @@ void ep_live_defaults(ep_live_cfg *c)
     ep_smooth_defaults(&c->smooth);
 }
 
-uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { (void)c; return n < 12 ? 12 : n; }
+uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c) { (void)c; return EP_LIVE_LIGHTS(n); }
 
-/* A swap splits before it merges: three leaves more for a moment. */
-uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { return ep_q2dyn_nodes(ep_live_lights(n, c) + 3); }
+uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c) { (void)c; return EP_LIVE_NODES(n); }
 
 uint32_t ep_live_max_n(const ep_live_cfg *c) { return c ? EP_FILTER_MAX_LIGHTS : 0; }
 
@@ -4568,7 +4563,7 @@ static size_t remap_words_of(const ep_lens *l, uint16_t pw, uint16_t ph, uint8_t
     ep_remap r;
     *n = *pixels = 0;
     if (!l) return 0;
-    base = (size_t)(remap_by_pixel(taps) ? 1 : taps) * npx + l->h + 1u + ph;
+    base = EP_REMAP_WORDS(pw, ph, l->h, taps == EP_TAPS_AREA ? EP_TAPS_NEAREST : taps); /* an area table adds to the nearest one */
     if (taps != EP_TAPS_AREA) return base;
     if (!pw || !ph || ph > EP_AREA_MAX_ROWS || l->w < 2 || l->h < 2 || l->w > EP_MAX_WIDTH || l->h > EP_MAX_HEIGHT) return 0;
     memset(&r, 0, sizeof r);
@@ -4894,13 +4889,12 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
 /* ---- Fusion of a whole burst at once: each tap pixel fused on its own, then interpolated */
 
 /* Work memory: per frame a table g(z)·m_k >> shift, and two sensor rows of fused values with a
- * flag byte each (as words); the pixel paths' packed tables instead, and with an area table the
- * probe's 64-bit sums (and a word to align them). */
+ * flag byte each (as words); the pixel paths' packed tables instead, and with an area table
+ * wide ones (three times), the probe's 64-bit sums (and a word to align them) and a sensor
+ * row's packed sums (EP_FUSE_BURST_WORDS). */
 static size_t fuse_words(uint16_t sensor_w, size_t npx, uint8_t taps, unsigned nframes, unsigned bits)
 {
-    size_t tables = (size_t)nframes << bits, rows = 2u * 3u * sensor_w + 2u * ((sensor_w + 3u) / 4u);
-    size_t pixel = 2 * tables + 512 + (taps == EP_TAPS_AREA ? 4 * tables + 6 * npx + 1 + 6u * sensor_w : 0); /* 2 words an entry (wide: 3 x), 2 x 256 reciprocals, the sums, a row's */
-    return tables + (rows > pixel ? rows : pixel);
+    return EP_FUSE_BURST_WORDS(sensor_w, npx, 1, taps, nframes, bits); /* as npx x 1: only the pixels count */
 }
 
 size_t ep_fuse_burst_words(const ep_remap *map, unsigned nframes, unsigned bits)
@@ -5467,12 +5461,12 @@ ep_err ep_fuse_end(ep_fuse *f, uint32_t *luma)
 #define GRID_DIR_SHIFT 10 /* directions summed in Q20 while measuring: weight · d stays within 64 bits */
 
 /* The cells a point above the horizon can fall in: every one north of the equator's ring, and that ring. */
-static uint32_t grid_cap(unsigned order) { return hpx_npix(order) / 2 + (4u << order); }
+static uint32_t grid_cap(unsigned order) { return (uint32_t)EP_GRID_CELLS(order); }
 
 size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph)
 {
     if (order > EP_HPX_MAX_ORDER || !pw || !ph) return 0;
-    return grid_cap(order) * (sizeof(ep_grid_cell) / 4) + (size_t)pw * ph; /* the cells, then each probe pixel's */
+    return EP_GRID_WORDS(order, pw, ph); /* the cells (grid_cap of them), then each probe pixel's */
 }
 
 /* What the measuring adds up per cell (in the points' units: points x row share): the seen

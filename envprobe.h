@@ -236,7 +236,11 @@ ep_err ep_lights_reduce(ep_lightset *ls, uint32_t n);
  * or JSON as DESIGN.md gives it, written into buf[0..cap) with a terminating NUL.
  * *len receives the length without the NUL. Numbers carry 6 significant digits,
  * formatted from the fixed-point values without printf. EP_E_SPACE when the text
- * does not fit; buf then holds an empty string. */
+ * does not fit; buf then holds an empty string. EP_LIGHTS_CSV_BYTES(n) and
+ * EP_LIGHTS_JSON_BYTES(n) bytes always hold n lights (each number is below EP_NUM_CHARS):
+ * a compile-time size for a static buffer. */
+#define EP_LIGHTS_CSV_BYTES(n) (13 + (size_t)(n) * (6 * (EP_NUM_CHARS - 1) + 6))   /* header, NUL; 6 numbers, 6 separators a light */
+#define EP_LIGHTS_JSON_BYTES(n) (112 + (size_t)(n) * (6 * (EP_NUM_CHARS - 1) + 24)) /* frame, time, method, count, NUL; a light's */
 ep_err ep_lights_csv(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 ep_err ep_lights_json(const ep_lightset *ls, char *buf, size_t cap, size_t *len);
 
@@ -258,6 +262,7 @@ typedef struct {
 } ep_pharr;
 
 /* Words of work memory ep_pharr_build needs for a w x h map: w*h + 2*h. */
+#define EP_PHARR_WORK_WORDS(w, h) ((size_t)(w) * (h) + 2 * (size_t)(h))
 size_t ep_pharr_work_words(uint16_t w, uint16_t h);
 
 /* Builds the marginal and conditional CDFs of luminance × row solid angle in
@@ -299,6 +304,8 @@ void ep_hemigon_dir(int32_t a_q30, int32_t b_q30, int32_t d_q30[3]);
 
 /* 32-bit words of work memory for a build with side x side cells a square:
  * 9 a cell and 2 a row of cells (side 64: 37 K words for a hemisphere, 74 K for a sphere). */
+#define EP_HEMIGON_WORK_WORDS(side, layout) \
+    (9 * (size_t)(side) * (side) * ((layout) == EP_SPHERE ? 2 : 1) + 2 * (size_t)(side) * ((layout) == EP_SPHERE ? 2 : 1))
 size_t ep_hemigon_work_words(uint16_t side, uint8_t layout);
 
 /* Splats every pixel of im (its power L·dω, by its centre) into the cells, then builds the
@@ -338,7 +345,11 @@ typedef struct {
     const uint64_t (*cut_sum)[7];
 } ep_hpx_map;
 
-/* 64-bit words of work memory for a map at this order from sources up to src_w wide. */
+/* 64-bit words of work memory for a map at this order from sources up to src_w wide: the seven
+ * prefix sums (npix + 1 each), and 12 a source column. */
+#define EP_HPX_NPIX(order) ((size_t)12 << (2 * (order)))
+#define EP_HPX_SUMS_WORDS(order) (7 * (EP_HPX_NPIX(order) + 1))
+#define EP_HPX_MAP_WORDS(order, src_w) (EP_HPX_SUMS_WORDS(order) + 12 * (size_t)(src_w))
 size_t ep_hpx_map_words(unsigned order, uint16_t src_w);
 
 /* Maps an equirectangular image (sphere or hemisphere) onto the HEALPix grid. Each source
@@ -385,6 +396,7 @@ ep_err ep_hpx_table_build(ep_hpx_table *t, unsigned order, uint16_t w, uint16_t 
 
 /* Words of work ep_hpx_map_apply needs: the map's 7·(npix + 1) and each source pixel's power
  * (4 words); 0 for a size or order out of range. */
+#define EP_HPX_APPLY_WORDS(order, w, h) (EP_HPX_SUMS_WORDS(order) + 4 * (size_t)(w) * (h))
 size_t ep_hpx_apply_words(unsigned order, uint16_t w, uint16_t h);
 
 /* ep_hpx_map_build through a table: the same map (each tap's share and moments as the build
@@ -420,11 +432,13 @@ enum { EP_PLACE_CENTROID = 0, EP_PLACE_CENTRE = 1 };
  * a split gains one, two or three lights; the build stops before a split that would pass
  * this, so a tree never holds more. Below 12, ep_q2_lights merges the base quads' lights down
  * to n. */
+#define EP_Q2_COUNT(n) ((n) <= 12 ? 12u : 12u + ((uint32_t)(n) - 12) / 3 * 3)
 uint32_t ep_q2_count(uint32_t n);
 
 /* Node entries a build of n lights needs: ep_q2_count(n) where the map has light everywhere;
  * where it has dark quads (a hemisphere probe's south, black regions), those are leaves too but
  * cost no light, so more: this allows three dark leaves for every lit one. */
+#define EP_Q2_NODES(n) (4 * EP_Q2_COUNT(n) + 12)
 uint32_t ep_q2_nodes(uint32_t n);
 
 /* Builds the tree over m: from the 12 base quads, splits the leaf of highest importance into
@@ -507,6 +521,7 @@ typedef struct {
 
 /* Node pool entries a tree of up to n lights needs: every leaf (dark ones too, as
  * ep_q2_nodes allows) and every interior node. */
+#define EP_Q2DYN_NODES(n) (EP_Q2_NODES(n) + EP_Q2_NODES(n) / 3 + 12)
 uint32_t ep_q2dyn_nodes(uint32_t n);
 
 /* Sets up an empty tree over caller memory: pool and both heaps of cap entries. */
@@ -673,7 +688,10 @@ typedef struct {
 
 void ep_live_defaults(ep_live_cfg *c);
 /* The light set's capacity an update for n needs (n, and 12 below 12: the base quads before
- * they are merged), and the pool entries it needs. */
+ * they are merged), and the pool entries it needs (a swap splits before it merges: three
+ * leaves more for a moment). */
+#define EP_LIVE_LIGHTS(n) ((n) < 12 ? 12u : (uint32_t)(n))
+#define EP_LIVE_NODES(n) EP_Q2DYN_NODES(EP_LIVE_LIGHTS(n) + 3)
 uint32_t ep_live_lights(uint32_t n, const ep_live_cfg *c);
 uint32_t ep_live_nodes(uint32_t n, const ep_live_cfg *c);
 /* The largest n the live method serves: the smoother's EP_FILTER_MAX_LIGHTS; ep_live_update
@@ -903,7 +921,10 @@ typedef struct {
 /* 32-bit words of work memory for a pw x ph probe from this lens's sensor; 0 for sizes out of
  * range. An EP_TAPS_AREA table holds a word a share (about 2 a sensor pixel below the horizon,
  * 2.1 for the default lens on 640x480 into 360x90) and twice that while it is built: counting
- * them walks the sensor once. */
+ * them walks the sensor once. For every other table the size follows from the sizes alone:
+ * EP_REMAP_WORDS (sh: the sensor's height), a compile-time size for a static buffer. */
+#define EP_REMAP_WORDS(pw, ph, sh, taps) /* 0 for EP_TAPS_AREA: a static array of it does not compile */ \
+    ((taps) == EP_TAPS_AREA ? 0 : (size_t)((taps) == EP_TAPS_NEAREST ? 1 : (taps)) * (pw) * (ph) + (size_t)(sh) + 1 + (size_t)(ph))
 size_t ep_remap_words(const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps);
 
 /* Builds the table once per calibration, in O(taps·pw·ph + sh) (an area table: O(sensor
@@ -983,7 +1004,16 @@ ep_err ep_fuse_frame(ep_fuse *f, unsigned k, const uint8_t *frame, size_t stride
  * frames that disagree with the best-exposed one, without the best buffer. The
  * counts in f then count sensor samples (pixels and channels). work holds
  * ep_fuse_burst_words(map, frames, bits) words (tables per frame, two fused rows; with an area
- * table wider tables, the probe's 64-bit sums and a sensor row's). */
+ * table wider tables, the probe's 64-bit sums and a sensor row's). EP_FUSE_BURST_WORDS gives
+ * the same from the sizes (sw: the sensor's width), for a static buffer. */
+#define EP_FUSE_TABLES_(nframes, bits) ((size_t)(nframes) << (bits))
+#define EP_FUSE_ROWS_(sw) (6 * (size_t)(sw) + 2 * (((size_t)(sw) + 3) / 4))
+#define EP_FUSE_PIXEL_(sw, pw, ph, taps, nframes, bits) \
+    (2 * EP_FUSE_TABLES_(nframes, bits) + 512 +                                                                             \
+     ((taps) == EP_TAPS_AREA ? 4 * EP_FUSE_TABLES_(nframes, bits) + 6 * (size_t)(pw) * (ph) + 1 + 6 * (size_t)(sw) : 0))
+#define EP_FUSE_BURST_WORDS(sw, pw, ph, taps, nframes, bits)                                                               \
+    (EP_FUSE_TABLES_(nframes, bits) + (EP_FUSE_ROWS_(sw) > EP_FUSE_PIXEL_(sw, pw, ph, taps, nframes, bits)              \
+                                           ? EP_FUSE_ROWS_(sw) : EP_FUSE_PIXEL_(sw, pw, ph, taps, nframes, bits)))
 size_t ep_fuse_burst_words(const ep_remap *map, unsigned nframes, unsigned bits);
 ep_err ep_fuse_burst(ep_fuse *f, const uint8_t *const *frames, size_t stride, uint32_t *work, size_t words);
 
@@ -1019,7 +1049,10 @@ typedef struct ep_grid_s {
     uint32_t *of_px;    /* per probe pixel: the index in cell of the cell that covers most of it (n: off the sensor, black) */
 } ep_grid;
 
-/* 32-bit words of an order-`order` grid for a pw x ph probe (its cells and its probe index). */
+/* 32-bit words of an order-`order` grid for a pw x ph probe (its cells, at most the cells above
+ * the horizon and the equator's ring, and its probe index). */
+#define EP_GRID_CELLS(order) (EP_HPX_NPIX(order) / 2 + ((size_t)4 << (order)))
+#define EP_GRID_WORDS(order, pw, ph) (EP_GRID_CELLS(order) * (sizeof(ep_grid_cell) / 4) + (size_t)(pw) * (ph))
 size_t ep_grid_words(unsigned order, uint16_t pw, uint16_t ph);
 
 /* Builds g from a nearest remap table (EP_TAPS_NEAREST) into mem (words long), measuring each

@@ -89,8 +89,8 @@ else bad "EP_CHECK_CONFIG: exit $same (same), $normals (EP_AUTO_NORMALS apart), 
 
 # every source file names its license (SPDX) in its first two lines, beside LICENSE
 unlicensed() { for f in "$@"; do head -n 2 "$f" | grep -q 'SPDX-License-Identifier: MIT' || echo "$f"; done; }
-srcs=$(git ls-files 2>/dev/null | grep -E '(\.(c|h|ld|sh|py)|Makefile|^\.ci/run)$' | grep -v '^tests/corpus/')
-[ -n "$srcs" ] || srcs=$(find envprobe.c envprobe.h Makefile .ci port tests -path tests/corpus -prune -o -type f \( -name '*.[ch]' -o -name '*.ld' -o -name '*.sh' -o -name '*.py' -o -name run \) -print)
+srcs=$(git ls-files 2>/dev/null | grep -E '(\.(c|h|ld|sh|py|cmake|in)|Makefile|CMakeLists\.txt|^\.ci/run)$' | grep -v '^tests/corpus/')
+[ -n "$srcs" ] || srcs=$(find envprobe.c envprobe.h Makefile .ci port tests -path tests/corpus -prune -o -type f \( -name '*.[ch]' -o -name '*.ld' -o -name '*.sh' -o -name '*.py' -o -name '*.cmake' -o -name '*.in' -o -name CMakeLists.txt -o -name run \) -print)
 hits=$(unlicensed $srcs)
 if [ -z "$hits" ] && grep -q '^MIT License' LICENSE 2>/dev/null; then ok "LICENSE (MIT), and an SPDX line in each of the $(echo $srcs | wc -w) source files"; else bad "license: LICENSE missing or these files lack the SPDX line: $hits"; fi
 printf 'int x;\n' > "$out/no_spdx.c"

@@ -116,6 +116,75 @@ static void test_errors(void)
     }
 }
 
+/* The compile-time sizes: usable in static declarations (these compile only if they are
+ * constant expressions), and equal to their run-time functions over their ranges. */
+static uint64_t static_map[EP_HPX_MAP_WORDS(3, 64)];
+static ep_q2node static_nodes[EP_Q2_NODES(24)];
+static char static_csv[EP_LIGHTS_CSV_BYTES(24)], static_json[EP_LIGHTS_JSON_BYTES(24)];
+typedef char sizes_are_constant[EP_Q2_NODES(63) == 4 * 63 + 12 && EP_REMAP_WORDS(160, 40, 240, 1) == 160 * 40 + 281 ? 1 : -1];
+
+static void test_sizes(void)
+{
+    TEST("every size macro equals its function over its range, and static buffers take it") {
+        static const uint16_t widths[] = {1, 2, 7, 64, 90, 160, 360, 511, 512, 4096};
+        static const uint8_t taps[] = {EP_TAPS_NEAREST, 1, 4, 16, EP_TAPS_AREA};
+        uint32_t n, bad = 0;
+        unsigned o, i, j, k, t, b;
+        ep_calib cal;
+        ep_remap r;
+        ep_calib_default(&cal);
+        for (n = 0; n <= 70000; n++)
+            bad += EP_Q2_COUNT(n) != ep_q2_count(n) || EP_Q2_NODES(n) != ep_q2_nodes(n) || EP_Q2DYN_NODES(n) != ep_q2dyn_nodes(n) ||
+                   EP_LIVE_LIGHTS(n) != ep_live_lights(n, NULL) || EP_LIVE_NODES(n) != ep_live_nodes(n, NULL);
+        for (o = 0; o <= EP_HPX_MAX_ORDER; o++)
+            for (i = 0; i < sizeof widths / sizeof widths[0]; i++) {
+                bad += EP_HPX_MAP_WORDS(o, widths[i]) != ep_hpx_map_words(o, widths[i]);
+                for (j = 0; j < sizeof widths / sizeof widths[0]; j++) {
+                    bad += EP_HPX_APPLY_WORDS(o, widths[i], widths[j]) != ep_hpx_apply_words(o, widths[i], widths[j]);
+                    bad += EP_GRID_WORDS(o, widths[i], widths[j]) != ep_grid_words(o, widths[i], widths[j]);
+                    bad += EP_PHARR_WORK_WORDS(widths[i], widths[j]) != ep_pharr_work_words(widths[i], widths[j]);
+                }
+            }
+        for (i = 1; i <= EP_HEMIGON_MAX_SIDE; i++)
+            bad += EP_HEMIGON_WORK_WORDS(i, EP_SPHERE) != ep_hemigon_work_words((uint16_t)i, EP_SPHERE) ||
+                   EP_HEMIGON_WORK_WORDS(i, EP_HEMISPHERE) != ep_hemigon_work_words((uint16_t)i, EP_HEMISPHERE);
+        for (i = 0; i < sizeof widths / sizeof widths[0]; i++)
+            for (j = 0; j < sizeof widths / sizeof widths[0]; j++)
+                for (t = 0; t < 4; t++) /* every table but the area one, whose size follows the lens */
+                    bad += EP_REMAP_WORDS(widths[i], widths[j], cal.lens.h, taps[t]) != ep_remap_words(&cal.lens, widths[i], widths[j], taps[t]);
+        CHECK_EQ(EP_REMAP_WORDS(360, 90, 480, EP_TAPS_AREA), 0);
+        memset(&r, 0, sizeof r);
+        for (i = 0; i < sizeof widths / sizeof widths[0]; i++)
+            for (t = 0; t < 5; t++)
+                for (k = 1; k <= EP_MAX_FRAMES; k++)
+                    for (b = 8; b <= 10; b += 2) {
+                        r.sw = widths[i]; r.pw = 360; r.ph = 90; r.taps = taps[t];
+                        bad += EP_FUSE_BURST_WORDS(widths[i], 360, 90, taps[t], k, b) != ep_fuse_burst_words(&r, k, b);
+                    }
+        CHECK_EQ(bad, 0);
+        CHECK_EQ(sizeof static_map / sizeof static_map[0], ep_hpx_map_words(3, 64));
+        CHECK_EQ(sizeof static_nodes / sizeof static_nodes[0], ep_q2_nodes(24));
+    }
+    TEST("the light set's text fits EP_LIGHTS_CSV_BYTES and EP_LIGHTS_JSON_BYTES at its longest numbers") {
+        static ep_light l[24];
+        ep_lightset ls;
+        size_t len;
+        unsigned i;
+        for (i = 0; i < 24; i++) { /* the longest forms: -9.31323e-10 and 4.29497e-894 */
+            l[i].dir_q30[0] = l[i].dir_q30[1] = l[i].dir_q30[2] = -1;
+            l[i].rgb[0] = l[i].rgb[1] = l[i].rgb[2] = 0xFFFFFFFFu;
+        }
+        memset(&ls, 0, sizeof ls);
+        ls.light = l; ls.cap = 24; ls.count = 24; ls.rgb_log2 = -3000; ls.frame = 0xFFFFFFFFu; ls.time_us = UINT64_MAX; ls.method = 255;
+        CHECK_EQ(ep_lights_csv(&ls, static_csv, sizeof static_csv, &len), EP_OK);
+        printf("  24 lights: CSV %zu of %zu bytes", len + 1, sizeof static_csv);
+        CHECK(len + 1 <= sizeof static_csv && (len + 1) * 5 >= sizeof static_csv * 4); /* within the bound, and not loose by a quarter */
+        CHECK_EQ(ep_lights_json(&ls, static_json, sizeof static_json, &len), EP_OK);
+        printf(", JSON %zu of %zu\n", len + 1, sizeof static_json);
+        CHECK(len + 1 <= sizeof static_json && (len + 1) * 5 >= sizeof static_json * 4);
+    }
+}
+
 static void test_fixed(void)
 {
     TEST("sin and cos hit the exact values at the quarter turns") {
@@ -1956,6 +2025,7 @@ int main(int argc, char **argv)
 {
     int golden = argc > 1 && strcmp(argv[1], "--golden") == 0;
     test_errors();
+    test_sizes();
     test_fixed();
     test_healpix();
     test_hdr();

@@ -60,8 +60,8 @@ static void ov7670_set_exposure(void *sensor, uint32_t exposure_us, uint16_t gai
 #define PH 40
 static uint32_t probe_px[PW * PH * 3];
 static union {
-    struct { uint32_t table[PW * PH + 240 + 1 + PH]; uint8_t wsum[PW * PH * 3]; } fuse;
-    uint64_t hpx[7 * (12 * 64 + 1) + PW * 12];
+    struct { uint32_t table[EP_REMAP_WORDS(PW, PH, 240, 1)]; uint8_t wsum[PW * PH * 3]; } fuse; /* a 320x240 sensor, one tap */
+    uint64_t hpx[EP_HPX_MAP_WORDS(3, PW)]; /* nside 8 */
 } work;
 static uint8_t dma_buf[2][8 * 320 * 2]; /* in DMA-reachable SRAM (not the STM32F4's CCM) */
 static mcu_cam cam;
@@ -100,9 +100,9 @@ int board_start_burst(const char *calib, size_t len, int ov7670)
  * (lwIP or ESP-IDF sockets: see docs/device.md, "On a microcontroller"). */
 int board_answer(const uint8_t *request, size_t len, ep_write_fn send_fn, void *conn)
 {
-    static ep_q2node nodes[4 * 24 + 12];
+    static ep_q2node nodes[EP_Q2_NODES(24)];
     static ep_light lights[27];
-    static uint8_t text[24 * 120 + 256];
+    static uint8_t text[EP_LIGHTS_JSON_BYTES(27)]; /* the larger of the two text forms */
     ep_hpx_map m;
     ep_q2tree t = {0};
     ep_lightset ls = {0};

@@ -6243,7 +6243,7 @@ static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls,
 {
     switch (kind) {
     case BODY_JSON:
-    case BODY_CSV: return fn(ctx, f->text, text_len);
+    case BODY_CSV: return fn(ctx, (const uint8_t *)f->text, text_len);
     case BODY_BIN: return ep_lights_bin_write(ls, fn, ctx);
     case BODY_HDR: return ep_hdr_write_frame(f->probe, f->frame, f->time_us, fn, ctx);
     default: return f->tree ? ep_q2_write_frame(f->tree, f->frame, f->time_us, fn, ctx) : fn(ctx, f->tree_bin, f->tree_len);
@@ -6255,7 +6255,7 @@ static ep_err http_body(int kind, const ep_http_frame *f, const ep_lightset *ls,
  * reader takes it; its frame and time are in the headers, as the JSON has them in its body. */
 static ep_err http_text(int kind, const ep_http_frame *f, const ep_lightset *ls, size_t *text_len)
 {
-    char *t = (char *)f->text;
+    char *t = f->text;
     if (kind != BODY_JSON && kind != BODY_CSV) return EP_OK;
     if (!t || f->text_cap < 64) return EP_E_SPACE;
     return kind == BODY_CSV ? ep_lights_csv(ls, t, f->text_cap, text_len) : ep_lights_json(ls, t, f->text_cap, text_len);

@@ -3,7 +3,10 @@
  *
  * The whole public API. Every item says its units, its fixed-point format
  * and who owns its memory. The core (envprobe.c) uses no malloc, no floating
- * point and no I/O; every buffer belongs to the caller.
+ * point and no I/O; every buffer belongs to the caller. A call either only uses a buffer
+ * while it runs or keeps a pointer into it: each says which, and docs/api.md has the table
+ * of what is free for reuse after which call. Where a buffer's size follows from sizes
+ * alone, an EP_*_WORDS / EP_*_NODES / EP_*_BYTES macro gives it at compile time.
  *
  * Conventions (shared/DESIGN.md):
  *  - World frame right-handed, +Z up. A direction is
@@ -1236,7 +1239,7 @@ typedef struct {
     size_t tree_len;
     uint32_t frame;
     uint64_t time_us;
-    uint8_t *text;              /* scratch for the JSON and CSV forms, owned by the caller */
+    char *text;                 /* scratch for the JSON and CSV forms (EP_LIGHTS_JSON_BYTES), the caller's */
     size_t text_cap;
     ep_http_cache *cache;       /* NULL: every answer encodes its body again */
     const char *extra;          /* more header lines for each answer (CRLF each), or NULL */

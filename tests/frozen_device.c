@@ -22,7 +22,7 @@ static volatile sig_atomic_t stop;
 static void on_signal(int sig) { (void)sig; stop = 1; }
 
 static ep_http_frame frame;
-static uint8_t text[1 << 20];
+static char text[1 << 20];
 static int flaky;
 static size_t tree_len;
 

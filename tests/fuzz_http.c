@@ -12,7 +12,7 @@ static ep_err sink(void *ctx, const uint8_t *data, size_t len) { (void)ctx; (voi
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t len)
 {
-    static uint8_t text[8192];
+    static char text[8192];
     static uint32_t px[8 * 2 * 3];
     ep_light l[1] = {{{0, 0, 1 << 30}, {1, 2, 3}}};
     ep_lightset ls;

@@ -33,7 +33,7 @@ static mcu_cam cam;
 static ep_calib cal;
 static ep_q2node nodes[4 * LIGHTS + 12];
 static ep_light lights[LIGHTS + 3];
-static uint8_t text[LIGHTS * 120 + 256];  /* the JSON form */
+static char text[LIGHTS * 120 + 256];  /* the JSON form */
 static uint8_t response[LIGHTS * 120 + 1024];
 
 /* The sensor: it records the exposure asked for, which shows one frame later. */
@@ -116,8 +116,8 @@ int main(void)
             ls.light = lights; ls.cap = sizeof lights / sizeof lights[0];
             CHECK_EQ(ep_q2_lights(&t, EP_PLACE_CENTROID, &ls), EP_OK);
             CHECK(ls.count >= LIGHTS - 2 && ls.count <= LIGHTS); /* n is a cap; a split among dark quads gains one or two less */
-            CHECK_EQ(ep_lights_csv(&ls, (char *)text, sizeof text, &n), EP_OK);
-            printf("%s", (char *)text);
+            CHECK_EQ(ep_lights_csv(&ls, text, sizeof text, &n), EP_OK);
+            printf("%s", text);
             power[r] = total_power(&ls); power_log2[r] = ls.rgb_log2;
         }
     }

@@ -92,7 +92,7 @@ static union {
     uint32_t hemigon[16 * 32 * 9 + 2 * 32]; /* ep_hemigon_work_words(16, EP_SPHERE) */
     ep_filter filter;
     char text[1024 * 80]; /* light sets as CSV and JSON */
-    struct { uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64], out[2048], text[1024]; uint32_t px[16 * 4 * 3], back[16 * 4 * 3]; } http;
+    struct { uint8_t big[EP_MAX_HEADER_BYTES + EP_MAX_BODY + 64], out[2048]; char text[1024]; uint32_t px[16 * 4 * 3], back[16 * 4 * 3]; } http;
     struct { ep_q2leaf a[64], b[64], out[64]; ep_q2mnode node[EP_Q2_MERGE_NODES(2, 63)]; ep_q2hent heap[EP_Q2_MERGE_NODES(2, 63)]; } merge;
 } scratch;
 #define px_b scratch.px
@@ -1904,7 +1904,8 @@ static void test_http(void)
         CHECK_EQ(ep_http_param((const uint8_t *)"x=%0a", 5, "x", v, sizeof v, &n), EP_E_FORMAT);
     }
     TEST("HTTP: the data endpoints: Content-Length equals the body, frame id in the headers and the body, HEAD, 404, 405, 503") {
-        uint8_t *out = scratch.http.out, *text = scratch.http.text;
+        uint8_t *out = scratch.http.out;
+        char *text = scratch.http.text;
         uint32_t *px = scratch.http.px;
         ep_light l[2] = {{{0, 0, 1 << 30}, {100, 200, 300}}, {{1 << 30, 0, 0}, {5, 5, 5}}};
         ep_lightset ls;
@@ -1974,7 +1975,8 @@ static void test_http(void)
         CHECK_EQ(ep_http_data(&r, &f, 0, ep_buf_write, &b), EP_E_SPACE);
     }
     TEST("HTTP: bodies from the frame's cache are the bytes streamed, each encoded once a frame; a new frame encodes again; too big streams") {
-        uint8_t *out = scratch.http.out, *text = scratch.http.text, *again = scratch.http.big, *room = scratch.http.big + 4096;
+        uint8_t *out = scratch.http.out, *again = scratch.http.big, *room = scratch.http.big + 4096;
+        char *text = scratch.http.text;
         uint32_t *px = scratch.http.px;
         ep_light l[2] = {{{0, 0, 1 << 30}, {100, 200, 300}}, {{1 << 30, 0, 0}, {5, 5, 5}}};
         static const char *const paths[] = {"/lights.json", "/lights.csv", "/lights.bin", "/probe.hdr"};

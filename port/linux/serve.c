@@ -452,7 +452,7 @@ static void handle(srv *s, http_conn *c, const ep_http_req *r, const char *token
         ep_http_frame hf;
         ep_err e;
         size_t mark = http_conn_mark(c);
-        static uint8_t scratch[1600 * 160]; /* the text forms of up to 1024 lights (about 150 bytes a JSON light); only the HTTP thread uses it */
+        static char scratch[1600 * 160]; /* the text forms of up to 1024 lights (about 150 bytes a JSON light); only the HTTP thread uses it */
         pthread_rwlock_rdlock(&s->lock);
         {
             const srv_frame *f = &s->fr[s->front];

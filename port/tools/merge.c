@@ -689,7 +689,7 @@ static void mg_handle(void *ctx, http_conn *c, const ep_http_req *r, unsigned cl
     mg_served *m = ctx;
     int keep = r->keep_alive, head = r->method == EP_HTTP_HEAD;
     static char text[1 << 16];
-    static uint8_t scratch[1600 * 160];
+    static char scratch[1600 * 160];
     (void)clients;
     if (r->method == EP_HTTP_POST || r->method == EP_HTTP_OPTIONS) { ep_http_error(405, "the merging client is read with GET", keep, http_conn_write, c); return; }
     if (r->path_len == 1 && r->path[0] == '/') {

@@ -102,7 +102,7 @@ int board_answer(const uint8_t *request, size_t len, ep_write_fn send_fn, void *
 {
     static ep_q2node nodes[EP_Q2_NODES(24)];
     static ep_light lights[27];
-    static uint8_t text[EP_LIGHTS_JSON_BYTES(27)]; /* the larger of the two text forms */
+    static char text[EP_LIGHTS_JSON_BYTES(27)]; /* the larger of the two text forms */
     ep_hpx_map m;
     ep_q2tree t = {0};
     ep_lightset ls = {0};

@@ -8,7 +8,8 @@ CC         := gcc
 STRICT     := -std=c99 -Wall -Wextra -Werror -pedantic
 HOSTFLAGS  := -std=c99 -D_POSIX_C_SOURCE=200809L -Wall -Wextra -Werror
 SAN        := -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1
-HDRI       ?= ../shared/hdri
+# the real maps: the team's in ../shared/hdri, or else the copies in tests/hdri (a fresh clone)
+HDRI       ?= $(firstword $(wildcard ../shared/hdri) tests/hdri)
 FUZZ_SECONDS ?= 20
 ARM_CC     := arm-linux-gnueabihf-gcc
 ARM_FLAGS  := -mcpu=cortex-a8 -mfpu=neon -mfloat-abi=hard -O2

@@ -138,8 +138,8 @@ int main(int argc, char **argv)
     unsigned c;
     DIR *d = opendir(dir);
     struct dirent *de;
-    if (!d) {
-        printf("  no map directory %s (pass one as the first argument): nothing to measure\n", dir);
+    if (!d) { /* a suite that measured nothing must not pass: "0 failed" would mean nothing ran */
+        TEST("the maps suite has maps to measure") { printf("  no map directory %s (pass one as the first argument)\n", dir); CHECK(d != NULL); }
         return check_summary("maps");
     }
     printf("  %-14s %-16s %6s %10s %10s %10s\n", "map", "method", "lights", "diffuse", "occluded", "power");
@@ -310,7 +310,7 @@ int main(int argc, char **argv)
     }
     closedir(d);
     if (!nmaps) {
-        printf("  no .hdr maps in %s: nothing to measure\n", dir);
+        TEST("the maps suite has maps to measure") { printf("  no .hdr maps in %s\n", dir); CHECK(nmaps > 0); }
         return check_summary("maps");
     }
     for (c = 0; c < NCONF; c++) {

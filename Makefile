@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
-# envprobe — build, tests and tools. `make run` and `make check` are the two commands: they
-# first install the Debian packages they need (as root) or say which are missing. Plain `make`
-# only builds (gcc and stb_image's headers), with no dpkg and no root.
+# envprobe — build, tests and tools. `make run` and `make check` are the two commands. Every
+# target first installs the Debian packages it needs (as root) or says which are missing; where
+# they are present, or on a system without dpkg, it only builds (gcc and stb's headers).
 
 BUILD      := build
 CC         := gcc
@@ -48,15 +48,14 @@ deps-check:
 deps-bench:
 	@sh tests/deps.sh $(PKGS_CHECK) python3-opencv python3-numpy
 
-$(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR)
+$(BUILD)/envprobe: $(HOST_SRC) $(HOST_HDR) | deps-run
 	@mkdir -p $(BUILD)
 	@printf '#include <stb/stb_image.h>\n' | $(CC) -E -x c - > /dev/null 2>&1 || { echo "envprobe: stb/stb_image.h not found: install libstb-dev (make run and make check do, as root)" >&2; exit 1; }
 	$(CC) $(HOSTFLAGS) -O2 -pthread -o $@ $(HOST_SRC) -lstb -lm
 
 # The main job: the device, with the simulated camera in the built-in room, on LISTEN.
 LISTEN ?= 127.0.0.1:8080
-run: deps-run
-	@$(MAKE) --no-print-directory $(BUILD)/envprobe
+run: $(BUILD)/envprobe
 	$(BUILD)/envprobe serve --listen $(LISTEN)
 
 # ---- generated test inputs: the embedded probe, and the hashes the ARM builds must match
@@ -336,7 +335,8 @@ size: | deps-check
 	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c envprobe.c -o $(BUILD)/size/core-m3.o
 	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -c envprobe.c -o $(BUILD)/size/core-a8.o
 	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -c tests/size_ctx.c -o $(BUILD)/size/ctx-m3.o
-	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_SIZE_CONFIG=2 -c tests/size_ctx.c -o $(BUILD)/size/ctx-n900.o
+	@$(CC) $(STRICT) tests/size_words.c envprobe.c -o $(BUILD)/size/words
+	@$(ARM_CC) $(STRICT) $(ARM_FLAGS) -DEP_SIZE_CONFIG=2 -DTABLE_WORDS=$$($(BUILD)/size/words) -c tests/size_ctx.c -o $(BUILD)/size/ctx-n900.o
 	@$(MCU_CC) $(STRICT) -mcpu=cortex-m3 -mthumb -Os -DEP_SIZE_CONFIG=3 -c tests/size_ctx.c -o $(BUILD)/size/ctx-mcu-capture.o
 	@echo "core (envprobe.c), Cortex-M3 -Os:"; arm-none-eabi-size $(BUILD)/size/core-m3.o | tail -n 1
 	@echo "core (envprobe.c), Cortex-A8 -O2:"; arm-linux-gnueabihf-size $(BUILD)/size/core-a8.o | tail -n 1

@@ -54,7 +54,7 @@ const char *ep_strerror(ep_err e)
     return ep_err_text[e];
 }
 
-uint32_t ep_version(void) { return EP_VERSION; }
+uint32_t ep_version(void) { return (uint32_t)EP_VERSION; }
 
 uint32_t ep_config_id(void) { return EP_CONFIG_ID; }
 
@@ -4503,7 +4503,7 @@ static void remap_area(ep_remap *r, const ep_lens *l, uint32_t *pair, uint32_t *
     r->row_start[0] = 0;
     for (y = 0; y < r->sh; y++) {
         area_span(&g, l, r->sw, y, &x0, &x1);
-        r->row_span[y] = x0 | (x1 > x0 ? x1 : x0) << 16; /* an empty row as x0 = x1 */
+        r->row_span[y] = x1 > x0 ? x0 | x1 << 16 : 0; /* an empty row as 0, 0: even, so no 4:2:2 row starts there */
         soff[y] = (uint32_t)s;
         for (x = x0; x < x1; x++) {
             area_box b;
@@ -4670,6 +4670,7 @@ ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8
     if (n == 0 || n > EP_MAX_FRAMES || format > EP_PIX_RGB16) return EP_E_ARG;
     if ((cal->bits != 8 && cal->bits != 10) || (cal->bits != 8 && format != EP_PIX_RGB16)) return EP_E_ARG;
     if (probe->w != map->pw || probe->h != map->ph || probe->layout != EP_HEMISPHERE) return EP_E_ARG;
+    if ((format == EP_PIX_YUYV || format == EP_PIX_UYVY) && (map->sw & 1)) return EP_E_ARG; /* 4:2:2 comes in whole pairs */
     memset(f, 0, sizeof *f);
     f->map = map; f->probe = probe; f->wsum = wsum; f->flags = flags; f->best = best;
     f->g = cal->response; f->bits = cal->bits; f->scale_log2 = cal->lens.scale_log2; f->format = format; f->nframes = (uint8_t)n;
@@ -5208,7 +5209,7 @@ EP_ALWAYS_INLINE void area_sums(const ep_fuse *f, uint8_t fmt, uint32_t n, const
         uint64_t *o = s;
         x = x0;
         if (fmt == EP_PIX_YUYV || fmt == EP_PIX_UYVY) {
-            if (x & 1) { fuse_fetch(fmt, zmax, row, x, z); sums_add(o, t, z, k == 0); x++; o += 3; }
+            if (x & 1) { fuse_fetch(fmt, zmax, row, x, z); sums_add(o, t, z, k == 0); x++; o += 3; } /* x < x1: an empty row is 0, 0 */
             for (; x + 1 < x1; x += 2, o += 6) {
                 const uint8_t *p = row + 2 * (size_t)x;
                 ptrdiff_t ch[3];

@@ -49,7 +49,7 @@ extern "C" {
 #define EP_VERSION_MAJOR 0
 #define EP_VERSION_MINOR 9
 #define EP_VERSION_PATCH 0
-#define EP_VERSION ((uint32_t)EP_VERSION_MAJOR << 16 | (uint32_t)EP_VERSION_MINOR << 8 | (uint32_t)EP_VERSION_PATCH)
+#define EP_VERSION (EP_VERSION_MAJOR * 65536L + EP_VERSION_MINOR * 256 + EP_VERSION_PATCH) /* usable in #if */
 uint32_t ep_version(void);
 
 /* ---- Limits: override with -D before including, in both the core and its users (EP_CHECK_CONFIG,
@@ -926,7 +926,7 @@ typedef struct {
  * 2.1 for the default lens on 640x480 into 360x90) and twice that while it is built: counting
  * them walks the sensor once. For every other table the size follows from the sizes alone:
  * EP_REMAP_WORDS (sh: the sensor's height), a compile-time size for a static buffer. */
-#define EP_REMAP_WORDS(pw, ph, sh, taps) /* 0 for EP_TAPS_AREA: a static array of it does not compile */ \
+#define EP_REMAP_WORDS(pw, ph, sh, taps) /* 0 for EP_TAPS_AREA, whose size follows the lens (ep_remap_words) */ \
     ((taps) == EP_TAPS_AREA ? 0 : (size_t)((taps) == EP_TAPS_NEAREST ? 1 : (taps)) * (pw) * (ph) + (size_t)(sh) + 1 + (size_t)(ph))
 size_t ep_remap_words(const ep_lens *lens, uint16_t pw, uint16_t ph, uint8_t taps);
 
@@ -984,7 +984,8 @@ enum { EP_FUSE_SATURATED = 1, EP_FUSE_DARK = 2, EP_FUSE_MOTION = 4 };
 
 /* Starts a burst of n frames with exposure times in microseconds onto probe (ep_image_init,
  * hemisphere layout, the table's size). wsum holds 3 bytes per probe pixel; flags and best
- * (4 words per probe pixel: motion rejection, 0 to disable) may be NULL. */
+ * (4 words per probe pixel: motion rejection, 0 to disable) may be NULL. A 4:2:2 format (YUYV,
+ * UYVY) needs an even sensor width (EP_E_ARG otherwise): its pixels come in pairs. */
 ep_err ep_fuse_begin(ep_fuse *f, const ep_remap *map, const ep_calib *cal, uint8_t format,
                      const uint32_t *times_us, unsigned n, ep_image *probe, uint8_t *wsum,
                      uint8_t *flags, uint32_t *best);

@@ -1,8 +1,10 @@
 #!/bin/sh
 # SPDX-License-Identifier: MIT
 # deps.sh PACKAGE...: installs the Debian packages that are missing, when run as root;
-# otherwise names them and fails. Used by the Makefile before building anything.
+# otherwise names them and fails. Used by the Makefile before building anything. Without dpkg
+# (not Debian) it checks nothing: the compiler then names what is missing.
 set -u
+command -v dpkg-query > /dev/null 2>&1 || exit 0 # not Debian: the build itself says what it misses
 missing=""
 for p in "$@"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing="$missing $p"

@@ -6,8 +6,9 @@
 # file (the library and the consumer's object, with no malloc or float helper referenced).
 # usage: tests/integrate.sh OUTDIR
 set -u
-d=$1 root=$(pwd -P)
-rm -rf "$d"; mkdir -p "$d/app"
+root=$(pwd -P)
+rm -rf "$1"; mkdir -p "$1/app"
+d=$(cd "$1" && pwd -P) # absolute: CMake's prefix path and the installed .pc want one
 pass=0 fail=0
 ok() { echo "ok   $1"; pass=$((pass + 1)); }
 no() { echo "FAIL $1"; fail=$((fail + 1)); sed 's/^/     /' "$2" 2> /dev/null | tail -n 6; }
@@ -30,7 +31,7 @@ cmake_minimum_required(VERSION 3.13)
 project(consumer C)
 add_subdirectory("$root/port/cmake" envprobe)
 add_executable(consumer consumer.c)
-target_link_libraries(consumer PRIVATE envprobe)
+target_link_libraries(consumer PRIVATE envprobe::envprobe)
 C
 # 1. make install and pkg-config
 if make --no-print-directory -s BUILD="$d/mk" PREFIX="$d/prefix" install > "$d/install.log" 2>&1 &&
@@ -44,11 +45,11 @@ if cmake -S "$d/app" -B "$d/cm" > "$d/cm.log" 2>&1 && cmake --build "$d/cm" >> "
 else no "CMake add_subdirectory" "$d/cm.log"; fi
 # 3. CMake: install, then find_package from another project
 mkdir -p "$d/app2"; cp "$d/app/consumer.c" "$d/app2/"
-printf 'cmake_minimum_required(VERSION 3.13)\nproject(consumer C)\nfind_package(envprobe REQUIRED)\nadd_executable(consumer consumer.c)\ntarget_link_libraries(consumer PRIVATE envprobe::envprobe)\n' > "$d/app2/CMakeLists.txt"
+printf 'cmake_minimum_required(VERSION 3.13)\nproject(consumer C)\nfind_package(envprobe %s REQUIRED)\nadd_executable(consumer consumer.c)\ntarget_link_libraries(consumer PRIVATE envprobe::envprobe)\n' "${ver%.*}" > "$d/app2/CMakeLists.txt"
 if cmake -S port/cmake -B "$d/lib" -DCMAKE_INSTALL_PREFIX="$d/cprefix" > "$d/fp.log" 2>&1 && cmake --build "$d/lib" >> "$d/fp.log" 2>&1 &&
    cmake --install "$d/lib" >> "$d/fp.log" 2>&1 && cmake -S "$d/app2" -B "$d/cm2" -DCMAKE_PREFIX_PATH="$d/cprefix" >> "$d/fp.log" 2>&1 &&
    cmake --build "$d/cm2" >> "$d/fp.log" 2>&1 && [ "$("$d/cm2/consumer")" = "$want" ]; then
-  ok "CMake install and find_package(envprobe): a consumer of the installed library builds and runs"
+  ok "CMake install and find_package(envprobe ${ver%.*}): a consumer of the installed library builds and runs"
 else no "CMake install and find_package" "$d/fp.log"; fi
 # 4. cross-compiled for a Cortex-M4 with the toolchain file: the library and the consumer's object
 mkdir -p "$d/app3"; cp "$d/app/consumer.c" "$d/app3/"

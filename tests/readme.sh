@@ -49,19 +49,15 @@ else
 fi
 if [ -x "$d/example" ]; then "$d/example" > /dev/null 2> "$d/usage"; s=$?; else s=none; fi
 if [ "$s" = 2 ] && grep -q usage "$d/usage"; then ok "without a map it says how to call it (exit 2)"; else no "without a map: exit $s, and no usage line"; fi
-# plain `make` only builds: with a PATH that has the compiler but no dpkg-query or apt-get (as
-# on a machine that is not Debian), it builds the tool; `make run` is the one that installs
+# plain `make` on a machine that is not Debian: with a PATH that has the compiler but no
+# dpkg-query or apt-get, it builds the tool; on Debian, `make run` installs what it misses
 shim="$d/shim"; mkdir -p "$shim"
-for t in ${CC:-gcc} as ld mkdir make; do p=$(command -v "$t") && ln -sf "$p" "$shim/$t"; done
+for t in sh ${CC:-gcc} as ld mkdir make; do p=$(command -v "$t") && ln -sf "$p" "$shim/$t"; done
 if PATH="$shim" make --no-print-directory -s BUILD="$d/plain" "$d/plain/envprobe" > "$d/plain.log" 2>&1 && [ -x "$d/plain/envprobe" ]; then
   ok "plain make builds the tool with no dpkg-query or apt-get on the PATH"
 else
   no "plain make needs more than a compiler:"; sed 's/^/     /' "$d/plain.log" | head -n 4
 fi
-if make -n run 2> /dev/null | grep -q 'deps.sh' && ! make -n -B "$d/plain/envprobe" BUILD="$d/plain" 2> /dev/null | grep -q 'deps.sh'; then
-  ok "make run installs what it misses; the build itself does not"
-else
-  no "make run does not run deps.sh, or the build does"
-fi
+if make -n -B run 2> /dev/null | grep -q 'deps.sh'; then ok "make run first installs what it misses (deps.sh)"; else no "make run does not run deps.sh"; fi
 echo "readme: $pass passed, $fail failed"
 [ "$fail" = 0 ]

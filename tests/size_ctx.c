@@ -42,7 +42,9 @@ int ep_default_context(void)
 #define FORMAT EP_PIX_UYVY
 #define EXTRAS 1
 #define TAPS EP_TAPS_AREA
-#define TABLE_WORDS (2 * PW * PH + 2 * SH + 2 * PH + 2 + SW * SH) /* ep_remap_words, EP_TAPS_AREA */
+#ifndef TABLE_WORDS /* an area table's size follows the lens: make size passes ep_remap_words (tests/size_words.c) */
+#error "TABLE_WORDS: pass the area table's words (make size does)"
+#endif
 #else
 #define SW 320
 #define SH 240
@@ -51,14 +53,14 @@ int ep_default_context(void)
 #define FORMAT EP_PIX_RGB565
 #define EXTRAS 0
 #define TAPS 1
-#define TABLE_WORDS (TAPS * PW * PH + SH + 1 + PH) /* ep_remap_words */
+#define TABLE_WORDS EP_REMAP_WORDS(PW, PH, SH, TAPS)
 #endif
 static uint32_t probe_px[PW * PH * 3];
 static uint32_t table[TABLE_WORDS];
 static uint8_t wsum[PW * PH * 3];
 #if EXTRAS
 static uint8_t flags[PW * PH];
-static uint32_t burst_work[3 * 256 + 2 * 3 * SW + 2 * ((SW + 3) / 4)]; /* ep_fuse_burst_words(SW, 3, 8) */
+static uint32_t burst_work[EP_FUSE_BURST_WORDS(SW, PW, PH, TAPS, 3, 8)];
 #define FLAGS flags
 #define BEST NULL
 #else

@@ -99,6 +99,10 @@ static union {
 static uint8_t file_a[MAXW * MAXH * 6 + 512], file_b[MAXW * MAXH * 6 + 512];
 static uint8_t rgbe_a[MAXW * MAXH * 4];
 
+#if EP_VERSION < 0x000900 /* the version is a preprocessor number: an application may test it so */
+#error "EP_VERSION is not usable in #if"
+#endif
+
 static void test_errors(void)
 {
     TEST("the core's version is the header's, and the header's parts make it up") {
@@ -125,6 +129,24 @@ typedef char sizes_are_constant[EP_Q2_NODES(63) == 4 * 63 + 12 && EP_REMAP_WORDS
 
 static void test_sizes(void)
 {
+    TEST("a 4:2:2 format on a sensor of odd width is refused (its last pair would be half outside the row)") {
+        static uint32_t px[4 * 2 * 3];
+        static uint8_t ws[4 * 2 * 3];
+        static const uint32_t t_us[1] = {1000};
+        ep_remap r;
+        ep_image im;
+        ep_fuse f;
+        ep_calib cal;
+        ep_calib_default(&cal);
+        memset(&r, 0, sizeof r);
+        r.pw = 4; r.ph = 2; r.sw = 161; r.sh = 120; r.taps = EP_TAPS_NEAREST;
+        CHECK_EQ(ep_image_init(&im, px, 8, 4, 2, EP_HEMISPHERE), EP_OK);
+        CHECK_EQ(ep_fuse_begin(&f, &r, &cal, EP_PIX_YUYV, t_us, 1, &im, ws, NULL, NULL), EP_E_ARG);
+        CHECK_EQ(ep_fuse_begin(&f, &r, &cal, EP_PIX_UYVY, t_us, 1, &im, ws, NULL, NULL), EP_E_ARG);
+        CHECK_EQ(ep_fuse_begin(&f, &r, &cal, EP_PIX_RGB888, t_us, 1, &im, ws, NULL, NULL), EP_OK);
+        r.sw = 160;
+        CHECK_EQ(ep_fuse_begin(&f, &r, &cal, EP_PIX_UYVY, t_us, 1, &im, ws, NULL, NULL), EP_OK);
+    }
     TEST("every size macro equals its function over its range, and static buffers take it") {
         static const uint16_t widths[] = {1, 2, 7, 64, 90, 160, 360, 511, 512, 4096};
         static const uint8_t taps[] = {EP_TAPS_NEAREST, 1, 4, 16, EP_TAPS_AREA};

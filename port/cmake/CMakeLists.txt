@@ -11,6 +11,7 @@ string(REGEX REPLACE "[^0-9]+([0-9]+)[^0-9]+([0-9]+)[^0-9]+([0-9]+).*" "\\1.\\2.
 project(envprobe VERSION ${ENVPROBE_VERSION} LANGUAGES C)
 
 add_library(envprobe STATIC "${ENVPROBE_ROOT}/envprobe.c")
+add_library(envprobe::envprobe ALIAS envprobe) # the same name as find_package gives
 target_include_directories(envprobe PUBLIC
     $<BUILD_INTERFACE:${ENVPROBE_ROOT}>
     $<INSTALL_INTERFACE:include>)
@@ -23,5 +24,9 @@ install(TARGETS envprobe EXPORT envprobeTargets
     PUBLIC_HEADER DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
 install(EXPORT envprobeTargets NAMESPACE envprobe:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/envprobe
     FILE envprobeConfig.cmake)
+include(CMakePackageConfigHelpers)
+write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/envprobeConfigVersion.cmake"
+    VERSION ${PROJECT_VERSION} COMPATIBILITY SameMinorVersion) # before 1.0 a minor release may change the API
+install(FILES "${CMAKE_CURRENT_BINARY_DIR}/envprobeConfigVersion.cmake" DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/envprobe)
 configure_file("${CMAKE_CURRENT_SOURCE_DIR}/envprobe.pc.in" "${CMAKE_CURRENT_BINARY_DIR}/envprobe.pc" @ONLY)
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/envprobe.pc" DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
